@@ -1,0 +1,168 @@
+//! Building a cache: free space, visibility, relations and images for every pose of every
+//! scene, the ground-truth graph per scene, written to one LMDB file.
+//!
+//! Poses are computed in parallel on all cores. Visibility and edges come first for the
+//! whole scene (they are small and define the ground-truth edge table); images are then
+//! rendered and written in chunks so memory stays bounded at the paper's 224 x 224. The
+//! file is written under a temporary name and renamed into place only when complete, so an
+//! interrupted build never replaces a good cache.
+
+use super::format::*;
+use super::lmdb;
+use crate::error::CacheError;
+use crate::freespace::FreeSpace;
+use crate::relations::{self, Edge};
+use crate::render::Renderer;
+use crate::scene::Scene;
+use crate::visibility::{Sighting, VisibilityModel};
+use rayon::prelude::*;
+use std::path::Path;
+use std::time::Instant;
+
+/// Progress of a build, reported to the caller's callback.
+#[derive(Clone, Debug)]
+pub enum Progress {
+    /// A scene starts: its index, name and number of poses.
+    Scene { index: usize, name: String, poses: usize },
+    /// `n` more poses of the current scene are done.
+    Poses(usize),
+}
+
+const CHUNK: usize = 1024;
+
+/// The visibility, edges and ground truth of one scene, before images.
+pub struct SceneViews {
+    pub space: FreeSpace,
+    pub sightings: Vec<Vec<Sighting>>,
+    pub edges: Vec<Vec<Edge>>,
+    pub gt_nodes: Vec<u32>,
+    pub gt_edges: Vec<Edge>,
+}
+
+/// Computes free space, per-pose visibility and edges, and the ground-truth graph.
+pub fn scene_views(scene: &Scene, params: &CacheParams, progress: &(dyn Fn(Progress) + Sync)) -> Result<SceneViews, CacheError> {
+    let space = FreeSpace::build(scene, &params.lattice);
+    if space.num_positions() == 0 {
+        return Err(CacheError::Build(format!("{}: no free lattice position (resolution {} m)", scene.name, params.lattice.resolution)));
+    }
+    let model = VisibilityModel::new(scene, &space, &params.view);
+    let h = space.headings as usize;
+    let n = space.num_poses();
+    let views: Vec<(Vec<Sighting>, Vec<Edge>)> = (0..n)
+        .into_par_iter()
+        .with_min_len(64)
+        .map(|k| {
+            let (x, z) = space.position_xz((k / h) as u32);
+            let cam = model.camera(x, z, space.heading_deg((k % h) as u16), params.view.horizon);
+            let s = model.visible(&cam);
+            let ids: Vec<u32> = s.iter().map(|v| v.object).collect();
+            let e = relations::extract(scene, &ids);
+            if k % 256 == 255 {
+                progress(Progress::Poses(128));
+            }
+            (s, e)
+        })
+        .collect();
+    let (sightings, edges): (Vec<_>, Vec<_>) = views.into_iter().unzip();
+    let mut gt_nodes: Vec<u32> = sightings.iter().flatten().map(|s| s.object).collect();
+    gt_nodes.sort_unstable();
+    gt_nodes.dedup();
+    let mut gt_edges: Vec<Edge> = edges.iter().flatten().copied().collect();
+    gt_edges.sort_unstable_by_key(|&(s, d, r)| (s, d, r as u8));
+    gt_edges.dedup();
+    Ok(SceneViews { space, sightings, edges, gt_nodes, gt_edges })
+}
+
+/// Builds a cache of `scenes` at `path`. An existing file there is replaced only when the
+/// new one is complete.
+pub fn build_cache(
+    path: &Path,
+    scenes: &[Scene],
+    params: &CacheParams,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<CacheMeta, CacheError> {
+    params.validate().map_err(|(k, r)| CacheError::Build(format!("parameter {k}: {r}")))?;
+    if scenes.is_empty() {
+        return Err(CacheError::Build("no scenes to build".into()));
+    }
+    if scenes.len() > u16::MAX as usize {
+        return Err(CacheError::Build(format!("{} scenes, at most {} fit one cache", scenes.len(), u16::MAX)));
+    }
+    let mut names = std::collections::HashSet::new();
+    for s in scenes {
+        if !names.insert(&s.name) {
+            return Err(CacheError::Build(format!("scene name {} appears twice", s.name)));
+        }
+        if s.objects.len() > u16::MAX as usize {
+            return Err(CacheError::Build(format!("{}: {} objects, at most {} fit a pose record", s.name, s.objects.len(), u16::MAX)));
+        }
+    }
+    let partial = path.with_extension("partial");
+    lmdb::remove_files(&partial);
+    let env = lmdb::create(&partial)?;
+    let mut summaries = Vec::new();
+    let size = params.image_size;
+    for (si, scene) in scenes.iter().enumerate() {
+        let t0 = Instant::now();
+        let poses_hint = FreeSpace::build(scene, &params.lattice).num_poses();
+        progress(Progress::Scene { index: si, name: scene.name.clone(), poses: poses_hint });
+        let views = scene_views(scene, params, &|p| progress(p))?;
+        let model = VisibilityModel::new(scene, &views.space, &params.view);
+        let renderer = Renderer::new(scene, &model);
+        let h = views.space.headings as usize;
+        let n = views.space.num_poses();
+        let record = SceneRecord { scene: scene.clone(), space: views.space.clone(), gt_nodes: views.gt_nodes.clone(), gt_edges: views.gt_edges.clone() };
+        let bytes = rmp_serde::to_vec_named(&record).map_err(|e| CacheError::Build(format!("{}: encoding the scene record: {e}", scene.name)))?;
+        lmdb::put_scene(&env, &partial, si as u16, &bytes)?;
+        for start in (0..n).step_by(CHUNK) {
+            let end = (start + CHUNK).min(n);
+            let records: Vec<Vec<u8>> = (start..end)
+                .into_par_iter()
+                .map(|k| {
+                    let edge_ids: Vec<u32> = views.edges[k]
+                        .iter()
+                        .map(|e| views.gt_edges.binary_search_by_key(&(e.0, e.1, e.2 as u8), |g| (g.0, g.1, g.2 as u8)).unwrap_or(0) as u32)
+                        .collect();
+                    let frame = (size > 0).then(|| {
+                        let (x, z) = views.space.position_xz((k / h) as u32);
+                        let cam = model.camera(x, z, views.space.heading_deg((k % h) as u16), params.view.horizon);
+                        renderer.render(&cam, size, size)
+                    });
+                    encode_pose(
+                        &views.sightings[k],
+                        &edge_ids,
+                        size,
+                        frame.as_ref().filter(|_| params.depth).map(|f| &f.depth_mm[..]),
+                        frame.as_ref().filter(|_| params.rgb).map(|f| &f.rgb[..]),
+                        None,
+                    )
+                })
+                .collect();
+            lmdb::put_poses(&env, &partial, si as u16, start as u32, &records)?;
+            progress(Progress::Poses((end - start) / 2));
+        }
+        summaries.push(SceneSummary {
+            name: scene.name.clone(),
+            objects: scene.objects.len(),
+            positions: views.space.num_positions(),
+            poses: n,
+            gt_nodes: views.gt_nodes.len(),
+            gt_edges: views.gt_edges.len(),
+            free_area_m2: views.space.free_area(),
+            build_seconds: t0.elapsed().as_secs_f32(),
+            notes: scene.notes.clone(),
+        });
+    }
+    let content_hash = lmdb::content_hash(&env, &partial)?;
+    let meta = CacheMeta {
+        format_version: FORMAT_VERSION,
+        content_hash,
+        params: params.clone(),
+        scenes: summaries,
+        feature_dim: 0,
+        builder: format!("essg-common {}", env!("CARGO_PKG_VERSION")),
+    };
+    lmdb::put_meta(&env, &partial, &meta)?;
+    lmdb::finish(env, &partial, path)?;
+    Ok(meta)
+}

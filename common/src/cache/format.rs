@@ -1,0 +1,272 @@
+//! The on-disk format of a cache: metadata, per-scene records and per-pose records.
+//!
+//! One LMDB file (no sub-directory) with three named databases:
+//! - `meta`: key `meta`, JSON [`CacheMeta`] (format version, content hash, build parameters,
+//!   scene summaries);
+//! - `scenes`: key = scene index (u16, big endian), MessagePack [`SceneRecord`] (the layout,
+//!   free space and lattice, ground-truth graph);
+//! - `poses`: key = scene index (u16 BE) + pose index (u32 BE), a fixed little-endian binary
+//!   [`PoseRecord`] (visible objects with distances, LSSG edge ids, depth, RGB, features),
+//!   laid out so that readers slice images straight out of the memory map.
+
+use crate::freespace::{FreeSpace, LatticeParams};
+use crate::relations::Edge;
+use crate::scene::Scene;
+use crate::visibility::{Sighting, ViewParams};
+use serde::{Deserialize, Serialize};
+
+/// Bumped whenever the layout of any record changes; readers refuse other versions.
+pub const FORMAT_VERSION: u32 = 1;
+pub const META_KEY: &[u8] = b"meta";
+pub const DB_META: &str = "meta";
+pub const DB_SCENES: &str = "scenes";
+pub const DB_POSES: &str = "poses";
+
+/// Everything that determines a cache's content besides the layouts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CacheParams {
+    pub lattice: LatticeParams,
+    pub view: ViewParams,
+    /// Side of the square depth and RGB images; 0 stores no images.
+    pub image_size: u32,
+    pub depth: bool,
+    pub rgb: bool,
+}
+
+impl Default for CacheParams {
+    fn default() -> Self {
+        CacheParams { lattice: LatticeParams::default(), view: ViewParams::default(), image_size: 224, depth: true, rgb: true }
+    }
+}
+
+impl CacheParams {
+    /// The paper's cache: 0.1 m lattice, 24 headings, 224 x 224 images, 90 degree FOV.
+    pub fn paper() -> Self {
+        CacheParams::default()
+    }
+
+    /// A CPU-sized cache: 0.25 m lattice (the simulator's grid), 24 headings, 32 x 32 images.
+    pub fn small() -> Self {
+        let mut p = CacheParams::default();
+        p.lattice.resolution = 0.25;
+        p.lattice.boundary_margin = 0.0;
+        p.image_size = 32;
+        p
+    }
+
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "small" => Some(Self::small()),
+            _ => None,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        self.lattice.validate()?;
+        self.view.validate()?;
+        if self.image_size > 1024 {
+            return Err(("image_size".into(), "must be at most 1024 pixels".into()));
+        }
+        if self.image_size > 0 && !self.depth && !self.rgb {
+            return Err(("image_size".into(), "images are requested but neither depth nor rgb is enabled".into()));
+        }
+        Ok(())
+    }
+
+    pub fn stores_depth(&self) -> bool {
+        self.image_size > 0 && self.depth
+    }
+    pub fn stores_rgb(&self) -> bool {
+        self.image_size > 0 && self.rgb
+    }
+}
+
+/// Summary of one cached scene, kept in the metadata for `inspect`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneSummary {
+    pub name: String,
+    pub objects: usize,
+    pub positions: usize,
+    pub poses: usize,
+    pub gt_nodes: usize,
+    pub gt_edges: usize,
+    pub free_area_m2: f32,
+    pub build_seconds: f32,
+    pub notes: Vec<String>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CacheMeta {
+    pub format_version: u32,
+    /// blake3 of every scene and pose record in key order (hex).
+    pub content_hash: String,
+    pub params: CacheParams,
+    pub scenes: Vec<SceneSummary>,
+    /// Dimension of the frozen-backbone features stored per pose (0: none).
+    pub feature_dim: u32,
+    pub builder: String,
+}
+
+/// Per-scene record.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneRecord {
+    pub scene: Scene,
+    pub space: FreeSpace,
+    /// Ground-truth nodes: every object visible from some cached pose (sorted indices).
+    pub gt_nodes: Vec<u32>,
+    /// Ground-truth edges: the union of the LSSG edges over all cached poses (sorted);
+    /// pose records refer to edges by their index here.
+    pub gt_edges: Vec<Edge>,
+}
+
+pub fn scene_key(scene: u16) -> [u8; 2] {
+    scene.to_be_bytes()
+}
+
+pub fn pose_key(scene: u16, pose: u32) -> [u8; 6] {
+    let mut k = [0u8; 6];
+    k[..2].copy_from_slice(&scene.to_be_bytes());
+    k[2..].copy_from_slice(&pose.to_be_bytes());
+    k
+}
+
+const HEADER: usize = 12;
+const FLAG_DEPTH: u8 = 1;
+const FLAG_RGB: u8 = 2;
+
+/// A decoded view of a pose record that borrows the image bytes.
+#[derive(Debug, PartialEq)]
+pub struct PoseRecord<'a> {
+    pub sightings: Vec<Sighting>,
+    pub edges: Vec<u32>,
+    pub width: u16,
+    pub height: u16,
+    /// Little-endian u16 depth in millimetres, `width * height` values.
+    pub depth: Option<&'a [u8]>,
+    pub rgb: Option<&'a [u8]>,
+    /// Little-endian f32 features.
+    pub features: Option<&'a [u8]>,
+}
+
+/// Encodes a pose record.
+pub fn encode_pose(
+    sightings: &[Sighting],
+    edges: &[u32],
+    size: u32,
+    depth_mm: Option<&[u16]>,
+    rgb: Option<&[u8]>,
+    features: Option<&[f32]>,
+) -> Vec<u8> {
+    let px = (size * size) as usize;
+    let feat = features.map_or(0, |f| f.len());
+    let mut out = Vec::with_capacity(HEADER + sightings.len() * 6 + edges.len() * 4 + px * 5 + feat * 4);
+    out.extend_from_slice(&(sightings.len() as u16).to_le_bytes());
+    out.extend_from_slice(&(edges.len() as u16).to_le_bytes());
+    let (w, h) = if depth_mm.is_some() || rgb.is_some() { (size as u16, size as u16) } else { (0, 0) };
+    out.extend_from_slice(&w.to_le_bytes());
+    out.extend_from_slice(&h.to_le_bytes());
+    out.extend_from_slice(&(feat as u16).to_le_bytes());
+    let flags = if depth_mm.is_some() { FLAG_DEPTH } else { 0 } | if rgb.is_some() { FLAG_RGB } else { 0 };
+    out.push(flags);
+    out.push(0);
+    for s in sightings {
+        out.extend_from_slice(&(s.object as u16).to_le_bytes());
+        out.extend_from_slice(&s.distance.to_le_bytes());
+    }
+    for e in edges {
+        out.extend_from_slice(&e.to_le_bytes());
+    }
+    if let Some(d) = depth_mm {
+        for v in d {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    if let Some(c) = rgb {
+        out.extend_from_slice(c);
+    }
+    if let Some(f) = features {
+        for v in f {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    out
+}
+
+/// Decodes a pose record, checking every length against the header.
+pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, String> {
+    if b.len() < HEADER {
+        return Err(format!("pose record of {} bytes is shorter than its {HEADER}-byte header", b.len()));
+    }
+    let u16at = |o: usize| u16::from_le_bytes([b[o], b[o + 1]]);
+    let (nv, ne, w, h, nf, flags) = (u16at(0) as usize, u16at(2) as usize, u16at(4), u16at(6), u16at(8) as usize, b[10]);
+    if flags & !(FLAG_DEPTH | FLAG_RGB) != 0 || b[11] != 0 {
+        return Err(format!("pose record has unknown flags {flags:#x}/{:#x}", b[11]));
+    }
+    let px = w as usize * h as usize;
+    let has_depth = flags & FLAG_DEPTH != 0;
+    let has_rgb = flags & FLAG_RGB != 0;
+    if (has_depth || has_rgb) != (px > 0) {
+        return Err(format!("pose record flags {flags:#x} disagree with its {w}x{h} image size"));
+    }
+    let need = HEADER + nv * 6 + ne * 4 + if has_depth { px * 2 } else { 0 } + if has_rgb { px * 3 } else { 0 } + nf * 4;
+    if b.len() != need {
+        return Err(format!("pose record is {} bytes, its header implies {need}", b.len()));
+    }
+    let mut o = HEADER;
+    let mut sightings = Vec::with_capacity(nv);
+    for _ in 0..nv {
+        let object = u16at(o) as u32;
+        let distance = f32::from_le_bytes([b[o + 2], b[o + 3], b[o + 4], b[o + 5]]);
+        if !(distance.is_finite() && distance >= 0.0) {
+            return Err(format!("pose record has a non-finite or negative distance {distance}"));
+        }
+        sightings.push(crate::visibility::Sighting { object, distance });
+        o += 6;
+    }
+    let mut edges = Vec::with_capacity(ne);
+    for _ in 0..ne {
+        edges.push(u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]));
+        o += 4;
+    }
+    let mut take = |n: usize| {
+        let s = &b[o..o + n];
+        o += n;
+        s
+    };
+    let depth = has_depth.then(|| take(px * 2));
+    let rgb = has_rgb.then(|| take(px * 3));
+    let features = (nf > 0).then(|| take(nf * 4));
+    Ok(PoseRecord { sightings, edges, width: w, height: h, depth, rgb, features })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pose_records_round_trip_and_refuse_damage() {
+        let s = vec![Sighting { object: 3, distance: 1.25 }, Sighting { object: 7, distance: 0.5 }];
+        let e = vec![0u32, 5, 9];
+        let d: Vec<u16> = (0..16).collect();
+        let c: Vec<u8> = (0..48).collect();
+        let b = encode_pose(&s, &e, 4, Some(&d), Some(&c), None);
+        let r = decode_pose(&b).unwrap();
+        assert_eq!(r.sightings, s);
+        assert_eq!(r.edges, e);
+        assert_eq!(r.rgb.unwrap(), &c[..]);
+        assert_eq!(r.depth.unwrap().len(), 32);
+        for cut in [0, 5, HEADER, b.len() - 1] {
+            assert!(decode_pose(&b[..cut]).is_err(), "cut at {cut}");
+        }
+        let mut longer = b.clone();
+        longer.push(0);
+        assert!(decode_pose(&longer).is_err());
+        let mut flags = b.clone();
+        flags[10] = 0x80;
+        assert!(decode_pose(&flags).is_err());
+        let none = encode_pose(&s, &e, 0, None, None, None);
+        assert!(decode_pose(&none).unwrap().depth.is_none());
+    }
+}

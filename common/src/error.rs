@@ -1,0 +1,60 @@
+//! Typed errors of the library. Every error names the file (or the item) it is about and
+//! what is wrong with it, so a user can fix the input without reading code.
+
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LayoutError {
+    #[error("{file}: cannot read the layout: {source}")]
+    Io { file: PathBuf, source: std::io::Error },
+    #[error("{file}: layout JSON is truncated (ended at line {line}, column {column})")]
+    Truncated { file: PathBuf, line: usize, column: usize },
+    #[error("{file}: layout is not valid JSON or misses a field: {message}")]
+    Malformed { file: PathBuf, message: String },
+    #[error("{file}: object {object_id:?} has unknown object type {object_type:?}")]
+    UnknownObjectType { file: PathBuf, object_id: String, object_type: String },
+    #[error("{file}: object {object_id:?}: {problem}")]
+    BadObject { file: PathBuf, object_id: String, problem: String },
+    #[error("{file}: the reachable set is empty{detail}")]
+    EmptyReachable { file: PathBuf, detail: String },
+    #[error("{file}: the reachable set is disconnected: components of {sizes:?} cells (only stray components of at most {max_stray} cells are dropped)")]
+    DisconnectedReachable { file: PathBuf, sizes: Vec<usize>, max_stray: usize },
+    #[error("{file}: {problem}")]
+    Invalid { file: PathBuf, problem: String },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CacheError {
+    #[error("{file}: cannot open the cache: {message}")]
+    Open { file: PathBuf, message: String },
+    #[error("{file}: not an essg cache (no metadata record)")]
+    NotACache { file: PathBuf },
+    #[error("{file}: cache format version {found}, this build reads version {expected}: rebuild it with `essg-cache build`")]
+    Version { file: PathBuf, found: u32, expected: u32 },
+    #[error("{file}: corrupted cache: {problem}")]
+    Corrupt { file: PathBuf, problem: String },
+    #[error("{file}: content hash mismatch: metadata says {stored}, records hash to {computed}")]
+    HashMismatch { file: PathBuf, stored: String, computed: String },
+    #[error("{file}: no scene named {scene:?} in the cache (it holds {available})")]
+    UnknownScene { file: PathBuf, scene: String, available: String },
+    #[error("{file}: LMDB error: {message}")]
+    Lmdb { file: PathBuf, message: String },
+    #[error("cache build: {0}")]
+    Build(String),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read the config: {message}")]
+    Io { file: PathBuf, message: String },
+    #[error("{file}: {message}")]
+    Parse { file: PathBuf, message: String },
+    #[error("config key `{key}`: {reason}")]
+    Invalid { key: String, reason: String },
+}
+
+impl ConfigError {
+    pub fn invalid(key: &str, reason: impl Into<String>) -> Self {
+        ConfigError::Invalid { key: key.to_string(), reason: reason.into() }
+    }
+}

@@ -1,0 +1,24 @@
+//! essg-common: the library every essg process shares.
+//!
+//! Scenes (`scene`, `procgen`) become cached environments (`freespace`, `visibility`,
+//! `relations`, `render`, `cache`); the environment (`kinematics`, `actions`, `graph`,
+//! `reward`, `env`) steps batches of them; `policy` holds the reference policies and
+//! `eval` the paper's metrics.
+
+pub mod cache;
+pub mod camera;
+pub mod error;
+pub mod freespace;
+pub mod geom;
+pub mod kinematics;
+pub mod labels;
+pub mod relations;
+pub mod render;
+pub mod scene;
+pub mod visibility;
+pub mod vocab;
+pub mod actions;
+pub mod env;
+pub mod graph;
+pub mod reward;
+pub mod stagnation;

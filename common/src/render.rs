@@ -1,0 +1,117 @@
+//! Box renderer: the depth and colour-coded RGB images of a view, ray cast against the
+//! scene's occlusion proxies inside the room shell (floor, walls and ceiling from the room
+//! bounds). Depth is the distance along the optical axis in millimetres (u16, like a
+//! simulator depth frame); RGB colours encode the object type, shaded by face orientation.
+
+use crate::camera::Camera;
+use crate::geom::{inverse_dir, Aabb, Vec3};
+use crate::scene::Scene;
+use crate::visibility::VisibilityModel;
+
+/// One rendered view.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    pub width: u32,
+    pub height: u32,
+    /// Row-major depth in millimetres.
+    pub depth_mm: Vec<u16>,
+    /// Row-major RGB bytes.
+    pub rgb: Vec<u8>,
+}
+
+/// Per-scene renderer state: boxes with their colours and the room shell.
+pub struct Renderer {
+    boxes: Vec<(Aabb, [u8; 3])>,
+    room: Aabb,
+}
+
+/// A stable colour per object type id.
+pub fn type_colour(t: u16) -> [u8; 3] {
+    let mut h = (t as u32).wrapping_mul(2654435761) ^ 0x9e37_79b9;
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x2c1b_3c6d);
+    h ^= h >> 12;
+    [64 + (h & 0xbf) as u8, 64 + ((h >> 8) & 0xbf) as u8, 64 + ((h >> 16) & 0xbf) as u8]
+}
+
+impl Renderer {
+    pub fn new(scene: &Scene, model: &VisibilityModel) -> Renderer {
+        let boxes = model
+            .occluders()
+            .iter()
+            .map(|&(i, b)| (b, type_colour(scene.objects[i as usize].kind.0)))
+            .collect();
+        let mut room = scene.bounds;
+        room.min.y = scene.floor_y;
+        Renderer { boxes, room }
+    }
+
+    /// Renders a `w x h` frame from `cam`.
+    pub fn render(&self, cam: &Camera, w: u32, h: u32) -> Frame {
+        let mut depth_mm = Vec::with_capacity((w * h) as usize);
+        let mut rgb = Vec::with_capacity((w * h * 3) as usize);
+        // Cull boxes entirely behind the camera plane.
+        let fwd = cam.forward;
+        let live: Vec<&(Aabb, [u8; 3])> = self
+            .boxes
+            .iter()
+            .filter(|(b, _)| {
+                let c = b.center() - cam.eye;
+                let s = b.size();
+                let r = 0.5 * (s.x * fwd.x.abs() + s.y * fwd.y.abs() + s.z * fwd.z.abs());
+                c.dot(fwd) + r > 0.0 && !b.contains(cam.eye)
+            })
+            .collect();
+        for j in 0..h {
+            for i in 0..w {
+                let d = cam.pixel_dir(i, j, w, h);
+                let inv = inverse_dir(d);
+                // Room shell: the exit of the room box (the camera is inside).
+                let (mut t, mut colour, mut normal_axis) = match self.room.ray_interval(cam.eye, inv, 1e4) {
+                    Some((_, t1)) => {
+                        let p = cam.eye + d * t1;
+                        let axis = shell_axis(&self.room, p);
+                        let grey = match axis {
+                            1 if p.y < self.room.center().y => [110, 100, 90],
+                            1 => [200, 200, 200],
+                            _ => [170, 170, 160],
+                        };
+                        (t1, grey, axis)
+                    }
+                    None => (1e4, [0, 0, 0], 1),
+                };
+                for (b, c) in &live {
+                    if let Some((t0, _)) = b.ray_interval(cam.eye, inv, t) {
+                        if t0 > 1e-4 && t0 < t {
+                            t = t0;
+                            colour = *c;
+                            normal_axis = entry_axis(b, cam.eye + d * t0);
+                        }
+                    }
+                }
+                // d has unit forward component, so t is the depth along the optical axis.
+                depth_mm.push((t * 1000.0).round().clamp(0.0, u16::MAX as f32) as u16);
+                let shade = [0.75f32, 1.0, 0.88][normal_axis as usize];
+                rgb.extend(colour.iter().map(|&v| (v as f32 * shade) as u8));
+            }
+        }
+        Frame { width: w, height: h, depth_mm, rgb }
+    }
+}
+
+fn shell_axis(room: &Aabb, p: Vec3) -> u8 {
+    let dx = (p.x - room.min.x).abs().min((p.x - room.max.x).abs());
+    let dy = (p.y - room.min.y).abs().min((p.y - room.max.y).abs());
+    let dz = (p.z - room.min.z).abs().min((p.z - room.max.z).abs());
+    if dy <= dx && dy <= dz {
+        1
+    } else if dx <= dz {
+        0
+    } else {
+        2
+    }
+}
+
+fn entry_axis(b: &Aabb, p: Vec3) -> u8 {
+    shell_axis(b, p)
+}
