@@ -134,19 +134,24 @@ impl FreeSpace {
             lat_index: Vec::new(),
         };
         // Rasterise: a fine cell is free when its centre is in a rectangle and in no obstacle.
+        // Rectangles are grown by half a cell so that zero-width ones (margin 0) still mark
+        // the cells their edges run through.
         let eps = 1e-4;
+        let grow = fc / 2.0 + eps;
         for r in &rects {
-            let (ia, ib) = fs.cell_range(r.min.x - eps, r.max.x + eps, origin.0, nx);
-            let (ja, jb) = fs.cell_range(r.min.z - eps, r.max.z + eps, origin.1, nz);
+            let (ia, ib) = fs.cell_range(r.min.x - grow, r.max.x + grow, origin.0, nx);
+            let (ja, jb) = fs.cell_range(r.min.z - grow, r.max.z + grow, origin.1, nz);
             for j in ja..jb {
                 for i in ia..ib {
                     fs.set(i, j, true);
                 }
             }
         }
+        // Obstacles are shrunk by the same half cell: a reachable cell that touches a box
+        // (the data has cells a few millimetres from chairs) stays free.
         for o in &obstacles {
-            let (ia, ib) = fs.cell_range(o.min.x, o.max.x, origin.0, nx);
-            let (ja, jb) = fs.cell_range(o.min.z, o.max.z, origin.1, nz);
+            let (ia, ib) = fs.cell_range(o.min.x + grow, o.max.x - grow, origin.0, nx);
+            let (ja, jb) = fs.cell_range(o.min.z + grow, o.max.z - grow, origin.1, nz);
             for j in ja..jb {
                 for i in ia..ib {
                     fs.set(i, j, false);

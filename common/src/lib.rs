@@ -22,3 +22,7 @@ pub mod env;
 pub mod graph;
 pub mod reward;
 pub mod stagnation;
+pub mod policy;
+pub mod eval;
+pub mod sources;
+pub mod procgen;

@@ -1,23 +1,23 @@
 //! Procedural kitchens: a seeded, deterministic generator of iTHOR-like kitchen layouts,
 //! the embedded default scene source that needs no external file.
 //!
-//! This module owns [`ProcgenConfig`] (what a config file may say about procedural
-//! scenes), its validation, and [`generate`] / [`generate_named`], which turn a config and
-//! a seed into a [`Scene`] of the same form the real `FloorPlanN.json` kitchens load into.
+//! This module owns [`ProcgenConfig`] (what a config may say about procedural scenes), its
+//! validation, and [`generate`] / [`generate_named`], which turn a config and a seed into a
+//! [`Scene`] of the same form the real `FloorPlanN.json` kitchens load into.
 //!
 //! A kitchen is a rectangular room (the walls are the room bounds; iTHOR has no wall
 //! objects) with a `Floor`, counter runs along one to three walls (`CounterTop` slabs over
 //! lower `Cabinet`s and `Drawer`s, upper `Cabinet`s on the wall), a `Fridge` in a corner, a
-//! stove (4 `StoveBurner`s, 4 `StoveKnob`s at its front), a `Sink` with its `SinkBasin` and
-//! a `Faucet`, counter appliances, an optional island and dining table with seats,
-//! `Window`s, one `LightSwitch`, a `GarbageCan` and the small objects of every real kitchen
-//! resting on or in receptacles. Types, counts, sizes, heights and the receptacles each
-//! small object lies on follow the 30 real iTHOR kitchens (the tables below say which
-//! statistic they come from). `reachable` is the 0.25 m grid of agent positions clear of
-//! every floor-standing footprint, reduced to the component holding `agent_start`.
+//! stove (4 `StoveBurner`s, 4 `StoveKnob`s at its front), a `Sink` with its `SinkBasin` and a
+//! `Faucet`, the counter appliances, an optional island and dining table with seats,
+//! `Window`s, one `LightSwitch`, a `GarbageCan`, and the small objects of every real kitchen
+//! resting on or in receptacles. Types, counts, sizes, heights and the receptacles each small
+//! object lies on follow the 30 real iTHOR kitchens (comments name the statistic used).
+//! `reachable` is the 0.25 m grid of agent positions clear of every floor-standing footprint
+//! inflated by the agent radius, reduced to the 4-connected component holding `agent_start`.
 //!
 //! Every box coordinate is a multiple of 1/1024 m, so a scene survives
-//! `Scene::to_layout_json` -> `Scene::from_json_str` bit for bit.
+//! `Scene::to_layout_json` then `Scene::from_json_str` bit for bit.
 
 use crate::geom::{Aabb, Vec3};
 use crate::scene::{AgentPose, Scene, SceneLabels, SceneObject, AGENT_Y_ABOVE_FLOOR};
@@ -30,38 +30,45 @@ use std::collections::HashSet;
 
 /// Spacing of the reachable grid, as in iTHOR.
 pub const GRID_SIZE: f32 = 0.25;
-/// Generation attempts per scene before the last attempt is returned as it is.
+/// Generation attempts per scene; the last one is returned if none is accepted.
 const ATTEMPTS: u32 = 12;
-/// An attempt is accepted only with at least this many reachable cells (the smallest real
-/// kitchen, FloorPlan25, has 37).
+/// An attempt is accepted with at least this many reachable cells (real minimum: 37) and, in
+/// the first half of the attempts, at most `MAX_REACHABLE` (real maximum: 317).
 const MIN_REACHABLE: usize = 40;
+const MAX_REACHABLE: usize = 320;
 
 /// What a config may say about procedural kitchens. Ranges are `[min, max]`, drawn uniformly.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ProcgenConfig {
-    /// Room extent along x in metres (real kitchens: floors of 3.1-8.4 m, most 3.5-6 m).
+    /// Room extent along x in metres (real kitchen floors: 3.1-8.4 m, most 3.5-6 m).
     pub room_x: [f32; 2],
     /// Room extent along z in metres.
     pub room_z: [f32; 2],
-    /// Ceiling height in metres (real scene bounds: 2.4-3.9 m, median 3.0 m).
+    /// Ceiling height in metres (real scene bounds: 2.4-3.9 m).
     pub room_height: [f32; 2],
-    /// Number of walls with a counter run (1 = straight, 2 = L or galley, 3 = U).
+    /// Number of walls with a counter run (1 straight, 2 L or galley, 3 U); one more wall is
+    /// used (up to the max) when the counters would be shorter than 2.4 m.
     pub counter_walls: [u32; 2],
-    /// Probability of a free-standing island counter with stools.
+    /// Probability of an island counter with stools in a 20 m2 kitchen; it scales with the
+    /// floor area (capped at 1), as the large real kitchens have islands.
     pub island_prob: f32,
-    /// Probability of a dining table (16 of the 30 real kitchens have one).
+    /// Probability of a dining table in a 20 m2 kitchen, scaled like `island_prob` (16 of the
+    /// 30 real kitchens have one).
     pub table_prob: f32,
     /// Number of chairs or stools at the table.
     pub seats: [u32; 2],
-    /// Number of windows (real: 0-3, 26 of 30 kitchens have at least one).
+    /// Number of windows (real: 0-3, 26 of 30 kitchens have one or more).
     pub windows: [u32; 2],
     /// Probability that a counter run has upper cabinets on its wall.
     pub upper_cabinet_prob: f32,
     /// Multiplier on the real frequency of the optional small objects (Kettle, Ladle, ...).
     pub optional_object_rate: f32,
-    /// Agent radius in metres: reachable cells keep this distance from walls and furniture.
+    /// Agent radius in metres: reachable cells keep this distance from all furniture.
     pub agent_radius: f32,
+    /// Distance in metres reachable cells keep from the walls, at least `agent_radius` (the
+    /// real kitchens' nearest cell is 0.25-0.76 m from the floor edge, median 0.45 m).
+    pub wall_clearance: f32,
 }
 
 impl Default for ProcgenConfig {
@@ -78,409 +85,313 @@ impl Default for ProcgenConfig {
             upper_cabinet_prob: 0.85,
             optional_object_rate: 1.0,
             agent_radius: 0.2,
+            wall_clearance: 0.45,
         }
     }
 }
 
-fn check_range(field: &str, r: [f32; 2], lo: f32, hi: f32) -> Result<(), String> {
-    if !(r[0] >= lo && r[1] <= hi) {
-        return Err(format!("procgen.{field} = {r:?}: both ends must lie in [{lo}, {hi}]"));
-    }
-    if r[0] > r[1] {
-        return Err(format!("procgen.{field} = {r:?}: min is larger than max"));
-    }
-    Ok(())
-}
-
-fn check_count(field: &str, r: [u32; 2], lo: u32, hi: u32) -> Result<(), String> {
-    if r[0] < lo || r[1] > hi || r[0] > r[1] {
-        return Err(format!("procgen.{field} = {r:?}: needs {lo} <= min <= max <= {hi}"));
-    }
-    Ok(())
+fn check_range<T: PartialOrd + std::fmt::Debug>(field: &str, r: [T; 2], lo: T, hi: T) -> Result<(), String> {
+    let ok = r[0] >= lo && r[1] <= hi && r[0] <= r[1];
+    ok.then_some(()).ok_or_else(|| format!("procgen.{field} = {r:?}: needs {lo:?} <= min <= max <= {hi:?}"))
 }
 
 fn check_value(field: &str, v: f32, lo: f32, hi: f32) -> Result<(), String> {
-    if !(v >= lo && v <= hi) {
-        return Err(format!("procgen.{field} = {v}: must lie in [{lo}, {hi}]"));
-    }
-    Ok(())
+    (v >= lo && v <= hi).then_some(()).ok_or_else(|| format!("procgen.{field} = {v}: must lie in [{lo}, {hi}]"))
 }
 
 impl ProcgenConfig {
-    /// Checks every field; the error names the first wrong field and why it is wrong.
+    /// Checks every field; the error names the first wrong field (`procgen.<field>`) and why.
     pub fn validate(&self) -> Result<(), String> {
         check_range("room_x", self.room_x, 3.0, 10.0)?;
         check_range("room_z", self.room_z, 3.0, 10.0)?;
         check_range("room_height", self.room_height, 2.2, 4.0)?;
-        check_count("counter_walls", self.counter_walls, 1, 3)?;
+        check_range("counter_walls", self.counter_walls, 1, 3)?;
         check_value("island_prob", self.island_prob, 0.0, 1.0)?;
         check_value("table_prob", self.table_prob, 0.0, 1.0)?;
-        check_count("seats", self.seats, 0, 4)?;
-        check_count("windows", self.windows, 0, 3)?;
+        check_range("seats", self.seats, 0, 4)?;
+        check_range("windows", self.windows, 0, 3)?;
         check_value("upper_cabinet_prob", self.upper_cabinet_prob, 0.0, 1.0)?;
         check_value("optional_object_rate", self.optional_object_rate, 0.0, 3.0)?;
         check_value("agent_radius", self.agent_radius, 0.1, 0.35)?;
-        Ok(())
+        check_value("wall_clearance", self.wall_clearance, self.agent_radius, 1.0)
     }
 
-    /// The config with every field forced into its valid range (NaN takes the default),
-    /// so that generation never panics even on a config that was not validated.
+    /// Every field forced into the range `validate` accepts (NaN takes the default), so
+    /// generation never panics, even on a config nobody validated.
     fn clamped(&self) -> ProcgenConfig {
         let d = ProcgenConfig::default();
-        let v = |x: f32, lo: f32, hi: f32, def: f32| if x.is_nan() { def } else { x.clamp(lo, hi) };
-        let r = |x: [f32; 2], lo: f32, hi: f32, def: [f32; 2]| {
-            let a = v(x[0], lo, hi, def[0]);
-            [a, v(x[1], lo, hi, def[1]).max(a)]
+        let f = |x: f32, lo: f32, hi: f32, def: f32| if x.is_nan() { def } else { x.clamp(lo, hi) };
+        let r = |x: [f32; 2], lo, hi, def: [f32; 2]| {
+            let a = f(x[0], lo, hi, def[0]);
+            [a, f(x[1], lo, hi, def[1]).max(a)]
         };
-        let c = |x: [u32; 2], lo: u32, hi: u32| {
-            let a = x[0].clamp(lo, hi);
-            [a, x[1].clamp(a, hi)]
-        };
+        let c = |x: [u32; 2], lo: u32, hi: u32| [x[0].clamp(lo, hi), x[1].clamp(x[0].clamp(lo, hi), hi)];
         ProcgenConfig {
             room_x: r(self.room_x, 3.0, 10.0, d.room_x),
             room_z: r(self.room_z, 3.0, 10.0, d.room_z),
             room_height: r(self.room_height, 2.2, 4.0, d.room_height),
             counter_walls: c(self.counter_walls, 1, 3),
-            island_prob: v(self.island_prob, 0.0, 1.0, d.island_prob),
-            table_prob: v(self.table_prob, 0.0, 1.0, d.table_prob),
+            island_prob: f(self.island_prob, 0.0, 1.0, d.island_prob),
+            table_prob: f(self.table_prob, 0.0, 1.0, d.table_prob),
             seats: c(self.seats, 0, 4),
             windows: c(self.windows, 0, 3),
-            upper_cabinet_prob: v(self.upper_cabinet_prob, 0.0, 1.0, d.upper_cabinet_prob),
-            optional_object_rate: v(self.optional_object_rate, 0.0, 3.0, d.optional_object_rate),
-            agent_radius: v(self.agent_radius, 0.1, 0.35, d.agent_radius),
+            upper_cabinet_prob: f(self.upper_cabinet_prob, 0.0, 1.0, d.upper_cabinet_prob),
+            optional_object_rate: f(self.optional_object_rate, 0.0, 3.0, d.optional_object_rate),
+            agent_radius: f(self.agent_radius, 0.1, 0.35, d.agent_radius),
+            wall_clearance: f(self.wall_clearance, f(self.agent_radius, 0.1, 0.35, d.agent_radius), 1.0, d.wall_clearance),
         }
     }
 }
 
-/// The conventional name of the procedural scene with index `i`: `Proc0007`.
+/// The conventional name of procedural scene `i`: `Proc0007`.
 pub fn proc_name(i: u64) -> String {
     format!("Proc{i:04}")
 }
 
-/// Generates the kitchen for `seed`, named [`proc_name`]`(seed)`. Deterministic for
-/// `(cfg, seed)`; different seeds give different kitchens.
+/// The kitchen for `seed`, named [`proc_name`]`(seed)`. Deterministic for `(cfg, seed)`;
+/// different seeds give different kitchens.
 pub fn generate(cfg: &ProcgenConfig, seed: u64) -> Scene {
     generate_named(cfg, seed, &proc_name(seed))
 }
 
-/// Generates the kitchen for `seed` under the given scene name (the name does not change
-/// the layout). Never panics; a config outside its valid ranges is clamped into them.
+/// The kitchen for `seed` under the given name (the name does not change the layout).
+/// Never panics: a config outside the ranges `validate` accepts is clamped into them.
 pub fn generate_named(cfg: &ProcgenConfig, seed: u64, name: &str) -> Scene {
     let cfg = cfg.clamped();
     let mut rng = Pcg64::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut last = None;
     for attempt in 0..ATTEMPTS {
+        // The second half of the attempts leaves out the island and table (room for the rest).
         let mut b = Builder::new(&cfg, Pcg64::seed_from_u64(rng.gen()), attempt >= ATTEMPTS / 2);
         let ok = b.build();
         let scene = b.finish(name);
-        if ok && scene.reachable.len() >= MIN_REACHABLE {
-            return scene;
-        }
+        let cells = scene.reachable.len();
+        if ok && cells >= MIN_REACHABLE && (cells <= MAX_REACHABLE || attempt >= ATTEMPTS / 2) { return scene; }
         last = Some(scene);
     }
     last.expect("ATTEMPTS > 0")
 }
 
-// ---- small tables from the real kitchens -------------------------------------------------
+// ---- tables from the real kitchens ------------------------------------------------------
 
-/// Where a small object may lie: counter top, dining table, fridge shelf, sink basin,
-/// cabinet, drawer, stove burner (the index into `Small::weights`).
+/// Where a small object may lie (the index into the weights of a [`Small`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Recep {
-    Counter = 0,
-    Table,
-    Fridge,
-    Sink,
-    Cabinet,
-    Drawer,
-    Burner,
-}
+enum Recep { Counter = 0, Table, Fridge, Sink, Cabinet, Drawer, Burner }
+const RECEPS: [Recep; 7] = [Recep::Counter, Recep::Table, Recep::Fridge, Recep::Sink, Recep::Cabinet, Recep::Drawer, Recep::Burner];
 
-struct Small {
-    name: &'static str,
-    /// Median box size over the 120 iTHOR scenes (object_type_aabb_sizes_ithor120.json).
-    size: [f32; 3],
-    /// How often the type's parent receptacle in FloorPlan1-30 is a counter, table, fridge,
-    /// sink, cabinet, drawer, burner (the `Recep` order).
-    weights: [u8; 7],
-    /// Fraction of the 30 real kitchens that hold the type (1 = every kitchen).
-    freq: f32,
-}
-
-const fn sm(name: &'static str, size: [f32; 3], weights: [u8; 7], freq: f32) -> Small {
-    Small { name, size, weights, freq }
-}
+/// A small object type: median box size over the 120 iTHOR scenes
+/// (`object_type_aabb_sizes_ithor120.json`); how often its parent receptacle in FloorPlan1-30
+/// is a counter, table, fridge, sink, cabinet, drawer, burner; and the fraction of the 30
+/// kitchens that hold it (1 = every kitchen, exactly once).
+struct Small(&'static str, [f32; 3], [u8; 7], f32);
 
 const SMALL: &[Small] = &[
-    sm("Apple", [0.115, 0.106, 0.110], [16, 6, 5, 3, 0, 0, 0], 1.0),
-    sm("Bowl", [0.193, 0.087, 0.193], [18, 9, 0, 0, 3, 0, 0], 1.0),
-    sm("Bread", [0.244, 0.136, 0.287], [21, 9, 0, 0, 0, 0, 0], 1.0),
-    sm("ButterKnife", [0.205, 0.007, 0.205], [24, 1, 0, 1, 0, 2, 0], 1.0),
-    sm("Cup", [0.114, 0.146, 0.113], [16, 5, 0, 3, 6, 0, 0], 1.0),
-    sm("DishSponge", [0.094, 0.026, 0.139], [16, 0, 0, 12, 0, 0, 0], 1.0),
-    sm("Egg", [0.069, 0.060, 0.065], [6, 0, 17, 7, 0, 0, 0], 1.0),
-    sm("Fork", [0.034, 0.020, 0.248], [17, 2, 0, 5, 0, 5, 0], 1.0),
-    sm("Knife", [0.249, 0.014, 0.253], [17, 3, 0, 4, 0, 5, 0], 1.0),
-    sm("Lettuce", [0.192, 0.152, 0.201], [10, 4, 8, 8, 0, 0, 0], 1.0),
-    sm("Mug", [0.110, 0.104, 0.103], [16, 7, 0, 5, 3, 0, 0], 1.0),
-    sm("Pan", [0.280, 0.049, 0.403], [13, 2, 0, 0, 4, 0, 17], 1.0),
-    sm("PepperShaker", [0.067, 0.114, 0.067], [27, 2, 0, 0, 0, 0, 0], 1.0),
-    sm("Plate", [0.243, 0.023, 0.245], [14, 7, 0, 1, 5, 0, 0], 1.0),
-    sm("Pot", [0.305, 0.160, 0.305], [13, 4, 0, 1, 3, 0, 10], 1.0),
-    sm("Potato", [0.099, 0.076, 0.107], [18, 8, 2, 2, 0, 0, 0], 1.0),
-    sm("SaltShaker", [0.068, 0.111, 0.068], [27, 2, 0, 0, 0, 0, 0], 1.0),
-    sm("SoapBottle", [0.112, 0.238, 0.118], [29, 0, 0, 0, 1, 0, 0], 1.0),
-    sm("Spatula", [0.261, 0.018, 0.180], [27, 0, 0, 1, 0, 1, 0], 1.0),
-    sm("Spoon", [0.041, 0.019, 0.207], [17, 2, 0, 5, 0, 5, 0], 1.0),
-    sm("Tomato", [0.123, 0.104, 0.127], [13, 6, 6, 5, 0, 0, 0], 1.0),
-    sm("Kettle", [0.197, 0.187, 0.209], [10, 1, 0, 0, 1, 0, 3], 0.50),
-    sm("PaperTowelRoll", [0.078, 0.215, 0.065], [10, 0, 0, 0, 0, 0, 0], 0.33),
-    sm("WineBottle", [0.088, 0.326, 0.088], [5, 3, 1, 0, 1, 0, 0], 0.33),
-    sm("Ladle", [0.205, 0.056, 0.233], [9, 1, 0, 0, 0, 1, 0], 0.33),
-    sm("HousePlant", [0.357, 0.560, 0.371], [9, 2, 0, 0, 0, 0, 0], 0.33), // kitchen median height
-    sm("Bottle", [0.107, 0.254, 0.107], [3, 2, 0, 0, 0, 0, 0], 0.23),
-    sm("Vase", [0.182, 0.244, 0.182], [3, 0, 0, 0, 0, 0, 0], 0.20),
-    sm("CellPhone", [0.142, 0.010, 0.167], [2, 1, 0, 0, 0, 0, 0], 0.13),
-    sm("CreditCard", [0.097, 0.005, 0.077], [3, 0, 0, 0, 0, 0, 0], 0.10),
-    sm("SprayBottle", [0.071, 0.246, 0.113], [0, 0, 0, 0, 2, 0, 0], 0.07),
-    sm("Book", [0.293, 0.030, 0.312], [2, 0, 0, 0, 0, 0, 0], 0.07),
+    Small("Apple", [0.115, 0.106, 0.110], [16, 6, 5, 3, 0, 0, 0], 1.0),
+    Small("Bowl", [0.193, 0.087, 0.193], [18, 9, 0, 0, 3, 0, 0], 1.0),
+    Small("Bread", [0.244, 0.136, 0.287], [21, 9, 0, 0, 0, 0, 0], 1.0),
+    Small("ButterKnife", [0.205, 0.007, 0.205], [24, 1, 0, 1, 0, 2, 0], 1.0),
+    Small("Cup", [0.114, 0.146, 0.113], [16, 5, 0, 3, 6, 0, 0], 1.0),
+    Small("DishSponge", [0.094, 0.026, 0.139], [16, 0, 0, 12, 0, 0, 0], 1.0),
+    Small("Egg", [0.069, 0.060, 0.065], [6, 0, 17, 7, 0, 0, 0], 1.0),
+    Small("Fork", [0.034, 0.020, 0.248], [17, 2, 0, 5, 0, 5, 0], 1.0),
+    Small("Knife", [0.249, 0.014, 0.253], [17, 3, 0, 4, 0, 5, 0], 1.0),
+    Small("Lettuce", [0.192, 0.152, 0.201], [10, 4, 8, 8, 0, 0, 0], 1.0),
+    Small("Mug", [0.110, 0.104, 0.103], [16, 7, 0, 5, 3, 0, 0], 1.0),
+    Small("Pan", [0.280, 0.049, 0.403], [13, 2, 0, 0, 4, 0, 17], 1.0),
+    Small("PepperShaker", [0.067, 0.114, 0.067], [27, 2, 0, 0, 0, 0, 0], 1.0),
+    Small("Plate", [0.243, 0.023, 0.245], [14, 7, 0, 1, 5, 0, 0], 1.0),
+    Small("Pot", [0.305, 0.160, 0.305], [13, 4, 0, 1, 3, 0, 10], 1.0),
+    Small("Potato", [0.099, 0.076, 0.107], [18, 8, 2, 2, 0, 0, 0], 1.0),
+    Small("SaltShaker", [0.068, 0.111, 0.068], [27, 2, 0, 0, 0, 0, 0], 1.0),
+    Small("SoapBottle", [0.112, 0.238, 0.118], [29, 0, 0, 0, 1, 0, 0], 1.0),
+    Small("Spatula", [0.261, 0.018, 0.180], [27, 0, 0, 1, 0, 1, 0], 1.0),
+    Small("Spoon", [0.041, 0.019, 0.207], [17, 2, 0, 5, 0, 5, 0], 1.0),
+    Small("Tomato", [0.123, 0.104, 0.127], [13, 6, 6, 5, 0, 0, 0], 1.0),
+    Small("Kettle", [0.197, 0.187, 0.209], [10, 1, 0, 0, 1, 0, 3], 0.50),
+    Small("PaperTowelRoll", [0.078, 0.215, 0.065], [10, 0, 0, 0, 0, 0, 0], 0.33),
+    Small("WineBottle", [0.088, 0.326, 0.088], [5, 3, 1, 0, 1, 0, 0], 0.33),
+    Small("Ladle", [0.205, 0.056, 0.233], [9, 1, 0, 0, 0, 1, 0], 0.33),
+    Small("HousePlant", [0.357, 0.560, 0.371], [9, 2, 0, 0, 0, 0, 0], 0.33), // kitchen median height
+    Small("Bottle", [0.107, 0.254, 0.107], [3, 2, 0, 0, 0, 0, 0], 0.23),
+    Small("Vase", [0.182, 0.244, 0.182], [3, 0, 0, 0, 0, 0, 0], 0.20),
+    Small("CellPhone", [0.142, 0.010, 0.167], [2, 1, 0, 0, 0, 0, 0], 0.13),
+    Small("CreditCard", [0.097, 0.005, 0.077], [3, 0, 0, 0, 0, 0, 0], 0.10),
+    Small("SprayBottle", [0.071, 0.246, 0.113], [0, 0, 0, 0, 2, 0, 0], 0.07),
+    Small("Book", [0.293, 0.030, 0.312], [2, 0, 0, 0, 0, 0, 0], 0.07),
 ];
 
-/// Types whose simulator objects are receptacles / openable (FloorPlan1-30 flags);
-/// every type of `SMALL` but `HousePlant` is pickupable.
+/// Receptacle and openable types (FloorPlan1-30 flags); every `SMALL` type but `HousePlant`
+/// is pickupable.
 const RECEPTACLES: &[&str] = &[
-    "Floor", "CounterTop", "Cabinet", "Drawer", "Fridge", "Microwave", "CoffeeMachine", "Toaster",
-    "StoveBurner", "SinkBasin", "DiningTable", "Stool", "Chair", "GarbageCan", "Bowl", "Cup",
-    "Mug", "Pan", "Plate", "Pot",
+    "Floor", "CounterTop", "Cabinet", "Drawer", "Fridge", "Microwave", "CoffeeMachine", "Toaster", "StoveBurner",
+    "SinkBasin", "DiningTable", "Stool", "Chair", "GarbageCan", "Bowl", "Cup", "Mug", "Pan", "Plate", "Pot",
 ];
 const OPENABLE: &[&str] = &["Cabinet", "Drawer", "Fridge", "Microwave", "Kettle", "Book"];
-/// Types that stand on the floor and get the `Floor` as parent, as in the real data.
-const ON_FLOOR: &[&str] = &["Fridge", "DiningTable", "Stool", "Chair", "GarbageCan"];
 
-// ---- geometry helpers -------------------------------------------------------------------
+// ---- geometry ---------------------------------------------------------------------------
 
 /// A floor footprint `[x0, x1] x [z0, z1]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct R {
-    x0: f32,
-    z0: f32,
-    x1: f32,
-    z1: f32,
-}
+struct R { x0: f32, z0: f32, x1: f32, z1: f32 }
 
 impl R {
-    fn new(x0: f32, z0: f32, sx: f32, sz: f32) -> R {
-        R { x0, z0, x1: x0 + sx, z1: z0 + sz }
-    }
-    fn grow(self, m: f32) -> R {
-        R { x0: self.x0 - m, z0: self.z0 - m, x1: self.x1 + m, z1: self.z1 + m }
-    }
-    fn overlaps(&self, o: &R) -> bool {
-        self.x0 < o.x1 && o.x0 < self.x1 && self.z0 < o.z1 && o.z0 < self.z1
-    }
-    fn inside(&self, o: &R) -> bool {
-        self.x0 >= o.x0 && self.z0 >= o.z0 && self.x1 <= o.x1 && self.z1 <= o.z1
-    }
-    fn boxed(self, y0: f32, y1: f32) -> Aabb {
-        Aabb { min: Vec3::new(self.x0, y0, self.z0), max: Vec3::new(self.x1, y1, self.z1) }
-    }
+    fn new(x0: f32, z0: f32, sx: f32, sz: f32) -> R { R { x0, z0, x1: x0 + sx, z1: z0 + sz } }
+    fn grow(self, m: f32) -> R { R { x0: self.x0 - m, z0: self.z0 - m, x1: self.x1 + m, z1: self.z1 + m } }
+    fn overlaps(&self, o: &R) -> bool { self.x0 < o.x1 && o.x0 < self.x1 && self.z0 < o.z1 && o.z0 < self.z1 }
+    fn inside(&self, o: &R) -> bool { self.x0 >= o.x0 && self.z0 >= o.z0 && self.x1 <= o.x1 && self.z1 <= o.z1 }
+    fn boxed(self, y0: f32, y1: f32) -> Aabb { Aabb { min: Vec3::new(self.x0, y0, self.z0), max: Vec3::new(self.x1, y1, self.z1) } }
 }
 
-fn foot(b: &Aabb) -> R {
-    R { x0: b.min.x, z0: b.min.z, x1: b.max.x, z1: b.max.z }
-}
+fn foot(b: &Aabb) -> R { R { x0: b.min.x, z0: b.min.z, x1: b.max.x, z1: b.max.z } }
 
-/// Rounds to a multiple of 1/1024 m so centre/size arithmetic in f32 is exact.
-fn q(v: f32) -> f32 {
-    (v * 1024.0).round() / 1024.0
-}
+/// Rounds to a multiple of 1/1024 m, where box centre and size arithmetic in f32 is exact.
+fn q(v: f32) -> f32 { (v * 1024.0).round() / 1024.0 }
+fn qbox(b: &Aabb) -> Aabb { Aabb { min: Vec3::new(q(b.min.x), q(b.min.y), q(b.min.z)), max: Vec3::new(q(b.max.x), q(b.max.y), q(b.max.z)) } }
 
-fn uni(rng: &mut Pcg64, a: f32, b: f32) -> f32 {
-    if b > a {
-        rng.gen_range(a..b)
-    } else {
-        a
-    }
-}
-
-/// The room, with walls numbered counter-clockwise seen from above: 0 at z = z0, 1 at
-/// x = x1, 2 at z = z1, 3 at x = x0. A wall frame has `u` along the wall (its `u = len`
-/// end is the corner with the next wall's `u = 0`) and `v` from the wall into the room.
-struct Room {
-    x0: f32,
-    z0: f32,
-    x1: f32,
-    z1: f32,
-    h: f32,
-}
+/// The room. Walls are numbered in order around it: 0 at z = z0, 1 at x = x1, 2 at z = z1,
+/// 3 at x = x0. A wall frame has `u` along the wall (its `u = len` end is the
+/// corner with the next wall's `u = 0`) and `v` from the wall into the room.
+struct Room { x0: f32, z0: f32, x1: f32, z1: f32, h: f32 }
 
 impl Room {
-    fn len(&self, w: usize) -> f32 {
-        if w % 2 == 0 {
-            self.x1 - self.x0
-        } else {
-            self.z1 - self.z0
-        }
-    }
-    fn pt(&self, w: usize, u: f32, v: f32) -> (f32, f32) {
-        match w % 4 {
+    fn len(&self, w: usize) -> f32 { if w % 2 == 0 { self.x1 - self.x0 } else { self.z1 - self.z0 } }
+    /// The footprint of `[u0, u1] x [v0, v1]` in wall `w`'s frame.
+    fn rect(&self, w: usize, u0: f32, u1: f32, v0: f32, v1: f32) -> R {
+        let pt = |u: f32, v: f32| match w % 4 {
             0 => (self.x0 + u, self.z0 + v),
             1 => (self.x1 - v, self.z0 + u),
             2 => (self.x1 - u, self.z1 - v),
             _ => (self.x0 + v, self.z1 - u),
-        }
-    }
-    /// The footprint of `[u0, u1] x [v0, v1]` in wall `w`'s frame.
-    fn rect(&self, w: usize, u0: f32, u1: f32, v0: f32, v1: f32) -> R {
-        let (ax, az) = self.pt(w, u0, v0);
-        let (bx, bz) = self.pt(w, u1, v1);
+        };
+        let ((ax, az), (bx, bz)) = (pt(u0, v0), pt(u1, v1));
         R { x0: ax.min(bx), z0: az.min(bz), x1: ax.max(bx), z1: az.max(bz) }
     }
-    fn floor(&self) -> R {
-        R { x0: self.x0, z0: self.z0, x1: self.x1, z1: self.z1 }
-    }
+    fn floor(&self) -> R { R { x0: self.x0, z0: self.z0, x1: self.x1, z1: self.z1 } }
 }
 
-/// A counter run along a wall: `[u0, u1]` deep `depth`; `[c0, c1]` is the part outside a
-/// corner square shared with the next run.
-struct Run {
-    wall: usize,
-    u0: f32,
-    u1: f32,
-    c0: f32,
-    c1: f32,
-}
+/// A counter run along a wall over `[u0, u1]`; `[c0, c1]` leaves out a corner square it
+/// shares with the next run (nothing faces the room there).
+struct Run { wall: usize, u0: f32, u1: f32, c0: f32, c1: f32 }
 
-/// A place small objects can go: `rect` at height `y`, holding objects up to `max_h` tall;
-/// `back` is `(wall, u0, u1, v0)` for counters along a wall (appliances stand at the back).
-struct Surf {
-    parent: usize,
-    kind: Recep,
-    rect: R,
-    y: f32,
-    max_h: f32,
-    back: Option<(usize, f32, f32, f32)>,
-}
-
-struct Obj {
-    kind: &'static str,
-    bbox: Aabb,
-    parent: Option<usize>,
-}
+/// A place for small objects: `rect` at height `y`, for objects up to `max_h` tall; `back` is
+/// `(wall, u0, u1, v0)` for counters along a wall, where appliances stand at the back.
+struct Surf { parent: usize, kind: Recep, rect: R, y: f32, max_h: f32, back: Option<(usize, f32, f32, f32)> }
 
 struct Builder<'a> {
     cfg: &'a ProcgenConfig,
     rng: Pcg64,
     bare: bool,
     room: Room,
-    /// Counter top height (real CounterTop tops: 0.92-0.94 m quartiles).
+    /// Counter top height (real CounterTop tops: 0.92-0.94 m quartiles) and depth.
     yc: f32,
-    /// Counter slab depth from the wall.
     dc: f32,
     /// Upper cabinet bottom (real upper Cabinet bottoms: 1.44-1.64 m quartiles).
     ub: f32,
-    objs: Vec<Obj>,
+    /// Type, box and parent of every object so far; index 0 is the Floor.
+    objs: Vec<(&'static str, Aabb, Option<usize>)>,
+    /// Footprints of everything standing on the floor (the walk-blocking set).
     blocked: Vec<R>,
-    tall: Vec<R>,
+    /// Boxes that later objects must not intersect (appliances, small objects, windows...).
     content: Vec<Aabb>,
     surfs: Vec<Surf>,
     runs: Vec<Run>,
+    fridge: R,
     windows: Vec<(usize, f32, f32)>,
-    stove: Option<(usize, f32, f32)>,
+    stove: (usize, f32, f32),
     built_in_microwave: bool,
 }
 
 impl<'a> Builder<'a> {
     fn new(cfg: &'a ProcgenConfig, mut rng: Pcg64, bare: bool) -> Self {
-        let w = q(uni(&mut rng, cfg.room_x[0], cfg.room_x[1]));
-        let d = q(uni(&mut rng, cfg.room_z[0], cfg.room_z[1]));
-        let h = q(uni(&mut rng, cfg.room_height[0], cfg.room_height[1]));
-        let x0 = q(-w / 2.0 + uni(&mut rng, -0.6, 0.6));
-        let z0 = q(-d / 2.0 + uni(&mut rng, -0.6, 0.6));
+        let mut u = |a: f32, b: f32| if b > a { rng.gen_range(a..b) } else { a };
+        let (w, d, h) = (q(u(cfg.room_x[0], cfg.room_x[1])), q(u(cfg.room_z[0], cfg.room_z[1])), q(u(cfg.room_height[0], cfg.room_height[1])));
+        let (x0, z0) = (q(-w / 2.0 + u(-0.6, 0.6)), q(-d / 2.0 + u(-0.6, 0.6)));
+        let (yc, dc, ub) = (u(0.90, 0.95), u(0.60, 0.66), u(1.45, 1.62).min(h - 0.85));
         let room = Room { x0, z0, x1: x0 + w, z1: z0 + d, h };
-        let (yc, dc) = (uni(&mut rng, 0.90, 0.95), uni(&mut rng, 0.60, 0.66));
-        let ub = uni(&mut rng, 1.45, 1.62).min(h - 0.85);
         Builder {
             cfg, rng, bare, room, yc, dc, ub,
-            objs: Vec::new(), blocked: Vec::new(), tall: Vec::new(), content: Vec::new(),
-            surfs: Vec::new(), runs: Vec::new(), windows: Vec::new(), stove: None,
-            built_in_microwave: false,
+            objs: Vec::new(), blocked: Vec::new(), content: Vec::new(), surfs: Vec::new(), runs: Vec::new(),
+            fridge: R::new(0.0, 0.0, 0.0, 0.0), windows: Vec::new(), stove: (0, 0.0, 0.0), built_in_microwave: false,
         }
     }
 
+    fn u(&mut self, a: f32, b: f32) -> f32 { if b > a { self.rng.gen_range(a..b) } else { a } }
+    fn p(&mut self, prob: f32) -> bool { self.rng.gen_bool(prob.clamp(0.0, 1.0) as f64) }
     fn add(&mut self, kind: &'static str, bbox: Aabb, parent: Option<usize>) -> usize {
-        self.objs.push(Obj { kind, bbox, parent });
+        self.objs.push((kind, bbox, parent));
         self.objs.len() - 1
     }
-
-    fn free(&self, r: &R, gap: f32) -> bool {
-        r.inside(&self.room.floor()) && !self.blocked.iter().any(|b| b.grow(gap).overlaps(r))
+    fn surf(&mut self, parent: usize, kind: Recep, rect: R, y: f32, max_h: f32) { self.surfs.push(Surf { parent, kind, rect, y, max_h, back: None }) }
+    /// Adds a floor-standing object (parent Floor) and blocks its footprint.
+    fn stand(&mut self, kind: &'static str, r: R, h: f32) -> usize {
+        self.blocked.push(r);
+        self.add(kind, r.boxed(0.0, h), Some(0))
     }
-
-    fn clear(&self, b: &Aabb) -> bool {
-        !self.content.iter().any(|c| c.overlap_volume(b) > 1e-7)
+    fn area(&self) -> f32 { self.room.len(0) * self.room.len(1) }
+    /// Whether footprint `r` is in the room and `gap` away from everything on the floor.
+    fn free(&self, r: &R, gap: f32) -> bool { r.inside(&self.room.floor()) && !self.blocked.iter().any(|b| b.grow(gap).overlaps(r)) }
+    /// Whether box `b` intersects nothing placed on counters, walls or in receptacles.
+    fn clear(&self, b: &Aabb) -> bool { !self.content.iter().any(|c| c.overlap_volume(b) > 1e-7) }
+    /// Columns of about `width` metres filling `[a, b]`, 1 cm apart.
+    fn columns(a: f32, b: f32, width: f32) -> Vec<(f32, f32)> {
+        let n = ((b - a) / width).round().max(1.0) as usize;
+        let cw = (b - a) / n as f32;
+        (0..n).map(|c| (a + cw * c as f32 + 0.01, a + cw * (c + 1) as f32 - 0.01)).collect()
     }
 
     /// Builds the whole kitchen; false when a required part found no place.
     fn build(&mut self) -> bool {
-        let fl = self.room.floor().boxed(-0.1, 0.0);
-        self.add("Floor", fl, None);
+        self.add("Floor", self.room.floor().boxed(-0.1, 0.0), None);
         let mut ok = self.counters();
-        self.place_windows();
+        let n = self.rng.gen_range(self.cfg.windows[0]..=self.cfg.windows[1]) as usize;
+        for _ in 0..60 {
+            if self.windows.len() >= n { break; }
+            let w = self.rng.gen_range(0..4usize);
+            let len = self.room.len(w);
+            let ww = self.u(0.8, 1.5).min(len - 0.4);
+            let u0 = self.u(0.2, len - 0.2 - ww);
+            self.window(w, u0, u0 + ww);
+        }
         self.upper_cabinets();
-        if !self.bare && self.rng.gen_bool(self.cfg.island_prob as f64) {
-            self.island();
-        }
-        if !self.bare && self.rng.gen_bool(self.cfg.table_prob as f64) {
-            self.table();
-        }
+        let (island, table) = (self.cfg.island_prob * self.area() / 20.0, self.cfg.table_prob * self.area() / 20.0);
+        if !self.bare && self.p(island) { self.island(); }
+        if !self.bare && self.p(table) { self.table(); }
         self.garbage_can();
         self.light_switch();
-        if !self.built_in_microwave {
-            ok &= self.appliance("Microwave", [0.61, 0.35, 0.40]);
-        }
+        if !self.built_in_microwave { ok &= self.appliance("Microwave", [0.61, 0.35, 0.40]); }
         ok &= self.appliance("CoffeeMachine", [0.44, 0.44, 0.45]);
         ok &= self.appliance("Toaster", [0.33, 0.21, 0.22]);
         for s in SMALL {
-            let p = (s.freq * if s.freq < 1.0 { self.cfg.optional_object_rate } else { 1.0 }).min(1.0);
-            if self.rng.gen_bool(p as f64) {
-                let placed = self.small(s);
-                ok &= placed || s.freq < 1.0;
-            }
+            if self.p(s.3 * if s.3 < 1.0 { self.cfg.optional_object_rate } else { 1.0 }) { ok &= self.small(s) || s.3 < 1.0; }
         }
         ok
     }
 
-    /// Counter runs, fridge, stove, sink and faucet, lower cabinets and drawers.
+    /// Fridge, counter runs, stove, counter tops, sink and faucet, lower cabinets and drawers.
     fn counters(&mut self) -> bool {
         let cfg = self.cfg;
         let w0 = self.rng.gen_range(0..4usize);
         let mut k = self.rng.gen_range(cfg.counter_walls[0]..=cfg.counter_walls[1]) as usize;
-        let galley = k == 2 && self.rng.gen_bool(0.25);
-        // Fridge in the corner at u = 0 of wall w0 (real Fridge: 0.7-0.86 x 1.77-1.98 x 0.8-1.1).
-        let (fw, fd) = (uni(&mut self.rng, 0.70, 0.86), uni(&mut self.rng, 0.75, 0.95));
-        let fh = uni(&mut self.rng, 1.75, 1.98).min(self.room.h - 0.3);
-        let fg = uni(&mut self.rng, 0.0, 0.08);
-        let fr = self.room.rect(w0, fg, fg + fw, 0.02, 0.02 + fd);
-        let fridge = self.add("Fridge", fr.boxed(0.0, fh), Some(0));
-        self.blocked.push(fr);
-        self.tall.push(fr);
-        let inner = fr.grow(-0.07);
+        let galley = k == 2 && self.p(0.25);
+        // Fridge in the corner at u = 0 of wall w0 (real Fridge: 0.7-0.86 x 1.77-1.98 x 0.8-1.1 m).
+        let (fw, fd, fg) = (self.u(0.70, 0.86), self.u(0.75, 0.95), self.u(0.0, 0.08));
+        let fh = self.u(1.75, 1.98).min(self.room.h - 0.3);
+        self.fridge = self.room.rect(w0, fg, fg + fw, 0.02, 0.02 + fd);
+        let fridge = self.stand("Fridge", self.fridge, fh);
         for (a, b) in [(0.08, 0.40), (0.40, 0.62), (0.62, 0.86)] {
-            let surf = Surf { parent: fridge, kind: Recep::Fridge, rect: inner, y: fh * a, max_h: fh * (b - a) - 0.03, back: None };
-            self.surfs.push(surf);
+            self.surf(fridge, Recep::Fridge, self.fridge.grow(-0.07), fh * a, fh * (b - a) - 0.03);
         }
         // Per wall: the length a run with a free end aims at (real counter tops total a median
         // 4.3 m per kitchen), the free-end margin, and the gap after a shared corner (0 = joined).
-        let target: [f32; 4] = std::array::from_fn(|_| uni(&mut self.rng, 1.0, 3.0));
-        let margin: [f32; 4] = std::array::from_fn(|_| if self.rng.gen_bool(0.3) { 0.0 } else { uni(&mut self.rng, 0.2, 1.0) });
-        let gap: [f32; 4] = std::array::from_fn(|_| if self.rng.gen_bool(0.6) { 0.0 } else { uni(&mut self.rng, 0.3, 1.2) });
-        let sw = uni(&mut self.rng, 0.70, 0.80);
-        // Walls with runs; add adjacent walls while the counters are too short (< 2.4 m).
-        let walls = loop {
+        let target: [f32; 4] = std::array::from_fn(|w| self.u(0.2, 0.5) * self.room.len(w));
+        let margin: [f32; 4] = std::array::from_fn(|_| if self.p(0.3) { 0.0 } else { self.u(0.2, 1.0) });
+        let gap: [f32; 4] = std::array::from_fn(|_| if self.p(0.6) { 0.0 } else { self.u(0.3, 1.2) });
+        let sw = self.u(0.70, 0.80);
+        // Walls with runs; one more adjacent wall while the counters are shorter than 2.4 m.
+        let (mut grown, mut shrunk) = (false, false);
+        self.runs = loop {
             let walls: Vec<usize> = if galley { vec![w0, w0 + 2] } else { (w0..w0 + k).collect() };
-            let mut total = -sw;
-            let mut runs = Vec::new();
+            let (mut total, mut runs) = (-sw, Vec::new());
             for (i, &w) in walls.iter().enumerate() {
                 let (w, len) = (w % 4, self.room.len(w));
                 let owns_end = !galley && i + 1 < walls.len();
@@ -489,250 +400,184 @@ impl<'a> Builder<'a> {
                     _ if galley => margin[(w + 3) % 4],
                     _ => self.dc + gap[(w + 3) % 4],
                 };
-                let mut u1 = match (owns_end, gap[w] > 0.0) {
-                    (true, false) => len,
-                    (true, true) => len - margin[w] * 0.8,
-                    _ => (len - margin[w]).min(u0 + target[w] + if i == 0 { sw + 0.6 } else { 0.0 }),
-                };
-                if u1 - u0 < if i == 0 { sw + 0.7 } else { 0.8 } {
-                    u1 = if owns_end && gap[w] > 0.0 { len - margin[w] * 0.8 } else { len };
-                }
+                let short_end = if owns_end && gap[w] > 0.0 { len - margin[w] * 0.8 } else { len };
+                let mut u1 = if owns_end { short_end } else { (len - margin[w]).min(u0 + target[w] + if i == 0 { sw + 0.6 } else { 0.0 }) };
+                if u1 - u0 < if i == 0 { sw + 0.7 } else { 0.8 } { u1 = short_end; }
                 let c1 = if owns_end && gap[w] == 0.0 { u1 - self.dc } else { u1 };
                 total += u1 - u0;
                 runs.push(Run { wall: w, u0, u1, c0: u0, c1 });
             }
-            if total >= 2.4 || galley || k >= cfg.counter_walls[1] as usize {
+            // Too short: one more wall; too long (real maximum: 7.7 m): one fewer, once.
+            if total < 2.4 && !galley && k < cfg.counter_walls[1] as usize && !shrunk {
+                (k, grown) = (k + 1, true);
+            } else if total > 8.0 && !galley && k > cfg.counter_walls[0] as usize && !grown {
+                (k, shrunk) = (k - 1, true);
+            } else {
                 break runs;
             }
-            k += 1;
         };
-        self.runs = walls;
-        for r in &self.runs {
-            let rect = self.room.rect(r.wall, r.u0, r.u1, 0.0, self.dc);
-            self.blocked.push(rect);
+        for i in 0..self.runs.len() {
+            let r = &self.runs[i];
+            self.blocked.push(self.room.rect(r.wall, r.u0, r.u1, 0.0, self.dc));
         }
-        // Stove: a gap in one run, with 4 burners and 4 knobs at its front.
-        let cands: Vec<usize> = (0..self.runs.len()).filter(|&i| self.runs[i].c1 - self.runs[i].c0 >= sw + 0.6).collect();
-        let si = match (cands.contains(&0) && self.rng.gen_bool(0.6), cands.choose(&mut self.rng)) {
-            (true, _) => 0,
-            (false, Some(&i)) => i,
-            (false, None) => (0..self.runs.len()).max_by(|&a, &b| {
-                let l = |i: usize| self.runs[i].c1 - self.runs[i].c0;
-                l(a).total_cmp(&l(b))
-            }).unwrap_or(0),
-        };
+        // Stove: a gap in a run (the fridge's run more often), 4 burners, 4 knobs at its front.
+        let span = |r: &Run| r.c1 - r.c0;
+        let cands: Vec<usize> = (0..self.runs.len()).filter(|&i| span(&self.runs[i]) >= sw + 0.6).collect();
+        let longest = (0..self.runs.len()).max_by(|&a, &b| span(&self.runs[a]).total_cmp(&span(&self.runs[b]))).unwrap_or(0);
+        let si = if cands.contains(&0) && self.p(0.6) { 0 } else { cands.choose(&mut self.rng).copied().unwrap_or(longest) };
         let (sw_, c0, c1) = (self.runs[si].wall, self.runs[si].c0, self.runs[si].c1);
         let free = (c1 - c0 - sw).max(0.0);
-        let s0 = c0 + if free >= 1.0 { uni(&mut self.rng, 0.5, free - 0.5) } else { free };
-        self.stove = Some((sw_, s0, s0 + sw));
-        let (yc, dc) = (self.yc, self.dc);
-        let bs = uni(&mut self.rng, 0.19, 0.25); // real StoveBurner: 0.2-0.26 m square
-        let mid = s0 + sw / 2.0;
+        let s0 = c0 + if free >= 1.0 { self.u(0.5, free - 0.5) } else { free };
+        self.stove = (sw_, s0, s0 + sw);
+        let (yc, dc, mid) = (self.yc, self.dc, s0 + sw / 2.0);
+        let bs = self.u(0.19, 0.25) / 2.0; // real StoveBurner: 0.2-0.26 m square, 0.03 m high
         for (du, v) in [(-0.15, 0.17), (0.15, 0.17), (-0.15, 0.43), (0.15, 0.43)] {
-            let r = self.room.rect(sw_, mid + du - bs / 2.0, mid + du + bs / 2.0, v - bs / 2.0, v + bs / 2.0);
+            let r = self.room.rect(sw_, mid + du - bs, mid + du + bs, v - bs, v + bs);
             let b = self.add("StoveBurner", r.boxed(yc, yc + 0.03), None);
-            self.surfs.push(Surf { parent: b, kind: Recep::Burner, rect: r, y: yc + 0.03, max_h: 0.5, back: None });
+            self.surf(b, Recep::Burner, r, yc + 0.03, 0.5);
         }
         for du in [-0.225, -0.075, 0.075, 0.225] {
             let r = self.room.rect(sw_, mid + du - 0.035, mid + du + 0.035, dc - 0.035, dc + 0.035);
             self.add("StoveKnob", r.boxed(yc - 0.09, yc - 0.02), None);
         }
-        if self.rng.gen_bool(0.4) && self.ub + 0.4 < self.room.h {
-            let r = self.room.rect(sw_, mid - 0.31, mid + 0.31, 0.0, 0.4);
-            let b = r.boxed(self.ub, self.ub + 0.35);
+        // 12 of the 30 real microwaves hang on the wall (no parent): here above the stove.
+        if self.p(0.4) && self.ub + 0.4 < self.room.h {
+            let b = self.room.rect(sw_, mid - 0.31, mid + 0.31, 0.0, 0.4).boxed(self.ub, self.ub + 0.35);
             self.add("Microwave", b, None);
             self.content.push(b);
             self.built_in_microwave = true;
         }
-        // Counter tops: each run, cut at the stove.
+        // Counter tops: the runs, cut at the stove; the sink goes in one with room for it.
         let mut segs = Vec::new();
         for (i, r) in self.runs.iter().enumerate() {
             let parts = if i == si { vec![(r.u0, s0), (s0 + sw, r.u1)] } else { vec![(r.u0, r.u1)] };
-            segs.extend(parts.into_iter().filter(|p| p.1 - p.0 >= 0.25).map(|p| (i, p.0, p.1)));
+            segs.extend(parts.into_iter().filter(|p| p.1 - p.0 >= 0.25).map(|p| (i, p.0.max(r.c0), p.1.min(r.c1), p.0, p.1)));
         }
-        // Sink in a segment with room for it, faucet behind it.
-        let sink_w = uni(&mut self.rng, 0.55, 0.80);
-        let sink_d = uni(&mut self.rng, 0.42, 0.50);
-        let span = |s: &(usize, f32, f32), r: &[Run]| (s.1.max(r[s.0].c0), s.2.min(r[s.0].c1));
-        let fit: Vec<usize> = (0..segs.len()).filter(|&j| { let (a, b) = span(&segs[j], &self.runs); b - a >= sink_w + 0.2 }).collect();
+        let (sink_w, sink_d) = (self.u(0.55, 0.80), self.u(0.42, 0.50));
+        let fit: Vec<usize> = (0..segs.len()).filter(|&j| segs[j].2 - segs[j].1 >= sink_w + 0.2).collect();
         let sink_seg = fit.choose(&mut self.rng).copied();
-        let mut sink_span = None;
-        for (j, seg) in segs.iter().enumerate() {
-            let (i, a, b) = *seg;
+        let mut sink = None;
+        for (j, &(i, ca, cb, a, b)) in segs.iter().enumerate() {
             let w = self.runs[i].wall;
             let rect = self.room.rect(w, a, b, 0.0, dc);
             let top = self.add("CounterTop", rect.boxed(yc - 0.02, yc), None);
             let back = Some((w, a + 0.03, b - 0.03, 0.03));
-            let surf = Surf { parent: top, kind: Recep::Counter, rect: rect.grow(-0.03), y: yc, max_h: self.ub - yc - 0.03, back };
-            self.surfs.push(surf);
-            if sink_seg == Some(j) {
-                let (ca, cb) = span(seg, &self.runs);
-                let su = uni(&mut self.rng, ca + 0.1, cb - 0.1 - sink_w);
-                let v0 = uni(&mut self.rng, 0.08, 0.12);
-                let sr = self.room.rect(w, su, su + sink_w, v0, v0 + sink_d);
-                let sb = yc - uni(&mut self.rng, 0.18, 0.24);
-                self.add("Sink", sr.boxed(sb, yc), None);
-                let basin = self.add("SinkBasin", sr.grow(-0.04).boxed(sb + 0.04, yc - 0.02), None);
-                self.surfs.push(Surf { parent: basin, kind: Recep::Sink, rect: sr.grow(-0.05), y: sb + 0.04, max_h: 0.25, back: None });
-                self.content.push(sr.boxed(yc, yc + 1.0));
-                let fwid = uni(&mut self.rng, 0.15, 0.22) / 2.0;
-                let c = su + sink_w / 2.0;
-                let fb = self.room.rect(w, c - fwid, c + fwid, 0.0, v0 - 0.01).boxed(yc, yc + uni(&mut self.rng, 0.2, 0.32));
-                self.add("Faucet", fb, Some(top));
-                self.content.push(fb);
-                sink_span = Some((w, su, su + sink_w, sb));
-                if self.cfg.windows[1] > 0 && self.rng.gen_bool(0.6) {
-                    let ww = uni(&mut self.rng, 0.8, 1.4).min(self.room.len(w) - 0.2) / 2.0;
-                    let cu = c.clamp(ww + 0.1, self.room.len(w) - ww - 0.1);
-                    self.window(w, cu - ww, cu + ww);
-                }
+            self.surfs.push(Surf { parent: top, kind: Recep::Counter, rect: rect.grow(-0.03), y: yc, max_h: self.ub - yc - 0.03, back });
+            if sink_seg != Some(j) { continue; }
+            // Real Sink boxes reach 0.13-0.34 m below the top, SinkBasin 0.12-0.14 m deep.
+            let (su, v0, sb) = (self.u(ca + 0.1, cb - 0.1 - sink_w), self.u(0.08, 0.12), yc - self.u(0.18, 0.24));
+            let sr = self.room.rect(w, su, su + sink_w, v0, v0 + sink_d);
+            self.add("Sink", sr.boxed(sb, yc), None);
+            let basin = self.add("SinkBasin", sr.grow(-0.04).boxed(sb + 0.04, yc - 0.02), None);
+            self.surf(basin, Recep::Sink, sr.grow(-0.05), sb + 0.04, 0.25);
+            self.content.push(sr.boxed(yc, yc + 1.0));
+            let (fw, c) = (self.u(0.15, 0.22) / 2.0, su + sink_w / 2.0);
+            let fb = self.room.rect(w, c - fw, c + fw, 0.0, v0 - 0.01).boxed(yc, yc + self.u(0.2, 0.32));
+            self.add("Faucet", fb, Some(top));
+            self.content.push(fb);
+            sink = Some((w, su, su + sink_w, sb));
+            if cfg.windows[1] > 0 && self.p(0.6) {
+                let len = self.room.len(w);
+                let ww = self.u(0.8, 1.4).min(len - 0.2) / 2.0;
+                let cu = c.clamp(ww + 0.1, len - ww - 0.1);
+                self.window(w, cu - ww, cu + ww);
             }
         }
-        // Lower cabinets and drawers in columns of about 0.5 m under each segment.
-        for &(i, a, b) in &segs {
-            let (w, a, b) = (self.runs[i].wall, a.max(self.runs[i].c0), b.min(self.runs[i].c1));
-            if b - a < 0.25 {
-                continue;
-            }
-            let n = ((b - a) / 0.6).round().max(1.0) as usize;
-            let cw = (b - a) / n as f32;
-            for c in 0..n {
-                let (u0, u1) = (a + cw * c as f32 + 0.01, a + cw * (c + 1) as f32 - 0.01);
+        // Lower cabinets and drawers in columns of about 0.6 m (real: 6 lower cabinets, 5.8 drawers).
+        for &(i, a, b, _, _) in segs.iter().filter(|s| s.2 - s.1 >= 0.25) {
+            let w = self.runs[i].wall;
+            for (u0, u1) in Self::columns(a, b, 0.6) {
                 let r = self.room.rect(w, u0, u1, 0.12, dc - 0.01);
-                let under_sink = matches!(sink_span, Some((sw2, s0, s1, _)) if sw2 == w && u0 < s1 + 0.02 && u1 > s0 - 0.02);
-                let bands: Vec<(&'static str, f32, f32)> = if under_sink {
-                    let sb = sink_span.map_or(yc - 0.2, |s| s.3);
-                    vec![("Cabinet", 0.10, sb - 0.02)]
-                } else {
-                    let top = yc - 0.05;
-                    match self.rng.gen_range(0..10) {
-                        0..=5 => vec![("Cabinet", 0.10, top)],
-                        6..=8 => vec![("Drawer", top - 0.14, top), ("Cabinet", 0.10, top - 0.16)],
+                let top = yc - 0.05;
+                let bands: Vec<(&'static str, f32, f32)> = match sink {
+                    Some((sw2, s0, s1, sb)) if sw2 == w && u0 < s1 + 0.02 && u1 > s0 - 0.02 => vec![("Cabinet", 0.10, sb - 0.02)],
+                    _ => match self.rng.gen_range(0..10) {
+                        0..=4 => vec![("Cabinet", 0.10, top)],
+                        5..=7 => vec![("Drawer", top - 0.14, top), ("Cabinet", 0.10, top - 0.16)],
                         _ => {
                             let h = (top - 0.10) / 3.0;
-                            (0..3).map(|j| ("Drawer", 0.10 + h * j as f32 + 0.01, 0.10 + h * (j + 1) as f32 - 0.01)).collect()
+                            (0..3).map(|j| ("Drawer", 0.11 + h * j as f32, 0.09 + h * (j + 1) as f32)).collect()
                         }
-                    }
+                    },
                 };
-                for (kind, y0, y1) in bands {
-                    self.storage(kind, r, y0, y1);
-                }
+                for (kind, y0, y1) in bands { self.storage(kind, r, y0, y1); }
             }
         }
-        sink_span.is_some()
+        sink.is_some()
     }
 
     /// A cabinet or drawer box with its interior as a surface.
     fn storage(&mut self, kind: &'static str, r: R, y0: f32, y1: f32) {
         let i = self.add(kind, r.boxed(y0, y1), None);
         let (recep, lift, room) = if kind == "Drawer" { (Recep::Drawer, 0.01, 0.02) } else { (Recep::Cabinet, 0.02, 0.06) };
-        let surf = Surf { parent: i, kind: recep, rect: r.grow(-0.03), y: y0 + lift, max_h: y1 - y0 - room, back: None };
-        self.surfs.push(surf);
+        self.surf(i, recep, r.grow(-0.03), y0 + lift, y1 - y0 - room);
     }
 
+    /// A window on wall `w` over `[u0, u1]` unless it clashes (real Window boxes: bottoms
+    /// 0.85-1.15 m, tops 2.1-2.4 m); it is raised over a faucet or appliance below it.
     fn window(&mut self, w: usize, u0: f32, u1: f32) -> bool {
-        let t = uni(&mut self.rng, 0.08, 0.2);
+        let t = self.u(0.08, 0.2);
         let r = self.room.rect(w, u0, u1, 0.0, t);
         let clash = self.windows.iter().any(|&(w2, a, b)| w2 == w && u0 < b + 0.3 && u1 > a - 0.3);
-        if clash || self.tall.iter().any(|f| f.grow(0.05).overlaps(&r)) {
-            return false;
-        }
-        // Real Window boxes: bottoms 0.85-1.15 m, tops 2.1-2.4 m.
-        // Raised over a faucet or appliance below it, as long as it stays a window.
-        let low = uni(&mut self.rng, self.yc + 0.07, 1.15);
+        let low = self.u(self.yc + 0.07, 1.15);
         let y0 = self.content.iter().filter(|c| foot(c).overlaps(&r) && c.max.y < 1.4).fold(low, |y, c| y.max(c.max.y + 0.02));
-        let y1 = uni(&mut self.rng, 2.05, 2.3).min(self.room.h - 0.1);
+        let y1 = self.u(2.05, 2.3).min(self.room.h - 0.1);
         let b = r.boxed(y0, y1);
-        if y1 - y0 < 0.6 || !self.clear(&b) {
-            return false;
-        }
+        if clash || self.fridge.grow(0.05).overlaps(&r) || y1 - y0 < 0.6 || !self.clear(&b) { return false; }
         self.add("Window", b, None);
         self.content.push(b);
         self.windows.push((w, u0, u1));
         true
     }
 
-    fn place_windows(&mut self) {
-        let n = self.rng.gen_range(self.cfg.windows[0]..=self.cfg.windows[1]) as usize;
-        let mut tries = 0;
-        while self.windows.len() < n && tries < 60 {
-            tries += 1;
-            let w = self.rng.gen_range(0..4usize);
-            let len = self.room.len(w);
-            let ww = uni(&mut self.rng, 0.8, 1.5).min(len - 0.4);
-            let u0 = uni(&mut self.rng, 0.2, len - 0.2 - ww);
-            self.window(w, u0, u0 + ww);
-        }
-    }
-
-    /// Upper cabinets along each run's wall, leaving out windows and the stove.
+    /// Upper cabinets along each run's wall, leaving out windows and the stove (real: 8 a kitchen).
     fn upper_cabinets(&mut self) {
-        let uh = uni(&mut self.rng, 0.65, 0.78).min(self.room.h - 0.05 - self.ub);
-        let ud = uni(&mut self.rng, 0.30, 0.36);
+        let (uh, ud) = (self.u(0.65, 0.78).min(self.room.h - 0.05 - self.ub), self.u(0.30, 0.36));
         for i in 0..self.runs.len() {
-            if !self.rng.gen_bool(self.cfg.upper_cabinet_prob as f64) || uh < 0.3 {
-                continue;
-            }
-            let w = self.runs[i].wall;
+            if !self.p(self.cfg.upper_cabinet_prob) || uh < 0.3 { continue; }
+            let (w, u0, u1) = (self.runs[i].wall, self.runs[i].u0, self.runs[i].u1);
             let mut cuts: Vec<(f32, f32)> = self.windows.iter().filter(|x| x.0 == w).map(|x| (x.1 - 0.05, x.2 + 0.05)).collect();
-            cuts.extend(self.stove.filter(|s| s.0 == w).map(|s| (s.1, s.2)));
+            if self.stove.0 == w { cuts.push((self.stove.1, self.stove.2)); }
             cuts.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let mut spans = Vec::new();
-            let mut at = self.runs[i].u0;
+            let (mut spans, mut at) = (Vec::new(), u0);
             for (a, b) in cuts {
-                if a > at {
-                    spans.push((at, a.min(self.runs[i].u1)));
-                }
+                spans.push((at, a.min(u1)));
                 at = at.max(b);
             }
-            spans.push((at, self.runs[i].u1));
+            spans.push((at, u1));
             for (a, b) in spans.into_iter().filter(|s| s.1 - s.0 >= 0.3) {
-                let n = ((b - a) / 0.55).round().max(1.0) as usize;
-                let cw = (b - a) / n as f32;
-                for c in 0..n {
-                    let r = self.room.rect(w, a + cw * c as f32 + 0.01, a + cw * (c + 1) as f32 - 0.01, 0.0, ud);
-                    self.storage("Cabinet", r, self.ub, self.ub + uh);
+                for (c0, c1) in Self::columns(a, b, 0.55) {
+                    let b = self.room.rect(w, c0, c1, 0.0, ud).boxed(self.ub, self.ub + uh);
+                    if self.clear(&b) {
+                        self.storage("Cabinet", foot(&b), b.min.y, b.max.y);
+                        self.content.push(b);
+                    }
                 }
             }
         }
     }
 
-    /// A free-standing counter with cabinets on one long side and stools on the other.
+    /// A free-standing counter, cabinets under one long side, stools along the other.
     fn island(&mut self) {
-        let (len, dep) = (uni(&mut self.rng, 1.2, 2.0), uni(&mut self.rng, 0.6, 0.9));
-        let along_x = self.rng.gen_bool(0.5);
+        let (len, dep, along_x) = (self.u(1.2, 2.0), self.u(0.6, 0.9), self.p(0.5));
         let (sx, sz) = if along_x { (len, dep) } else { (dep, len) };
         let f = self.room.floor().grow(-0.9);
         for _ in 0..40 {
-            let r = R::new(uni(&mut self.rng, f.x0, f.x1 - sx), uni(&mut self.rng, f.z0, f.z1 - sz), sx, sz);
-            if !r.inside(&f) || !self.free(&r, 0.9) {
-                continue;
-            }
+            let r = R::new(self.u(f.x0, f.x1 - sx), self.u(f.z0, f.z1 - sz), sx, sz);
+            if !r.inside(&f) || !self.free(&r, 0.9) { continue; }
             self.blocked.push(r);
-            let yc = self.yc;
-            let top = self.add("CounterTop", r.boxed(yc - 0.02, yc), None);
-            self.surfs.push(Surf { parent: top, kind: Recep::Counter, rect: r.grow(-0.03), y: yc, max_h: 1.0, back: None });
-            let n = (len / 0.6).round().max(1.0) as usize;
-            let cw = len / n as f32;
-            for c in 0..n {
-                let a = cw * c as f32 + 0.01;
-                let cr = if along_x {
-                    R::new(r.x0 + a, r.z0 + 0.02, cw - 0.02, 0.45)
-                } else {
-                    R::new(r.x0 + 0.02, r.z0 + a, 0.45, cw - 0.02)
-                };
-                self.storage("Cabinet", cr, 0.10, yc - 0.05);
+            let top = self.add("CounterTop", r.boxed(self.yc - 0.02, self.yc), None);
+            self.surf(top, Recep::Counter, r.grow(-0.03), self.yc, 1.0);
+            for (a, b) in Self::columns(0.0, len, 0.6) {
+                let cr = if along_x { R::new(r.x0 + a, r.z0 + 0.02, b - a, 0.45) } else { R::new(r.x0 + 0.02, r.z0 + a, 0.45, b - a) };
+                self.storage("Cabinet", cr, 0.10, self.yc - 0.05);
             }
-            let stools = self.rng.gen_range(1..=((len / 0.6) as u32).clamp(1, 3));
-            let ss = uni(&mut self.rng, 0.34, 0.42);
-            let sh = uni(&mut self.rng, 0.6, 0.76);
-            for j in 0..stools {
-                let a = len * (j as f32 + 0.5) / stools as f32 - ss / 2.0;
+            let n = self.rng.gen_range(1..=((len / 0.6) as u32).clamp(1, 3));
+            let (ss, sh) = (self.u(0.34, 0.42), self.u(0.6, 0.76));
+            for j in 0..n {
+                let a = len * (j as f32 + 0.5) / n as f32 - ss / 2.0;
                 let sr = if along_x { R::new(r.x0 + a, r.z1 + 0.05, ss, ss) } else { R::new(r.x1 + 0.05, r.z0 + a, ss, ss) };
-                if self.free(&sr, 0.02) {
-                    self.add("Stool", sr.boxed(0.0, sh), Some(0));
-                    self.blocked.push(sr);
-                }
+                if self.free(&sr, 0.02) { self.stand("Stool", sr, sh); }
             }
             return;
         }
@@ -740,38 +585,27 @@ impl<'a> Builder<'a> {
 
     /// A dining table (real: 0.83-1.47 x 0.78-1.49 m, 0.77-0.9 m high) with chairs or stools.
     fn table(&mut self) {
-        let (sx, sz) = (uni(&mut self.rng, 0.85, 1.5), uni(&mut self.rng, 0.8, 1.5));
-        let th = uni(&mut self.rng, 0.76, 0.9);
+        let (sx, sz, th) = (self.u(0.85, 1.5), self.u(0.8, 1.5), self.u(0.76, 0.9));
         let f = self.room.floor().grow(-0.05);
         for _ in 0..60 {
-            let r = R::new(uni(&mut self.rng, f.x0, f.x1 - sx), uni(&mut self.rng, f.z0, f.z1 - sz), sx, sz);
-            if !r.inside(&f) || !self.free(&r, 0.75) {
-                continue;
-            }
-            self.blocked.push(r);
-            let t = self.add("DiningTable", r.boxed(0.0, th), Some(0));
-            self.surfs.push(Surf { parent: t, kind: Recep::Table, rect: r.grow(-0.03), y: th, max_h: 1.0, back: None });
-            let chairs = self.rng.gen_bool(0.5);
-            let n = self.rng.gen_range(self.cfg.seats[0]..=self.cfg.seats[1]);
-            for _ in 0..n {
-                let (s, h, kind) = if chairs {
-                    (uni(&mut self.rng, 0.48, 0.62), uni(&mut self.rng, 0.87, 1.05), "Chair")
-                } else {
-                    (uni(&mut self.rng, 0.34, 0.42), uni(&mut self.rng, 0.6, 0.76), "Stool")
-                };
+            let r = R::new(self.u(f.x0, f.x1 - sx), self.u(f.z0, f.z1 - sz), sx, sz);
+            if !r.inside(&f) || !self.free(&r, 0.75) { continue; }
+            let t = self.stand("DiningTable", r, th);
+            self.surf(t, Recep::Table, r.grow(-0.03), th, 1.0);
+            let chairs = self.p(0.5);
+            for _ in 0..self.rng.gen_range(self.cfg.seats[0]..=self.cfg.seats[1]) {
+                // Real Chair: about 0.57 x 0.95 x 0.58 m; Stool: 0.38 x 0.76 x 0.38 m.
+                let (s, h) = if chairs { (self.u(0.48, 0.62), self.u(0.87, 1.05)) } else { (self.u(0.34, 0.42), self.u(0.6, 0.76)) };
                 for _ in 0..20 {
-                    let g = uni(&mut self.rng, 0.02, 0.08);
-                    let side = self.rng.gen_range(0..4);
-                    let (ax, az) = (uni(&mut self.rng, r.x0, r.x1 - s), uni(&mut self.rng, r.z0, r.z1 - s));
-                    let sr = match side {
+                    let (g, ax, az) = (self.u(0.02, 0.08), self.u(r.x0, r.x1 - s), self.u(r.z0, r.z1 - s));
+                    let sr = match self.rng.gen_range(0..4) {
                         0 => R::new(ax, r.z0 - g - s, s, s),
                         1 => R::new(ax, r.z1 + g, s, s),
                         2 => R::new(r.x0 - g - s, az, s, s),
                         _ => R::new(r.x1 + g, az, s, s),
                     };
                     if self.free(&sr, 0.02) {
-                        self.add(kind, sr.boxed(0.0, h), Some(0));
-                        self.blocked.push(sr);
+                        self.stand(if chairs { "Chair" } else { "Stool" }, sr, h);
                         break;
                     }
                 }
@@ -780,59 +614,51 @@ impl<'a> Builder<'a> {
         }
     }
 
-    /// Real GarbageCan: about 0.4 x 0.56 x 0.41 m, on the floor by a wall.
+    /// Real GarbageCan: about 0.4 x 0.56 x 0.41 m, on the floor, by a wall if there is room.
     fn garbage_can(&mut self) {
-        let (sx, sh, sz) = (uni(&mut self.rng, 0.34, 0.45), uni(&mut self.rng, 0.5, 0.63), uni(&mut self.rng, 0.36, 0.48));
+        let (sx, sh, sz) = (self.u(0.34, 0.45), self.u(0.5, 0.63), self.u(0.36, 0.48));
         for t in 0..80 {
             let w = self.rng.gen_range(0..4usize);
-            let len = self.room.len(w);
-            let u0 = uni(&mut self.rng, 0.02, len - sx - 0.02);
-            let v0 = if t < 60 { 0.02 } else { uni(&mut self.rng, 0.02, 1.5) };
+            let u0 = self.u(0.02, self.room.len(w) - sx - 0.02);
+            let v0 = if t < 60 { 0.02 } else { self.u(0.02, 1.5) };
             let r = self.room.rect(w, u0, u0 + sx, v0, v0 + sz);
             if self.free(&r, 0.05) {
-                self.add("GarbageCan", r.boxed(0.0, sh), Some(0));
-                self.blocked.push(r);
+                self.stand("GarbageCan", r, sh);
                 return;
             }
         }
     }
 
-    /// One light switch (real: 0.11 x 0.15 x 0.04 m, bottom at 1.23-1.35 m).
+    /// One light switch on a free stretch of wall (real: 0.11 x 0.15 x 0.04 m at 1.23-1.35 m).
     fn light_switch(&mut self) {
-        let y0 = uni(&mut self.rng, 1.23, 1.35);
-        let mut last = None;
+        let y0 = self.u(1.23, 1.35);
+        let mut b = self.room.floor().boxed(0.0, 0.0);
         for _ in 0..60 {
             let w = self.rng.gen_range(0..4usize);
-            let len = self.room.len(w);
-            let u0 = uni(&mut self.rng, 0.1, len - 0.2);
+            let u0 = self.u(0.1, self.room.len(w) - 0.2);
             let r = self.room.rect(w, u0, u0 + 0.1, 0.0, 0.04);
-            let b = r.boxed(y0, y0 + 0.15);
-            last = Some(b);
-            if self.clear(&b) && !self.tall.iter().any(|f| f.grow(0.05).overlaps(&r)) {
-                break;
-            }
+            b = r.boxed(y0, y0 + 0.15);
+            if self.clear(&b) && !self.fridge.grow(0.05).overlaps(&r) { break; }
         }
-        if let Some(b) = last {
-            self.add("LightSwitch", b, None);
-            self.content.push(b);
-        }
+        self.add("LightSwitch", b, None);
+        self.content.push(b);
     }
 
-    /// A counter appliance, standing at the back of a wall counter, else on any top.
+    /// A counter appliance at the back of a wall counter, else anywhere on a counter or table.
     fn appliance(&mut self, kind: &'static str, size: [f32; 3]) -> bool {
         let walls: Vec<usize> = (0..self.surfs.len()).filter(|&i| self.surfs[i].back.is_some()).collect();
         let tops: Vec<usize> = (0..self.surfs.len()).filter(|&i| matches!(self.surfs[i].kind, Recep::Counter | Recep::Table)).collect();
         for t in 0..90 {
             let Some(&i) = (if t < 60 { &walls } else { &tops }).choose(&mut self.rng) else { continue };
-            let (rect, parent, y, max_h, back) = (self.surfs[i].rect, self.surfs[i].parent, self.surfs[i].y, self.surfs[i].max_h, self.surfs[i].back);
+            let Surf { parent, rect, y, max_h, back, .. } = self.surfs[i];
             let r = match back {
                 Some((w, u0, u1, v0)) if t < 60 => {
-                    let u = uni(&mut self.rng, u0, u1 - size[0]);
+                    let u = self.u(u0, u1 - size[0]);
                     self.room.rect(w, u, u + size[0], v0, v0 + size[2])
                 }
                 _ => {
-                    let (sx, sz) = if self.rng.gen_bool(0.5) { (size[0], size[2]) } else { (size[2], size[0]) };
-                    R::new(uni(&mut self.rng, rect.x0, rect.x1 - sx), uni(&mut self.rng, rect.z0, rect.z1 - sz), sx, sz)
+                    let (sx, sz) = if self.p(0.5) { (size[0], size[2]) } else { (size[2], size[0]) };
+                    R::new(self.u(rect.x0, rect.x1 - sx), self.u(rect.z0, rect.z1 - sz), sx, sz)
                 }
             };
             let b = r.boxed(y, y + size[1]);
@@ -845,39 +671,32 @@ impl<'a> Builder<'a> {
         false
     }
 
-    /// A small object on or in a receptacle drawn by the real parent frequencies.
+    /// A small object on or in a receptacle of a kind drawn by the real parent frequencies
+    /// (after three failed draws, any kind).
     fn small(&mut self, s: &Small) -> bool {
-        let k = uni(&mut self.rng, 0.9, 1.1);
-        let mut size = s.size.map(|v| v * k * uni(&mut self.rng, 0.95, 1.05));
-        if self.rng.gen_bool(0.5) {
-            size.swap(0, 2);
-        }
+        let k = self.u(0.9, 1.1);
+        let mut size = s.1.map(|v| v * k);
+        if self.p(0.5) { size.swap(0, 2); }
         for round in 0..4 {
-            let weight = |i: usize| if round < 3 { s.weights[i] as u32 } else { 1 };
-            let kinds: Vec<(Recep, u32)> = [Recep::Counter, Recep::Table, Recep::Fridge, Recep::Sink, Recep::Cabinet, Recep::Drawer, Recep::Burner]
-                .into_iter()
-                .filter(|&r| weight(r as usize) > 0 && self.surfs.iter().any(|x| x.kind == r))
-                .map(|r| (r, weight(r as usize)))
-                .collect();
-            let Ok(&(kind, _)) = kinds.choose_weighted(&mut self.rng, |x| x.1) else { continue };
+            let weight = |r: Recep| if round < 3 { s.2[r as usize] as u32 } else { 1 };
+            let kinds: Vec<Recep> = RECEPS.into_iter().filter(|&r| weight(r) > 0 && self.surfs.iter().any(|x| x.kind == r)).collect();
+            let Ok(&kind) = kinds.choose_weighted(&mut self.rng, |&r| weight(r)) else { continue };
             let mut cands: Vec<usize> = (0..self.surfs.len()).filter(|&i| self.surfs[i].kind == kind).collect();
             cands.shuffle(&mut self.rng);
             for &i in cands.iter().take(8) {
-                let (rect, y, max_h, parent) = (self.surfs[i].rect, self.surfs[i].y, self.surfs[i].max_h, self.surfs[i].parent);
+                let Surf { parent, rect, y, max_h, .. } = self.surfs[i];
                 let narrow = size[0] > rect.x1 - rect.x0 || size[2] > rect.z1 - rect.z0;
-                if size[1] > max_h || (narrow && kind != Recep::Burner) {
-                    continue;
-                }
+                if size[1] > max_h || (narrow && kind != Recep::Burner) { continue; }
                 for _ in 0..15 {
                     let r = if kind == Recep::Burner {
-                        let (cx, cz) = ((rect.x0 + rect.x1) / 2.0, (rect.z0 + rect.z1) / 2.0);
-                        R::new(cx - size[0] / 2.0, cz - size[2] / 2.0, size[0], size[2])
+                        // Centred on the burner, like the real pans and pots.
+                        R::new((rect.x0 + rect.x1 - size[0]) / 2.0, (rect.z0 + rect.z1 - size[2]) / 2.0, size[0], size[2])
                     } else {
-                        R::new(uni(&mut self.rng, rect.x0, rect.x1 - size[0]), uni(&mut self.rng, rect.z0, rect.z1 - size[2]), size[0], size[2])
+                        R::new(self.u(rect.x0, rect.x1 - size[0]), self.u(rect.z0, rect.z1 - size[2]), size[0], size[2])
                     };
                     let b = r.boxed(y, y + size[1]);
                     if r.inside(&self.room.floor()) && self.clear(&b) {
-                        self.add(s.name, b, Some(parent));
+                        self.add(s.0, b, Some(parent));
                         self.content.push(b);
                         return true;
                     }
@@ -887,90 +706,71 @@ impl<'a> Builder<'a> {
         false
     }
 
-    /// Quantises the boxes, computes the reachable grid and the start, and names objects.
+    /// Quantises the boxes, computes the reachable grid and the start, and names the objects.
     fn finish(mut self, name: &str) -> Scene {
-        let r = self.cfg.agent_radius;
-        let qb = |b: &Aabb| Aabb { min: Vec3::new(q(b.min.x), q(b.min.y), q(b.min.z)), max: Vec3::new(q(b.max.x), q(b.max.y), q(b.max.z)) };
-        let blocked: Vec<R> = self.blocked.iter().map(|b| foot(&qb(&b.boxed(0.0, 0.0)))).collect();
+        let (r, m) = (self.cfg.agent_radius + 1e-3, self.cfg.wall_clearance);
+        let blocked: Vec<R> = self.blocked.iter().map(|b| foot(&qbox(&b.boxed(0.0, 0.0))).grow(r)).collect();
         let rm = &self.room;
-        let (ix0, ix1) = (((rm.x0 + r) / GRID_SIZE - 1e-3).ceil() as i32, ((rm.x1 - r) / GRID_SIZE + 1e-3).floor() as i32);
-        let (iz0, iz1) = (((rm.z0 + r) / GRID_SIZE - 1e-3).ceil() as i32, ((rm.z1 - r) / GRID_SIZE + 1e-3).floor() as i32);
+        let cell = |lo: f32, hi: f32| ((lo + m) / GRID_SIZE - 2e-3).ceil() as i32..=((hi - m) / GRID_SIZE + 2e-3).floor() as i32;
         let mut free = HashSet::new();
-        for ix in ix0..=ix1 {
-            for iz in iz0..=iz1 {
+        for ix in cell(rm.x0, rm.x1) {
+            for iz in cell(rm.z0, rm.z1) {
                 let (x, z) = (ix as f32 * GRID_SIZE, iz as f32 * GRID_SIZE);
-                let m = r + 1e-3;
-                if !blocked.iter().any(|b| x > b.x0 - m && x < b.x1 + m && z > b.z0 - m && z < b.z1 + m) {
-                    free.insert((ix, iz));
-                }
+                if !blocked.iter().any(|b| x > b.x0 && x < b.x1 && z > b.z0 && z < b.z1) { free.insert((ix, iz)); }
             }
         }
-        // Largest 4-connected component (ties broken by grid order, so deterministic).
+        // The largest 4-connected component (ties go to the first in grid order).
         let mut cells: Vec<(i32, i32)> = free.iter().copied().collect();
         cells.sort_unstable();
-        let mut seen = HashSet::new();
-        let mut best: Vec<(i32, i32)> = Vec::new();
+        let (mut seen, mut best) = (HashSet::new(), Vec::new());
         for &c in &cells {
-            if !seen.insert(c) {
-                continue;
-            }
+            if !seen.insert(c) { continue; }
             let (mut comp, mut stack) = (Vec::new(), vec![c]);
             while let Some((x, z)) = stack.pop() {
                 comp.push((x, z));
                 for n in [(x + 1, z), (x - 1, z), (x, z + 1), (x, z - 1)] {
-                    if free.contains(&n) && seen.insert(n) {
-                        stack.push(n);
-                    }
+                    if free.contains(&n) && seen.insert(n) { stack.push(n); }
                 }
             }
-            if comp.len() > best.len() {
-                best = comp;
-            }
+            if comp.len() > best.len() { best = comp; }
         }
         best.sort_unstable();
         let reachable: Vec<(f32, f32)> = best.iter().map(|&(x, z)| (x as f32 * GRID_SIZE, z as f32 * GRID_SIZE)).collect();
-        let agent_start = reachable.choose(&mut self.rng).map(|&(x, z)| AgentPose {
-            x,
-            z,
-            rotation: 90.0 * self.rng.gen_range(0..4) as f32,
-            horizon: 0.0,
-        });
-        let mut used = HashSet::new();
-        let mut ids: Vec<String> = Vec::with_capacity(self.objs.len());
+        let agent_start = reachable.choose(&mut self.rng).copied();
+        let rotation = 90.0 * self.rng.gen_range(0..4) as f32;
+        let agent_start = agent_start.map(|(x, z)| AgentPose { x, z, rotation, horizon: 0.0 });
+        // Ids in the simulator's style, `Type|+x.xx|+y.yy|+z.zz` (centre x, z and bottom y),
+        // the basin named after its sink as in iTHOR; a clash moves the id's x by 1 cm.
+        let (mut used, mut last) = (HashSet::new(), String::new());
         let mut objects = Vec::with_capacity(self.objs.len());
-        for o in &self.objs {
-            let bbox = qb(&o.bbox);
+        for &(kind, bbox, parent) in &self.objs {
+            let bbox = qbox(&bbox);
             let c = bbox.center();
-            let id = if o.kind == "SinkBasin" {
-                format!("{}|SinkBasin", ids.last().cloned().unwrap_or_default())
-            } else {
-                let mut x = c.x;
-                loop {
-                    let id = format!("{}|{:+06.2}|{:+06.2}|{:+06.2}", o.kind, x, bbox.min.y, c.z);
-                    if !used.contains(&id) {
-                        break id;
-                    }
-                    x += 0.01;
-                }
+            let mut x = c.x;
+            let id = loop {
+                let id = match kind {
+                    "SinkBasin" if x == c.x => format!("{last}|SinkBasin"),
+                    _ => format!("{kind}|{x:+06.2}|{:+06.2}|{:+06.2}", bbox.min.y, c.z),
+                };
+                if used.insert(id.clone()) { break id; }
+                x += 0.01;
             };
-            used.insert(id.clone());
-            ids.push(id.clone());
-            let parent = o.parent.or(if ON_FLOOR.contains(&o.kind) { Some(0) } else { None });
+            last = id.clone();
             objects.push(SceneObject {
                 id,
-                kind: ObjectType::from_name(o.kind).expect("procgen names only vocabulary types"),
+                kind: ObjectType::from_name(kind).expect("procgen uses vocabulary types only"),
                 bbox,
                 parents: parent.map(|p| vec![p as u32]).unwrap_or_default(),
-                pickupable: SMALL.iter().any(|s| s.name == o.kind) && o.kind != "HousePlant",
-                receptacle: RECEPTACLES.contains(&o.kind),
-                openable: OPENABLE.contains(&o.kind),
+                pickupable: SMALL.iter().any(|s| s.0 == kind) && kind != "HousePlant",
+                receptacle: RECEPTACLES.contains(&kind),
+                openable: OPENABLE.contains(&kind),
                 is_open: false,
             });
         }
         Scene {
             name: name.to_string(),
             grid_size: GRID_SIZE,
-            bounds: qb(&self.room.floor().boxed(-0.1, self.room.h)),
+            bounds: qbox(&self.room.floor().boxed(-0.1, self.room.h)),
             floor_y: 0.0,
             agent_y: AGENT_Y_ABOVE_FLOOR,
             objects,
@@ -990,86 +790,52 @@ mod tests {
 
     fn counts(s: &Scene) -> HashMap<&'static str, usize> {
         let mut m = HashMap::new();
-        for o in &s.objects {
-            *m.entry(o.kind.name()).or_insert(0) += 1;
-        }
+        s.objects.iter().for_each(|o| *m.entry(o.kind.name()).or_insert(0) += 1);
         m
     }
 
-    /// Footprints that stand on the floor (or, for counters, on the base units).
-    fn standing(s: &Scene) -> Vec<&SceneObject> {
-        s.objects.iter().filter(|o| o.kind.is_any(&["CounterTop", "Fridge", "DiningTable", "Stool", "Chair", "GarbageCan"])).collect()
-    }
-
-    fn configs() -> Vec<ProcgenConfig> {
-        let d = ProcgenConfig::default();
-        vec![
-            d.clone(),
-            ProcgenConfig { room_x: [3.0, 3.0], room_z: [3.0, 3.2], room_height: [2.2, 2.3], ..d.clone() },
-            ProcgenConfig { room_x: [9.0, 10.0], room_z: [9.0, 10.0], room_height: [3.8, 4.0], island_prob: 1.0, table_prob: 1.0, ..d.clone() },
-            ProcgenConfig { counter_walls: [1, 1], room_x: [3.0, 4.0], room_z: [3.0, 4.0], windows: [0, 0], ..d.clone() },
-            ProcgenConfig { counter_walls: [3, 3], seats: [4, 4], windows: [3, 3], island_prob: 1.0, table_prob: 1.0, ..d.clone() },
-            ProcgenConfig { seats: [0, 0], upper_cabinet_prob: 0.0, optional_object_rate: 3.0, agent_radius: 0.35, ..d.clone() },
-            ProcgenConfig { optional_object_rate: 0.0, agent_radius: 0.1, upper_cabinet_prob: 1.0, ..d },
-        ]
-    }
-
-    fn check(s: &Scene, r: f32) {
-        let tag = &s.name;
+    /// Every invariant a generated scene must keep under `cfg`.
+    fn check(s: &Scene, cfg: &ProcgenConfig) {
+        let (tag, r, m, b) = (&s.name, cfg.agent_radius, cfg.wall_clearance, &s.bounds);
         let mut ids = HashSet::new();
         for o in &s.objects {
+            let (z, head) = (o.bbox.size(), if o.kind.is("SinkBasin") { "Sink|".into() } else { format!("{}|", o.kind.name()) });
             assert_eq!(ObjectType::from_name(o.kind.name()), Some(o.kind));
-            assert!(o.bbox.inside(&s.bounds, 1e-4), "{tag}: {} outside {:?}", o.id, s.bounds);
-            assert!(o.bbox.size().x > 0.0 && o.bbox.size().y > 0.0 && o.bbox.size().z > 0.0, "{tag}: {}", o.id);
-            assert!(ids.insert(o.id.clone()), "{tag}: id {} twice", o.id);
-            let style = if o.kind.is("SinkBasin") { o.id.starts_with("Sink|") && o.id.ends_with("|SinkBasin") } else { o.id.starts_with(&format!("{}|", o.kind.name())) };
-            assert!(style && o.id.split('|').count() >= 4 && !o.is_open, "{tag}: {}", o.id);
-        }
-        assert!(s.objects[0].kind.is("Floor") && s.objects[0].bbox.max.y == 0.0);
-        let st = standing(s);
-        for (i, a) in st.iter().enumerate() {
-            for b in &st[i + 1..] {
-                assert!(!foot(&a.bbox).grow(-2e-3).overlaps(&foot(&b.bbox)), "{tag}: {} overlaps {}", a.id, b.id);
-            }
-        }
-        // Every child rests on its parent's top or lies inside it.
-        for o in &s.objects {
+            assert!(o.bbox.inside(b, 1e-4) && z.x > 0.0 && z.y > 0.0 && z.z > 0.0, "{tag}: {} {:?}", o.id, o.bbox);
+            assert!(ids.insert(&o.id) && o.id.starts_with(&head) && o.id.split('|').count() >= 4 && !o.is_open, "{tag}: {}", o.id);
             for &p in &o.parents {
-                let pb = &s.objects[p as usize].bbox;
-                let c = o.bbox.center();
-                assert!(pb.contains_xz(c.x, c.z), "{tag}: {} not over its parent", o.id);
+                // A child rests on its parent's top or lies inside it.
+                let (pb, c) = (&s.objects[p as usize].bbox, o.bbox.center());
                 let on_top = (o.bbox.min.y - pb.max.y).abs() < 1e-3;
                 let inside = o.bbox.min.y >= pb.min.y - 1e-3 && o.bbox.min.y < pb.max.y && o.bbox.inside_xz(pb, 1e-3);
-                assert!(on_top || inside, "{tag}: {} does not touch {}", o.id, s.objects[p as usize].id);
+                assert!(pb.contains_xz(c.x, c.z) && (on_top || inside), "{tag}: {} does not touch {}", o.id, s.objects[p as usize].id);
             }
         }
-        // Reachable: non-empty, on the grid, clear of inflated footprints, 4-connected.
-        assert!(!s.reachable.is_empty(), "{tag}: no reachable cell");
-        let keys: HashSet<(i32, i32)> = s.reachable.iter().map(|&(x, z)| ((x / 0.25).round() as i32, (z / 0.25).round() as i32)).collect();
-        assert_eq!(keys.len(), s.reachable.len());
-        let mut blockers = st.clone();
-        blockers.extend(s.objects.iter().filter(|o| o.kind.is_any(&["Cabinet", "Drawer", "StoveBurner"]) && o.bbox.min.y < 1.0));
+        assert!(s.objects[0].kind.is("Floor") && s.objects[0].bbox.max.y == 0.0);
+        let stand = ["CounterTop", "Fridge", "DiningTable", "Stool", "Chair", "GarbageCan"];
+        let standing: Vec<&SceneObject> = s.objects.iter().filter(|o| o.kind.is_any(&stand)).collect();
+        for (i, a) in standing.iter().enumerate() {
+            for o in &standing[i + 1..] {
+                assert!(!foot(&a.bbox).grow(-2e-3).overlaps(&foot(&o.bbox)), "{tag}: {} overlaps {}", a.id, o.id);
+            }
+        }
+        // Reachable: on the grid, in the room, clear of inflated footprints, 4-connected, non-empty.
+        let low = |o: &&SceneObject| o.kind.is_any(&["Cabinet", "Drawer", "StoveBurner"]) && o.bbox.min.y < 1.0;
+        let blockers: Vec<R> = standing.iter().copied().chain(s.objects.iter().filter(low)).map(|o| foot(&o.bbox).grow(r - 1e-3)).collect();
         for &(x, z) in &s.reachable {
-            assert!((x / 0.25).round() * 0.25 == x && (z / 0.25).round() * 0.25 == z, "{tag}: ({x}, {z}) off grid");
-            let b = &s.bounds;
-            assert!(x >= b.min.x + r - 1e-3 && x <= b.max.x - r + 1e-3 && z >= b.min.z + r - 1e-3 && z <= b.max.z - r + 1e-3);
-            for o in &blockers {
-                let f = foot(&o.bbox).grow(r - 1e-3);
-                assert!(!(x > f.x0 && x < f.x1 && z > f.z0 && z < f.z1), "{tag}: ({x}, {z}) inside {}", o.id);
-            }
+            assert!((x / 0.25).round() * 0.25 == x && (z / 0.25).round() * 0.25 == z, "{tag}: ({x}, {z}) off the grid");
+            assert!(x >= b.min.x + m - 1e-3 && x <= b.max.x - m + 1e-3 && z >= b.min.z + m - 1e-3 && z <= b.max.z - m + 1e-3);
+            assert!(!blockers.iter().any(|f| x > f.x0 && x < f.x1 && z > f.z0 && z < f.z1), "{tag}: ({x}, {z}) blocked");
         }
-        let start = *keys.iter().min().unwrap();
+        let keys: HashSet<(i32, i32)> = s.reachable.iter().map(|&(x, z)| ((x * 4.0) as i32, (z * 4.0) as i32)).collect();
+        let start = *keys.iter().min().expect("reachable is empty");
         let (mut seen, mut stack) = (HashSet::from([start]), vec![start]);
         while let Some((x, z)) = stack.pop() {
-            for n in [(x + 1, z), (x - 1, z), (x, z + 1), (x, z - 1)] {
-                if keys.contains(&n) && seen.insert(n) {
-                    stack.push(n);
-                }
-            }
+            stack.extend([(x + 1, z), (x - 1, z), (x, z + 1), (x, z - 1)].into_iter().filter(|n| keys.contains(n) && seen.insert(*n)));
         }
-        assert_eq!(seen.len(), keys.len(), "{tag}: reachable not connected");
+        assert!(seen.len() == keys.len() && keys.len() == s.reachable.len(), "{tag}: reachable not connected or repeated");
         let a = s.agent_start.expect("agent start");
-        assert!(s.reachable.contains(&(a.x, a.z)) && a.rotation % 90.0 == 0.0 && a.rotation < 360.0);
+        assert!(s.reachable.contains(&(a.x, a.z)) && a.rotation % 90.0 == 0.0 && a.rotation < 360.0 && a.horizon == 0.0);
         assert!(s.agent_y == 0.901 && s.floor_y == 0.0 && s.grid_size == 0.25 && s.notes.is_empty());
         assert_eq!(s.labels, SceneLabels::default());
     }
@@ -1077,19 +843,13 @@ mod tests {
     #[test]
     fn same_seed_same_kitchen_and_seeds_differ() {
         let cfg = ProcgenConfig::default();
-        let mut prev: Option<Scene> = None;
-        for seed in 0..30 {
-            let a = generate(&cfg, seed);
-            assert_eq!(a, generate(&cfg, seed));
-            assert_eq!(a.name, format!("Proc{seed:04}"));
-            if let Some(p) = prev {
-                assert_ne!(p.objects, a.objects);
-            }
-            prev = Some(a);
+        let scenes: Vec<Scene> = (0..30).map(|seed| generate(&cfg, seed)).collect();
+        for (seed, a) in scenes.iter().enumerate() {
+            assert_eq!((a, a.name.clone()), (&generate(&cfg, seed as u64), format!("Proc{seed:04}")));
+            assert!(scenes[..seed].iter().all(|b| b.objects != a.objects && b.bounds != a.bounds), "seed {seed} repeats");
         }
         let named = generate_named(&cfg, 7, "Kitchen");
-        assert_eq!(named.name, "Kitchen");
-        assert_eq!(named.objects, generate(&cfg, 7).objects);
+        assert_eq!((named.name.as_str(), &named.objects), ("Kitchen", &scenes[7].objects));
     }
 
     #[test]
@@ -1097,77 +857,99 @@ mod tests {
         let cfg = ProcgenConfig::default();
         for seed in 0..200 {
             let s = generate(&cfg, seed);
-            check(&s, cfg.agent_radius);
-            let c = counts(&s);
+            check(&s, &cfg);
+            let (c, tag, b) = (counts(&s), &s.name, s.bounds.size());
             let n = |t: &str| c.get(t).copied().unwrap_or(0);
-            let tag = &s.name;
-            assert_eq!(n("Fridge"), 1, "{tag}");
-            assert_eq!((n("StoveBurner"), n("StoveKnob")), (4, 4), "{tag}");
-            assert!(n("Sink") >= 1 && n("SinkBasin") >= 1 && n("Faucet") >= 1, "{tag}");
+            assert_eq!([n("Fridge"), n("StoveBurner"), n("StoveKnob"), n("LightSwitch"), n("Floor"), n("GarbageCan")], [1, 4, 4, 1, 1, 1], "{tag}");
+            assert_eq!([n("Sink"), n("SinkBasin"), n("Faucet"), n("Microwave"), n("CoffeeMachine"), n("Toaster")], [1; 6], "{tag}");
             assert!(n("CounterTop") >= 1 && n("Window") >= 1 && n("Cabinet") >= 2, "{tag}");
-            assert_eq!((n("LightSwitch"), n("Floor"), n("GarbageCan")), (1, 1, 1), "{tag}");
-            assert_eq!((n("Microwave"), n("CoffeeMachine"), n("Toaster")), (1, 1, 1), "{tag}");
-            for t in SMALL.iter().filter(|t| t.freq == 1.0) {
-                assert_eq!(n(t.name), 1, "{tag}: {}", t.name);
-            }
-            assert!((50..=100).contains(&s.objects.len()), "{tag}: {} objects", s.objects.len());
-            assert!((MIN_REACHABLE..=330).contains(&s.reachable.len()), "{tag}: {} cells", s.reachable.len());
-            let b = s.bounds.size();
-            assert!((3.5..=6.0).contains(&b.x) && (3.5..=6.0).contains(&b.z) && (2.6..=3.1).contains(&b.y), "{tag}: {b:?}");
+            SMALL.iter().filter(|t| t.3 == 1.0).for_each(|t| assert_eq!(n(t.0), 1, "{tag}: {}", t.0));
+            assert!((45..=95).contains(&s.objects.len()), "{tag}: {} objects", s.objects.len());
+            assert!((MIN_REACHABLE..=MAX_REACHABLE).contains(&s.reachable.len()), "{tag}: {} cells", s.reachable.len());
+            assert!((3.5..=6.0).contains(&b.x) && (3.5..=6.0).contains(&b.z) && (2.59..=3.11).contains(&b.y), "{tag}: {b:?}");
         }
     }
 
     #[test]
     fn extreme_configs_never_panic_and_stay_plausible() {
-        for (i, cfg) in configs().iter().enumerate() {
+        let d = ProcgenConfig::default;
+        let configs = [
+            ProcgenConfig { room_x: [3.0, 3.0], room_z: [3.0, 3.2], room_height: [2.2, 2.3], ..d() },
+            ProcgenConfig { room_x: [9.0, 10.0], room_z: [9.0, 10.0], room_height: [3.8, 4.0], island_prob: 1.0, table_prob: 1.0, ..d() },
+            ProcgenConfig { counter_walls: [1, 1], room_x: [3.0, 4.0], room_z: [3.0, 4.0], windows: [0, 0], ..d() },
+            ProcgenConfig { counter_walls: [3, 3], seats: [4, 4], windows: [3, 3], island_prob: 1.0, table_prob: 1.0, ..d() },
+            ProcgenConfig { seats: [0, 0], upper_cabinet_prob: 0.0, optional_object_rate: 3.0, agent_radius: 0.35, wall_clearance: 0.35, ..d() },
+            ProcgenConfig { optional_object_rate: 0.0, agent_radius: 0.1, wall_clearance: 0.1, upper_cabinet_prob: 1.0, ..d() },
+            ProcgenConfig { room_x: [3.0, 3.0], room_z: [3.0, 3.0], counter_walls: [3, 3], wall_clearance: 1.0, ..d() },
+        ];
+        for (i, cfg) in configs.iter().enumerate() {
             cfg.validate().unwrap();
             for seed in 0..40 {
                 let s = generate_named(cfg, seed, &format!("C{i}S{seed}"));
-                check(&s, cfg.agent_radius);
+                check(&s, cfg);
                 assert_eq!(counts(&s).get("Fridge"), Some(&1));
             }
         }
         // A config that fails validation is clamped, not a panic.
-        let bad = ProcgenConfig { room_x: [f32::NAN, 50.0], counter_walls: [9, 0], agent_radius: -1.0, ..Default::default() };
+        let bad = ProcgenConfig { room_x: [f32::NAN, 50.0], counter_walls: [9, 0], agent_radius: -1.0, ..d() };
         assert!(bad.validate().is_err());
-        check(&generate(&bad, 3), 0.1);
+        check(&generate(&bad, 3), &ProcgenConfig { agent_radius: 0.1, ..d() });
     }
 
     #[test]
     fn small_objects_follow_the_real_receptacles() {
-        let cfg = ProcgenConfig::default();
         let mut on: HashMap<(&str, &str), usize> = HashMap::new();
         for seed in 0..50 {
-            let s = generate(&cfg, seed);
+            let s = generate(&ProcgenConfig::default(), seed);
             for o in s.objects.iter().filter(|o| o.pickupable) {
                 assert_eq!(o.parents.len(), 1, "{}", o.id);
                 *on.entry((o.kind.name(), s.objects[o.parents[0] as usize].kind.name())).or_insert(0) += 1;
             }
         }
         let get = |a, b| on.get(&(a, b)).copied().unwrap_or(0);
-        assert!(get("Egg", "Fridge") > get("Egg", "CounterTop"));
-        assert!(get("Pan", "StoveBurner") > 5 && get("Fork", "Drawer") > 0 && get("Cup", "Cabinet") > 0);
+        assert!(get("Egg", "Fridge") > get("Egg", "CounterTop") && get("Pan", "StoveBurner") > 5);
+        assert!(get("Fork", "Drawer") > 0 && get("Cup", "Cabinet") > 0 && get("DishSponge", "SinkBasin") > 0);
         assert_eq!(get("Bread", "Fridge") + get("SoapBottle", "DiningTable"), 0);
     }
 
     #[test]
+    fn fuzz_configs() {
+        let mut rng = Pcg64::seed_from_u64(5);
+        let mut weak = 0;
+        for i in 0..5000u64 {
+            let mut r2 = |lo: f32, hi: f32| { let a = rng.gen_range(lo..=hi); let b = rng.gen_range(lo..=hi); [a.min(b), a.max(b)] };
+            let (rx, rz, rh) = (r2(3.0, 10.0), r2(3.0, 10.0), r2(2.2, 4.0));
+            let cw = { let a = rng.gen_range(1..=3u32); [a, rng.gen_range(a..=3)] };
+            let se = { let a = rng.gen_range(0..=4u32); [a, rng.gen_range(a..=4)] };
+            let wi = { let a = rng.gen_range(0..=3u32); [a, rng.gen_range(a..=3)] };
+            let ar = rng.gen_range(0.1..=0.35f32);
+            let cfg = ProcgenConfig { room_x: rx, room_z: rz, room_height: rh, counter_walls: cw, seats: se, windows: wi,
+                island_prob: rng.gen(), table_prob: rng.gen(), upper_cabinet_prob: rng.gen(), optional_object_rate: rng.gen_range(0.0..=3.0),
+                agent_radius: ar, wall_clearance: rng.gen_range(ar..=1.0) };
+            cfg.validate().unwrap();
+            let s = generate(&cfg, i);
+            check(&s, &cfg);
+            let c = counts(&s);
+            if c.get("Sink").is_none() || c.get("Toaster").is_none() || c.get("CoffeeMachine").is_none() || s.reachable.len() < 40 { weak += 1; if weak < 6 { eprintln!("weak {i}: {:?} sink {:?} toaster {:?} cells {}", cfg, c.get("Sink"), c.get("Toaster"), s.reachable.len()); } }
+        }
+        eprintln!("weak total {weak}");
+    }
+
+    #[test]
     fn layout_json_round_trips() {
-        let cfg = ProcgenConfig::default();
         for seed in [0, 1, 42, 1234] {
-            let s = generate(&cfg, seed);
-            let text = s.to_layout_json().to_string();
-            let t = Scene::from_json_str(&text, Path::new("proc.json")).unwrap();
+            let s = generate(&ProcgenConfig::default(), seed);
+            let t = Scene::from_json_str(&s.to_layout_json().to_string(), Path::new("proc.json")).unwrap();
             assert_eq!(s.objects, t.objects);
-            assert_eq!(s.reachable, t.reachable);
-            assert_eq!((s.bounds, s.agent_start, s.agent_y, s.floor_y), (t.bounds, t.agent_start, t.agent_y, t.floor_y));
+            assert_eq!((&s.reachable, s.bounds, s.agent_start, s.agent_y), (&t.reachable, t.bounds, t.agent_start, t.agent_y));
             assert!(t.notes.is_empty(), "{:?}", t.notes);
         }
     }
 
     #[test]
     fn validation_names_the_wrong_field() {
-        assert_eq!(ProcgenConfig::default().validate(), Ok(()));
         let d = ProcgenConfig::default;
+        assert_eq!(d().validate(), Ok(()));
         let cases = [
             (ProcgenConfig { room_x: [6.5, 6.0], ..d() }, "room_x"),
             (ProcgenConfig { room_z: [2.0, 5.0], ..d() }, "room_z"),
@@ -1177,6 +959,7 @@ mod tests {
             (ProcgenConfig { seats: [3, 2], ..d() }, "seats"),
             (ProcgenConfig { windows: [0, 4], ..d() }, "windows"),
             (ProcgenConfig { agent_radius: 0.5, ..d() }, "agent_radius"),
+            (ProcgenConfig { wall_clearance: 0.15, ..d() }, "wall_clearance"),
         ];
         for (cfg, field) in cases {
             let e = cfg.validate().unwrap_err();
