@@ -103,6 +103,9 @@ pub struct BuildArgs {
     /// Parameter preset: `paper` (0.1 m lattice, 224 px images) or `small` (0.25 m, 32 px).
     #[arg(long, default_value = "small")]
     pub preset: String,
+    /// TOML file of cache parameters (see configs/cache/); replaces the preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Lattice resolution in metres (overrides the preset).
     #[arg(long)]
     pub resolution: Option<f32>,
@@ -197,7 +200,23 @@ pub fn params_from(preset: &str, resolution: Option<f32>, image_size: Option<u32
 }
 
 fn build(a: BuildArgs) -> Result<()> {
-    let params = params_from(&a.preset, a.resolution, a.image_size, a.visibility_distance)?;
+    let params = match &a.config {
+        Some(f) => {
+            let mut p = CacheParams::from_toml_file(f)?;
+            if let Some(r) = a.resolution {
+                p.lattice.resolution = r;
+            }
+            if let Some(s) = a.image_size {
+                p.image_size = s;
+            }
+            if let Some(v) = a.visibility_distance {
+                p.view.visibility_distance = v;
+            }
+            p.validate().map_err(|(k, r)| anyhow::anyhow!("parameter {k}: {r}"))?;
+            p
+        }
+        None => params_from(&a.preset, a.resolution, a.image_size, a.visibility_distance)?,
+    };
     if let Some(t) = a.threads {
         rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
     }

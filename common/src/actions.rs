@@ -135,9 +135,8 @@ impl ActionSpace {
         }
     }
 
-    /// Whether an action is admissible at a stage.
-    pub fn admissible(self, a: Action, stage: u8) -> bool {
-        let m = StageMask::new(self, stage);
+    /// Whether an action is admissible under a stage's mask.
+    pub fn admissible(self, a: Action, m: &StageMask) -> bool {
         match (self, a) {
             (Self::Sh16, Action::Single(i)) => i < 16,
             (Self::Sh504, Action::Single(i)) => m.single.get(i as usize).copied().unwrap_or(false),

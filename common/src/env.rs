@@ -6,7 +6,7 @@
 //! Each step applies the move-first kinematics, integrates the new view into the GSSG and
 //! pays the reward of `reward`. A finished env in a batch resets at once.
 
-use crate::actions::{Action, ActionSpace, Command};
+use crate::actions::{Action, ActionSpace, Command, StageMask};
 use crate::cache::{Cache, CachedScene};
 use crate::error::ConfigError;
 use crate::freespace::FreeSpace;
@@ -194,6 +194,7 @@ pub struct Env {
     last_action: Option<Action>,
     stats: EpisodeStats,
     stage: u8,
+    mask: StageMask,
 }
 
 impl Env {
@@ -201,6 +202,7 @@ impl Env {
     pub fn new(world: Arc<World>, pool: Vec<usize>, seed: u64) -> Env {
         assert!(!pool.is_empty() && pool.iter().all(|&s| s < world.scenes.len()), "scene pool must name scenes of the world");
         let n = world.scenes.len();
+        let world_space = world.cfg.action_space;
         let mut e = Env {
             world,
             pool,
@@ -215,6 +217,7 @@ impl Env {
             last_action: None,
             stats: empty_stats(String::new()),
             stage: crate::actions::NUM_STAGES,
+            mask: StageMask::new(world_space, crate::actions::NUM_STAGES),
         };
         e.reset();
         e
@@ -259,6 +262,7 @@ impl Env {
     /// Sets the curriculum stage (1..=4) whose masks decide admissibility.
     pub fn set_stage(&mut self, stage: u8) {
         self.stage = stage.clamp(1, crate::actions::NUM_STAGES);
+        self.mask = StageMask::new(self.world.cfg.action_space, self.stage);
     }
 
     pub fn stage(&self) -> u8 {
@@ -271,7 +275,7 @@ impl Env {
         let world = Arc::clone(&self.world);
         let cfg = &world.cfg;
         let cmd = cfg.action_space.decode(action).ok_or_else(|| format!("{action:?} is not an action of {}", cfg.action_space.name()))?;
-        if !cmd.stop && !cfg.action_space.admissible(action, self.stage) {
+        if !cmd.stop && !cfg.action_space.admissible(action, &self.mask) {
             return Err(format!("{action:?} is not admissible at curriculum stage {}", self.stage));
         }
         Ok(self.apply(&world, cmd, action))

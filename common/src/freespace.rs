@@ -204,8 +204,14 @@ impl FreeSpace {
     /// Whether the floor point `(x, z)` is free (outside the bitmap is blocked).
     #[inline]
     pub fn is_free(&self, x: f32, z: f32) -> bool {
-        let fi = (x - self.origin.0) / self.fine_cell;
-        let fj = (z - self.origin.1) / self.fine_cell;
+        let inv = 1.0 / self.fine_cell;
+        self.is_free_cell((x - self.origin.0) * inv, (z - self.origin.1) * inv)
+    }
+
+    /// Whether the point at fractional bitmap coordinates `(fi, fj)` (units of fine cells
+    /// from the origin) is free.
+    #[inline]
+    pub fn is_free_cell(&self, fi: f32, fj: f32) -> bool {
         if !(fi >= 0.0 && fj >= 0.0) {
             return false;
         }

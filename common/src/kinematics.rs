@@ -64,9 +64,13 @@ fn translate(space: &FreeSpace, substep: f32, pos: u32, heading: u16, length: f3
     let n = (length / substep).ceil().max(1.0) as u32;
     let mut travelled = 0.0f32;
     let mut blocked = false;
+    // Walk in bitmap units: one multiply-add per sub-step.
+    let inv = 1.0 / space.fine_cell;
+    let (fi0, fj0) = ((x0 - space.origin.0) * inv, (z0 - space.origin.1) * inv);
+    let (di, dj) = (dx * inv, dz * inv);
     for k in 1..=n {
         let t = (k as f32 * substep).min(length);
-        if !space.is_free(x0 + dx * t, z0 + dz * t) {
+        if !space.is_free_cell(fi0 + di * t, fj0 + dj * t) {
             blocked = true;
             break;
         }

@@ -115,12 +115,10 @@ impl Scene {
             .objects
             .iter()
             .map(|o| {
-                let c = o.bbox.center();
-                let s = o.bbox.size();
                 serde_json::json!({
                     "objectId": o.id,
                     "objectType": o.kind.name(),
-                    "aabb": {"center": {"x": c.x, "y": c.y, "z": c.z}, "size": {"x": s.x, "y": s.y, "z": s.z}},
+                    "aabb": box_json(&o.bbox),
                     "parentReceptacles": o.parents.iter().map(|&p| self.objects[p as usize].id.clone()).collect::<Vec<_>>(),
                     "pickupable": o.pickupable,
                     "receptacle": o.receptacle,
@@ -129,12 +127,10 @@ impl Scene {
                 })
             })
             .collect();
-        let c = self.bounds.center();
-        let s = self.bounds.size();
         let mut v = serde_json::json!({
             "scene": self.name,
             "grid_size": self.grid_size,
-            "scene_bounds": {"center": {"x": c.x, "y": c.y, "z": c.z}, "size": {"x": s.x, "y": s.y, "z": s.z}},
+            "scene_bounds": box_json(&self.bounds),
             "reachable": self.reachable.iter().map(|&(x, z)| serde_json::json!([x, z, "G"])).collect::<Vec<_>>(),
             "reachable_inside_v5_floor_object_aabb": [],
             "objects": objects,
@@ -158,15 +154,32 @@ fn json_error(e: serde_json::Error, file: &Path) -> LayoutError {
 
 #[derive(Deserialize)]
 struct RawXyz {
-    x: f32,
-    y: f32,
-    z: f32,
+    x: f64,
+    y: f64,
+    z: f64,
 }
 
 impl From<&RawXyz> for Vec3 {
     fn from(r: &RawXyz) -> Vec3 {
-        Vec3::new(r.x, r.y, r.z)
+        Vec3::new(r.x as f32, r.y as f32, r.z as f32)
     }
+}
+
+/// A box from a centre and size read in double precision, so that boxes written by
+/// `to_layout_json` (centre and size computed in f64 from the f32 corners) read back exactly.
+fn box_from(c: &RawXyz, s: &RawXyz) -> Aabb {
+    let lo = |c: f64, s: f64| (c - s / 2.0) as f32;
+    let hi = |c: f64, s: f64| (c + s / 2.0) as f32;
+    Aabb { min: Vec3::new(lo(c.x, s.x), lo(c.y, s.y), lo(c.z, s.z)), max: Vec3::new(hi(c.x, s.x), hi(c.y, s.y), hi(c.z, s.z)) }
+}
+
+fn box_json(b: &Aabb) -> serde_json::Value {
+    let c = |a: f32, b: f32| (a as f64 + b as f64) / 2.0;
+    let s = |a: f32, b: f32| b as f64 - a as f64;
+    serde_json::json!({
+        "center": {"x": c(b.min.x, b.max.x), "y": c(b.min.y, b.max.y), "z": c(b.min.z, b.max.z)},
+        "size": {"x": s(b.min.x, b.max.x), "y": s(b.min.y, b.max.y), "z": s(b.min.z, b.max.z)},
+    })
 }
 
 #[derive(Deserialize)]
@@ -285,7 +298,7 @@ impl RawLayout {
             objects.push(SceneObject {
                 id: o.id.clone(),
                 kind,
-                bbox: Aabb::from_center_size(c, s),
+                bbox: box_from(&o.aabb.center, &o.aabb.size),
                 parents,
                 pickupable: o.pickupable,
                 receptacle: o.receptacle,
@@ -308,7 +321,7 @@ impl RawLayout {
                 if !c.is_finite() || !s.is_finite() || s.x <= 0.0 || s.z <= 0.0 {
                     return Err(invalid(format!("scene_bounds centre {c:?} size {s:?} is not a box")));
                 }
-                Aabb::from_center_size(c, s)
+                box_from(&b.center, &b.size)
             }
             None => {
                 notes.push("no scene_bounds: using the union of the object boxes".into());

@@ -63,6 +63,16 @@ impl CacheParams {
         }
     }
 
+    /// Reads parameters from a TOML file (missing keys take their defaults; unknown keys
+    /// and invalid values are refused with the key and the reason).
+    pub fn from_toml_file(path: &std::path::Path) -> Result<Self, crate::error::ConfigError> {
+        use crate::error::ConfigError;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: path.to_path_buf(), message: e.to_string() })?;
+        let p: CacheParams = toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.to_path_buf(), message: e.to_string() })?;
+        p.validate().map_err(|(key, reason)| ConfigError::Invalid { key, reason })?;
+        Ok(p)
+    }
+
     pub fn validate(&self) -> Result<(), (String, String)> {
         self.lattice.validate()?;
         self.view.validate()?;
