@@ -4,7 +4,8 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use essg_common::cache::{build_cache, Cache, CacheParams, Progress};
+use essg_common::backbone::Backbone;
+use essg_common::cache::{build_cache_with, Cache, CacheParams, Progress};
 use essg_common::labels;
 use essg_common::procgen::ProcgenConfig;
 use essg_common::scene::Scene;
@@ -115,6 +116,10 @@ pub struct BuildArgs {
     /// Visibility distance in metres (overrides the preset).
     #[arg(long)]
     pub visibility_distance: Option<f32>,
+    /// ResNet18 backbone weights (safetensors, .ot or .pt with torchvision names): store its
+    /// frozen 512-d RGB features per pose (needs RGB images of at least 32 px).
+    #[arg(long)]
+    pub backbone: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -220,12 +225,13 @@ fn build(a: BuildArgs) -> Result<()> {
     if let Some(t) = a.threads {
         rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
     }
+    let backbone = a.backbone.as_deref().map(Backbone::load).transpose()?;
     let scenes = a.source.load()?;
     let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(0) };
     bar.set_style(ProgressStyle::with_template("{msg:>14} [{bar:40}] {pos}/{len} poses {per_sec} eta {eta}").unwrap().progress_chars("=> "));
     let scene_name = Mutex::new(String::new());
     let t0 = std::time::Instant::now();
-    let meta = build_cache(&a.out, &scenes, &params, &|p| match p {
+    let meta = build_cache_with(&a.out, &scenes, &params, backbone.as_ref(), &|p| match p {
         Progress::Scene { name, poses, .. } => {
             bar.set_length(poses as u64);
             bar.set_position(0);
@@ -259,6 +265,9 @@ fn inspect(path: &PathBuf, json: bool) -> Result<()> {
     let m = &c.meta;
     println!("cache {} ({:.1} MiB), format {}, built by {}", path.display(), bytes as f64 / 1048576.0, m.format_version, m.builder);
     println!("content hash {}", m.content_hash);
+    if m.feature_dim > 0 {
+        println!("backbone features: {} per pose, from {}", m.feature_dim, m.backbone.as_deref().unwrap_or("?"));
+    }
     println!(
         "lattice {} m, {} headings; images {}x{} (depth {}, rgb {}); fov {} deg, visibility {} m, horizon {} deg",
         m.params.lattice.resolution,

@@ -5,6 +5,7 @@
 //! `reward`, `env`) steps batches of them; `policy` holds the reference policies and
 //! `eval` the paper's metrics.
 
+pub mod backbone;
 pub mod cache;
 pub mod camera;
 pub mod error;

@@ -12,7 +12,8 @@ use super::lmdb;
 use crate::error::CacheError;
 use crate::freespace::FreeSpace;
 use crate::relations::{self, Edge};
-use crate::render::Renderer;
+use crate::backbone::{Backbone, FEATURE_DIM};
+use crate::render::{Frame, Renderer};
 use crate::scene::Scene;
 use crate::visibility::{Sighting, VisibilityModel};
 use rayon::prelude::*;
@@ -81,7 +82,21 @@ pub fn build_cache(
     params: &CacheParams,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<CacheMeta, CacheError> {
+    build_cache_with(path, scenes, params, None, progress)
+}
+
+/// [`build_cache`] with frozen-backbone features per pose when a backbone is given.
+pub fn build_cache_with(
+    path: &Path,
+    scenes: &[Scene],
+    params: &CacheParams,
+    backbone: Option<&Backbone>,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<CacheMeta, CacheError> {
     params.validate().map_err(|(k, r)| CacheError::Build(format!("parameter {k}: {r}")))?;
+    if backbone.is_some() && !(params.stores_rgb() && params.image_size >= 32) {
+        return Err(CacheError::Build("backbone features need RGB images of at least 32 px (image_size, rgb)".into()));
+    }
     if scenes.is_empty() {
         return Err(CacheError::Build("no scenes to build".into()));
     }
@@ -116,6 +131,27 @@ pub fn build_cache(
         lmdb::put_scene(&env, &partial, si as u16, &bytes)?;
         for start in (0..n).step_by(CHUNK) {
             let end = (start + CHUNK).min(n);
+            let frames: Vec<Option<Frame>> = (start..end)
+                .into_par_iter()
+                .map(|k| {
+                    (size > 0).then(|| {
+                        let (x, z) = views.space.position_xz((k / h) as u32);
+                        let cam = model.camera(x, z, views.space.heading_deg((k % h) as u16), params.view.horizon);
+                        renderer.render(&cam, size, size)
+                    })
+                })
+                .collect();
+            let features: Option<Vec<f32>> = match backbone {
+                Some(b) => {
+                    let mut all = Vec::with_capacity(frames.len() * FEATURE_DIM);
+                    for batch in frames.chunks(64) {
+                        let rgb: Vec<u8> = batch.iter().flat_map(|f| f.as_ref().map(|f| f.rgb.clone()).unwrap_or_default()).collect();
+                        all.extend(b.features(&rgb, batch.len(), size as usize).map_err(|e| CacheError::Build(format!("{}: {e}", scene.name)))?);
+                    }
+                    Some(all)
+                }
+                None => None,
+            };
             let records: Vec<Vec<u8>> = (start..end)
                 .into_par_iter()
                 .map(|k| {
@@ -123,18 +159,15 @@ pub fn build_cache(
                         .iter()
                         .map(|e| views.gt_edges.binary_search_by_key(&(e.0, e.1, e.2 as u8), |g| (g.0, g.1, g.2 as u8)).unwrap_or(0) as u32)
                         .collect();
-                    let frame = (size > 0).then(|| {
-                        let (x, z) = views.space.position_xz((k / h) as u32);
-                        let cam = model.camera(x, z, views.space.heading_deg((k % h) as u16), params.view.horizon);
-                        renderer.render(&cam, size, size)
-                    });
+                    let frame = frames[k - start].as_ref();
+                    let feat = features.as_ref().map(|f| &f[(k - start) * FEATURE_DIM..(k - start + 1) * FEATURE_DIM]);
                     encode_pose(
                         &views.sightings[k],
                         &edge_ids,
                         size,
-                        frame.as_ref().filter(|_| params.depth).map(|f| &f.depth_mm[..]),
-                        frame.as_ref().filter(|_| params.rgb).map(|f| &f.rgb[..]),
-                        None,
+                        frame.filter(|_| params.depth).map(|f| &f.depth_mm[..]),
+                        frame.filter(|_| params.rgb).map(|f| &f.rgb[..]),
+                        feat,
                     )
                 })
                 .collect();
@@ -159,7 +192,8 @@ pub fn build_cache(
         content_hash,
         params: params.clone(),
         scenes: summaries,
-        feature_dim: 0,
+        feature_dim: if backbone.is_some() { FEATURE_DIM as u32 } else { 0 },
+        backbone: backbone.map(|b| b.source.display().to_string()),
         builder: format!("essg-common {}", env!("CARGO_PKG_VERSION")),
     };
     lmdb::put_meta(&env, &partial, &meta)?;

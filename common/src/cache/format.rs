@@ -116,6 +116,9 @@ pub struct CacheMeta {
     pub scenes: Vec<SceneSummary>,
     /// Dimension of the frozen-backbone features stored per pose (0: none).
     pub feature_dim: u32,
+    /// The weights file the features were computed with.
+    #[serde(default)]
+    pub backbone: Option<String>,
     pub builder: String,
 }
 

@@ -96,6 +96,10 @@ impl Cache {
                 if rec.sightings.iter().any(|s| s.object >= n_obj) || rec.edges.iter().any(|&e| e >= n_edges) {
                     return Err(corrupt(format!("scene {} pose {pose}: names an object or edge outside the scene", summary.name)));
                 }
+                let nf = rec.features.map_or(0, |f| f.len() / 4);
+                if nf != meta.feature_dim as usize {
+                    return Err(corrupt(format!("scene {} pose {pose}: {nf} features, the cache says {}", summary.name, meta.feature_dim)));
+                }
                 if (rec.depth.is_some() || rec.rgb.is_some()) && (rec.width != size || rec.height != size) {
                     return Err(corrupt(format!("scene {} pose {pose}: {}x{} image, the cache says {size}", summary.name, rec.width, rec.height)));
                 }
@@ -149,6 +153,26 @@ impl Cache {
                 return Err(corrupt(format!("RGB buffer of {} bytes for a {}-byte image", out.len(), c.len())));
             }
             out.copy_from_slice(c);
+        }
+        Ok(())
+    }
+
+    /// Copies the frozen-backbone features of a pose (`meta.feature_dim` floats).
+    pub fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
+        let corrupt = |problem: String| CacheError::Corrupt { file: self.path.clone(), problem };
+        let r = self.env.read_txn().map_err(|e| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() })?;
+        let v = self
+            .poses
+            .get(&r, &pose_key(scene as u16, pose))
+            .map_err(|e| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() })?
+            .ok_or_else(|| corrupt(format!("pose record {scene}/{pose} is missing")))?;
+        let rec = decode_pose(v).map_err(|p| corrupt(format!("pose {scene}/{pose}: {p}")))?;
+        let f = rec.features.ok_or_else(|| corrupt("the cache stores no backbone features".into()))?;
+        if out.len() * 4 != f.len() {
+            return Err(corrupt(format!("feature buffer of {} values for {} features", out.len(), f.len() / 4)));
+        }
+        for (o, c) in out.iter_mut().zip(f.chunks_exact(4)) {
+            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
         }
         Ok(())
     }
