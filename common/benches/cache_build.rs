@@ -3,6 +3,7 @@
 //! `../shared` is beside the checkout, else procedural kitchens.
 //! Run: `cargo bench -p essg-common --bench cache_build`.
 
+use essg_common::cache::format::encode_pose;
 use essg_common::cache::{build_cache, CacheParams};
 use essg_common::freespace::FreeSpace;
 use essg_common::render::Renderer;
@@ -46,14 +47,20 @@ fn main() {
     let model = VisibilityModel::new(s, &space, &p.view);
     let r = Renderer::new(s, &model);
     let mut times = Vec::new();
+    let (mut raw, mut lz4) = (Vec::new(), Vec::new());
     for k in 0..20u32 {
         let (x, z) = space.position_xz(k * 7 % space.num_positions() as u32);
         let cam = model.camera(x, z, (k * 15) as f32, 0.0);
         let t = Instant::now();
-        std::hint::black_box(r.render(&cam, 224, 224));
+        let f = std::hint::black_box(r.render(&cam, 224, 224));
         times.push(t.elapsed().as_secs_f64() * 1000.0);
+        for (compress, out) in [(false, &mut raw), (true, &mut lz4)] {
+            out.push(encode_pose(&[], &[], 224, Some(&f.depth_mm), Some(&f.rgb), None, compress).len() as f64);
+        }
     }
     println!("render_ms_per_frame_224px_1thread: {:.2} ms", median(times));
+    println!("pose_record_kib_224px_raw: {:.1} KiB", median(raw) / 1024.0);
+    println!("pose_record_kib_224px_lz4: {:.1} KiB", median(lz4) / 1024.0);
     let mut vt = Vec::new();
     for k in 0..200u32 {
         let (x, z) = space.position_xz(k * 13 % space.num_positions() as u32);

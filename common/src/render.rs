@@ -48,11 +48,17 @@ impl Renderer {
 
     /// Renders a `w x h` frame from `cam`.
     pub fn render(&self, cam: &Camera, w: u32, h: u32) -> Frame {
+        self.render_impl(cam, w, h, true)
+    }
+
+    /// `cull` limits each box to the pixels its projection covers (the same image, faster).
+    fn render_impl(&self, cam: &Camera, w: u32, h: u32, cull: bool) -> Frame {
         let mut depth_mm = Vec::with_capacity((w * h) as usize);
         let mut rgb = Vec::with_capacity((w * h * 3) as usize);
-        // Cull boxes entirely behind the camera plane.
+        // Cull boxes entirely behind the camera plane, and give each box the pixel
+        // rectangle its corners project to (the whole image when a corner is behind).
         let fwd = cam.forward;
-        let live: Vec<&(Aabb, [u8; 3])> = self
+        let live: Vec<(&(Aabb, [u8; 3]), [u32; 4])> = self
             .boxes
             .iter()
             .filter(|(b, _)| {
@@ -61,6 +67,7 @@ impl Renderer {
                 let r = 0.5 * (s.x * fwd.x.abs() + s.y * fwd.y.abs() + s.z * fwd.z.abs());
                 c.dot(fwd) + r > 0.0 && !b.contains(cam.eye)
             })
+            .filter_map(|bc| if cull { screen_rect(cam, &bc.0, w, h).map(|r| (bc, r)) } else { Some((bc, [0, w - 1, 0, h - 1])) })
             .collect();
         for j in 0..h {
             for i in 0..w {
@@ -80,7 +87,10 @@ impl Renderer {
                     }
                     None => (1e4, [0, 0, 0], 1),
                 };
-                for (b, c) in &live {
+                for ((b, c), r) in &live {
+                    if i < r[0] || i > r[1] || j < r[2] || j > r[3] {
+                        continue;
+                    }
                     if let Some((t0, _)) = b.ray_interval(cam.eye, inv, t) {
                         if t0 > 1e-4 && t0 < t {
                             t = t0;
@@ -99,6 +109,37 @@ impl Renderer {
     }
 }
 
+/// Inclusive pixel rectangle `[i0, i1, j0, j1]` covering the projection of a box, or
+/// `None` when it projects outside the image.
+fn screen_rect(cam: &Camera, b: &Aabb, w: u32, h: u32) -> Option<[u32; 4]> {
+    let (mut u0, mut u1, mut v0, mut v1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+    for k in 0..8 {
+        let p = Vec3::new(
+            if k & 1 == 0 { b.min.x } else { b.max.x },
+            if k & 2 == 0 { b.min.y } else { b.max.y },
+            if k & 4 == 0 { b.min.z } else { b.max.z },
+        );
+        let d = p - cam.eye;
+        let zc = d.dot(cam.forward);
+        if zc <= 1e-3 {
+            return Some([0, w - 1, 0, h - 1]);
+        }
+        let u = d.dot(cam.right) / (zc * cam.tan_h);
+        let v = d.dot(cam.up) / (zc * cam.tan_v);
+        u0 = u0.min(u);
+        u1 = u1.max(u);
+        v0 = v0.min(v);
+        v1 = v1.max(v);
+    }
+    if u1 < -1.0 || u0 > 1.0 || v1 < -1.0 || v0 > 1.0 {
+        return None;
+    }
+    // Pixel i covers u in [2i/w - 1, 2(i+1)/w - 1]; rows run top (v = 1) to bottom.
+    let px = |u: f32| (((u + 1.0) * 0.5 * w as f32).floor() as i64).clamp(0, w as i64 - 1) as u32;
+    let py = |v: f32| (((1.0 - v) * 0.5 * h as f32).floor() as i64).clamp(0, h as i64 - 1) as u32;
+    Some([px(u0), px(u1), py(v1), py(v0)])
+}
+
 fn shell_axis(room: &Aabb, p: Vec3) -> u8 {
     let dx = (p.x - room.min.x).abs().min((p.x - room.max.x).abs());
     let dy = (p.y - room.min.y).abs().min((p.y - room.max.y).abs());
@@ -114,4 +155,29 @@ fn shell_axis(room: &Aabb, p: Vec3) -> u8 {
 
 fn entry_axis(b: &Aabb, p: Vec3) -> u8 {
     shell_axis(b, p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::freespace::{FreeSpace, LatticeParams};
+    use crate::visibility::ViewParams;
+
+    #[test]
+    fn screen_rectangles_do_not_change_the_image() {
+        for seed in 0..3 {
+            let scene = crate::procgen::generate(&Default::default(), seed);
+            let space = FreeSpace::build(&scene, &LatticeParams::default());
+            let model = VisibilityModel::new(&scene, &space, &ViewParams::default());
+            let r = Renderer::new(&scene, &model);
+            for k in 0..12u32 {
+                let (x, z) = space.position_xz(k * 37 % space.num_positions() as u32);
+                let cam = model.camera(x, z, (k * 30) as f32, if k % 3 == 0 { 30.0 } else { 0.0 });
+                let fast = r.render(&cam, 48, 40);
+                let full = r.render_impl(&cam, 48, 40, false);
+                assert_eq!(fast, full, "scene {seed} view {k}");
+                assert!(fast.depth_mm.iter().all(|&d| d > 0));
+            }
+        }
+    }
 }

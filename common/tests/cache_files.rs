@@ -67,7 +67,9 @@ fn garbage_and_missing_files_are_refused() {
 #[test]
 fn corrupted_records_fail_verification() {
     let dir = tempfile::tempdir().unwrap();
-    let (path, c) = support::build(dir.path(), "c.lmdb", &support::procedural(1, 5), &support::tiny_params());
+    let mut p = support::tiny_params();
+    p.compress_images = false; // raw pixels, so the test can find and damage them in the file
+    let (path, c) = support::build(dir.path(), "c.lmdb", &support::procedural(1, 5), &p);
     drop(c);
     // Flip bytes inside the RGB region of the data pages: find a run of the renderer's
     // wall colour and damage it, leaving LMDB's own page structure alone.
@@ -149,4 +151,26 @@ fn backbone_features_are_stored_per_pose() {
     std::fs::write(&bad, b"not weights").unwrap();
     let e = Backbone::load(&bad).err().unwrap().to_string();
     assert!(e.contains("bad.safetensors"), "{e}");
+}
+
+#[test]
+fn compressed_images_read_back_exactly_and_smaller() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenes = support::procedural(1, 13);
+    let mut raw = support::tiny_params();
+    raw.image_size = 32;
+    raw.compress_images = false;
+    let mut lz = raw.clone();
+    lz.compress_images = true;
+    let (pa, a) = support::build(dir.path(), "raw.lmdb", &scenes, &raw);
+    let (pb, b) = support::build(dir.path(), "lz4.lmdb", &scenes, &lz);
+    let (mut d1, mut d2) = (vec![0f32; 1024], vec![0f32; 1024]);
+    let (mut c1, mut c2) = (vec![0u8; 3072], vec![0u8; 3072]);
+    for pose in (0..a.scenes[0].num_poses() as u32).step_by(97) {
+        a.read_images(0, pose, Some(&mut d1), Some(&mut c1)).unwrap();
+        b.read_images(0, pose, Some(&mut d2), Some(&mut c2)).unwrap();
+        assert_eq!((&d1, &c1), (&d2, &c2), "pose {pose}");
+    }
+    let (sa, sb) = (std::fs::metadata(pa).unwrap().len(), std::fs::metadata(pb).unwrap().len());
+    assert!(sb * 2 < sa, "compressed {sb} bytes vs raw {sa}");
 }

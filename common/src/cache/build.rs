@@ -168,6 +168,7 @@ pub fn build_cache_with(
                         frame.filter(|_| params.depth).map(|f| &f.depth_mm[..]),
                         frame.filter(|_| params.rgb).map(|f| &f.rgb[..]),
                         feat,
+                        params.compress_images,
                     )
                 })
                 .collect();

@@ -32,11 +32,20 @@ pub struct CacheParams {
     pub image_size: u32,
     pub depth: bool,
     pub rgb: bool,
+    /// LZ4-compress the images of each pose record (the box renderings compress well).
+    pub compress_images: bool,
 }
 
 impl Default for CacheParams {
     fn default() -> Self {
-        CacheParams { lattice: LatticeParams::default(), view: ViewParams::default(), image_size: 224, depth: true, rgb: true }
+        CacheParams {
+            lattice: LatticeParams::default(),
+            view: ViewParams::default(),
+            image_size: 224,
+            depth: true,
+            rgb: true,
+            compress_images: true,
+        }
     }
 }
 
@@ -148,19 +157,55 @@ pub fn pose_key(scene: u16, pose: u32) -> [u8; 6] {
 const HEADER: usize = 12;
 const FLAG_DEPTH: u8 = 1;
 const FLAG_RGB: u8 = 2;
+const FLAG_LZ4: u8 = 4;
 
-/// A decoded view of a pose record that borrows the image bytes.
+/// A decoded view of a pose record that borrows from the record's bytes; images are
+/// decompressed on demand.
 #[derive(Debug, PartialEq)]
 pub struct PoseRecord<'a> {
     pub sightings: Vec<Sighting>,
     pub edges: Vec<u32>,
     pub width: u16,
     pub height: u16,
-    /// Little-endian u16 depth in millimetres, `width * height` values.
-    pub depth: Option<&'a [u8]>,
-    pub rgb: Option<&'a [u8]>,
+    pub has_depth: bool,
+    pub has_rgb: bool,
+    compressed: bool,
+    /// Depth (u16 LE, millimetres) then RGB bytes, possibly LZ4-compressed.
+    images: &'a [u8],
     /// Little-endian f32 features.
     pub features: Option<&'a [u8]>,
+}
+
+impl<'a> PoseRecord<'a> {
+    fn image_bytes(&self) -> usize {
+        let px = self.width as usize * self.height as usize;
+        (if self.has_depth { px * 2 } else { 0 }) + (if self.has_rgb { px * 3 } else { 0 })
+    }
+
+    /// The image block, depth bytes first, then RGB.
+    pub fn images(&self) -> Result<std::borrow::Cow<'a, [u8]>, String> {
+        if !self.compressed {
+            return Ok(std::borrow::Cow::Borrowed(self.images));
+        }
+        let raw = lz4_flex::block::decompress_size_prepended(self.images).map_err(|e| format!("image block does not decompress: {e}"))?;
+        if raw.len() != self.image_bytes() {
+            return Err(format!("image block decompresses to {} bytes, expected {}", raw.len(), self.image_bytes()));
+        }
+        Ok(std::borrow::Cow::Owned(raw))
+    }
+
+    /// Depth bytes (u16 LE millimetres) out of an image block from [`PoseRecord::images`].
+    pub fn depth_of<'b>(&self, block: &'b [u8]) -> Option<&'b [u8]> {
+        let px = self.width as usize * self.height as usize;
+        self.has_depth.then(|| &block[..px * 2])
+    }
+
+    /// RGB bytes out of an image block from [`PoseRecord::images`].
+    pub fn rgb_of<'b>(&self, block: &'b [u8]) -> Option<&'b [u8]> {
+        let px = self.width as usize * self.height as usize;
+        let off = if self.has_depth { px * 2 } else { 0 };
+        self.has_rgb.then(|| &block[off..off + px * 3])
+    }
 }
 
 /// Encodes a pose record.
@@ -171,17 +216,30 @@ pub fn encode_pose(
     depth_mm: Option<&[u16]>,
     rgb: Option<&[u8]>,
     features: Option<&[f32]>,
+    compress: bool,
 ) -> Vec<u8> {
     let px = (size * size) as usize;
     let feat = features.map_or(0, |f| f.len());
-    let mut out = Vec::with_capacity(HEADER + sightings.len() * 6 + edges.len() * 4 + px * 5 + feat * 4);
+    let has_images = depth_mm.is_some() || rgb.is_some();
+    let mut block = Vec::with_capacity(px * 5);
+    if let Some(d) = depth_mm {
+        for v in d {
+            block.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    if let Some(c) = rgb {
+        block.extend_from_slice(c);
+    }
+    let compress = compress && has_images;
+    let block = if compress { lz4_flex::block::compress_prepend_size(&block) } else { block };
+    let mut out = Vec::with_capacity(HEADER + sightings.len() * 6 + edges.len() * 4 + 4 + block.len() + feat * 4);
     out.extend_from_slice(&(sightings.len() as u16).to_le_bytes());
     out.extend_from_slice(&(edges.len() as u16).to_le_bytes());
-    let (w, h) = if depth_mm.is_some() || rgb.is_some() { (size as u16, size as u16) } else { (0, 0) };
+    let (w, h) = if has_images { (size as u16, size as u16) } else { (0, 0) };
     out.extend_from_slice(&w.to_le_bytes());
     out.extend_from_slice(&h.to_le_bytes());
     out.extend_from_slice(&(feat as u16).to_le_bytes());
-    let flags = if depth_mm.is_some() { FLAG_DEPTH } else { 0 } | if rgb.is_some() { FLAG_RGB } else { 0 };
+    let flags = if depth_mm.is_some() { FLAG_DEPTH } else { 0 } | if rgb.is_some() { FLAG_RGB } else { 0 } | if compress { FLAG_LZ4 } else { 0 };
     out.push(flags);
     out.push(0);
     for s in sightings {
@@ -191,14 +249,10 @@ pub fn encode_pose(
     for e in edges {
         out.extend_from_slice(&e.to_le_bytes());
     }
-    if let Some(d) = depth_mm {
-        for v in d {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
+    if compress {
+        out.extend_from_slice(&(block.len() as u32).to_le_bytes());
     }
-    if let Some(c) = rgb {
-        out.extend_from_slice(c);
-    }
+    out.extend_from_slice(&block);
     if let Some(f) = features {
         for v in f {
             out.extend_from_slice(&v.to_le_bytes());
@@ -207,23 +261,35 @@ pub fn encode_pose(
     out
 }
 
-/// Decodes a pose record, checking every length against the header.
+/// Decodes a pose record, checking every length against the header (compressed images
+/// are checked when they are decompressed).
 pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, String> {
     if b.len() < HEADER {
         return Err(format!("pose record of {} bytes is shorter than its {HEADER}-byte header", b.len()));
     }
     let u16at = |o: usize| u16::from_le_bytes([b[o], b[o + 1]]);
     let (nv, ne, w, h, nf, flags) = (u16at(0) as usize, u16at(2) as usize, u16at(4), u16at(6), u16at(8) as usize, b[10]);
-    if flags & !(FLAG_DEPTH | FLAG_RGB) != 0 || b[11] != 0 {
+    if flags & !(FLAG_DEPTH | FLAG_RGB | FLAG_LZ4) != 0 || b[11] != 0 {
         return Err(format!("pose record has unknown flags {flags:#x}/{:#x}", b[11]));
     }
     let px = w as usize * h as usize;
     let has_depth = flags & FLAG_DEPTH != 0;
     let has_rgb = flags & FLAG_RGB != 0;
-    if (has_depth || has_rgb) != (px > 0) {
+    let compressed = flags & FLAG_LZ4 != 0;
+    if (has_depth || has_rgb) != (px > 0) || (compressed && px == 0) {
         return Err(format!("pose record flags {flags:#x} disagree with its {w}x{h} image size"));
     }
-    let need = HEADER + nv * 6 + ne * 4 + if has_depth { px * 2 } else { 0 } + if has_rgb { px * 3 } else { 0 } + nf * 4;
+    let fixed = HEADER + nv * 6 + ne * 4;
+    if b.len() < fixed + if compressed { 4 } else { 0 } {
+        return Err(format!("pose record is {} bytes, its header implies at least {fixed}", b.len()));
+    }
+    let block_len = if compressed {
+        u32::from_le_bytes([b[fixed], b[fixed + 1], b[fixed + 2], b[fixed + 3]]) as usize
+    } else {
+        (if has_depth { px * 2 } else { 0 }) + (if has_rgb { px * 3 } else { 0 })
+    };
+    let block_at = fixed + if compressed { 4 } else { 0 };
+    let need = block_at.checked_add(block_len).and_then(|n| n.checked_add(nf * 4)).unwrap_or(usize::MAX);
     if b.len() != need {
         return Err(format!("pose record is {} bytes, its header implies {need}", b.len()));
     }
@@ -235,7 +301,7 @@ pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, String> {
         if !(distance.is_finite() && distance >= 0.0) {
             return Err(format!("pose record has a non-finite or negative distance {distance}"));
         }
-        sightings.push(crate::visibility::Sighting { object, distance });
+        sightings.push(Sighting { object, distance });
         o += 6;
     }
     let mut edges = Vec::with_capacity(ne);
@@ -243,15 +309,9 @@ pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, String> {
         edges.push(u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]));
         o += 4;
     }
-    let mut take = |n: usize| {
-        let s = &b[o..o + n];
-        o += n;
-        s
-    };
-    let depth = has_depth.then(|| take(px * 2));
-    let rgb = has_rgb.then(|| take(px * 3));
-    let features = (nf > 0).then(|| take(nf * 4));
-    Ok(PoseRecord { sightings, edges, width: w, height: h, depth, rgb, features })
+    let images = &b[block_at..block_at + block_len];
+    let features = (nf > 0).then(|| &b[block_at + block_len..]);
+    Ok(PoseRecord { sightings, edges, width: w, height: h, has_depth, has_rgb, compressed, images, features })
 }
 
 #[cfg(test)]
@@ -264,22 +324,36 @@ mod tests {
         let e = vec![0u32, 5, 9];
         let d: Vec<u16> = (0..16).collect();
         let c: Vec<u8> = (0..48).collect();
-        let b = encode_pose(&s, &e, 4, Some(&d), Some(&c), None);
-        let r = decode_pose(&b).unwrap();
-        assert_eq!(r.sightings, s);
-        assert_eq!(r.edges, e);
-        assert_eq!(r.rgb.unwrap(), &c[..]);
-        assert_eq!(r.depth.unwrap().len(), 32);
-        for cut in [0, 5, HEADER, b.len() - 1] {
-            assert!(decode_pose(&b[..cut]).is_err(), "cut at {cut}");
+        for compress in [false, true] {
+            let b = encode_pose(&s, &e, 4, Some(&d), Some(&c), Some(&[1.5, -2.0]), compress);
+            let r = decode_pose(&b).unwrap();
+            assert_eq!(r.sightings, s);
+            assert_eq!(r.edges, e);
+            let block = r.images().unwrap();
+            assert_eq!(r.rgb_of(&block).unwrap(), &c[..]);
+            let depth: Vec<u16> = r.depth_of(&block).unwrap().chunks(2).map(|x| u16::from_le_bytes([x[0], x[1]])).collect();
+            assert_eq!(depth, d);
+            assert_eq!(r.features.unwrap().len(), 8);
+            for cut in [0, 5, HEADER, b.len() - 1] {
+                assert!(decode_pose(&b[..cut]).is_err(), "cut at {cut}");
+            }
+            let mut longer = b.clone();
+            longer.push(0);
+            assert!(decode_pose(&longer).is_err());
+            let mut flags = b.clone();
+            flags[10] = 0x80;
+            assert!(decode_pose(&flags).is_err());
         }
-        let mut longer = b.clone();
-        longer.push(0);
-        assert!(decode_pose(&longer).is_err());
-        let mut flags = b.clone();
-        flags[10] = 0x80;
-        assert!(decode_pose(&flags).is_err());
-        let none = encode_pose(&s, &e, 0, None, None, None);
-        assert!(decode_pose(&none).unwrap().depth.is_none());
+        // A damaged compressed block is refused when decompressed.
+        let mut b = encode_pose(&s, &e, 4, Some(&d), Some(&c), None, true);
+        let n = b.len();
+        b[n - 3] ^= 0xff;
+        b[n - 9] ^= 0xff;
+        if let Ok(r) = decode_pose(&b) {
+            assert!(r.images().map(|x| x.len() != 80 || x[..] != [d.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>(), c.clone()].concat()[..]).unwrap_or(true));
+        }
+        let none = encode_pose(&s, &e, 0, None, None, None, true);
+        let r = decode_pose(&none).unwrap();
+        assert!(!r.has_depth && r.images().unwrap().is_empty());
     }
 }

@@ -100,7 +100,7 @@ impl Cache {
                 if nf != meta.feature_dim as usize {
                     return Err(corrupt(format!("scene {} pose {pose}: {nf} features, the cache says {}", summary.name, meta.feature_dim)));
                 }
-                if (rec.depth.is_some() || rec.rgb.is_some()) && (rec.width != size || rec.height != size) {
+                if (rec.has_depth || rec.has_rgb) && (rec.width != size || rec.height != size) {
                     return Err(corrupt(format!("scene {} pose {pose}: {}x{} image, the cache says {size}", summary.name, rec.width, rec.height)));
                 }
                 sightings.extend_from_slice(&rec.sightings);
@@ -138,8 +138,9 @@ impl Cache {
             .map_err(|e| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() })?
             .ok_or_else(|| corrupt(format!("pose record {scene}/{pose} is missing")))?;
         let rec = decode_pose(v).map_err(|p| corrupt(format!("pose {scene}/{pose}: {p}")))?;
+        let block = rec.images().map_err(|p| corrupt(format!("pose {scene}/{pose}: {p}")))?;
         if let Some(out) = depth_m {
-            let d = rec.depth.ok_or_else(|| corrupt("the cache stores no depth images".into()))?;
+            let d = rec.depth_of(&block).ok_or_else(|| corrupt("the cache stores no depth images".into()))?;
             if out.len() * 2 != d.len() {
                 return Err(corrupt(format!("depth buffer of {} values for a {}-value image", out.len(), d.len() / 2)));
             }
@@ -148,7 +149,7 @@ impl Cache {
             }
         }
         if let Some(out) = rgb {
-            let c = rec.rgb.ok_or_else(|| corrupt("the cache stores no RGB images".into()))?;
+            let c = rec.rgb_of(&block).ok_or_else(|| corrupt("the cache stores no RGB images".into()))?;
             if out.len() != c.len() {
                 return Err(corrupt(format!("RGB buffer of {} bytes for a {}-byte image", out.len(), c.len())));
             }
