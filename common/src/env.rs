@@ -80,7 +80,10 @@ pub struct EnvScene {
     pub name: String,
     pub space: FreeSpace,
     pub n_objects: usize,
+    /// Per object: type id and box centre (the graph encoder's node features).
+    pub objects: Vec<(u16, [f32; 3])>,
     pub gt_nodes: Vec<u32>,
+    pub gt_edges: Vec<crate::relations::Edge>,
     pub n_gt_edges: usize,
     vis_off: Vec<u32>,
     local: Vec<(u16, f32)>,
@@ -96,7 +99,12 @@ impl EnvScene {
             name: c.name().to_string(),
             space: c.record.space.clone(),
             n_objects: objs.len(),
+            objects: objs.iter().map(|o| {
+                let c = o.bbox.center();
+                (o.kind.0, [c.x, c.y, c.z])
+            }).collect(),
             gt_nodes: c.record.gt_nodes.clone(),
+            gt_edges: c.record.gt_edges.clone(),
             n_gt_edges: c.record.gt_edges.len(),
             vis_off: c.vis_off.clone(),
             local,

@@ -12,6 +12,7 @@ pub mod error;
 pub mod freespace;
 pub mod geom;
 pub mod kinematics;
+pub mod net;
 pub mod labels;
 pub mod relations;
 pub mod render;
