@@ -385,6 +385,74 @@ impl Env {
     }
 }
 
+/// Everything an env holds, for checkpoints (the world is not part of it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvSnapshot {
+    pub pool: Vec<usize>,
+    pub rng: Pcg64Mcg,
+    pub scene: usize,
+    pub pos: u32,
+    pub heading: u16,
+    pub t: u32,
+    pub potential: f32,
+    pub steps_since_new: u32,
+    pub last_action: Option<Action>,
+    pub stats: EpisodeStats,
+    pub stage: u8,
+    pub graph: GlobalGraph,
+}
+
+impl Env {
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            pool: self.pool.clone(),
+            rng: self.rng.clone(),
+            scene: self.scene,
+            pos: self.pos,
+            heading: self.heading,
+            t: self.t,
+            potential: self.potential,
+            steps_since_new: self.steps_since_new,
+            last_action: self.last_action,
+            stats: self.stats.clone(),
+            stage: self.stage,
+            graph: self.graph_ref().clone(),
+        }
+    }
+
+    /// Rebuilds an env from a snapshot taken over the same world.
+    pub fn restore(world: Arc<World>, s: EnvSnapshot) -> Result<Env, String> {
+        let n = world.scenes.len();
+        if s.pool.is_empty() || s.pool.iter().any(|&p| p >= n) || s.scene >= n {
+            return Err(format!("env snapshot names scenes outside the {n} of the cache"));
+        }
+        let sc = &world.scenes[s.scene];
+        if s.pos as usize >= sc.space.num_positions() || s.heading >= sc.space.headings || s.graph.g.len() != sc.n_objects {
+            return Err(format!("env snapshot does not fit scene {}", sc.name));
+        }
+        let mut graphs: Vec<Option<GlobalGraph>> = (0..n).map(|_| None).collect();
+        graphs[s.scene] = Some(s.graph);
+        let stage = s.stage.clamp(1, crate::actions::NUM_STAGES);
+        let mask = StageMask::new(world.cfg.action_space, stage);
+        Ok(Env {
+            world,
+            pool: s.pool,
+            rng: s.rng,
+            graphs,
+            scene: s.scene,
+            pos: s.pos,
+            heading: s.heading,
+            t: s.t,
+            potential: s.potential,
+            steps_since_new: s.steps_since_new,
+            last_action: s.last_action,
+            stats: s.stats,
+            stage,
+            mask,
+        })
+    }
+}
+
 fn empty_stats(scene: String) -> EpisodeStats {
     EpisodeStats {
         scene,

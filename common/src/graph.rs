@@ -57,7 +57,7 @@ impl GraphParams {
 }
 
 /// The GSSG of one episode over a scene of `n` objects and `p` lattice positions.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GlobalGraph {
     /// Global visibility per object (0 until seen).
     pub g: Vec<f32>,

@@ -20,7 +20,7 @@ impl Default for StagnationParams {
     }
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Stagnation {
     ema: f32,
     n: f32,

@@ -1,0 +1,376 @@
+//! essg-learner: one training run. It prepares the cache, builds the policy network, steps
+//! local actors for one block (32 envs x 60 steps by default), runs the PPO or REINFORCE
+//! update, advances the curriculum, logs metrics (CSV and TensorBoard), evaluates on the
+//! held-out scenes and writes checkpoints, until the configured budget is spent. `--resume`
+//! continues a run from its last checkpoint exactly.
+
+pub mod adam;
+pub mod checkpoint;
+pub mod config;
+pub mod curriculum;
+pub mod eval;
+pub mod metrics;
+pub mod rollout;
+pub mod updates;
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use config::{Algorithm, RunConfig};
+use curriculum::{BlockStats, Curriculum};
+use essg_common::actions::StageMask;
+use essg_common::cache::{build_cache, Cache, CacheParams};
+use essg_common::env::{EpisodeStats, World};
+use essg_common::eval::{format_table, TableRow};
+use essg_common::net::{obs::visual_needs, PolicyNet};
+use essg_common::procgen::ProcgenConfig;
+use essg_common::sources;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+use tch::{nn, Device};
+
+#[derive(Parser, Debug)]
+#[command(name = "essg-learner", version, about = "Train an ESSG navigation policy (PPO or REINFORCE) from a config")]
+pub struct LearnerArgs {
+    /// Run config (configs/*.toml). With --resume the run folder's own config is used.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Run folder: resolved config, metrics, checkpoints, evaluations.
+    #[arg(long, default_value = "runs/run")]
+    pub run_dir: PathBuf,
+    /// Continue the run in --run-dir from its latest checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Only evaluate the latest checkpoint of --run-dir on the held-out scenes.
+    #[arg(long)]
+    pub eval_only: bool,
+    /// Episodes per held-out scene with --eval-only (the paper's final table uses 30).
+    #[arg(long, default_value_t = 30)]
+    pub episodes: usize,
+    /// Override the config's block budget.
+    #[arg(long)]
+    pub blocks: Option<u64>,
+    /// `cpu` or `cuda` (falls back to the CPU with a warning when CUDA cannot be loaded).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
+
+/// Loads libtorch's CUDA library (dropped by `--as-needed` linking) and picks the device.
+pub fn select_device(name: &str) -> Result<Device> {
+    match name {
+        "cpu" => Ok(Device::Cpu),
+        "cuda" => {
+            let lib = std::ffi::CString::new("libtorch_cuda.so").unwrap();
+            // SAFETY: dlopen with a valid C string; the handle is kept for the process lifetime.
+            let h = unsafe { libc::dlopen(lib.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
+            if h.is_null() || !tch::Cuda::is_available() {
+                eprintln!("essg-learner: warning: CUDA requested but libtorch_cuda.so or a GPU is not available; using the CPU");
+                Ok(Device::Cpu)
+            } else {
+                Ok(Device::Cuda(0))
+            }
+        }
+        other => bail!("unknown device {other:?} (cpu or cuda)"),
+    }
+}
+
+/// The metric columns of every block (TensorBoard tags), in order.
+pub const METRICS: &[&str] = &[
+    "Rollout/score",
+    "Rollout/return",
+    "Rollout/episode_length",
+    "Rollout/move_success",
+    "Rollout/episodes",
+    "Loss/policy",
+    "Loss/value",
+    "Loss/collision",
+    "policy/entropy",
+    "policy/approx_kl",
+    "policy/clip_fraction",
+    "policy/collision_acc",
+    "policy/grad_norm",
+    "policy/explained_variance",
+    "policy/epochs",
+    "policy/num_valid_actions",
+    "curriculum/stage",
+    "curriculum/entropy_coef",
+    "Block/seconds",
+    "Block/steps_per_s",
+    "Eval/node_recall",
+    "Eval/return",
+    "Eval/episode_length",
+    "Eval/move_success",
+    "Eval/path_length",
+];
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    if n == 0 { f64::NAN } else { s / n as f64 }
+}
+
+fn block_stats(eps: &[EpisodeStats]) -> Option<BlockStats> {
+    (!eps.is_empty()).then(|| BlockStats {
+        score: mean(eps.iter().map(|e| e.node_recall as f64)),
+        episode_return: mean(eps.iter().map(|e| e.episode_return as f64)),
+        episode_length: mean(eps.iter().map(|e| e.length as f64)),
+    })
+}
+
+/// Opens the run's cache, building it first when it does not exist.
+pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
+    let d = &cfg.data;
+    if !d.cache.exists() {
+        let params = CacheParams::preset(&d.cache_preset).with_context(|| format!("data.cache_preset {:?}: use paper or small", d.cache_preset))?;
+        let scenes = if d.procgen > 0 {
+            sources::procedural(&ProcgenConfig::default(), d.procgen, 0)
+        } else {
+            sources::load_layouts(&d.kitchens, &sources::parse_scene_list(&d.scenes).map_err(anyhow::Error::msg)?)?
+        };
+        eprintln!("building cache {} ({} scenes, preset {})", d.cache.display(), scenes.len(), d.cache_preset);
+        build_cache(&d.cache, &scenes, &params, &|_| {})?;
+    }
+    Ok(Cache::open(&d.cache)?)
+}
+
+fn scene_pool(world: &World, spec: &str, key: &str) -> Result<Vec<usize>> {
+    let names = sources::parse_scene_list(spec).map_err(anyhow::Error::msg)?;
+    names
+        .iter()
+        .map(|n| world.scene_index(n).with_context(|| format!("{key}: scene {n} is not in the cache (it holds {})", world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", "))))
+        .collect()
+}
+
+/// Everything of a run that lives in memory.
+pub struct Trainer {
+    pub cfg: RunConfig,
+    pub cache: Cache,
+    pub world: Arc<World>,
+    pub vs: nn::VarStore,
+    pub net: PolicyNet,
+    pub adam: adam::Adam,
+    pub curriculum: Curriculum,
+    pub actor: rollout::Actor,
+    pub eval_pool: Vec<usize>,
+    pub block: u64,
+    pub env_steps: u64,
+    pub seconds: f64,
+}
+
+impl Trainer {
+    pub fn new(cfg: RunConfig, device: Device) -> Result<Trainer> {
+        if cfg.train.threads > 0 {
+            tch::set_num_threads(cfg.train.threads as i32);
+        }
+        let cache = prepare_cache(&cfg)?;
+        let world = World::new(&cache, cfg.env.clone())?;
+        let train_pool = scene_pool(&world, &cfg.data.train_scenes, "data.train_scenes")?;
+        let eval_pool = scene_pool(&world, &cfg.data.eval_scenes, "data.eval_scenes")?;
+        let netcfg = cfg.net();
+        if cache.meta.feature_dim == 0 && !cache.meta.params.stores_rgb() {
+            bail!("{}: the cache stores neither RGB images nor backbone features", cache.path.display());
+        }
+        if netcfg.use_depth && !cache.meta.params.stores_depth() {
+            bail!("net.use_depth: the cache {} stores no depth images", cache.path.display());
+        }
+        for (k, convs) in [("net.rgb_convs", &netcfg.rgb_convs), ("net.depth_convs", &netcfg.depth_convs)] {
+            if essg_common::net::NetConfig::conv_output(convs, cache.meta.params.image_size as i64) == 0 {
+                bail!("{k}: the conv stack does not fit the cache's {} px images", cache.meta.params.image_size);
+            }
+        }
+        tch::manual_seed(cfg.train.seed as i64);
+        let vs = nn::VarStore::new(device);
+        let net = PolicyNet::new(&vs.root(), &netcfg, cfg.env.action_space, cache.meta.feature_dim as i64);
+        let lr = match cfg.train.algorithm {
+            Algorithm::Ppo => cfg.ppo.lr,
+            Algorithm::Reinforce => cfg.reinforce.lr,
+        };
+        let adam = adam::Adam::new(&vs, lr);
+        let curriculum = Curriculum::new(cfg.curriculum.clone());
+        let needs = visual_needs(&netcfg, &cache);
+        let actor = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
+        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, eval_pool, block: 0, env_steps: 0, seconds: 0.0 })
+    }
+
+    /// Restores the latest checkpoint of `run`.
+    pub fn resume(&mut self, run: &Path) -> Result<()> {
+        let ck = checkpoint::load_latest(run).map_err(anyhow::Error::msg)?;
+        self.vs.load(&ck.weights).with_context(|| format!("loading {}", ck.weights.display()))?;
+        let s = &ck.state;
+        let step = s["adam_step"].as_i64().context("checkpoint state: adam_step")?;
+        self.adam.restore(&ck.optim, step).map_err(anyhow::Error::msg)?;
+        self.curriculum = Curriculum::from_json(&s["curriculum"]).map_err(anyhow::Error::msg)?;
+        self.actor.restore(&self.world, &ck.actor_state, &ck.actor).map_err(anyhow::Error::msg)?;
+        self.block = s["block"].as_u64().context("checkpoint state: block")? + 1;
+        self.env_steps = s["env_steps"].as_u64().context("checkpoint state: env_steps")?;
+        self.seconds = s["seconds"].as_f64().unwrap_or(0.0);
+        Ok(())
+    }
+
+    pub fn save_checkpoint(&self, run: &Path, block: u64) -> Result<PathBuf> {
+        let (actor_bytes, actor_t) = self.actor.snapshot();
+        let (optim, step) = self.adam.state();
+        let state = serde_json::json!({
+            "block": block, "env_steps": self.env_steps, "seconds": self.seconds, "adam_step": step,
+            "curriculum": self.curriculum.to_json(),
+        });
+        checkpoint::save(run, block, &state, &|p| self.vs.save(p).map_err(|e| e.to_string()), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::msg)
+    }
+
+    /// Evaluates on the held-out scenes.
+    pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<EpisodeStats>> {
+        let needs = visual_needs(&self.net.cfg, &self.cache);
+        eval::evaluate(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, self.cfg.train.eval_deterministic).map_err(anyhow::Error::msg)
+    }
+
+    /// Runs one block: collect, update, curriculum. Returns the metric values (eval columns NaN).
+    pub fn train_block(&mut self) -> Result<(Vec<f64>, Vec<EpisodeStats>)> {
+        let t0 = Instant::now();
+        let stage = self.curriculum.stage();
+        let blk = self.actor.collect(&self.net, &self.cache, self.cfg.train.rollout, stage).map_err(anyhow::Error::msg)?;
+        let needs = visual_needs(&self.net.cfg, &self.cache);
+        let (base, stats) = match self.cfg.train.algorithm {
+            Algorithm::Ppo => {
+                let ec = self.curriculum.entropy_coef(self.cfg.ppo.entropy_coef);
+                (ec, updates::ppo_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, ec).map_err(anyhow::Error::msg)?)
+            }
+            Algorithm::Reinforce => {
+                let ec = self.curriculum.entropy_coef(self.cfg.reinforce.entropy_coef);
+                (ec, updates::reinforce_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.reinforce, ec).map_err(anyhow::Error::msg)?)
+            }
+        };
+        let eps: Vec<EpisodeStats> = blk.episodes.into_iter().map(|(_, e)| e).collect();
+        let steps = (blk.t * blk.b) as u64;
+        self.env_steps += steps;
+        if let Some(p) = self.curriculum.end_block(self.block, block_stats(&eps)) {
+            eprintln!("curriculum: block {} promotes stage {} -> {} ({:?})", p.block, p.from, p.to, p.reason);
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        self.seconds += secs;
+        let valid = StageMask::new(self.cfg.env.action_space, stage);
+        let n_valid = match self.cfg.env.action_space {
+            essg_common::actions::ActionSpace::Sh16 => 16,
+            _ => valid.num_motions(),
+        };
+        let row = vec![
+            mean(eps.iter().map(|e| e.node_recall as f64)),
+            mean(eps.iter().map(|e| e.episode_return as f64)),
+            mean(eps.iter().map(|e| e.length as f64)),
+            mean(eps.iter().filter_map(|e| e.move_success_rate().map(|v| v as f64))),
+            eps.len() as f64,
+            stats.policy_loss,
+            stats.value_loss,
+            stats.collision_loss,
+            stats.entropy,
+            stats.approx_kl,
+            stats.clip_fraction,
+            stats.collision_acc,
+            stats.grad_norm,
+            stats.explained_variance,
+            stats.epochs as f64,
+            n_valid as f64,
+            stage as f64,
+            base,
+            secs,
+            steps as f64 / secs,
+            f64::NAN,
+            f64::NAN,
+            f64::NAN,
+            f64::NAN,
+            f64::NAN,
+        ];
+        Ok((row, eps))
+    }
+}
+
+fn budget_left(cfg: &RunConfig, t: &Trainer) -> bool {
+    let c = &cfg.train;
+    !((c.blocks > 0 && t.block >= c.blocks) || (c.env_steps > 0 && t.env_steps >= c.env_steps) || (c.seconds > 0 && t.seconds >= c.seconds as f64))
+}
+
+fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
+    use std::io::Write;
+    let p = run.join("eval.jsonl");
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&p).with_context(|| format!("opening {}", p.display()))?;
+    writeln!(f, "{}", serde_json::json!({"block": block, "row": row}))?;
+    Ok(())
+}
+
+pub fn run(a: LearnerArgs) -> Result<()> {
+    let device = select_device(&a.device)?;
+    let run = a.run_dir.clone();
+    let saved = run.join("config.toml");
+    let mut cfg = if (a.resume || a.eval_only) && saved.exists() {
+        RunConfig::load(&saved)?
+    } else {
+        let path = a.config.as_ref().context("give --config (or --resume / --eval-only with a run folder that has one)")?;
+        RunConfig::load(path)?
+    };
+    if let Some(b) = a.blocks {
+        cfg.train.blocks = b;
+    }
+    let mut t = Trainer::new(cfg.clone(), device)?;
+    if a.eval_only {
+        t.resume(&run)?;
+        let eps = t.evaluate(a.episodes, cfg.train.seed ^ 0xe7a1)?;
+        let row = TableRow::from_episodes(&format!("block {}", t.block - 1), &eps);
+        print!("{}", format_table(std::slice::from_ref(&row)));
+        println!("{}", serde_json::to_string(&row)?);
+        return Ok(());
+    }
+    std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
+    if a.resume {
+        t.resume(&run)?;
+        eprintln!("resuming {} at block {}", run.display(), t.block);
+    } else if run.join("checkpoints").exists() {
+        bail!("{} already holds a run: pass --resume to continue it or choose another --run-dir", run.display());
+    }
+    std::fs::write(&saved, toml::to_string(&cfg).context("writing the resolved config")?).with_context(|| format!("writing {}", saved.display()))?;
+    let mut metrics = metrics::MetricsWriter::open(&run, METRICS, a.resume.then_some(t.block))?;
+    let eval_every = cfg.train.eval_every;
+    while budget_left(&cfg, &t) {
+        let block = t.block;
+        if block == 0 || (eval_every > 0 && block % eval_every == 0) {
+            let eps = t.evaluate(cfg.train.eval_episodes, cfg.train.seed ^ block)?;
+            let row = TableRow::from_episodes(&format!("block {block}"), &eps);
+            eprintln!("eval block {block}: node recall {:.3} ± {:.3}, return {:.3}, length {:.1}", row.node_recall, row.node_recall_std, row.episodic_return, row.episode_length);
+            write_eval(&run, block, &row)?;
+        }
+        let (mut row, _) = t.train_block()?;
+        if block == 0 || (eval_every > 0 && block % eval_every == 0) {
+            if let Some(last) = std::fs::read_to_string(run.join("eval.jsonl")).ok().and_then(|s| s.lines().last().map(str::to_string)) {
+                let v: serde_json::Value = serde_json::from_str(&last)?;
+                let r = &v["row"];
+                let n = METRICS.len();
+                for (i, k) in ["node_recall", "episodic_return", "episode_length", "move_success_rate", "path_length"].iter().enumerate() {
+                    row[n - 5 + i] = r[*k].as_f64().unwrap_or(f64::NAN);
+                }
+            }
+        }
+        metrics.write_block(block, t.env_steps, &row)?;
+        println!(
+            "block {block:>5} | steps {:>9} | {:>6.0} steps/s | score {:.3} | ret {:.3} | len {:.1} | msr {:.3} | pi {:+.4} v {:.4} H {:.3} kl {:.4} | stage {}",
+            t.env_steps, row[19], row[0], row[1], row[2], row[3], row[5], row[6], row[8], row[9], row[16]
+        );
+        t.block += 1;
+        if cfg.train.checkpoint_every > 0 && t.block % cfg.train.checkpoint_every == 0 {
+            t.save_checkpoint(&run, block)?;
+        }
+    }
+    let last = t.block.saturating_sub(1);
+    t.save_checkpoint(&run, last)?;
+    let eps = t.evaluate(cfg.train.eval_episodes, cfg.train.seed ^ 0xf1a1)?;
+    let row = TableRow::from_episodes(&format!("{} block {last}", cfg.env.action_space.name()), &eps);
+    write_eval(&run, t.block, &row)?;
+    println!("held-out evaluation after {} blocks ({} env steps):", t.block, t.env_steps);
+    print!("{}", format_table(std::slice::from_ref(&row)));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn cli_is_consistent() {
+        use clap::CommandFactory;
+        super::LearnerArgs::command().debug_assert();
+    }
+}
