@@ -108,3 +108,19 @@ fn one_update_changes_every_trainable_part() {
     assert!(unchanged.is_empty(), "parameters without gradient: {unchanged:?}");
     assert!(before.iter().any(|(k, _)| k.starts_with("gssg.hgt0")) && before.iter().any(|(k, _)| k.starts_with("lssg.hgt1")));
 }
+
+#[test]
+fn mh_stop_head_starts_at_its_prior() {
+    tch::manual_seed(3);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    let st = steps(ActionSpace::Mh, 4, 2);
+    let refs: Vec<&net::StepObs> = st.iter().collect();
+    let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
+    let enc = netw.encode(&o).unwrap();
+    let starts = Tensor::zeros([8], (Kind::Int64, Device::Cpu));
+    let (out, _) = netw.core(&enc, &o.stagnation, &starts, 2, 4, &netw.zero_state(4));
+    let p_stop: Vec<f32> = Vec::try_from(out.logits[2].softmax(-1, Kind::Float).select(1, 1)).unwrap();
+    assert!(p_stop.iter().all(|&p| (p - 0.025).abs() < 0.01), "{p_stop:?}");
+}

@@ -41,8 +41,10 @@ impl Adam {
     pub fn step(&mut self, vs: &VarStore, max_norm: f64) -> f64 {
         tch::no_grad(|| {
             let vars = vs.variables();
+            // Parameters in name order, so that the norm's summation order, and with it every
+            // bit of the update, is the same in every process (a resumed run included).
             let grads: Vec<(String, Tensor)> =
-                vars.iter().filter(|(n, t)| self.m.contains_key(*n) && t.grad().defined()).map(|(n, t)| (n.clone(), t.grad())).collect();
+                self.m.keys().filter_map(|n| vars.get(n).filter(|t| t.grad().defined()).map(|t| (n.clone(), t.grad()))).collect();
             let total: f64 = grads.iter().map(|(_, g)| g.pow_tensor_scalar(2).sum(Kind::Double).double_value(&[])).sum::<f64>().sqrt();
             let scale = if total > max_norm && total > 0.0 { max_norm / (total + 1e-6) } else { 1.0 };
             self.step += 1;

@@ -148,7 +148,7 @@ impl Default for TrainConfig {
     }
 }
 
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RunConfig {
     /// Network size preset (`paper` or `small`); `[net]` keys override it.
@@ -160,6 +160,21 @@ pub struct RunConfig {
     pub ppo: PpoConfig,
     pub reinforce: ReinforceConfig,
     pub curriculum: CurriculumConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            preset: "small".into(),
+            data: DataConfig::default(),
+            train: TrainConfig::default(),
+            env: EnvConfig::default(),
+            net: None,
+            ppo: PpoConfig::default(),
+            reinforce: ReinforceConfig::default(),
+            curriculum: CurriculumConfig::default(),
+        }
+    }
 }
 
 impl RunConfig {

@@ -28,6 +28,10 @@ pub struct NetConfig {
     pub core_layers: i64,
     pub head_hidden: i64,
     pub collision_hidden: i64,
+    /// Initial probability of the MH Stop head (its output layer starts near zero with this
+    /// prior in the bias). 0.5 is the plain initialisation, which stops half the episodes
+    /// at their first step; the default 1/40 is one Stop per step budget. The paper is silent.
+    pub stop_prior: f64,
 }
 
 impl Default for NetConfig {
@@ -57,6 +61,7 @@ impl NetConfig {
             core_layers: 2,
             head_hidden: 1024,
             collision_hidden: 128,
+            stop_prior: 0.025,
         }
     }
 
@@ -80,6 +85,7 @@ impl NetConfig {
             core_layers: 2,
             head_hidden: 128,
             collision_hidden: 32,
+            stop_prior: 0.025,
         }
     }
 
@@ -118,6 +124,9 @@ impl NetConfig {
             if !(1..=65536).contains(&v) {
                 return Err((format!("net.{k}"), "must be between 1 and 65536".into()));
             }
+        }
+        if !(self.stop_prior > 0.0 && self.stop_prior < 1.0) {
+            return Err(("net.stop_prior".into(), "must be a probability in (0, 1)".into()));
         }
         if self.graph_hidden % self.graph_heads != 0 {
             return Err(("net.graph_hidden".into(), format!("must be a multiple of graph_heads ({})", self.graph_heads)));

@@ -109,6 +109,20 @@ impl PolicyNet {
             ],
             _ => vec![nn::embedding(p / "action" / "single", space.head_sizes()[0] as i64 + 1, c.action_dim, Default::default())],
         };
+        let heads: Vec<Mlp2> = space.head_sizes().iter().enumerate().map(|(i, &n)| Mlp2::new(&(p / "heads" / format!("h{i}")), c.core_hidden, c.head_hidden, n as i64)).collect();
+        if space == ActionSpace::Mh {
+            // Stop head prior: logits (0, ln(p / (1 - p))) with a near-zero output layer.
+            let out = &heads[2].1;
+            tch::no_grad(|| {
+                let mut w = out.ws.shallow_clone();
+                let _ = w.f_mul_scalar_(0.01).expect("scale");
+                if let Some(b) = &out.bs {
+                    let prior = Tensor::from_slice(&[0.0f32, (c.stop_prior / (1.0 - c.stop_prior)).ln() as f32]).to_device(p.device());
+                    let mut b = b.shallow_clone();
+                    b.copy_(&prior);
+                }
+            });
+        }
         let core = nn::lstm(p / "core", c.state_dim(), c.core_hidden, nn::RNNConfig { num_layers: c.core_layers, batch_first: true, ..Default::default() });
         PolicyNet {
             cfg: c.clone(),
@@ -124,7 +138,7 @@ impl PolicyNet {
             core,
             post: nn::linear(p / "post", c.core_hidden, c.core_hidden, Default::default()),
             post_norm: nn::layer_norm(p / "post_norm", vec![c.core_hidden], Default::default()),
-            heads: space.head_sizes().iter().enumerate().map(|(i, &n)| Mlp2::new(&(p / "heads" / format!("h{i}")), c.core_hidden, c.head_hidden, n as i64)).collect(),
+            heads,
             value: Mlp2::new(&(p / "value"), c.core_hidden, c.head_hidden, 1),
         }
     }

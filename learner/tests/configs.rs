@@ -1,0 +1,55 @@
+//! Every run config in configs/ parses and validates; bad configs name the key and reason.
+
+use essg_learner::config::RunConfig;
+use std::path::Path;
+
+#[test]
+fn every_run_config_parses_and_validates() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            let c = RunConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            if p.file_name().unwrap().to_str().unwrap().ends_with("-small.toml") {
+                assert_eq!(c.preset, "small");
+            } else {
+                // The paper's sizes: state 1888, LSTM 1024.
+                assert_eq!(c.net().state_dim(), 1888, "{}", p.display());
+                assert_eq!(c.net().core_hidden, 1024);
+                assert_eq!(c.train.envs, 32);
+                assert_eq!(c.train.rollout, 60);
+                assert_eq!(c.train.blocks, 1000);
+            }
+            n += 1;
+        }
+    }
+    assert!(n >= 6, "found {n} run configs");
+    let mh = RunConfig::load(&dir.join("mh.toml")).unwrap();
+    assert!(mh.curriculum.enabled && mh.ppo.clip == 0.15 && mh.ppo.gae_lambda == 0.97 && mh.ppo.collision_coef == 0.3);
+    let sh16 = RunConfig::load(&dir.join("sh16.toml")).unwrap();
+    assert!(sh16.ppo.clip == 0.25 && sh16.ppo.gae_lambda == 0.90 && sh16.ppo.collision_coef == 0.2);
+}
+
+#[test]
+fn bad_run_configs_name_the_key_and_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("[ppo]\nclip = 3.0\n", "ppo.clip"),
+        ("[train]\nenvs = 0\n", "train.envs"),
+        ("[ppo]\nepochs = 0\n", "ppo.epochs"),
+        ("[env]\naction_space = \"sh16\"\n[curriculum]\nenabled = true\n", "curriculum.enabled"),
+        ("[env]\naction_space = \"sh99\"\n", "action_space"),
+        ("[curriculum]\nwindow = 5\nrecent = 10\n", "curriculum.recent"),
+        ("preset = \"huge\"\n", "preset"),
+        ("[train]\nlearning_rate = 1.0\n", "learning_rate"),
+        ("[data]\neval_scenes = \"9-1\"\n", "data.eval_scenes"),
+        ("[env.reward]\nrho = nan\n", "reward.rho"),
+    ];
+    for (i, (text, key)) in cases.iter().enumerate() {
+        let p = dir.path().join(format!("c{i}.toml"));
+        std::fs::write(&p, format!("preset = \"small\"\n{text}").replace("preset = \"small\"\npreset", "preset")).unwrap();
+        let e = RunConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains(key), "{text:?}: {e}");
+    }
+}
