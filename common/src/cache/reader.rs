@@ -127,55 +127,53 @@ impl Cache {
         })
     }
 
+    /// Runs `f` on the decoded record of a pose, read from the memory map.
+    fn with_record<T>(&self, scene: usize, pose: u32, f: impl FnOnce(&PoseRecord<'_>) -> Result<T, String>) -> Result<T, CacheError> {
+        let corrupt = |problem: String| CacheError::Corrupt { file: self.path.clone(), problem: format!("pose {scene}/{pose}: {problem}") };
+        let lm = |e: heed::Error| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() };
+        let r = self.env.read_txn().map_err(lm)?;
+        let v = self.poses.get(&r, &pose_key(scene as u16, pose)).map_err(lm)?.ok_or_else(|| corrupt("the record is missing".into()))?;
+        let rec = decode_pose(v).map_err(corrupt)?;
+        f(&rec).map_err(corrupt)
+    }
+
     /// Copies the images of a pose out of the memory map: depth in metres (row-major) and
     /// RGB bytes. Either output may be skipped by passing `None`.
     pub fn read_images(&self, scene: usize, pose: u32, depth_m: Option<&mut [f32]>, rgb: Option<&mut [u8]>) -> Result<(), CacheError> {
-        let corrupt = |problem: String| CacheError::Corrupt { file: self.path.clone(), problem };
-        let r = self.env.read_txn().map_err(|e| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() })?;
-        let v = self
-            .poses
-            .get(&r, &pose_key(scene as u16, pose))
-            .map_err(|e| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() })?
-            .ok_or_else(|| corrupt(format!("pose record {scene}/{pose} is missing")))?;
-        let rec = decode_pose(v).map_err(|p| corrupt(format!("pose {scene}/{pose}: {p}")))?;
-        let block = rec.images().map_err(|p| corrupt(format!("pose {scene}/{pose}: {p}")))?;
-        if let Some(out) = depth_m {
-            let d = rec.depth_of(&block).ok_or_else(|| corrupt("the cache stores no depth images".into()))?;
-            if out.len() * 2 != d.len() {
-                return Err(corrupt(format!("depth buffer of {} values for a {}-value image", out.len(), d.len() / 2)));
+        self.with_record(scene, pose, |rec| {
+            let block = rec.images()?;
+            if let Some(out) = depth_m {
+                let d = rec.depth_of(&block).ok_or("the cache stores no depth images")?;
+                if out.len() * 2 != d.len() {
+                    return Err(format!("depth buffer of {} values for a {}-value image", out.len(), d.len() / 2));
+                }
+                for (o, c) in out.iter_mut().zip(d.chunks_exact(2)) {
+                    *o = u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0;
+                }
             }
-            for (o, c) in out.iter_mut().zip(d.chunks_exact(2)) {
-                *o = u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0;
+            if let Some(out) = rgb {
+                let c = rec.rgb_of(&block).ok_or("the cache stores no RGB images")?;
+                if out.len() != c.len() {
+                    return Err(format!("RGB buffer of {} bytes for a {}-byte image", out.len(), c.len()));
+                }
+                out.copy_from_slice(c);
             }
-        }
-        if let Some(out) = rgb {
-            let c = rec.rgb_of(&block).ok_or_else(|| corrupt("the cache stores no RGB images".into()))?;
-            if out.len() != c.len() {
-                return Err(corrupt(format!("RGB buffer of {} bytes for a {}-byte image", out.len(), c.len())));
-            }
-            out.copy_from_slice(c);
-        }
-        Ok(())
+            Ok(())
+        })
     }
 
     /// Copies the frozen-backbone features of a pose (`meta.feature_dim` floats).
     pub fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
-        let corrupt = |problem: String| CacheError::Corrupt { file: self.path.clone(), problem };
-        let r = self.env.read_txn().map_err(|e| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() })?;
-        let v = self
-            .poses
-            .get(&r, &pose_key(scene as u16, pose))
-            .map_err(|e| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() })?
-            .ok_or_else(|| corrupt(format!("pose record {scene}/{pose} is missing")))?;
-        let rec = decode_pose(v).map_err(|p| corrupt(format!("pose {scene}/{pose}: {p}")))?;
-        let f = rec.features.ok_or_else(|| corrupt("the cache stores no backbone features".into()))?;
-        if out.len() * 4 != f.len() {
-            return Err(corrupt(format!("feature buffer of {} values for {} features", out.len(), f.len() / 4)));
-        }
-        for (o, c) in out.iter_mut().zip(f.chunks_exact(4)) {
-            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-        }
-        Ok(())
+        self.with_record(scene, pose, |rec| {
+            let f = rec.features.ok_or("the cache stores no backbone features")?;
+            if out.len() * 4 != f.len() {
+                return Err(format!("feature buffer of {} values for {} features", out.len(), f.len() / 4));
+            }
+            for (o, c) in out.iter_mut().zip(f.chunks_exact(4)) {
+                *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            }
+            Ok(())
+        })
     }
 
     /// Recomputes the content hash and compares it with the metadata.

@@ -1,0 +1,47 @@
+//! It must learn: a short PPO run (SH16 + depth, `small` network, 25 blocks of 32 envs x 60
+//! steps) on the real kitchens FloorPlan1-27 ends with a held-out Node Recall on
+//! FloorPlan28-30 clearly above the uniform random policy on the same scenes and start poses.
+
+use essg_common::actions::ActionSpace;
+use essg_common::env::{Env, EnvConfig, World};
+use essg_common::policy::random_action;
+use essg_learner::config::RunConfig;
+use essg_learner::Trainer;
+use rand::SeedableRng;
+use std::path::Path;
+use std::sync::Arc;
+
+#[test]
+fn ppo_beats_random_on_heldout_kitchens() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sh16-small.toml");
+    let mut cfg = RunConfig::load(&cfg_path).unwrap();
+    cfg.data.cache = dir.path().join("ithor-small.lmdb");
+    cfg.data.kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens");
+    cfg.train.blocks = 25;
+    let mut t = Trainer::new(cfg.clone(), tch::Device::Cpu).unwrap();
+    while t.block < cfg.train.blocks {
+        t.train_block().unwrap();
+        t.block += 1;
+    }
+    let eps = t.evaluate(10, 99).unwrap();
+    let learned = eps.iter().map(|e| e.node_recall as f64).sum::<f64>() / eps.len() as f64;
+    // The uniform random policy on the same held-out scenes.
+    let world = World::new(&t.cache, EnvConfig { action_space: ActionSpace::Sh16, ..EnvConfig::default() }).unwrap();
+    let motions = ActionSpace::Sh16.motions(4);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(99);
+    let mut sum = 0.0;
+    let mut n = 0;
+    for s in t.eval_pool.clone() {
+        let mut e = Env::new(Arc::clone(&world), vec![s], 99 + s as u64);
+        for _ in 0..30 {
+            e.reset();
+            while !e.step(random_action(ActionSpace::Sh16, &motions, &mut rng)).unwrap().done {}
+            sum += e.episode_stats().node_recall as f64;
+            n += 1;
+        }
+    }
+    let random = sum / n as f64;
+    eprintln!("held-out node recall after 25 blocks: PPO {learned:.3}, random {random:.3}");
+    assert!(learned > random + 0.05, "PPO {learned:.3} is not clearly above random {random:.3}");
+}
