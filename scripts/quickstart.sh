@@ -1,9 +1,14 @@
 #!/usr/bin/env bash
-# The README's main job on the embedded default: builds a cache of procedural kitchens
-# (no external file needed) and evaluates the reference policies (uniform random and the
-# oracle planner) on its held-out kitchens, printing the paper's final-table columns.
+# The README's main job on the embedded default (procedural kitchens, no external file):
+# the reference policies' held-out table (uniform random and the oracle planner), then a
+# short PPO training run that ends with its own held-out table. Extra arguments go to the
+# training run (e.g. --blocks 50).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 source scripts/env.sh
-cargo run --release --locked -p essg-eval -- "$@"
+cargo build --release --locked -p essg-eval -p essg-learner
+"$CARGO_TARGET_DIR/release/essg-eval" --action-space sh16 --episodes 10
+run="runs/quickstart-$(date +%Y%m%d-%H%M%S)"
+"$CARGO_TARGET_DIR/release/essg-learner" --config configs/quickstart.toml --run-dir "$run" "$@"
+echo "run folder: $run (metrics.csv, TensorBoard events, checkpoints)"

@@ -62,7 +62,8 @@ fn main() {
             assert_eq!(s.epochs, 4);
             times.push(t.elapsed().as_secs_f64());
         }
-        println!("ppo_update_transitions_per_s_{name}_{threads}threads: {:.0} transitions/s", (32 * 60) as f64 / median(times));
-        println!("ppo_update_seconds_per_block_{name}_{threads}threads: {:.2} s", median(times));
+        let secs = median(times);
+        println!("ppo_update_transitions_per_s_{name}_{threads}threads: {:.0} transitions/s", (32 * 60) as f64 / secs);
+        println!("ppo_update_seconds_per_block_{name}_{threads}threads: {secs:.2} s");
     }
 }
