@@ -11,8 +11,9 @@ fn every_run_config_parses_and_validates() {
         let p = e.unwrap().path();
         if p.extension().is_some_and(|x| x == "toml") {
             let c = RunConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
-            if p.file_name().unwrap().to_str().unwrap().ends_with("-small.toml") {
-                assert_eq!(c.preset, "small");
+            let name = p.file_name().unwrap().to_str().unwrap().to_string();
+            if name.ends_with("-small.toml") || name == "quickstart.toml" {
+                assert_eq!(c.preset, "small", "{name}");
             } else {
                 // The paper's sizes: state 1888, LSTM 1024.
                 assert_eq!(c.net().state_dim(), 1888, "{}", p.display());
