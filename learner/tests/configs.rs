@@ -15,8 +15,9 @@ fn every_run_config_parses_and_validates() {
             if name.ends_with("-small.toml") || name == "quickstart.toml" {
                 assert_eq!(c.preset, "small", "{name}");
             } else {
-                // The paper's sizes: state 1888, LSTM 1024.
-                assert_eq!(c.net().state_dim(), 1888, "{}", p.display());
+                // The paper's sizes: state 1888 with depth, 1632 without; LSTM 1024.
+                let want = if c.net().use_depth { 1888 } else { 1632 };
+                assert_eq!(c.net().state_dim(), want, "{}", p.display());
                 assert_eq!(c.net().core_hidden, 1024);
                 assert_eq!(c.train.envs, 32);
                 assert_eq!(c.train.rollout, 60);
@@ -25,7 +26,25 @@ fn every_run_config_parses_and_validates() {
             n += 1;
         }
     }
-    assert!(n >= 6, "found {n} run configs");
+    assert!(n >= 15, "found {n} run configs");
+    for (name, algo, depth, cl, space) in [
+        ("s1", "reinforce", true, false, "sh16"),
+        ("s2", "ppo", false, false, "sh16"),
+        ("s3", "ppo", true, false, "sh16"),
+        ("s4", "ppo", true, false, "sh504"),
+        ("s5", "ppo", true, true, "sh504"),
+        ("s6", "ppo", false, false, "mh"),
+        ("s7", "ppo", true, false, "mh"),
+        ("s8", "ppo", false, true, "mh"),
+        ("s9", "ppo", true, true, "mh"),
+    ] {
+        let c = RunConfig::load(&dir.join(format!("{name}.toml"))).unwrap();
+        let a = match c.train.algorithm {
+            essg_learner::config::Algorithm::Ppo => "ppo",
+            essg_learner::config::Algorithm::Reinforce => "reinforce",
+        };
+        assert_eq!((a, c.net().use_depth, c.curriculum.enabled, c.env.action_space.name()), (algo, depth, cl, space), "{name}");
+    }
     let mh = RunConfig::load(&dir.join("mh.toml")).unwrap();
     assert!(mh.curriculum.enabled && mh.ppo.clip == 0.15 && mh.ppo.gae_lambda == 0.97 && mh.ppo.collision_coef == 0.3);
     let sh16 = RunConfig::load(&dir.join("sh16.toml")).unwrap();
