@@ -19,7 +19,8 @@ enum RgbEncoder {
     Cnn(Vec<nn::Conv2D>, nn::Linear),
 }
 
-fn conv_stack(p: &nn::Path, input: i64, convs: &[[i64; 3]]) -> Vec<nn::Conv2D> {
+/// A stack of strided convolutions named `conv0`, `conv1`, ... under `p`.
+pub fn conv_stack(p: &nn::Path, input: i64, convs: &[[i64; 3]]) -> Vec<nn::Conv2D> {
     let mut c_in = input;
     convs
         .iter()
@@ -32,7 +33,8 @@ fn conv_stack(p: &nn::Path, input: i64, convs: &[[i64; 3]]) -> Vec<nn::Conv2D> {
         .collect()
 }
 
-fn run_convs(convs: &[nn::Conv2D], x: &Tensor) -> Tensor {
+/// ReLU convolutions, then global average pooling: `[n, channels]`.
+pub fn run_convs(convs: &[nn::Conv2D], x: &Tensor) -> Tensor {
     let mut y = x.shallow_clone();
     for c in convs {
         y = c.forward(&y).relu();
