@@ -24,6 +24,42 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Writes a block as the tensors `ppo_torch.py` reads.
+fn export_block(blk: &essg_learner::rollout::Block, cache: &Cache, needs: essg_common::net::VisualNeeds, file: &Path) {
+    use essg_common::net::{ObsTensors, StepObs};
+    use tch::Tensor;
+    let refs: Vec<&StepObs> = blk.obs.iter().collect();
+    let o = ObsTensors::build(&refs, cache, needs, Device::Cpu).unwrap();
+    let (adv, ret) = essg_learner::updates::gae(blk, &blk.values, 0.99, 0.97);
+    let m = essg_common::actions::StageMask::new(ActionSpace::Mh, 4);
+    let mut named: Vec<(String, Tensor)> = vec![
+        ("rgb".into(), o.rgb_images.as_ref().unwrap().shallow_clone()),
+        ("depth".into(), o.depth.as_ref().unwrap().shallow_clone()),
+        ("prev_action".into(), o.prev_action.shallow_clone()),
+        ("stagnation".into(), o.stagnation.shallow_clone()),
+        ("starts".into(), Tensor::from_slice(&blk.starts.iter().map(|&x| x as i64).collect::<Vec<_>>())),
+        ("h0".into(), blk.h0.0.shallow_clone()),
+        ("c0".into(), blk.h0.1.shallow_clone()),
+        ("actions".into(), Tensor::from_slice(&essg_learner::rollout::action_indices(&blk.actions)).view([-1, 3])),
+        ("adv".into(), Tensor::from_slice(&adv)),
+        ("ret".into(), Tensor::from_slice(&ret)),
+        ("old_logp".into(), Tensor::from_slice(&blk.logp)),
+        ("old_v".into(), Tensor::from_slice(&blk.values)),
+        ("mask_rot".into(), Tensor::from_slice(&m.rotation)),
+        ("mask_len".into(), Tensor::from_slice(&m.length)),
+        ("translation".into(), Tensor::from_slice(&blk.translation)),
+        ("collided".into(), Tensor::from_slice(&blk.collided)),
+        ("t".into(), Tensor::from_slice(&[blk.t as i64])),
+        ("b".into(), Tensor::from_slice(&[blk.b as i64])),
+    ];
+    for (p, g) in [("lssg", &o.lssg), ("gssg", &o.gssg)] {
+        for (k, t) in [("node_type", &g.node_type), ("node_feat", &g.node_feat), ("node_graph", &g.node_graph), ("src", &g.src), ("dst", &g.dst), ("rel", &g.rel), ("edge_graph", &g.edge_graph)] {
+            named.push((format!("{p}.{k}"), t.shallow_clone()));
+        }
+    }
+    Tensor::write_safetensors(&named.iter().map(|(k, t)| (k.as_str(), t.contiguous())).collect::<Vec<_>>(), file).unwrap();
+}
+
 fn main() {
     let threads = std::env::var("ESSG_BENCH_THREADS").ok().and_then(|t| t.parse().ok()).unwrap_or(2);
     tch::set_num_threads(threads);
@@ -65,5 +101,19 @@ fn main() {
         let secs = median(times);
         println!("ppo_update_transitions_per_s_{name}_{threads}threads: {:.0} transitions/s", (32 * 60) as f64 / secs);
         println!("ppo_update_seconds_per_block_{name}_{threads}threads: {secs:.2} s");
+        // The same update in PyTorch on the same block, when a Python with torch is given.
+        if let Ok(py) = std::env::var("ESSG_TORCH_PYTHON") {
+            let file = dir.path().join(format!("block-{name}.safetensors"));
+            export_block(&blk, &cache, needs, &file);
+            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/ppo_torch.py");
+            let out = std::process::Command::new(&py).arg(&script).arg(&file).arg(name).arg(threads.to_string()).output().expect("running the PyTorch benchmark");
+            let text = String::from_utf8_lossy(&out.stdout);
+            print!("{text}");
+            if let Some(torch_secs) = text.lines().find_map(|l| l.split(": ").nth(1)?.trim_end_matches(" s").parse::<f64>().ok()) {
+                println!("ppo_update_speed_ratio_rust_over_pytorch_{name}_{threads}threads: {:.2} x", torch_secs / secs);
+            } else {
+                eprintln!("PyTorch benchmark failed: {}", String::from_utf8_lossy(&out.stderr));
+            }
+        }
     }
 }
