@@ -150,6 +150,16 @@ fn visibility_model_agrees_with_simulator_labels() {
     eprintln!("at start: precision {:.3} recall {:.3}; interactions: recall {rec:.3} of {n}", at.precision(), at.recall());
     assert!(n > 20_000, "interaction samples read: {n}");
     assert!(at.precision() >= 0.88, "precision {:.3}", at.precision());
-    assert!(at.recall() >= 0.68, "recall {:.3}", at.recall());
-    assert!(rec >= 0.86, "interaction recall {rec:.3}");
+    assert!(at.recall() >= 0.79, "recall {:.3}", at.recall());
+    assert!(rec >= 0.87, "interaction recall {rec:.3}");
+    // The 3-D distance, kept as an option, agrees less (figures in the README).
+    let mut v3 = p.view.clone();
+    v3.distance_metric = essg_common::visibility::DistanceMetric::Euclidean;
+    let mut at3 = labels::Counts::default();
+    for k in 1..=30 {
+        if let Some(x) = labels::check_scene(&support::kitchen(k), &p.lattice, &v3, &[]).at_start {
+            at3.add(x);
+        }
+    }
+    assert!(at3.recall() < at.recall(), "3-D distance recall {:.3}", at3.recall());
 }
