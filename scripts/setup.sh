@@ -2,7 +2,7 @@
 # Installs what essg needs on a fresh machine, idempotently:
 #   - libtorch 2.11.0 (for tch 0.24.0) from the PyTorch wheel on PyPI, CPU part only,
 #     into a fixed folder outside the clone so that it survives between runs;
-#   - the Debian packages the build needs (a C compiler for lmdb-master-sys and torch-sys).
+#   - the Debian packages the build needs (C and C++ compilers for lmdb-master-sys and torch-sys).
 # Prints the environment to export (LIBTORCH, LD_LIBRARY_PATH) as `export` lines
 # when called as `scripts/setup.sh --print-env`; source scripts/env.sh to get them.
 set -euo pipefail
@@ -21,7 +21,6 @@ install_apt() {
     local missing=()
     command -v cc >/dev/null 2>&1 || missing+=(gcc)
     command -v c++ >/dev/null 2>&1 || missing+=(g++)
-    command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
     if [ "${#missing[@]}" -gt 0 ]; then
         log "installing Debian packages: ${missing[*]}"
         apt-get update -qq
@@ -54,7 +53,6 @@ install_libtorch() {
 case "${1:-}" in
     --print-env)
         echo "export LIBTORCH=\"$LIBTORCH\""
-        echo "export LIBTORCH_BYPASS_VERSION_CHECK=0"
         echo "export LD_LIBRARY_PATH=\"$LIBTORCH/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}\""
         ;;
     ""|--install)
