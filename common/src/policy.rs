@@ -47,26 +47,26 @@ impl Oracle {
         Oracle { motions, look, scratch: Vec::new() }
     }
 
-    /// Visibility gain (towards the discovery threshold) of visiting `poses` in order.
+    /// Visibility gain (towards the discovery threshold) of visiting `poses` in order,
+    /// with the environment's aggregation and redundancy rules (an object already observed
+    /// from a position, in the episode or earlier in `poses`, adds nothing from it again).
     fn gain(&mut self, env: &Env, s: &EnvScene, poses: &[(u32, u16)]) -> f32 {
         let cfg = &env.world().cfg.graph;
         let g = env.graph();
+        // (object, global visibility so far, positions of `poses` it was observed from)
         self.scratch.clear();
         let mut gain = 0.0;
-        let mut used: [(u32, u32); 2] = [(NO_POSITION, NO_POSITION); 2];
         for (k, &(pos, h)) in poses.iter().enumerate() {
-            used[k.min(1)] = (pos, pos);
             for &(o, l) in s.local(s.pose(pos, h)) {
-                let ou = o as u32;
-                let repeat = g.was_observed(ou, pos) || (k > 0 && used[0].0 == pos && s.local(s.pose(poses[0].0, poses[0].1)).iter().any(|x| x.0 == o));
-                if cfg.redundancy_control && repeat {
+                let earlier = poses[..k].iter().any(|&(p, hh)| p == pos && s.local(s.pose(p, hh)).iter().any(|x| x.0 == o));
+                if cfg.redundancy_control && (g.was_observed(o as u32, pos) || earlier) {
                     continue;
                 }
-                let cur = match self.scratch.iter().find(|x| x.0 == o) {
-                    Some(x) => x.1,
-                    None => g.g[o as usize],
+                let (cur, seen) = match self.scratch.iter().find(|x| x.0 == o) {
+                    Some(x) => (x.1, true),
+                    None => (g.g[o as usize], g.is_seen(o as u32)),
                 };
-                let new = if !g.is_seen(ou) && !self.scratch.iter().any(|x| x.0 == o) { l } else { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) };
+                let new = if seen { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
                 gain += new.min(cfg.tau) - cur.min(cfg.tau);
                 match self.scratch.iter_mut().find(|x| x.0 == o) {
                     Some(x) => x.1 = new,
