@@ -22,6 +22,19 @@ pub fn telemetry_init() {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
 }
 
+/// The body of every essg binary's `main`: tracing, argument parsing, `run`, and the error
+/// chain printed once with the exit code 1.
+pub fn main_with<A: Parser>(name: &str, run: fn(A) -> Result<()>) -> std::process::ExitCode {
+    telemetry_init();
+    match run(A::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 #[derive(Parser, Debug)]
 #[command(name = "essg-cache", version, about = "Build, inspect, verify and query cached ESSG environments")]
 pub struct Cli {

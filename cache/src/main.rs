@@ -1,12 +1,4 @@
-//! essg-cache: thin entry point; the commands live in the library.
+//! essg-cache: thin entry point; the command lives in the library.
 fn main() -> std::process::ExitCode {
-    essg_cache::telemetry_init();
-    let cli = <essg_cache::Cli as clap::Parser>::parse();
-    match essg_cache::run(cli) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("essg-cache: error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    essg_cache::main_with::<essg_cache::Cli>("essg-cache", essg_cache::run)
 }

@@ -5,7 +5,6 @@
 use crate::rollout::Actor;
 use essg_common::cache::Cache;
 use essg_common::env::{EpisodeStats, World};
-use essg_common::eval::TableRow;
 use essg_common::net::{PolicyNet, VisualNeeds};
 use std::sync::Arc;
 
@@ -27,8 +26,4 @@ pub fn evaluate(net: &PolicyNet, world: &Arc<World>, cache: &Cache, needs: Visua
         out.extend(first.into_iter().flatten());
     }
     Ok(out)
-}
-
-pub fn table_row(label: &str, eps: &[EpisodeStats]) -> TableRow {
-    TableRow::from_episodes(label, eps)
 }

@@ -329,22 +329,20 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     let eval_every = cfg.train.eval_every;
     while budget_left(&cfg, &t) {
         let block = t.block;
-        if block == 0 || (eval_every > 0 && block % eval_every == 0) {
+        let due = block == 0 || (eval_every > 0 && block % eval_every == 0);
+        let evaluated = if due {
             let eps = t.evaluate(cfg.train.eval_episodes, cfg.train.seed ^ block)?;
             let row = TableRow::from_episodes(&format!("block {block}"), &eps);
             eprintln!("eval block {block}: node recall {:.3} ± {:.3}, return {:.3}, length {:.1}", row.node_recall, row.node_recall_std, row.episodic_return, row.episode_length);
             write_eval(&run, block, &row)?;
-        }
+            Some(row)
+        } else {
+            None
+        };
         let (mut row, _) = t.train_block()?;
-        if block == 0 || (eval_every > 0 && block % eval_every == 0) {
-            if let Some(last) = std::fs::read_to_string(run.join("eval.jsonl")).ok().and_then(|s| s.lines().last().map(str::to_string)) {
-                let v: serde_json::Value = serde_json::from_str(&last)?;
-                let r = &v["row"];
-                let n = METRICS.len();
-                for (i, k) in ["node_recall", "episodic_return", "episode_length", "move_success_rate", "path_length"].iter().enumerate() {
-                    row[n - 5 + i] = r[*k].as_f64().unwrap_or(f64::NAN);
-                }
-            }
+        if let Some(e) = evaluated {
+            let n = METRICS.len();
+            row[n - 5..].copy_from_slice(&[e.node_recall, e.episodic_return, e.episode_length, e.move_success_rate, e.path_length]);
         }
         metrics.write_block(block, t.env_steps, &row)?;
         println!(

@@ -34,6 +34,7 @@ const CHUNK: usize = 1024;
 /// The visibility, edges and ground truth of one scene, before images.
 pub struct SceneViews {
     pub space: FreeSpace,
+    pub model: VisibilityModel,
     pub sightings: Vec<Vec<Sighting>>,
     pub edges: Vec<Vec<Edge>>,
     pub gt_nodes: Vec<u32>,
@@ -42,7 +43,11 @@ pub struct SceneViews {
 
 /// Computes free space, per-pose visibility and edges, and the ground-truth graph.
 pub fn scene_views(scene: &Scene, params: &CacheParams, progress: &(dyn Fn(Progress) + Sync)) -> Result<SceneViews, CacheError> {
-    let space = FreeSpace::build(scene, &params.lattice);
+    scene_views_in(scene, FreeSpace::build(scene, &params.lattice), params, progress)
+}
+
+/// [`scene_views`] over an already derived free space.
+fn scene_views_in(scene: &Scene, space: FreeSpace, params: &CacheParams, progress: &(dyn Fn(Progress) + Sync)) -> Result<SceneViews, CacheError> {
     if space.num_positions() == 0 {
         return Err(CacheError::Build(format!("{}: no free lattice position (resolution {} m)", scene.name, params.lattice.resolution)));
     }
@@ -71,7 +76,7 @@ pub fn scene_views(scene: &Scene, params: &CacheParams, progress: &(dyn Fn(Progr
     let mut gt_edges: Vec<Edge> = edges.iter().flatten().copied().collect();
     gt_edges.sort_unstable_by_key(|&(s, d, r)| (s, d, r as u8));
     gt_edges.dedup();
-    Ok(SceneViews { space, sightings, edges, gt_nodes, gt_edges })
+    Ok(SceneViews { space, model, sightings, edges, gt_nodes, gt_edges })
 }
 
 /// Builds a cache of `scenes` at `path`. An existing file there is replaced only when the
@@ -119,11 +124,11 @@ pub fn build_cache_with(
     let size = params.image_size;
     for (si, scene) in scenes.iter().enumerate() {
         let t0 = Instant::now();
-        let poses_hint = FreeSpace::build(scene, &params.lattice).num_poses();
-        progress(Progress::Scene { index: si, name: scene.name.clone(), poses: poses_hint });
-        let views = scene_views(scene, params, &|p| progress(p))?;
-        let model = VisibilityModel::new(scene, &views.space, &params.view);
-        let renderer = Renderer::new(scene, &model);
+        let space = FreeSpace::build(scene, &params.lattice);
+        progress(Progress::Scene { index: si, name: scene.name.clone(), poses: space.num_poses() });
+        let views = scene_views_in(scene, space, params, &|p| progress(p))?;
+        let model = &views.model;
+        let renderer = Renderer::new(scene, model);
         let h = views.space.headings as usize;
         let n = views.space.num_poses();
         let record = SceneRecord { scene: scene.clone(), space: views.space.clone(), gt_nodes: views.gt_nodes.clone(), gt_edges: views.gt_edges.clone() };
