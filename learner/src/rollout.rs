@@ -69,7 +69,8 @@ struct ActorSnapshot {
 pub struct Actor {
     pub envs: Vec<Env>,
     trackers: Vec<Stagnation>,
-    prev_gssg: Option<Tensor>,
+    /// Last GSSG embedding of each env (`b * graph_dim`, empty before the first step).
+    prev_gssg: Vec<f32>,
     fresh: Vec<bool>,
     state: (Tensor, Tensor),
     rng: Pcg64Mcg,
@@ -86,7 +87,7 @@ impl Actor {
         Actor {
             envs,
             trackers: vec![Stagnation::default(); n],
-            prev_gssg: None,
+            prev_gssg: Vec::new(),
             fresh: vec![true; n],
             state: net.zero_state(n as i64),
             rng: Pcg64Mcg::seed_from_u64(env_seed(seed, 1 << 20)),
@@ -110,16 +111,20 @@ impl Actor {
         let enc = net.encode(&ot)?;
         let dim = enc.gssg.size()[1] as usize;
         let cur: Vec<f32> = Vec::try_from(enc.gssg.flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())?;
-        let prev: Option<Vec<f32>> = self.prev_gssg.as_ref().map(|p| Vec::try_from(p.flatten(0, -1)).unwrap_or_default());
+        if commit && self.prev_gssg.len() != self.envs.len() * dim {
+            self.prev_gssg = vec![0.0; self.envs.len() * dim];
+        }
         for (k, &e) in rows.iter().enumerate() {
-            let delta = match (&prev, self.fresh[e]) {
-                (Some(p), false) if p.len() >= (e + 1) * dim => Some(embedding_change(&p[e * dim..(e + 1) * dim], &cur[k * dim..(k + 1) * dim])),
+            let now = &cur[k * dim..(k + 1) * dim];
+            let delta = match self.prev_gssg.get(e * dim..(e + 1) * dim) {
+                Some(p) if !self.fresh[e] => Some(embedding_change(p, now)),
                 _ => None,
             };
             let mut tr = self.trackers[e];
             o[k].stagnation = tr.update(&self.stag, delta);
             if commit {
                 self.trackers[e] = tr;
+                self.prev_gssg[e * dim..(e + 1) * dim].copy_from_slice(now);
             }
         }
         let stag: Vec<f32> = o.iter().flat_map(|s| s.stagnation).collect();
@@ -203,7 +208,6 @@ impl Actor {
             let values: Vec<f32> = Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())?;
             blk.starts.extend(self.fresh.iter().copied());
             self.state = state;
-            self.prev_gssg = Some(enc.gssg.shallow_clone());
             let mut truncated_rows = Vec::new();
             for (e, &a) in actions.iter().enumerate() {
                 let info = self.envs[e].step(a)?;
@@ -260,8 +264,9 @@ impl Actor {
         // MessagePack: the RNG states are 128-bit integers, which JSON cannot hold.
         let bytes = rmp_serde::to_vec_named(&snap).expect("actor snapshot encodes");
         let mut t = vec![("h".to_string(), self.state.0.shallow_clone()), ("c".to_string(), self.state.1.shallow_clone())];
-        if let Some(p) = &self.prev_gssg {
-            t.push(("prev_gssg".to_string(), p.shallow_clone()));
+        if !self.prev_gssg.is_empty() {
+            let b = self.envs.len() as i64;
+            t.push(("prev_gssg".to_string(), Tensor::from_slice(&self.prev_gssg).view([b, -1])));
         }
         (bytes, t)
     }
@@ -282,7 +287,10 @@ impl Actor {
             return Err(format!("recurrent state of shape {:?}, the network needs {:?}", h.size(), self.state.0.size()));
         }
         self.state = (h, c);
-        self.prev_gssg = find("prev_gssg");
+        self.prev_gssg = match find("prev_gssg") {
+            Some(p) => Vec::try_from(p.flatten(0, -1)).map_err(|e| format!("checkpoint prev_gssg: {e}"))?,
+            None => Vec::new(),
+        };
         if self.trackers.len() != self.envs.len() || self.fresh.len() != self.envs.len() {
             return Err("actor state sizes disagree".into());
         }
