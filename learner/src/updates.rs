@@ -144,15 +144,23 @@ fn collision_terms(out: &Outputs, translation: &Tensor, collided: &Tensor) -> (T
     }
 }
 
+/// The stage masks, the whole block as one replay, and the taken actions as head indices.
+fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds) -> Result<(Vec<Tensor>, Replay, Tensor), String> {
+    let dev = net.device;
+    let heads = net.space.head_sizes().len() as i64;
+    let all: Vec<usize> = (0..blk.b).collect();
+    let replay = Replay::new(blk, &all, cache, needs, dev)?;
+    let acts = Tensor::from_slice(&action_indices(&blk.actions)).view([-1, heads]).to_device(dev);
+    Ok((head_masks(net.space, blk.stage, dev), replay, acts))
+}
+
 /// One PPO phase over the block.
 pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64) -> Result<UpdateStats, String> {
     let dev = net.device;
-    let masks = head_masks(net.space, blk.stage, dev);
     let heads = net.space.head_sizes().len() as i64;
-    // Old log-probs and values under the current weights, before the first epoch.
     let all: Vec<usize> = (0..blk.b).collect();
-    let full = Replay::new(blk, &all, cache, needs, dev)?;
-    let acts_all = Tensor::from_slice(&action_indices(&blk.actions)).view([-1, heads]).to_device(dev);
+    let (masks, full, acts_all) = block_inputs(net, blk, cache, needs)?;
+    // Old log-probs and values under the current weights, before the first epoch.
     let (old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), String> {
         let out = full.forward(net)?;
         let (lp, _) = logp_entropy(&out, &acts_all, &masks);
@@ -210,11 +218,7 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
 /// One REINFORCE step over the block.
 pub fn reinforce_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &ReinforceConfig, entropy_coef: f64) -> Result<UpdateStats, String> {
     let dev = net.device;
-    let masks = head_masks(net.space, blk.stage, dev);
-    let heads = net.space.head_sizes().len() as i64;
-    let all: Vec<usize> = (0..blk.b).collect();
-    let rp = Replay::new(blk, &all, cache, needs, dev)?;
-    let acts = Tensor::from_slice(&action_indices(&blk.actions)).view([-1, heads]).to_device(dev);
+    let (masks, rp, acts) = block_inputs(net, blk, cache, needs)?;
     let out = rp.forward(net)?;
     let (logp, ent) = logp_entropy(&out, &acts, &masks);
     let r = normalise(&rp.gather(&mc_returns(blk, cfg.gamma), dev));
