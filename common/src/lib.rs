@@ -3,7 +3,8 @@
 //! Scenes (`scene`, `procgen`) become cached environments (`freespace`, `visibility`,
 //! `relations`, `render`, `cache`); the environment (`kinematics`, `actions`, `graph`,
 //! `reward`, `env`) steps batches of them; `policy` holds the reference policies and
-//! `eval` the paper's metrics.
+//! `eval` the paper's metrics. `rollout` is the batched actor shared by local and remote
+//! actors; `wire`, `keys` and `transport` are what actors and the learner say over Zenoh.
 
 pub mod backbone;
 pub mod cache;
@@ -28,3 +29,7 @@ pub mod policy;
 pub mod eval;
 pub mod sources;
 pub mod procgen;
+pub mod rollout;
+pub mod wire;
+pub mod keys;
+pub mod transport;

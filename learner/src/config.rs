@@ -148,6 +148,63 @@ impl Default for TrainConfig {
     }
 }
 
+/// Where the experience comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActorsMode {
+    /// In-process actor stepping `train.envs` envs (one host, no transport).
+    Local,
+    /// `essg-actor` processes over Zenoh, on this host or any other.
+    Remote,
+}
+
+/// `[distributed]`: actors over Zenoh.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DistConfig {
+    pub actors: ActorsMode,
+    /// Run id: the key prefix `essg/<run_id>/` and a field of every message.
+    pub run_id: String,
+    /// `true`: the paper's synchronous blocks (one policy version per block, every live
+    /// actor's chunk); `false`: asynchronous (actors keep stepping during updates).
+    pub synchronous: bool,
+    /// Asynchronous mode: chunks more than this many versions behind are dropped.
+    pub max_policy_lag: u64,
+    /// `compact` (cached poses; the actor's cache must hash the same as the learner's) or
+    /// `full` (chunks carry the images).
+    pub encoding: essg_common::wire::Encoding,
+    /// Wait for this many actors before the first block.
+    pub min_actors: usize,
+    /// Synchronous mode: complete a block with the chunks received after this many seconds
+    /// (stragglers are cut off).
+    pub block_timeout_s: f64,
+    /// `essg-actor` processes the learner starts itself on this host (0: none).
+    pub spawn_actors: usize,
+    /// Envs of each spawned actor.
+    pub spawn_envs: usize,
+    /// Chunks waiting for the learner beyond this many MiB are dropped (and counted).
+    pub max_pending_mib: u64,
+    pub transport: essg_common::transport::TransportConfig,
+}
+
+impl Default for DistConfig {
+    fn default() -> Self {
+        DistConfig {
+            actors: ActorsMode::Local,
+            run_id: "essg".into(),
+            synchronous: true,
+            max_policy_lag: 2,
+            encoding: essg_common::wire::Encoding::Compact,
+            min_actors: 1,
+            block_timeout_s: 600.0,
+            spawn_actors: 0,
+            spawn_envs: 16,
+            max_pending_mib: 2048,
+            transport: essg_common::transport::TransportConfig { listen: vec!["tcp/127.0.0.1:7447".into()], ..Default::default() },
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RunConfig {
@@ -160,6 +217,7 @@ pub struct RunConfig {
     pub ppo: PpoConfig,
     pub reinforce: ReinforceConfig,
     pub curriculum: CurriculumConfig,
+    pub distributed: DistConfig,
 }
 
 impl Default for RunConfig {
@@ -173,6 +231,7 @@ impl Default for RunConfig {
             ppo: PpoConfig::default(),
             reinforce: ReinforceConfig::default(),
             curriculum: CurriculumConfig::default(),
+            distributed: DistConfig::default(),
         }
     }
 }
@@ -247,6 +306,27 @@ impl RunConfig {
         }
         if self.curriculum.enabled && self.env.action_space == essg_common::actions::ActionSpace::Sh16 {
             return Err(inv("curriculum.enabled", "the curriculum stages apply to sh504 and mh, not sh16"));
+        }
+        let d = &self.distributed;
+        essg_common::keys::check_id("run id", &d.run_id).map_err(|r| inv("distributed.run_id", &r))?;
+        d.transport.validate("distributed.transport").map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
+        if d.min_actors == 0 || d.min_actors > 1024 {
+            return Err(inv("distributed.min_actors", "must be between 1 and 1024"));
+        }
+        if !(d.block_timeout_s > 0.0 && d.block_timeout_s.is_finite()) {
+            return Err(inv("distributed.block_timeout_s", "must be a positive number of seconds"));
+        }
+        if d.spawn_envs == 0 || d.spawn_envs > 4096 {
+            return Err(inv("distributed.spawn_envs", "must be between 1 and 4096"));
+        }
+        if d.max_pending_mib == 0 {
+            return Err(inv("distributed.max_pending_mib", "must be at least 1"));
+        }
+        if d.actors == ActorsMode::Remote && d.transport.listen.is_empty() && d.transport.connect.is_empty() {
+            return Err(inv("distributed.transport", "remote actors need an endpoint to listen on or a router to connect to"));
+        }
+        if d.actors == ActorsMode::Remote && self.train.algorithm == Algorithm::Reinforce && !d.synchronous {
+            return Err(inv("distributed.synchronous", "REINFORCE is on-policy: use synchronous blocks"));
         }
         essg_common::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r))?;
         essg_common::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r))?;

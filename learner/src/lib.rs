@@ -2,7 +2,9 @@
 //! local actors for one block (32 envs x 60 steps by default), runs the PPO or REINFORCE
 //! update, advances the curriculum, logs metrics (CSV and TensorBoard), evaluates on the
 //! held-out scenes and writes checkpoints, until the configured budget is spent. `--resume`
-//! continues a run from its last checkpoint exactly.
+//! continues a run from its last checkpoint exactly. With `distributed.actors = "remote"`
+//! the experience comes from `essg-actor` processes over Zenoh instead (`remote`), and the
+//! weights are broadcast after every update.
 
 pub mod adam;
 pub mod checkpoint;
@@ -10,12 +12,13 @@ pub mod config;
 pub mod curriculum;
 pub mod eval;
 pub mod metrics;
-pub mod rollout;
+pub mod remote;
+pub use essg_common::rollout;
 pub mod updates;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use config::{Algorithm, RunConfig};
+use config::{ActorsMode, Algorithm, RunConfig};
 use curriculum::{BlockStats, Curriculum};
 use essg_common::actions::StageMask;
 use essg_common::cache::{build_cache, Cache, CacheParams};
@@ -25,6 +28,7 @@ use essg_common::net::{obs::visual_needs, PolicyNet};
 use essg_common::procgen::ProcgenConfig;
 use essg_common::sources;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 use tch::{nn, Device};
@@ -53,6 +57,30 @@ pub struct LearnerArgs {
     /// `cpu` or `cuda` (falls back to the CPU with a warning when CUDA cannot be loaded).
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Override `distributed.actors`: `local` (in-process) or `remote` (essg-actor over Zenoh).
+    #[arg(long)]
+    pub actors: Option<String>,
+    /// Override `distributed.spawn_actors`: essg-actor processes to start on this host.
+    #[arg(long)]
+    pub spawn_actors: Option<usize>,
+    /// Override `distributed.transport.listen` (repeatable), e.g. tcp/0.0.0.0:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Override `distributed.transport.connect` (repeatable); with --status, the learner or router to ask.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Override `distributed.run_id`.
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Override `distributed.synchronous`: `sync` or `async`.
+    #[arg(long)]
+    pub sync_mode: Option<String>,
+    /// A Zenoh JSON5 config (TLS, user/password, access control) for the learner's session.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Print the status of the running learner of --run-id (reached through --connect) as JSON and exit.
+    #[arg(long)]
+    pub status: bool,
 }
 
 /// Loads libtorch's CUDA library (dropped by `--as-needed` linking) and picks the device.
@@ -96,6 +124,11 @@ pub const METRICS: &[&str] = &[
     "curriculum/entropy_coef",
     "Block/seconds",
     "Block/steps_per_s",
+    "Dist/actors",
+    "Dist/policy_lag_min",
+    "Dist/policy_lag_mean",
+    "Dist/policy_lag_max",
+    "Dist/dropped_chunks",
     "Eval/node_recall",
     "Eval/return",
     "Eval/episode_length",
@@ -149,7 +182,13 @@ pub struct Trainer {
     pub net: PolicyNet,
     pub adam: adam::Adam,
     pub curriculum: Curriculum,
-    pub actor: rollout::Actor,
+    /// The in-process actor (`distributed.actors = "local"`).
+    pub actor: Option<rollout::Actor>,
+    /// Remote actors over Zenoh (`distributed.actors = "remote"`).
+    pub remote: Option<remote::Remote>,
+    pub stop: Arc<AtomicBool>,
+    /// A block was collected by this process (remote actors: `min_actors` gates the first).
+    pub collected: bool,
     pub eval_pool: Vec<usize>,
     pub block: u64,
     pub env_steps: u64,
@@ -157,7 +196,9 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    pub fn new(cfg: RunConfig, device: Device) -> Result<Trainer> {
+    /// A trainer; `run_dir` is where spawned actors log, `None` for evaluation only (no
+    /// actors at all).
+    pub fn new(cfg: RunConfig, device: Device, run_dir: Option<&Path>) -> Result<Trainer> {
         if cfg.train.threads > 0 {
             tch::set_num_threads(cfg.train.threads as i32);
         }
@@ -187,8 +228,17 @@ impl Trainer {
         let adam = adam::Adam::new(&vs, lr);
         let curriculum = Curriculum::new(cfg.curriculum.clone());
         let needs = visual_needs(&netcfg, &cache);
-        let actor = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
-        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, eval_pool, block: 0, env_steps: 0, seconds: 0.0 })
+        let stop = essg_common::transport::stop_flag();
+        let (mut actor, mut remote) = (None, None);
+        match (run_dir, cfg.distributed.actors) {
+            (None, _) => {}
+            (Some(_), ActorsMode::Local) => actor = Some(rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs)),
+            (Some(dir), ActorsMode::Remote) => {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                remote = Some(remote::Remote::start(&cfg, &cache, netcfg.core_layers, netcfg.core_hidden, dir, device, &stop)?);
+            }
+        }
+        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, remote, stop, collected: false, eval_pool, block: 0, env_steps: 0, seconds: 0.0 })
     }
 
     /// Restores the latest checkpoint of `run`.
@@ -199,7 +249,12 @@ impl Trainer {
         let step = s["adam_step"].as_i64().context("checkpoint state: adam_step")?;
         self.adam.restore(&ck.optim, step).map_err(anyhow::Error::msg)?;
         self.curriculum = Curriculum::from_json(&s["curriculum"]).map_err(anyhow::Error::msg)?;
-        self.actor.restore(&self.world, &ck.actor_state, &ck.actor).map_err(anyhow::Error::msg)?;
+        if let Some(actor) = &mut self.actor {
+            if ck.actor_state.is_empty() {
+                bail!("the checkpoint holds no local actor state (it comes from a run with remote actors)");
+            }
+            actor.restore(&self.world, &ck.actor_state, &ck.actor).map_err(anyhow::Error::msg)?;
+        }
         self.block = s["block"].as_u64().context("checkpoint state: block")? + 1;
         self.env_steps = s["env_steps"].as_u64().context("checkpoint state: env_steps")?;
         self.seconds = s["seconds"].as_f64().unwrap_or(0.0);
@@ -207,7 +262,7 @@ impl Trainer {
     }
 
     pub fn save_checkpoint(&self, run: &Path, block: u64) -> Result<PathBuf> {
-        let (actor_bytes, actor_t) = self.actor.snapshot();
+        let (actor_bytes, actor_t) = self.actor.as_ref().map(|a| a.snapshot()).unwrap_or_default();
         let (optim, step) = self.adam.state();
         let state = serde_json::json!({
             "block": block, "env_steps": self.env_steps, "seconds": self.seconds, "adam_step": step,
@@ -226,7 +281,14 @@ impl Trainer {
     pub fn train_block(&mut self) -> Result<(Vec<f64>, Vec<EpisodeStats>)> {
         let t0 = Instant::now();
         let stage = self.curriculum.stage();
-        let blk = self.actor.collect(&self.net, &self.cache, self.cfg.train.rollout, stage).map_err(anyhow::Error::msg)?;
+        let (blk, info) = match (&mut self.actor, &self.remote) {
+            (Some(a), _) => {
+                let blk = a.collect(&self.net, &self.cache, self.cfg.train.rollout, stage).map_err(anyhow::Error::msg)?;
+                (blk, remote::BlockInfo { actors: 1, ..Default::default() })
+            }
+            (None, Some(r)) => r.next_block(self.cfg.train.envs, !std::mem::replace(&mut self.collected, true), &self.stop)?,
+            (None, None) => bail!("this trainer has no actors (evaluation only)"),
+        };
         let needs = visual_needs(&self.net.cfg, &self.cache);
         let (base, stats) = match self.cfg.train.algorithm {
             Algorithm::Ppo => {
@@ -272,6 +334,11 @@ impl Trainer {
             base,
             secs,
             steps as f64 / secs,
+            info.actors as f64,
+            info.lag_min as f64,
+            info.lag_mean,
+            info.lag_max as f64,
+            info.dropped_total as f64,
             f64::NAN,
             f64::NAN,
             f64::NAN,
@@ -296,6 +363,19 @@ fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
 }
 
 pub fn run(a: LearnerArgs) -> Result<()> {
+    if a.status {
+        let mut tc = essg_common::transport::TransportConfig { connect: a.connect.clone(), ..Default::default() };
+        if tc.connect.is_empty() {
+            tc.connect = vec!["tcp/127.0.0.1:7447".into()];
+        }
+        if let Some(z) = &a.zenoh_config {
+            tc.zenoh_config = z.display().to_string();
+        }
+        tc.validate("--connect").map_err(|(k, r)| anyhow::anyhow!("{k}: {r}"))?;
+        let run = a.run_id.clone().unwrap_or_else(|| "essg".into());
+        println!("{}", remote::query_status(&tc, &run, std::time::Duration::from_secs(10))?);
+        return Ok(());
+    }
     let device = select_device(&a.device)?;
     let run = a.run_dir.clone();
     let saved = run.join("config.toml");
@@ -308,7 +388,8 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     if let Some(b) = a.blocks {
         cfg.train.blocks = b;
     }
-    let mut t = Trainer::new(cfg.clone(), device)?;
+    apply_overrides(&mut cfg, &a)?;
+    let mut t = Trainer::new(cfg.clone(), device, (!a.eval_only).then_some(run.as_path()))?;
     if a.eval_only {
         t.resume(&run)?;
         let eps = t.evaluate(a.episodes, cfg.train.seed ^ 0xe7a1)?;
@@ -327,7 +408,12 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     std::fs::write(&saved, toml::to_string(&cfg).context("writing the resolved config")?).with_context(|| format!("writing {}", saved.display()))?;
     let mut metrics = metrics::MetricsWriter::open(&run, METRICS, a.resume.then_some(t.block))?;
     let eval_every = cfg.train.eval_every;
-    while budget_left(&cfg, &t) {
+    if let Some(r) = &t.remote {
+        let n = r.publish_weights(&t.vs, t.block, t.curriculum.stage(), t.block, t.env_steps)?;
+        eprintln!("essg-learner: run {} listening on {:?}, weights of {:.1} MiB published as version {}", cfg.distributed.run_id, cfg.distributed.transport.listen, n as f64 / 1048576.0, t.block);
+    }
+    let stopped = |t: &Trainer| t.stop.load(std::sync::atomic::Ordering::SeqCst);
+    while budget_left(&cfg, &t) && !stopped(&t) {
         let block = t.block;
         let due = block == 0 || (eval_every > 0 && block % eval_every == 0);
         let evaluated = if due {
@@ -339,7 +425,14 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         } else {
             None
         };
-        let (mut row, _) = t.train_block()?;
+        let (mut row, _) = match t.train_block() {
+            Ok(r) => r,
+            Err(e) if stopped(&t) => {
+                eprintln!("essg-learner: {e}");
+                break;
+            }
+            Err(e) => return Err(e),
+        };
         if let Some(e) = evaluated {
             let n = METRICS.len();
             row[n - 5..].copy_from_slice(&[e.node_recall, e.episodic_return, e.episode_length, e.move_success_rate, e.path_length]);
@@ -349,18 +442,79 @@ pub fn run(a: LearnerArgs) -> Result<()> {
             "block {block:>5} | steps {:>9} | {:>6.0} steps/s | score {:.3} | ret {:.3} | len {:.1} | msr {:.3} | pi {:+.4} v {:.4} H {:.3} kl {:.4} | stage {}",
             t.env_steps, row[19], row[0], row[1], row[2], row[3], row[5], row[6], row[8], row[9], row[16]
         );
+        if t.remote.is_some() {
+            println!("            | actors {} | policy lag {}/{:.2}/{} | dropped chunks {}", row[20], row[21], row[22], row[23], row[24]);
+        }
         t.block += 1;
+        if let Some(r) = &t.remote {
+            r.publish_weights(&t.vs, t.block, t.curriculum.stage(), t.block, t.env_steps)?;
+        }
         if cfg.train.checkpoint_every > 0 && t.block % cfg.train.checkpoint_every == 0 {
             t.save_checkpoint(&run, block)?;
         }
     }
     let last = t.block.saturating_sub(1);
+    if stopped(&t) {
+        if t.block > 0 {
+            t.save_checkpoint(&run, last)?;
+        }
+        eprintln!("essg-learner: stopped by a signal after {} blocks; continue with --resume --run-dir {}", t.block, run.display());
+        if let Some(r) = t.remote.take() {
+            r.shutdown()?;
+        }
+        return Ok(());
+    }
     t.save_checkpoint(&run, last)?;
     let eps = t.evaluate(cfg.train.eval_episodes, cfg.train.seed ^ 0xf1a1)?;
     let row = TableRow::from_episodes(&format!("{} block {last}", cfg.env.action_space.name()), &eps);
     write_eval(&run, t.block, &row)?;
     println!("held-out evaluation after {} blocks ({} env steps):", t.block, t.env_steps);
     print!("{}", format_table(std::slice::from_ref(&row)));
+    if let Some(r) = t.remote.take() {
+        let s = r.status();
+        std::fs::write(run.join("distributed.json"), serde_json::to_vec_pretty(&s)?).context("writing distributed.json")?;
+        eprintln!("essg-learner: {} chunks accepted, dropped {:?}", s.chunks_accepted, s.dropped);
+        r.shutdown()?;
+    }
+    Ok(())
+}
+
+/// Command-line overrides of the `[distributed]` table, validated again afterwards.
+fn apply_overrides(cfg: &mut RunConfig, a: &LearnerArgs) -> Result<()> {
+    let d = &mut cfg.distributed;
+    if let Some(m) = &a.actors {
+        d.actors = match m.as_str() {
+            "local" => ActorsMode::Local,
+            "remote" => ActorsMode::Remote,
+            other => bail!("--actors {other:?}: use local or remote"),
+        };
+    }
+    if let Some(n) = a.spawn_actors {
+        d.spawn_actors = n;
+        if n > 0 {
+            d.actors = ActorsMode::Remote;
+        }
+    }
+    if !a.listen.is_empty() {
+        d.transport.listen = a.listen.clone();
+    }
+    if !a.connect.is_empty() {
+        d.transport.connect = a.connect.clone();
+    }
+    if let Some(r) = &a.run_id {
+        d.run_id = r.clone();
+    }
+    if let Some(m) = &a.sync_mode {
+        d.synchronous = match m.as_str() {
+            "sync" => true,
+            "async" => false,
+            other => bail!("--sync-mode {other:?}: use sync or async"),
+        };
+    }
+    if let Some(z) = &a.zenoh_config {
+        d.transport.zenoh_config = z.display().to_string();
+    }
+    cfg.validate()?;
     Ok(())
 }
 

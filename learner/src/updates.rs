@@ -9,9 +9,9 @@
 
 use crate::adam::Adam;
 use crate::config::{PpoConfig, ReinforceConfig};
-use crate::rollout::{action_indices, head_masks, Block};
+use essg_common::rollout::{action_indices, head_masks, Block};
 use essg_common::cache::Cache;
-use essg_common::net::{masked_entropy, masked_log_softmax, ObsTensors, Outputs, PolicyNet, StepObs, VisualNeeds};
+use essg_common::net::{masked_entropy, masked_log_softmax, ObsTensors, Outputs, PolicyNet, StepObs, VisualNeeds, VisualSource};
 use serde::Serialize;
 use tch::{nn::VarStore, Kind, Reduction, Tensor};
 
@@ -91,7 +91,7 @@ struct Replay {
 }
 
 impl Replay {
-    fn new(blk: &Block, envs: &[usize], cache: &Cache, needs: VisualNeeds, device: tch::Device) -> Result<Replay, String> {
+    fn new(blk: &Block, envs: &[usize], cache: &dyn VisualSource, needs: VisualNeeds, device: tch::Device) -> Result<Replay, String> {
         let rows: Vec<usize> = (0..blk.t).flat_map(|s| envs.iter().map(move |&e| s * blk.b + e)).collect();
         let refs: Vec<&StepObs> = rows.iter().map(|&k| &blk.obs[k]).collect();
         let obs = ObsTensors::build(&refs, cache, needs, device).map_err(|e| e.to_string())?;
@@ -149,7 +149,7 @@ fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds)
     let dev = net.device;
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
-    let replay = Replay::new(blk, &all, cache, needs, dev)?;
+    let replay = Replay::new(blk, &all, blk.visual_source(cache), needs, dev)?;
     let acts = Tensor::from_slice(&action_indices(&blk.actions)).view([-1, heads]).to_device(dev);
     Ok((head_masks(net.space, blk.stage, dev), replay, acts))
 }
@@ -160,16 +160,20 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
     let (masks, full, acts_all) = block_inputs(net, blk, cache, needs)?;
-    // Old log-probs and values under the current weights, before the first epoch.
-    let (old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), String> {
+    // Old log-probs and values under the current weights, before the first epoch. With
+    // `behaviour_logp` (asynchronous mode) the ratio is taken against the behaviour policy.
+    let (mut old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), String> {
         let out = full.forward(net)?;
         let (lp, _) = logp_entropy(&out, &acts_all, &masks);
         Ok((Vec::try_from(&lp).map_err(|e: tch::TchError| e.to_string())?, Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())?))
     })?;
+    if blk.behaviour_logp {
+        old_logp.clone_from(&blk.logp);
+    }
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
     let mut stats = UpdateStats::default();
     let groups: Vec<Vec<usize>> = (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();
-    let replays: Vec<Replay> = if cfg.minibatches == 1 { vec![full] } else { groups.iter().map(|g| Replay::new(blk, g, cache, needs, dev)).collect::<Result<_, _>>()? };
+    let replays: Vec<Replay> = if cfg.minibatches == 1 { vec![full] } else { groups.iter().map(|g| Replay::new(blk, g, blk.visual_source(cache), needs, dev)).collect::<Result<_, _>>()? };
     let ret_all = Tensor::from_slice(&ret);
     let var_ret = ret_all.var(false).double_value(&[]);
     'epochs: for epoch in 0..cfg.epochs {

@@ -5,7 +5,8 @@ pub mod config;
 pub mod graph;
 pub mod model;
 pub mod obs;
+pub mod params;
 
 pub use config::NetConfig;
 pub use model::{masked_entropy, masked_log_softmax, Encoded, Outputs, PolicyNet};
-pub use obs::{observe, ObsTensors, StepObs, VisualNeeds};
+pub use obs::{observe, CarriedImages, ObsTensors, PoseImages, StepObs, VisualNeeds, VisualSource};

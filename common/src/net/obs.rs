@@ -80,6 +80,116 @@ pub fn observe(env: &Env) -> StepObs {
     }
 }
 
+/// Where the images and features of a pose come from: the cache on this host, or the
+/// pixels a full-encoding rollout chunk carried (see `wire`).
+pub trait VisualSource {
+    fn image_size(&self) -> usize;
+    fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError>;
+    fn read_images(&self, scene: usize, pose: u32, depth_m: Option<&mut [f32]>, rgb: Option<&mut [u8]>) -> Result<(), CacheError>;
+}
+
+impl VisualSource for Cache {
+    fn image_size(&self) -> usize {
+        self.meta.params.image_size as usize
+    }
+    fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
+        Cache::read_features(self, scene, pose, out)
+    }
+    fn read_images(&self, scene: usize, pose: u32, depth_m: Option<&mut [f32]>, rgb: Option<&mut [u8]>) -> Result<(), CacheError> {
+        Cache::read_images(self, scene, pose, depth_m, rgb)
+    }
+}
+
+/// The stored form of one pose's visual inputs, as the cache holds them: depth as u16
+/// millimetres (LE), RGB bytes, features as f32 (LE); empty where the cache stores none.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseImages {
+    pub scene: u16,
+    pub pose: u32,
+    #[serde(with = "serde_bytes")]
+    pub depth_mm: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    pub rgb: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    pub features: Vec<u8>,
+}
+
+impl PoseImages {
+    /// Copies a pose's stored inputs out of `cache`.
+    pub fn read(cache: &Cache, scene: usize, pose: u32, needs: VisualNeeds) -> Result<PoseImages, CacheError> {
+        let px = cache.meta.params.image_size as usize;
+        let px = px * px;
+        let mut out = PoseImages { scene: scene as u16, pose, ..Default::default() };
+        if needs.rgb_features > 0 {
+            let mut f = vec![0f32; needs.rgb_features];
+            cache.read_features(scene, pose, &mut f)?;
+            out.features = f.iter().flat_map(|x| x.to_le_bytes()).collect();
+        }
+        if needs.depth {
+            let mut d = vec![0f32; px];
+            cache.read_images(scene, pose, Some(&mut d), None)?;
+            // The cache stores whole millimetres, so this round trip is exact.
+            out.depth_mm = d.iter().flat_map(|x| ((x * 1000.0).round() as u16).to_le_bytes()).collect();
+        }
+        if needs.rgb_images {
+            out.rgb = vec![0u8; px * 3];
+            cache.read_images(scene, pose, None, Some(&mut out.rgb))?;
+        }
+        Ok(out)
+    }
+}
+
+/// Pose inputs carried by a rollout chunk (full encoding), looked up by (scene, pose).
+#[derive(Clone, Debug, Default)]
+pub struct CarriedImages {
+    pub image_size: usize,
+    pub poses: std::collections::HashMap<(u16, u32), PoseImages>,
+}
+
+impl CarriedImages {
+    fn get(&self, scene: usize, pose: u32) -> Result<&PoseImages, CacheError> {
+        self.poses.get(&(scene as u16, pose)).ok_or_else(|| CacheError::Corrupt { file: "<rollout chunk>".into(), problem: format!("the chunk carries no images of pose {scene}/{pose}") })
+    }
+}
+
+fn carried_err(problem: String) -> CacheError {
+    CacheError::Corrupt { file: "<rollout chunk>".into(), problem }
+}
+
+impl VisualSource for CarriedImages {
+    fn image_size(&self) -> usize {
+        self.image_size
+    }
+    fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
+        let p = self.get(scene, pose)?;
+        if p.features.len() != out.len() * 4 {
+            return Err(carried_err(format!("pose {scene}/{pose}: {} feature bytes for {} features", p.features.len(), out.len())));
+        }
+        for (o, c) in out.iter_mut().zip(p.features.chunks_exact(4)) {
+            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        }
+        Ok(())
+    }
+    fn read_images(&self, scene: usize, pose: u32, depth_m: Option<&mut [f32]>, rgb: Option<&mut [u8]>) -> Result<(), CacheError> {
+        let p = self.get(scene, pose)?;
+        if let Some(out) = depth_m {
+            if p.depth_mm.len() != out.len() * 2 {
+                return Err(carried_err(format!("pose {scene}/{pose}: {} depth bytes for {} pixels", p.depth_mm.len(), out.len())));
+            }
+            for (o, c) in out.iter_mut().zip(p.depth_mm.chunks_exact(2)) {
+                *o = u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0;
+            }
+        }
+        if let Some(out) = rgb {
+            if p.rgb.len() != out.len() {
+                return Err(carried_err(format!("pose {scene}/{pose}: {} RGB bytes for {} expected", p.rgb.len(), out.len())));
+            }
+            out.copy_from_slice(&p.rgb);
+        }
+        Ok(())
+    }
+}
+
 /// Which visual inputs a network reads.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VisualNeeds {
@@ -104,9 +214,9 @@ pub struct ObsTensors {
 
 impl ObsTensors {
     /// Batches `steps`, reading images or features of their poses from `cache`.
-    pub fn build(steps: &[&StepObs], cache: &Cache, needs: VisualNeeds, device: Device) -> Result<ObsTensors, CacheError> {
+    pub fn build(steps: &[&StepObs], cache: &dyn VisualSource, needs: VisualNeeds, device: Device) -> Result<ObsTensors, CacheError> {
         let n = steps.len();
-        let s = cache.meta.params.image_size as usize;
+        let s = cache.image_size();
         let px = s * s;
         let mut feats = vec![0f32; if needs.rgb_features > 0 { n * needs.rgb_features } else { 0 }];
         let mut rgb = vec![0u8; if needs.rgb_images { n * px * 3 } else { 0 }];

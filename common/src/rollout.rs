@@ -2,13 +2,16 @@
 //! (T steps of B envs, time-major) with everything the updates need: observations (compact:
 //! cached poses stand for the images), actions, behaviour log-probs and values, rewards,
 //! episode boundaries, collision labels, the value bootstraps at truncation and at the
-//! rollout cut, and the recurrent state at the block's start.
+//! rollout cut, and the recurrent state at the block's start. A block travels as one
+//! rollout chunk of the wire (`Block::to_chunk`); the learner puts the chunks of several
+//! actors side by side into one block (`Block::from_chunks`).
 
-use essg_common::actions::{Action, ActionSpace, StageMask};
-use essg_common::cache::Cache;
-use essg_common::env::{env_seed, Env, EpisodeStats, World};
-use essg_common::net::{obs, ObsTensors, PolicyNet, StepObs, VisualNeeds};
-use essg_common::stagnation::{embedding_change, Stagnation, StagnationParams};
+use crate::actions::{Action, ActionSpace, StageMask};
+use crate::cache::Cache;
+use crate::env::{env_seed, Env, EpisodeStats, World};
+use crate::net::{obs, CarriedImages, ObsTensors, PolicyNet, PoseImages, StepObs, VisualNeeds, VisualSource};
+use crate::wire::{flag, Chunk, Encoding};
+use crate::stagnation::{embedding_change, Stagnation, StagnationParams};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use std::sync::Arc;
@@ -56,11 +59,162 @@ pub struct Block {
     pub stage: u8,
     /// Finished episodes with the index of their env.
     pub episodes: Vec<(usize, EpisodeStats)>,
+    /// Images carried by full-encoding chunks; `None`: read them from the cache.
+    pub images: Option<CarriedImages>,
+    /// Use the behaviour log-probs in the PPO ratio (asynchronous mode, where the block was
+    /// collected under older weights) instead of recomputing them.
+    pub behaviour_logp: bool,
+}
+
+/// Identity of a chunk on the wire.
+pub struct ChunkHeader<'a> {
+    pub run: &'a str,
+    pub actor: &'a str,
+    pub seq: u64,
+    pub learner_instance: u64,
+    pub policy_version: u64,
+}
+
+fn tensor_f32(t: &Tensor) -> Result<Vec<f32>, String> {
+    Vec::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())
+}
+
+impl Block {
+    /// Where the block's images come from.
+    pub fn visual_source<'a>(&'a self, cache: &'a Cache) -> &'a dyn VisualSource {
+        match &self.images {
+            Some(c) => c,
+            None => cache,
+        }
+    }
+
+    /// The block as a rollout chunk; `Full` copies the stored inputs of every visited pose
+    /// out of `cache`.
+    pub fn to_chunk(&self, h: &ChunkHeader<'_>, encoding: Encoding, cache: &Cache, needs: VisualNeeds, steps_per_s: f32) -> Result<Chunk, String> {
+        let n = self.t * self.b;
+        let flags = (0..n)
+            .map(|k| {
+                (self.dones[k] as u8 * flag::DONE)
+                    | (self.truncated[k] as u8 * flag::TRUNCATED)
+                    | (self.starts[k] as u8 * flag::START)
+                    | (self.translation[k] as u8 * flag::TRANSLATION)
+                    | (self.collided[k] as u8 * flag::COLLIDED)
+            })
+            .collect();
+        let shape = self.h0.0.size();
+        let mut images = Vec::new();
+        if encoding == Encoding::Full {
+            let mut seen = std::collections::HashSet::new();
+            for o in &self.obs {
+                if seen.insert((o.scene, o.pose)) {
+                    images.push(PoseImages::read(cache, o.scene as usize, o.pose, needs).map_err(|e| e.to_string())?);
+                }
+            }
+        }
+        Ok(Chunk {
+            run: h.run.to_string(),
+            actor: h.actor.to_string(),
+            seq: h.seq,
+            learner_instance: h.learner_instance,
+            policy_version: h.policy_version,
+            stage: self.stage,
+            t: self.t as u32,
+            b: self.b as u32,
+            obs: self.obs.clone(),
+            actions: self.actions.clone(),
+            logp: self.logp.clone(),
+            values: self.values.clone(),
+            rewards: self.rewards.clone(),
+            bootstrap: self.bootstrap.clone(),
+            flags,
+            state_shape: [shape[0] as u32, shape[1] as u32, shape[2] as u32],
+            h0: tensor_f32(&self.h0.0)?,
+            c0: tensor_f32(&self.h0.1)?,
+            episodes: self.episodes.iter().map(|(e, s)| (*e as u32, s.clone())).collect(),
+            encoding,
+            images,
+            steps_per_s,
+        })
+    }
+
+    /// One block out of validated chunks of the same length, their envs side by side in
+    /// the order given. The block's stage is the highest of the chunks'.
+    pub fn from_chunks(chunks: &[Chunk], image_size: usize, device: Device) -> Result<Block, String> {
+        let first = chunks.first().ok_or("no chunks")?;
+        let t = first.t as usize;
+        if chunks.iter().any(|c| c.t as usize != t) {
+            return Err("chunks of different lengths".into());
+        }
+        let b: usize = chunks.iter().map(|c| c.b as usize).sum();
+        let n = t * b;
+        let mut blk = Block {
+            t,
+            b,
+            obs: Vec::with_capacity(n),
+            actions: Vec::with_capacity(n),
+            logp: Vec::with_capacity(n),
+            values: Vec::with_capacity(n),
+            rewards: Vec::with_capacity(n),
+            dones: Vec::with_capacity(n),
+            truncated: Vec::with_capacity(n),
+            starts: Vec::with_capacity(n),
+            translation: Vec::with_capacity(n),
+            collided: Vec::with_capacity(n),
+            bootstrap: Vec::with_capacity(n),
+            h0: (Tensor::new(), Tensor::new()),
+            stage: chunks.iter().map(|c| c.stage).max().unwrap_or(0),
+            episodes: Vec::new(),
+            images: None,
+            behaviour_logp: false,
+        };
+        for s in 0..t {
+            for c in chunks {
+                let cb = c.b as usize;
+                for k in s * cb..(s + 1) * cb {
+                    blk.obs.push(c.obs[k].clone());
+                    blk.actions.push(c.actions[k]);
+                    blk.logp.push(c.logp[k]);
+                    blk.values.push(c.values[k]);
+                    blk.rewards.push(c.rewards[k]);
+                    blk.bootstrap.push(c.bootstrap[k]);
+                    let f = c.flags[k];
+                    blk.dones.push(f & flag::DONE != 0);
+                    blk.truncated.push(f & flag::TRUNCATED != 0);
+                    blk.starts.push(f & flag::START != 0);
+                    blk.translation.push(f & flag::TRANSLATION != 0);
+                    blk.collided.push(f & flag::COLLIDED != 0);
+                }
+            }
+        }
+        let mut offset = 0usize;
+        let (mut hs, mut cs) = (Vec::new(), Vec::new());
+        for c in chunks {
+            blk.episodes.extend(c.episodes.iter().map(|(e, st)| (*e as usize + offset, st.clone())));
+            let shape = [c.state_shape[0] as i64, c.state_shape[1] as i64, c.state_shape[2] as i64];
+            hs.push(Tensor::from_slice(&c.h0).view(shape));
+            cs.push(Tensor::from_slice(&c.c0).view(shape));
+            offset += c.b as usize;
+        }
+        blk.h0 = (Tensor::cat(&hs, 1).to_device(device), Tensor::cat(&cs, 1).to_device(device));
+        if chunks.iter().any(|c| c.encoding == Encoding::Full) {
+            let mut carried = CarriedImages { image_size, poses: Default::default() };
+            for c in chunks {
+                if c.encoding != Encoding::Full {
+                    return Err("a block cannot mix compact and full chunks".into());
+                }
+                for p in &c.images {
+                    carried.poses.insert((p.scene, p.pose), p.clone());
+                }
+            }
+            blk.images = Some(carried);
+        }
+        Ok(blk)
+    }
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
 struct ActorSnapshot {
-    envs: Vec<essg_common::env::EnvSnapshot>,
+    envs: Vec<crate::env::EnvSnapshot>,
     trackers: Vec<Stagnation>,
     fresh: Vec<bool>,
     rng: Pcg64Mcg,
@@ -98,13 +252,18 @@ impl Actor {
         }
     }
 
+    /// The network's visual inputs this actor reads from its cache.
+    pub fn needs(&self) -> VisualNeeds {
+        self.needs
+    }
+
     pub fn set_stage(&mut self, stage: u8) {
         self.envs.iter_mut().for_each(|e| e.set_stage(stage));
     }
 
     /// Observations of `rows` with their stagnation inputs, and the encoded batch.
     /// `commit` updates the trackers and the stored GSSG embeddings (false for look-ahead).
-    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, ObsTensors, essg_common::net::Encoded), String> {
+    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, ObsTensors, crate::net::Encoded), String> {
         let mut o: Vec<StepObs> = rows.iter().map(|&e| obs::observe(&self.envs[e])).collect();
         let refs: Vec<&StepObs> = o.iter().collect();
         let mut ot = ObsTensors::build(&refs, cache, self.needs, self.device).map_err(|e| e.to_string())?;
@@ -137,7 +296,7 @@ impl Actor {
         let mut idx = vec![vec![0usize; logits.len()]; n];
         let mut logp = vec![0f32; n];
         for (h, (l, m)) in logits.iter().zip(masks).enumerate() {
-            let lp = essg_common::net::masked_log_softmax(l, &m.expand_as(l));
+            let lp = crate::net::masked_log_softmax(l, &m.expand_as(l));
             let k = lp.size()[1] as usize;
             let v: Vec<f32> = Vec::try_from(lp.flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())?;
             for r in 0..n {
@@ -197,6 +356,8 @@ impl Actor {
             h0: (self.state.0.copy(), self.state.1.copy()),
             stage,
             episodes: Vec::new(),
+            images: None,
+            behaviour_logp: false,
         };
         let all: Vec<usize> = (0..b).collect();
         for step in 0..t {

@@ -1,0 +1,641 @@
+//! Remote actors over Zenoh: the learner's side of the transport.
+//!
+//! Queryables answer join requests (the cache's content hash is checked for the compact
+//! encoding), the latest weights and the run status; a liveliness subscriber tracks which
+//! actors are alive; the rollout subscriber's callback only queues the bytes, and a drain
+//! thread of its own decodes and validates them, so a slow update never stalls Zenoh's
+//! transport. Every chunk that is refused or dropped is counted under its reason and
+//! logged. Blocks are assembled synchronously (one policy version, every live actor's
+//! chunk, stragglers cut off after a timeout) or asynchronously (bounded policy lag).
+
+use crate::config::{DistConfig, RunConfig};
+use anyhow::{bail, Context, Result};
+use essg_common::actions::ActionSpace;
+use essg_common::cache::Cache;
+use essg_common::keys::{check_id, Keys};
+use essg_common::net::params;
+use essg_common::rollout::Block;
+use essg_common::transport::open_session;
+use essg_common::wire::{self, ActorSpec, Chunk, ChunkLimits, Encoding, JoinReply, JoinRequest, MsgKind, Weights};
+use serde::Serialize;
+use std::collections::{BTreeMap, VecDeque};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+use tch::{nn::VarStore, Device};
+use zenoh::Wait;
+
+/// One actor as the learner knows it.
+#[derive(Clone, Debug, Serialize)]
+pub struct ActorStatus {
+    pub id: String,
+    pub host: String,
+    pub envs: u32,
+    pub alive: bool,
+    pub joined: bool,
+    pub chunks: u64,
+    pub transitions: u64,
+    pub steps_per_s: f32,
+    pub last_policy_version: Option<u64>,
+    /// Policy lag of its last accepted chunk.
+    pub lag: u64,
+    pub last_seen_s: f64,
+    #[serde(skip)]
+    last_seq: Option<u64>,
+    #[serde(skip)]
+    seen: Option<Instant>,
+}
+
+/// The run status the `status` queryable answers with (JSON).
+#[derive(Clone, Debug, Serialize)]
+pub struct Status {
+    pub run: String,
+    pub learner_instance: String,
+    pub synchronous: bool,
+    pub encoding: Encoding,
+    pub block: u64,
+    pub policy_version: u64,
+    pub stage: u8,
+    pub env_steps: u64,
+    pub actors_alive: usize,
+    pub actors: Vec<ActorStatus>,
+    /// Policy lag of the last block's chunks.
+    pub lag_min: u64,
+    pub lag_mean: f64,
+    pub lag_max: u64,
+    pub chunks_accepted: u64,
+    pub chunks_pending: usize,
+    /// Refused or dropped chunks by reason.
+    pub dropped: BTreeMap<String, u64>,
+}
+
+struct State {
+    actors: BTreeMap<String, ActorStatus>,
+    pending: VecDeque<Chunk>,
+    dropped: BTreeMap<String, u64>,
+    accepted: u64,
+    version: u64,
+    stage: u8,
+    block: u64,
+    env_steps: u64,
+    lag: (u64, f64, u64),
+    weights: Option<Arc<Vec<u8>>>,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    cv: Condvar,
+    /// Bytes queued between the subscriber's callback and the drain thread.
+    queued: AtomicUsize,
+}
+
+impl Shared {
+    fn lock(&self) -> std::sync::MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+fn count_drop(st: &mut State, reason: &str, actor: &str, detail: &str) {
+    *st.dropped.entry(reason.to_string()).or_default() += 1;
+    tracing::warn!("dropped a chunk from {actor:?}: {reason}: {detail}");
+}
+
+/// What chunks are checked against, owned by the drain thread.
+struct Limits {
+    run: String,
+    t: u32,
+    space: ActionSpace,
+    layers: u32,
+    hidden: u32,
+    poses: Vec<usize>,
+    max_bytes: u64,
+    instance: u64,
+    synchronous: bool,
+    max_lag: u64,
+}
+
+/// Figures of one assembled block.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlockInfo {
+    pub actors: usize,
+    pub lag_min: u64,
+    pub lag_mean: f64,
+    pub lag_max: u64,
+    pub dropped_total: u64,
+}
+
+/// The learner's transport: session, queryables, subscribers, drain thread and any actors
+/// it spawned itself.
+pub struct Remote {
+    pub instance: u64,
+    cfg: DistConfig,
+    keys: Keys,
+    shared: Arc<Shared>,
+    session: zenoh::Session,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    _queryables: Vec<zenoh::query::Queryable<()>>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    _token: zenoh::liveliness::LivelinessToken,
+    drain: Option<std::thread::JoinHandle<()>>,
+    children: Vec<Child>,
+    image_size: usize,
+    device: Device,
+}
+
+fn zerr(what: &'static str) -> impl Fn(zenoh::Error) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e}")
+}
+
+impl Remote {
+    /// Opens the session, declares everything, announces the learner and starts the actors
+    /// of `distributed.spawn_actors`.
+    pub fn start(cfg: &RunConfig, cache: &Cache, layers: i64, hidden: i64, run_dir: &Path, device: Device, stop: &Arc<AtomicBool>) -> Result<Remote> {
+        let d = cfg.distributed.clone();
+        let keys = Keys::new(&d.run_id).map_err(anyhow::Error::msg)?;
+        let instance = {
+            let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|t| t.as_nanos()).unwrap_or(0);
+            let h = blake3::hash(format!("{t}-{}", std::process::id()).as_bytes());
+            u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
+        };
+        let session = open_session(&d.transport, stop).map_err(anyhow::Error::msg)?.context("stopped before the Zenoh session opened")?;
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State {
+                actors: BTreeMap::new(),
+                pending: VecDeque::new(),
+                dropped: BTreeMap::new(),
+                accepted: 0,
+                version: 0,
+                stage: 0,
+                block: 0,
+                env_steps: 0,
+                lag: (0, 0.0, 0),
+                weights: None,
+            }),
+            cv: Condvar::new(),
+            queued: AtomicUsize::new(0),
+        });
+        let limit = d.transport.max_message_bytes();
+        let spec = ActorSpec {
+            env: cfg.env.clone(),
+            net: cfg.net(),
+            train_scenes: cfg.data.train_scenes.clone(),
+            rollout: cfg.train.rollout as u32,
+            seed: cfg.train.seed,
+            cache: cfg.data.cache.display().to_string(),
+            encoding: d.encoding,
+        };
+        let my_hash = cache.meta.content_hash.clone();
+        let mut queryables = Vec::new();
+
+        // Join: check the request and the cache, answer with the run's spec.
+        let (sh, run, enc) = (shared.clone(), d.run_id.clone(), d.encoding);
+        queryables.push(
+            session
+                .declare_queryable(keys.join())
+                .callback(move |q| {
+                    let answer: Result<ActorSpec, String> = (|| {
+                        let bytes = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                        let req: JoinRequest = wire::decode(MsgKind::JoinRequest, &bytes, 1 << 20).map_err(|e| format!("join request: {e}"))?;
+                        if req.run != run {
+                            return Err(format!("this learner runs {run:?}, not {:?}", req.run));
+                        }
+                        check_id("actor id", &req.actor)?;
+                        if req.envs == 0 || req.envs > 4096 {
+                            return Err(format!("{} envs: use 1 to 4096", req.envs));
+                        }
+                        if enc == Encoding::Compact && !req.cache_hash.is_empty() && req.cache_hash != my_hash {
+                            return Err(format!(
+                                "cache content hash {} differs from the learner's {my_hash}: build the same cache on the actor's host, or run the learner with distributed.encoding = \"full\"",
+                                req.cache_hash
+                            ));
+                        }
+                        let mut st = sh.lock();
+                        let e = st.actors.entry(req.actor.clone()).or_insert_with(|| new_actor(&req.actor));
+                        e.host = req.host.clone();
+                        e.envs = req.envs;
+                        // Joined once the hash is known (an actor may ask first without it).
+                        e.joined = enc == Encoding::Full || !req.cache_hash.is_empty();
+                        e.alive = true;
+                        e.last_seq = None;
+                        eprintln!("essg-learner: actor {} on {} joined with {} envs", req.actor, req.host, req.envs);
+                        sh.cv.notify_all();
+                        Ok(spec.clone())
+                    })();
+                    if let Err(r) = &answer {
+                        eprintln!("essg-learner: refused a join request: {r}");
+                    }
+                    let reply = JoinReply { run: run.clone(), learner_instance: instance, accepted: answer };
+                    let _ = q.reply(q.key_expr().clone(), wire::encode(MsgKind::JoinReply, &reply, false)).wait();
+                })
+                .wait()
+                .map_err(zerr("join queryable"))?,
+        );
+        // The latest weights for actors that just joined.
+        let sh = shared.clone();
+        queryables.push(
+            session
+                .declare_queryable(keys.weights_latest())
+                .callback(move |q| {
+                    let w = sh.lock().weights.clone();
+                    if let Some(w) = w {
+                        let _ = q.reply(q.key_expr().clone(), w.as_slice()).wait();
+                    }
+                })
+                .wait()
+                .map_err(zerr("weights queryable"))?,
+        );
+        // Status as JSON.
+        let (sh, dc) = (shared.clone(), d.clone());
+        queryables.push(
+            session
+                .declare_queryable(keys.status())
+                .callback(move |q| {
+                    let s = status_of(&sh.lock(), &dc, instance);
+                    let _ = q.reply(q.key_expr().clone(), serde_json::to_vec(&s).unwrap_or_default()).wait();
+                })
+                .wait()
+                .map_err(zerr("status queryable"))?,
+        );
+        let mut subscribers = Vec::new();
+        // Membership.
+        let (sh, k2) = (shared.clone(), keys.clone());
+        subscribers.push(
+            session
+                .liveliness()
+                .declare_subscriber(keys.actors_alive())
+                .history(true)
+                .callback(move |s| {
+                    let Some(id) = k2.actor_of(s.key_expr().as_str()).map(str::to_string) else { return };
+                    let mut st = sh.lock();
+                    let e = st.actors.entry(id.clone()).or_insert_with(|| new_actor(&id));
+                    match s.kind() {
+                        zenoh::sample::SampleKind::Put => e.alive = true,
+                        zenoh::sample::SampleKind::Delete => {
+                            e.alive = false;
+                            e.joined = false;
+                            eprintln!("essg-learner: actor {id} left");
+                        }
+                    }
+                    sh.cv.notify_all();
+                })
+                .wait()
+                .map_err(zerr("actor liveliness subscriber"))?,
+        );
+        // Rollouts: the callback only queues; the drain thread does the rest.
+        let (tx, rx) = mpsc::channel::<(String, Vec<u8>)>();
+        let (sh, max_pending) = (shared.clone(), (d.max_pending_mib as usize) << 20);
+        let tx = Mutex::new(tx);
+        subscribers.push(
+            session
+                .declare_subscriber(keys.rollouts())
+                .callback(move |s| {
+                    let key = s.key_expr().as_str().to_string();
+                    let bytes = s.payload().to_bytes().into_owned();
+                    if sh.queued.load(Ordering::SeqCst) + bytes.len() > max_pending {
+                        count_drop(&mut sh.lock(), "overflow", &key, "the learner's queue is full");
+                        return;
+                    }
+                    sh.queued.fetch_add(bytes.len(), Ordering::SeqCst);
+                    let _ = tx.lock().unwrap_or_else(|p| p.into_inner()).send((key, bytes));
+                })
+                .wait()
+                .map_err(zerr("rollout subscriber"))?,
+        );
+        let lim = Limits {
+            run: d.run_id.clone(),
+            t: cfg.train.rollout as u32,
+            space: cfg.env.action_space,
+            layers: layers as u32,
+            hidden: hidden as u32,
+            poses: cache.scenes.iter().map(|s| s.num_poses()).collect(),
+            max_bytes: limit,
+            instance,
+            synchronous: d.synchronous,
+            max_lag: d.max_policy_lag,
+        };
+        let sh = shared.clone();
+        let drain = std::thread::Builder::new().name("rollout-drain".into()).spawn(move || drain_loop(rx, sh, lim)).context("starting the drain thread")?;
+        let publisher = session.declare_publisher(keys.weights()).congestion_control(zenoh::qos::CongestionControl::Block).wait().map_err(zerr("weights publisher"))?;
+        // Announced last: an actor that sees the token finds the queryables declared.
+        let token = session.liveliness().declare_token(keys.learner_alive()).wait().map_err(zerr("learner liveliness token"))?;
+        let mut r = Remote {
+            instance,
+            cfg: d.clone(),
+            keys,
+            shared,
+            session,
+            publisher,
+            _queryables: queryables,
+            _subscribers: subscribers,
+            _token: token,
+            drain: Some(drain),
+            children: Vec::new(),
+            image_size: cache.meta.params.image_size as usize,
+            device,
+        };
+        r.spawn_actors(cfg, run_dir)?;
+        Ok(r)
+    }
+
+    fn spawn_actors(&mut self, cfg: &RunConfig, run_dir: &Path) -> Result<()> {
+        let d = &self.cfg;
+        if d.spawn_actors == 0 {
+            return Ok(());
+        }
+        let exe = std::env::current_exe().context("locating essg-learner")?.with_file_name("essg-actor");
+        if !exe.exists() {
+            bail!("distributed.spawn_actors: {} does not exist (build the workspace)", exe.display());
+        }
+        let ep = d.transport.listen.first().or(d.transport.connect.first()).context("distributed.spawn_actors needs a listen endpoint")?.replace("0.0.0.0", "127.0.0.1");
+        let logs = run_dir.join("actors");
+        std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+        for i in 0..d.spawn_actors {
+            let id = format!("local-{i}");
+            let log = std::fs::File::create(logs.join(format!("{id}.log"))).with_context(|| format!("creating the log of {id}"))?;
+            let mut c = Command::new(&exe);
+            c.args(["--connect", &ep, "--mode", &d.transport.mode, "--run-id", &d.run_id, "--id", &id, "--envs", &d.spawn_envs.to_string()]);
+            c.arg("--cache").arg(&cfg.data.cache);
+            if !d.transport.zenoh_config.is_empty() {
+                c.args(["--zenoh-config", &d.transport.zenoh_config]);
+            }
+            c.stdout(Stdio::from(log.try_clone()?)).stderr(Stdio::from(log));
+            self.children.push(c.spawn().with_context(|| format!("starting {}", exe.display()))?);
+        }
+        eprintln!("essg-learner: started {} local actors of {} envs (logs in {})", d.spawn_actors, d.spawn_envs, logs.display());
+        Ok(())
+    }
+
+    /// Broadcasts the weights of `version` with the stage actors must apply, and keeps them
+    /// for the latest-weights queryable.
+    pub fn publish_weights(&self, vs: &VarStore, version: u64, stage: u8, block: u64, env_steps: u64) -> Result<usize> {
+        let w = Weights { run: self.cfg.run_id.clone(), learner_instance: self.instance, version, stage, synchronous: self.cfg.synchronous, tensors: params::export(vs) };
+        let bytes = wire::encode(MsgKind::Weights, &w, false);
+        if bytes.len() as u64 > self.cfg.transport.max_message_bytes() {
+            bail!("weights of {} bytes exceed distributed.transport.max_message_mib", bytes.len());
+        }
+        let n = bytes.len();
+        let arc = Arc::new(bytes);
+        {
+            let mut st = self.shared.lock();
+            st.weights = Some(arc.clone());
+            st.version = version;
+            st.stage = stage;
+            st.block = block;
+            st.env_steps = env_steps;
+            // Synchronous mode: what was made under older weights can no longer be used.
+            if self.cfg.synchronous {
+                let old: Vec<Chunk> = st.pending.drain(..).collect();
+                for c in old {
+                    if c.policy_version != version {
+                        count_drop(&mut st, "stale", &c.actor, &format!("policy version {} after version {version} was published", c.policy_version));
+                    } else {
+                        st.pending.push_back(c);
+                    }
+                }
+            }
+        }
+        self.publisher.put(arc.as_slice()).wait().map_err(zerr("publishing weights"))?;
+        Ok(n)
+    }
+
+    /// The next block of experience, `want_envs` envs in asynchronous mode.
+    pub fn next_block(&self, want_envs: usize, first: bool, stop: &AtomicBool) -> Result<(Block, BlockInfo)> {
+        let timeout = Duration::from_secs_f64(self.cfg.block_timeout_s);
+        let t0 = Instant::now();
+        let mut waited_log = Instant::now();
+        let mut st = self.shared.lock();
+        let chunks: Vec<Chunk> = loop {
+            if stop.load(Ordering::SeqCst) {
+                bail!("stopped while waiting for rollout chunks");
+            }
+            let live: Vec<String> = st.actors.values().filter(|a| a.alive && a.joined).map(|a| a.id.clone()).collect();
+            if self.cfg.synchronous {
+                let have: Vec<String> = st.pending.iter().map(|c| c.actor.clone()).collect();
+                let enough = !first || have.len() >= self.cfg.min_actors;
+                let all_in = !live.is_empty() && live.iter().all(|a| have.contains(a));
+                if (all_in && enough) || (!have.is_empty() && t0.elapsed() > timeout) {
+                    if !all_in {
+                        eprintln!("essg-learner: block completed without {:?} after {:.0} s", live.iter().filter(|a| !have.contains(a)).collect::<Vec<_>>(), t0.elapsed().as_secs_f64());
+                    }
+                    let mut v: Vec<Chunk> = st.pending.drain(..).collect();
+                    v.sort_by(|a, b| a.actor.cmp(&b.actor));
+                    break v;
+                }
+            } else {
+                let envs: usize = st.pending.iter().map(|c| c.b as usize).sum();
+                if envs >= want_envs && (!first || live.len() >= self.cfg.min_actors) {
+                    let mut v = Vec::new();
+                    let mut got = 0;
+                    while got < want_envs {
+                        let c = st.pending.pop_front().expect("enough envs pending");
+                        got += c.b as usize;
+                        v.push(c);
+                    }
+                    break v;
+                }
+            }
+            if waited_log.elapsed() > Duration::from_secs(15) {
+                eprintln!("essg-learner: waiting for rollout chunks ({} actors alive and joined, {} chunks pending)", live.len(), st.pending.len());
+                waited_log = Instant::now();
+            }
+            st = self.shared.cv.wait_timeout(st, Duration::from_millis(100)).unwrap_or_else(|p| p.into_inner()).0;
+        };
+        let version = st.version;
+        let lags: Vec<u64> = chunks.iter().map(|c| version.saturating_sub(c.policy_version)).collect();
+        let info = BlockInfo {
+            actors: chunks.iter().map(|c| &c.actor).collect::<std::collections::BTreeSet<_>>().len(),
+            lag_min: lags.iter().copied().min().unwrap_or(0),
+            lag_max: lags.iter().copied().max().unwrap_or(0),
+            lag_mean: lags.iter().sum::<u64>() as f64 / lags.len().max(1) as f64,
+            dropped_total: st.dropped.values().sum(),
+        };
+        st.lag = (info.lag_min, info.lag_mean, info.lag_max);
+        drop(st);
+        let mut blk = Block::from_chunks(&chunks, self.image_size, self.device).map_err(anyhow::Error::msg)?;
+        blk.behaviour_logp = !self.cfg.synchronous;
+        Ok((blk, info))
+    }
+
+    pub fn status(&self) -> Status {
+        status_of(&self.shared.lock(), &self.cfg, self.instance)
+    }
+
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// Stops spawned actors (SIGTERM, then a wait) and closes the session.
+    pub fn shutdown(mut self) -> Result<()> {
+        self.stop_children();
+        let s = self.session.clone();
+        drop(self);
+        s.close().wait().map_err(zerr("closing the session"))
+    }
+
+    fn stop_children(&mut self) {
+        for c in &mut self.children {
+            // SAFETY: kill(2) on a child's pid.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGTERM);
+            }
+        }
+        for c in &mut self.children {
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(10) {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for Remote {
+    fn drop(&mut self) {
+        self.stop_children();
+        drop(self.drain.take());
+    }
+}
+
+fn new_actor(id: &str) -> ActorStatus {
+    ActorStatus {
+        id: id.to_string(),
+        host: String::new(),
+        envs: 0,
+        alive: false,
+        joined: false,
+        chunks: 0,
+        transitions: 0,
+        steps_per_s: 0.0,
+        last_policy_version: None,
+        lag: 0,
+        last_seen_s: 0.0,
+        last_seq: None,
+        seen: None,
+    }
+}
+
+fn status_of(st: &State, d: &DistConfig, instance: u64) -> Status {
+    let actors: Vec<ActorStatus> = st
+        .actors
+        .values()
+        .map(|a| ActorStatus { last_seen_s: a.seen.map(|s| s.elapsed().as_secs_f64()).unwrap_or(f64::NAN), ..a.clone() })
+        .collect();
+    Status {
+        run: d.run_id.clone(),
+        learner_instance: format!("{instance:x}"),
+        synchronous: d.synchronous,
+        encoding: d.encoding,
+        block: st.block,
+        policy_version: st.version,
+        stage: st.stage,
+        env_steps: st.env_steps,
+        actors_alive: actors.iter().filter(|a| a.alive).count(),
+        actors,
+        lag_min: st.lag.0,
+        lag_mean: st.lag.1,
+        lag_max: st.lag.2,
+        chunks_accepted: st.accepted,
+        chunks_pending: st.pending.len(),
+        dropped: st.dropped.clone(),
+    }
+}
+
+/// Decodes, validates and queues chunks until the subscriber goes away.
+fn drain_loop(rx: mpsc::Receiver<(String, Vec<u8>)>, sh: Arc<Shared>, lim: Limits) {
+    while let Ok((key, bytes)) = rx.recv() {
+        sh.queued.fetch_sub(bytes.len(), Ordering::SeqCst);
+        let decoded = wire::decode::<Chunk>(MsgKind::Chunk, &bytes, lim.max_bytes);
+        drop(bytes);
+        let chunk = match decoded {
+            Ok(c) => c,
+            Err(e) => {
+                count_drop(&mut sh.lock(), e.reason(), &key, &e.to_string());
+                continue;
+            }
+        };
+        let checked = chunk.validate(&ChunkLimits { run: &lim.run, t: lim.t, space: lim.space, state_layers: lim.layers, state_hidden: lim.hidden, poses: &lim.poses, max_envs: 4096 });
+        let mut st = sh.lock();
+        if let Err(e) = checked {
+            count_drop(&mut st, e.reason(), &key, &e.to_string());
+            continue;
+        }
+        if !key.ends_with(&format!("/{}", chunk.actor)) {
+            count_drop(&mut st, "invalid", &key, &format!("chunk of actor {:?} published under another actor's key", chunk.actor));
+            continue;
+        }
+        if chunk.learner_instance != lim.instance {
+            count_drop(&mut st, "stale", &chunk.actor, "made for an earlier start of the learner");
+            continue;
+        }
+        let version = st.version;
+        let lagging = if lim.synchronous { chunk.policy_version != version } else { chunk.policy_version > version || version - chunk.policy_version > lim.max_lag };
+        let Some(a) = st.actors.get_mut(&chunk.actor).filter(|a| a.joined) else {
+            count_drop(&mut st, "not_joined", &chunk.actor, "the actor has not joined this run");
+            continue;
+        };
+        let gap = a.last_seq.map(|s| chunk.seq.saturating_sub(s + 1)).unwrap_or(0);
+        let duplicate = a.last_seq.is_some_and(|s| chunk.seq <= s);
+        if !duplicate {
+            a.last_seq = Some(chunk.seq);
+        }
+        a.seen = Some(Instant::now());
+        a.steps_per_s = chunk.steps_per_s;
+        if gap > 0 {
+            *st.dropped.entry("lost_in_transit".into()).or_default() += gap;
+            tracing::warn!("actor {}: {gap} chunks missing before sequence number {}", chunk.actor, chunk.seq);
+        }
+        if duplicate {
+            count_drop(&mut st, "duplicate", &chunk.actor, &format!("sequence number {} seen before", chunk.seq));
+            continue;
+        }
+        if lagging {
+            count_drop(&mut st, "stale", &chunk.actor, &format!("policy version {}, the learner is at {version}", chunk.policy_version));
+            continue;
+        }
+        if lim.synchronous && st.pending.iter().any(|c| c.actor == chunk.actor) {
+            count_drop(&mut st, "duplicate", &chunk.actor, "a second chunk for the same policy version");
+            continue;
+        }
+        let a = st.actors.get_mut(&chunk.actor).expect("checked above");
+        a.chunks += 1;
+        a.transitions += chunk.transitions() as u64;
+        a.last_policy_version = Some(chunk.policy_version);
+        a.lag = version - chunk.policy_version.min(version);
+        st.accepted += 1;
+        st.pending.push_back(chunk);
+        sh.cv.notify_all();
+    }
+}
+
+/// `essg-learner --status`: asks the learner of `run` for its status and returns the JSON.
+pub fn query_status(transport: &essg_common::transport::TransportConfig, run: &str, timeout: Duration) -> Result<String> {
+    let keys = Keys::new(run).map_err(anyhow::Error::msg)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    std::thread::spawn(move || {
+        std::thread::sleep(timeout);
+        s2.store(true, Ordering::SeqCst);
+    });
+    let session = open_session(transport, &stop).map_err(anyhow::Error::msg)?.with_context(|| format!("could not connect to {:?} within {timeout:?}", transport.connect))?;
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        let replies = session.get(keys.status()).timeout(Duration::from_secs(2)).wait().map_err(zerr("status query"))?;
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.result() {
+                let text = s.payload().try_to_string().map_err(|e| anyhow::anyhow!("status reply is not text: {e}"))?.to_string();
+                let _ = session.close().wait();
+                return Ok(text);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    bail!("no learner of run {run:?} answered the status query within {timeout:?}")
+}
