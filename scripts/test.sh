@@ -6,4 +6,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 source scripts/env.sh
+# The end-to-end tests (tests/) start the binaries, so build them first.
+cargo build --release --workspace --locked
 cargo test --release --workspace --locked "$@"
