@@ -18,4 +18,7 @@ fi
 cargo bench --locked -p essg-common --bench env_step
 cargo bench --locked -p essg-common --bench cache_build
 cargo bench --locked -p essg-learner --bench learner
+# The distributed bench starts the workspace's binaries.
+cargo build --release --locked --workspace
+cargo bench --locked -p essg-tests --bench distributed
 cargo run --release --locked -p essg-cache -- check-visibility

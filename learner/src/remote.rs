@@ -425,6 +425,16 @@ impl Remote {
                     break v;
                 }
             } else {
+                // Chunks that fell more than max_policy_lag behind while waiting are dropped.
+                let (version, max_lag) = (st.version, self.cfg.max_policy_lag);
+                let old: Vec<Chunk> = st.pending.drain(..).collect();
+                for c in old {
+                    if version.saturating_sub(c.policy_version) > max_lag {
+                        count_drop(&mut st, "stale", &c.actor, &format!("policy version {}, {} behind the learner's {version}", c.policy_version, version - c.policy_version));
+                    } else {
+                        st.pending.push_back(c);
+                    }
+                }
                 let envs: usize = st.pending.iter().map(|c| c.b as usize).sum();
                 if envs >= want_envs && (!first || live.len() >= self.cfg.min_actors) {
                     let mut v = Vec::new();

@@ -131,6 +131,30 @@ fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
 }
 
 #[test]
+fn asynchronous_blocks_keep_the_policy_lag_bounded() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = cache_path();
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let cfg = small_config(dir.path(), &cache, &ep, "");
+    with_min_actors(&cfg, 2);
+    let run = dir.path().join("run");
+    let mut l = Proc::spawn("learner", learner(dir.path(), &cfg, &run, &["--blocks", "8", "--sync-mode", "async"]), dir.path());
+    l.wait_for("published as version 0", Duration::from_secs(60));
+    let _a1 = Proc::spawn("a1", actor("a1", &ep, &cache), dir.path());
+    let _a2 = Proc::spawn("a2", actor("a2", &ep, &cache), dir.path());
+    assert!(l.wait_exit(Duration::from_secs(180)).success(), "learner failed:\n{}", l.output());
+    let (h, rows) = metrics(&run);
+    assert_eq!(rows.len(), 8);
+    let lags: Vec<f64> = rows.iter().map(|r| r[col(&h, "Dist/policy_lag_max")]).collect();
+    // The config's max_policy_lag is the default, 2.
+    assert!(lags.iter().all(|&l| l <= 2.0), "{lags:?}");
+    assert!(lags.iter().any(|&l| l >= 1.0), "actors kept stepping during updates, so some chunks lag: {lags:?}");
+    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("distributed.json")).unwrap()).unwrap();
+    assert_eq!(summary["synchronous"], false);
+}
+
+#[test]
 fn an_actor_with_another_cache_is_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let cache = cache_path();
