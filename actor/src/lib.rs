@@ -4,8 +4,9 @@
 //! It announces itself with a liveliness token, joins the run (the learner checks its
 //! cache's content hash and answers with the run's env and network settings), takes the
 //! latest weights at once from the learner's queryable and then from every broadcast,
-//! swapping them between chunks together with the curriculum stage that came with them.
-//! In synchronous mode it makes one chunk per policy version. When the learner goes away it
+//! applying the curriculum stage that came with them. In synchronous mode it makes one
+//! chunk per policy version and swaps weights between chunks; in asynchronous mode it keeps
+//! stepping and swaps newer weights of the same stage in between steps. When the learner goes away it
 //! keeps its envs and waits; when a learner comes back it joins again and carries on.
 //! SIGTERM or SIGINT ends it cleanly between chunks.
 
@@ -73,6 +74,13 @@ impl Mailbox {
         *self.latest.lock().expect("mailbox lock") = Some(b);
         self.cv.notify_all();
     }
+    /// Returns bytes taken too early, unless newer ones arrived meanwhile.
+    fn put_back(&self, b: Vec<u8>) {
+        let mut g = self.latest.lock().expect("mailbox lock");
+        if g.is_none() {
+            *g = Some(b);
+        }
+    }
     fn take(&self) -> Option<Vec<u8>> {
         self.latest.lock().expect("mailbox lock").take()
     }
@@ -89,7 +97,7 @@ struct Joined {
     spec: ActorSpec,
     instance: u64,
     cache: Cache,
-    world: Arc<World>,
+    _world: Arc<World>,
     vs: nn::VarStore,
     net: PolicyNet,
     actor: Actor,
@@ -109,7 +117,7 @@ fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &str, instance
     let net = PolicyNet::new(&vs.root(), &spec.net, spec.env.action_space, cache.meta.feature_dim as i64);
     let needs = visual_needs(&spec.net, &cache);
     let actor = Actor::new(&world, pool, envs, seed_of(spec.seed, id), &net, needs);
-    Ok(Joined { spec: spec.clone(), instance, cache, world, vs, net, actor })
+    Ok(Joined { spec: spec.clone(), instance, cache, _world: world, vs, net, actor })
 }
 
 /// Asks the learner to admit this actor; `Ok(None)` when no learner answered in time.
@@ -268,7 +276,32 @@ pub fn run(a: ActorArgs) -> Result<()> {
             continue;
         }
         let t0 = Instant::now();
-        let blk = j.actor.collect(&j.net, &j.cache, j.spec.rollout as usize, stage).map_err(anyhow::Error::msg)?;
+        // Asynchronous mode: newer weights of the same stage are swapped in between steps
+        // (the chunk carries its oldest version, so its lag is never understated).
+        let (mut swapped, mut swap_err) = (version, None);
+        let Joined { actor, net, cache, vs, spec, instance, .. } = j;
+        let mut between = || {
+            if synchronous || swap_err.is_some() {
+                return;
+            }
+            let Some(bytes) = weights_box.take() else { return };
+            match wire::decode::<Weights>(MsgKind::Weights, &bytes, limit).and_then(|w| w.validate(&a.run_id).map(|_| w)) {
+                Ok(w) if w.learner_instance == *instance && w.stage == stage && swapped.is_some_and(|v| w.version > v) => {
+                    match params::import(vs, &w.tensors) {
+                        Ok(()) => swapped = Some(w.version),
+                        Err(e) => swap_err = Some(format!("weights version {}: {e}", w.version)),
+                    }
+                }
+                // Another stage or learner: left for the chunk boundary.
+                Ok(_) => weights_box.put_back(bytes),
+                Err(e) => eprintln!("essg-actor {id}: refused a weights message: {e}"),
+            }
+        };
+        let blk = actor.collect_with(net, cache, spec.rollout as usize, stage, &mut between).map_err(anyhow::Error::msg)?;
+        if let Some(e) = swap_err {
+            bail!(e);
+        }
+        version = swapped;
         let rate = (blk.t * blk.b) as f32 / t0.elapsed().as_secs_f32().max(1e-6);
         let header = ChunkHeader { run: &a.run_id, actor: &id, seq, learner_instance: j.instance, policy_version: v };
         let chunk = blk.to_chunk(&header, j.spec.encoding, &j.cache, j.actor.needs(), rate).map_err(anyhow::Error::msg)?;
@@ -284,7 +317,6 @@ pub fn run(a: ActorArgs) -> Result<()> {
         if a.max_chunks > 0 && published >= a.max_chunks {
             break;
         }
-        let _ = &j.world;
     }
     eprintln!("essg-actor {id}: stopping after {published} chunks");
     drop(publisher);

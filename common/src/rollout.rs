@@ -331,10 +331,16 @@ impl Actor {
 
     /// Collects `t` steps from every env with `net` at curriculum `stage`.
     pub fn collect(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8) -> Result<Block, String> {
-        tch::no_grad(|| self.collect_inner(net, cache, t, stage))
+        tch::no_grad(|| self.collect_inner(net, cache, t, stage, &mut || {}))
     }
 
-    fn collect_inner(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8) -> Result<Block, String> {
+    /// As [`Actor::collect`], calling `between_steps` after every step but the last: a
+    /// remote actor swaps newer weights into `net`'s variables there (asynchronous mode).
+    pub fn collect_with(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, String> {
+        tch::no_grad(|| self.collect_inner(net, cache, t, stage, between_steps))
+    }
+
+    fn collect_inner(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, String> {
         let b = self.envs.len();
         let space = net.space;
         let masks = head_masks(space, stage, self.device);
@@ -401,6 +407,9 @@ impl Actor {
             blk.actions.extend(actions);
             blk.logp.extend(logp);
             blk.values.extend(values);
+            if step + 1 < t {
+                between_steps();
+            }
         }
         // Bootstrap at the rollout cut: the value of each env's next observation.
         let live: Vec<usize> = (0..b).filter(|&e| !blk.dones[(t - 1) * b + e]).collect();
