@@ -19,7 +19,7 @@ fn ppo_beats_random_on_heldout_kitchens() {
     cfg.data.cache = dir.path().join("ithor-small.lmdb");
     cfg.data.kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens");
     cfg.train.blocks = 25;
-    let mut t = Trainer::new(cfg.clone(), tch::Device::Cpu).unwrap();
+    let mut t = Trainer::new(cfg.clone(), tch::Device::Cpu, Some(dir.path())).unwrap();
     while t.block < cfg.train.blocks {
         t.train_block().unwrap();
         t.block += 1;
