@@ -18,7 +18,8 @@ fi
 cargo bench --locked -p essg-common --bench env_step
 cargo bench --locked -p essg-common --bench cache_build
 cargo bench --locked -p essg-learner --bench learner
-# The distributed bench starts the workspace's binaries.
-cargo build --release --locked --workspace
+# The distributed bench starts the workspace's binaries (built by cargo test with the
+# same features as the bench).
+cargo test --release --locked --workspace --no-run
 cargo bench --locked -p essg-tests --bench distributed
 cargo run --release --locked -p essg-cache -- check-visibility

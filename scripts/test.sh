@@ -6,6 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 source scripts/env.sh
-# The end-to-end tests (tests/) start the binaries, so build them first.
-cargo build --release --workspace --locked
+# The end-to-end tests (tests/) start the binaries: every binary's crate has integration
+# tests of its own, so `cargo test` builds each executable first, with the same features as
+# the tests (a separate `cargo build` would resolve other features and rebuild zenoh).
 cargo test --release --workspace --locked "$@"

@@ -47,6 +47,8 @@ fn every_run_config_parses_and_validates() {
     }
     let mh = RunConfig::load(&dir.join("mh.toml")).unwrap();
     assert!(mh.curriculum.enabled && mh.ppo.clip == 0.15 && mh.ppo.gae_lambda == 0.97 && mh.ppo.collision_coef == 0.3);
+    let remote = RunConfig::load(&dir.join("sh16-remote-small.toml")).unwrap();
+    assert_eq!((remote.distributed.actors, remote.distributed.min_actors), (essg_learner::config::ActorsMode::Remote, 2));
     let sh16 = RunConfig::load(&dir.join("sh16.toml")).unwrap();
     assert!(sh16.ppo.clip == 0.25 && sh16.ppo.gae_lambda == 0.90 && sh16.ppo.collision_coef == 0.2);
 }
@@ -65,6 +67,13 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("[train]\nlearning_rate = 1.0\n", "learning_rate"),
         ("[data]\neval_scenes = \"9-1\"\n", "data.eval_scenes"),
         ("[env.reward]\nrho = nan\n", "reward.rho"),
+        ("[distributed]\nrun_id = \"a/b\"\n", "distributed.run_id"),
+        ("[distributed]\nmin_actors = 0\n", "distributed.min_actors"),
+        ("[distributed]\nencoding = \"jpeg\"\n", "encoding"),
+        ("[distributed.transport]\nmode = \"router\"\n", "distributed.transport.mode"),
+        ("[distributed.transport]\nlisten = [\"carrier-pigeon\"]\n", "distributed.transport"),
+        ("[distributed.transport]\nmode = \"client\"\n", "distributed.transport.connect"),
+        ("[distributed]\nactors = \"remote\"\n[distributed.transport]\nlisten = []\n", "distributed.transport"),
     ];
     for (i, (text, key)) in cases.iter().enumerate() {
         let p = dir.path().join(format!("c{i}.toml"));
