@@ -286,10 +286,12 @@ fn main() {
     }
     let local = e2e(&["--actors", "local"]);
     let one = e2e(&["--spawn-actors", "1"]);
-    let one_async = e2e(&["--spawn-actors", "1", "--sync-mode", "async"]);
+    // Asynchronous: the actor steps while the learner updates, so the learner gets one
+    // core (with two libtorch threads on a core the actor also uses, OpenMP spins).
+    let one_async = e2e(&["--spawn-actors", "1", "--sync-mode", "async", "--threads", "1"]);
     println!("e2e_env_steps_per_s_single_process: {local:.0} steps/s");
     println!("e2e_env_steps_per_s_distributed_1_actor_sync: {one:.0} steps/s");
-    println!("e2e_env_steps_per_s_distributed_1_actor_async: {one_async:.0} steps/s");
+    println!("e2e_env_steps_per_s_distributed_1_actor_async_learner_1_thread: {one_async:.0} steps/s");
     println!("e2e_distributed_sync_over_single_process: {:.2} ratio", one / local);
     println!("e2e_distributed_async_over_single_process: {:.2} ratio", one_async / local);
 }

@@ -20,6 +20,25 @@ fn cache_path() -> std::path::PathBuf {
     p
 }
 
+/// A run folder, the shared cache and a config for remote actors on a free loopback port.
+struct Loopback {
+    dir: tempfile::TempDir,
+    cache: std::path::PathBuf,
+    ep: String,
+    cfg: std::path::PathBuf,
+    run: std::path::PathBuf,
+}
+
+fn loopback(min_actors: usize) -> Loopback {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = cache_path();
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let cfg = small_config(dir.path(), &cache, &ep, "");
+    with_min_actors(&cfg, min_actors);
+    let run = dir.path().join("run");
+    Loopback { dir, cache, ep, cfg, run }
+}
+
 /// Sets `distributed.min_actors` in a config written by `small_config`.
 fn with_min_actors(cfg: &Path, n: usize) {
     let text = std::fs::read_to_string(cfg).unwrap().replace("block_timeout_s = 60", &format!("block_timeout_s = 60\nmin_actors = {n}"));
@@ -70,13 +89,7 @@ fn wait_blocks(p: &mut Proc, n: usize, timeout: Duration) {
 
 #[test]
 fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
-    let dir = tempfile::tempdir().unwrap();
-    let cache = cache_path();
-    let port = free_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let cfg = small_config(dir.path(), &cache, &ep, "");
-    with_min_actors(&cfg, 2);
-    let run = dir.path().join("run");
+    let Loopback { dir, cache, ep, cfg, run } = loopback(2);
     let mut l = Proc::spawn("learner", learner(dir.path(), &cfg, &run, &["--blocks", "5"]), dir.path());
     l.wait_for("published as version 0", Duration::from_secs(60));
     let mut a1 = Proc::spawn("a1", actor("a1", &ep, &cache), dir.path());
@@ -132,13 +145,7 @@ fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
 
 #[test]
 fn asynchronous_blocks_keep_the_policy_lag_bounded() {
-    let dir = tempfile::tempdir().unwrap();
-    let cache = cache_path();
-    let port = free_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let cfg = small_config(dir.path(), &cache, &ep, "");
-    with_min_actors(&cfg, 2);
-    let run = dir.path().join("run");
+    let Loopback { dir, cache, ep, cfg, run } = loopback(2);
     let mut l = Proc::spawn("learner", learner(dir.path(), &cfg, &run, &["--blocks", "8", "--sync-mode", "async"]), dir.path());
     l.wait_for("published as version 0", Duration::from_secs(60));
     let _a1 = Proc::spawn("a1", actor("a1", &ep, &cache), dir.path());
