@@ -1,7 +1,12 @@
 //! The `essg-eval` command: run the reference policies (uniform random and the oracle
 //! planner) on held-out scenes of a cache and print the paper's final-table columns.
 //! Without `--cache` it builds the embedded default first: procedural kitchens, the last
-//! three held out.
+//! three held out. `essg-eval plot ...` draws the paper's figures as SVG files (`plot`).
+
+pub mod plot;
+pub mod runs;
+pub mod stats;
+pub mod traj;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
@@ -18,8 +23,10 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 #[derive(Parser, Debug)]
-#[command(name = "essg-eval", version, about = "Evaluate reference policies on held-out cached scenes (the paper's final-table columns)")]
+#[command(name = "essg-eval", version, about = "Evaluate reference policies on held-out cached scenes (the paper's final-table columns)", args_conflicts_with_subcommands = true)]
 pub struct EvalArgs {
+    #[command(subcommand)]
+    pub command: Option<EvalCommand>,
     /// Cache file; without it the embedded default (procedural kitchens) is built.
     #[arg(long)]
     pub cache: Option<PathBuf>,
@@ -55,6 +62,54 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
+/// Subcommands; without one, `essg-eval` evaluates the reference policies.
+#[derive(clap::Subcommand, Debug)]
+pub enum EvalCommand {
+    /// Draw the paper's figures as SVG files: learning curves, path-length scatter,
+    /// top-down trajectory maps.
+    Plot {
+        #[command(subcommand)]
+        figure: plot::PlotCommand,
+    },
+}
+
+/// Opens the cache (building the embedded default at `default_cache` when `cache` is
+/// `None` and it is missing) and prepares the world and its held-out scenes.
+pub fn open_world(cache: Option<&std::path::Path>, default_cache: &std::path::Path, procgen: usize, action_space: &str, reference_kinematics: bool, heldout: Option<&str>) -> Result<(Arc<World>, Cache, Vec<usize>)> {
+    let space = ActionSpace::parse(action_space).with_context(|| format!("unknown action space {action_space:?} (sh16, sh504, mh)"))?;
+    let path = match cache {
+        Some(p) => p.to_path_buf(),
+        None => {
+            if !default_cache.exists() {
+                eprintln!("building the embedded default cache ({procgen} procedural kitchens) at {}", default_cache.display());
+                let scenes = sources::procedural(&ProcgenConfig::default(), procgen, 0);
+                build_cache(default_cache, &scenes, &essg_common::cache::CacheParams::small(), &|_| {})?;
+            }
+            default_cache.to_path_buf()
+        }
+    };
+    let cache = Cache::open(&path)?;
+    let cfg = EnvConfig {
+        action_space: space,
+        kinematics: if reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
+        ..EnvConfig::default()
+    };
+    let world = World::new(&cache, cfg)?;
+    let names: Vec<String> = match heldout {
+        Some(s) => sources::parse_scene_list(s).map_err(anyhow::Error::msg)?,
+        None => {
+            let paper = sources::parse_scene_list(sources::HELDOUT_SCENES).unwrap();
+            if paper.iter().all(|n| world.scene_index(n).is_some()) {
+                paper
+            } else {
+                world.scenes.iter().rev().take(3).rev().map(|s| s.name.clone()).collect()
+            }
+        }
+    };
+    let scenes = essg_common::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
+    Ok((world, cache, scenes))
+}
+
 /// Runs `episodes` episodes per scene of `scenes` with a policy, returning their stats.
 pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<EpisodeStats>> {
     let space = world.cfg.action_space;
@@ -84,37 +139,13 @@ pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, e
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
-    let space = ActionSpace::parse(&a.action_space).with_context(|| format!("unknown action space {:?} (sh16, sh504, mh)", a.action_space))?;
-    let path = match &a.cache {
-        Some(p) => p.clone(),
-        None => {
-            if !a.default_cache.exists() {
-                eprintln!("building the embedded default cache ({} procedural kitchens) at {}", a.procgen, a.default_cache.display());
-                let scenes = sources::procedural(&ProcgenConfig::default(), a.procgen, 0);
-                build_cache(&a.default_cache, &scenes, &essg_common::cache::CacheParams::small(), &|_| {})?;
-            }
-            a.default_cache.clone()
-        }
-    };
-    let cache = Cache::open(&path)?;
-    let cfg = EnvConfig {
-        action_space: space,
-        kinematics: if a.reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
-        ..EnvConfig::default()
-    };
-    let world = World::new(&cache, cfg)?;
-    let names: Vec<String> = match &a.heldout {
-        Some(s) => sources::parse_scene_list(s).map_err(anyhow::Error::msg)?,
-        None => {
-            let paper = sources::parse_scene_list(sources::HELDOUT_SCENES).unwrap();
-            if paper.iter().all(|n| world.scene_index(n).is_some()) {
-                paper
-            } else {
-                world.scenes.iter().rev().take(3).rev().map(|s| s.name.clone()).collect()
-            }
-        }
-    };
-    let scenes = essg_common::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
+    if let Some(EvalCommand::Plot { figure }) = a.command {
+        return plot::run(figure);
+    }
+    let (world, cache, scenes) = open_world(a.cache.as_deref(), &a.default_cache, a.procgen, &a.action_space, a.reference_kinematics, a.heldout.as_deref())?;
+    let space = world.cfg.action_space;
+    let path = cache.path.clone();
+    let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
         let eps = evaluate(&world, &scenes, p, a.stage, a.episodes, a.seed)?;

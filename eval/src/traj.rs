@@ -1,0 +1,131 @@
+//! Episode trajectories for the top-down maps: the pose after every step of an episode of a
+//! reference policy (or a replayed action sequence), and what the episode saw of each object.
+
+use anyhow::{bail, Result};
+use essg_common::actions::Action;
+use essg_common::env::{env_seed, Env, EpisodeStats, World};
+use essg_common::policy::{random_action, Oracle};
+use rand::SeedableRng;
+use std::sync::Arc;
+
+/// What an episode's GSSG holds of an object at its end.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Seen {
+    /// A ground-truth node discovered (global visibility reached the threshold tau).
+    Discovered,
+    /// Seen, but below tau (or not a ground-truth node).
+    Glimpsed,
+    /// A ground-truth node never seen.
+    Missed,
+    /// Neither seen nor a ground-truth node.
+    Other,
+}
+
+/// A pose of the agent on the floor plane: world x, z (metres) and heading (degrees, 0 = +z,
+/// 90 = +x).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose {
+    pub x: f32,
+    pub z: f32,
+    pub heading_deg: f32,
+}
+
+/// One episode: the start pose, the pose after each step, the steps' collisions and the
+/// objects' state at its end.
+#[derive(Clone, Debug)]
+pub struct Trajectory {
+    pub scene: usize,
+    /// `poses[0]` is the start; `poses[t]` the pose after step `t`.
+    pub poses: Vec<Pose>,
+    /// Per step: the translation collided.
+    pub collided: Vec<bool>,
+    pub actions: Vec<Action>,
+    /// Per object of the scene.
+    pub objects: Vec<Seen>,
+    pub stats: EpisodeStats,
+}
+
+fn pose_of(env: &Env) -> Pose {
+    let s = &env.world().scenes[env.scene()];
+    let (x, z) = s.space.position_xz(env.position());
+    Pose { x, z, heading_deg: s.space.heading_deg(env.heading()) }
+}
+
+fn objects_of(env: &Env) -> Vec<Seen> {
+    let w = env.world();
+    let s = &w.scenes[env.scene()];
+    let g = env.graph();
+    let tau = w.cfg.graph.tau;
+    let mut gt = vec![false; s.n_objects];
+    for &o in &s.gt_nodes {
+        gt[o as usize] = true;
+    }
+    (0..s.n_objects as u32)
+        .map(|o| match (gt[o as usize], g.is_seen(o)) {
+            (true, true) if g.g[o as usize] >= tau => Seen::Discovered,
+            (_, true) => Seen::Glimpsed,
+            (true, false) => Seen::Missed,
+            (false, false) => Seen::Other,
+        })
+        .collect()
+}
+
+/// Steps `env` (whose episode has just started) to the end with `policy`, recording it.
+fn record(env: &mut Env, policy: &mut dyn FnMut(&Env) -> Action) -> Result<Trajectory> {
+    let mut t = Trajectory { scene: env.scene(), poses: vec![pose_of(env)], collided: Vec::new(), actions: Vec::new(), objects: Vec::new(), stats: env.episode_stats() };
+    loop {
+        let a = policy(env);
+        let info = env.step(a).map_err(anyhow::Error::msg)?;
+        t.poses.push(pose_of(env));
+        t.collided.push(info.collided);
+        t.actions.push(a);
+        if info.done {
+            break;
+        }
+    }
+    t.objects = objects_of(env);
+    t.stats = env.episode_stats();
+    Ok(t)
+}
+
+/// `episodes` episodes of a reference policy (`random` or `oracle`) on one scene, seeded as
+/// `essg-eval --heldout SCENE` seeds its first scene (same start poses and random actions).
+pub fn reference(world: &Arc<World>, scene: usize, policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<Trajectory>> {
+    if !matches!(policy, "random" | "oracle") {
+        bail!("unknown policy {policy:?} (use random or oracle)");
+    }
+    let space = world.cfg.action_space;
+    let motions = space.motions(stage);
+    let mut env = Env::new(Arc::clone(world), vec![scene], env_seed(seed, 0));
+    env.set_stage(stage);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(env_seed(seed ^ 0x5eed, 0));
+    let mut oracle = Oracle::new(space, stage);
+    let mut out = Vec::with_capacity(episodes);
+    for _ in 0..episodes {
+        env.reset();
+        let t = if policy == "random" {
+            record(&mut env, &mut |_| random_action(space, &motions, &mut rng))?
+        } else {
+            record(&mut env, &mut |e| oracle.act(e))?
+        };
+        out.push(t);
+    }
+    Ok(out)
+}
+
+/// Replays an action sequence from a start (position index, heading index) of a scene: the
+/// environment is deterministic given the actions, so this reproduces an episode recorded
+/// elsewhere (a learned policy's) with its poses and its GSSG. Stops early when the
+/// episode ends before the actions do.
+pub fn replay(world: &Arc<World>, scene: usize, pos: u32, heading: u16, stage: u8, actions: &[Action]) -> Result<Trajectory> {
+    let mut env = Env::new(Arc::clone(world), vec![scene], 0);
+    env.set_stage(stage);
+    env.reset_to(scene, pos, heading);
+    let mut k = 0;
+    let t = record(&mut env, &mut |_| {
+        let a = actions.get(k).copied().unwrap_or(world.cfg.action_space.stop());
+        k += 1;
+        a
+    })?;
+    Ok(t)
+}
