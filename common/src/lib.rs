@@ -2,9 +2,10 @@
 //!
 //! Scenes (`scene`, `procgen`) become cached environments (`freespace`, `visibility`,
 //! `relations`, `render`, `cache`); the environment (`kinematics`, `actions`, `graph`,
-//! `reward`, `env`) steps batches of them; `policy` holds the reference policies and
-//! `eval` the paper's metrics. `rollout` is the batched actor shared by local and remote
-//! actors; `wire`, `keys` and `transport` are what actors and the learner say over Zenoh.
+//! `reward`, `env`) steps batches of them; `policy` holds the reference policies,
+//! `expert` the imitation-learning expert tours and `eval` the paper's metrics. `rollout`
+//! is the batched actor shared by local and remote actors; `wire`, `keys` and `transport`
+//! are what actors and the learner say over Zenoh.
 
 pub mod backbone;
 pub mod cache;
@@ -26,6 +27,7 @@ pub mod graph;
 pub mod reward;
 pub mod stagnation;
 pub mod policy;
+pub mod expert;
 pub mod eval;
 pub mod sources;
 pub mod procgen;

@@ -218,6 +218,8 @@ pub struct RunConfig {
     pub reinforce: ReinforceConfig,
     pub curriculum: CurriculumConfig,
     pub distributed: DistConfig,
+    /// Imitation-learning pretraining of the encoders (Baseline, S0).
+    pub imitation: crate::imitation::ImitationConfig,
 }
 
 impl Default for RunConfig {
@@ -232,6 +234,7 @@ impl Default for RunConfig {
             reinforce: ReinforceConfig::default(),
             curriculum: CurriculumConfig::default(),
             distributed: DistConfig::default(),
+            imitation: crate::imitation::ImitationConfig::default(),
         }
     }
 }
@@ -327,6 +330,10 @@ impl RunConfig {
         }
         if d.actors == ActorsMode::Remote && self.train.algorithm == Algorithm::Reinforce && !d.synchronous {
             return Err(inv("distributed.synchronous", "REINFORCE is on-policy: use synchronous blocks"));
+        }
+        self.imitation.validate()?;
+        if self.imitation.enabled && self.env.action_space != essg_common::actions::ActionSpace::Sh16 {
+            return Err(inv("imitation.enabled", "the expert demonstrates SH16 actions: use env.action_space = \"sh16\""));
         }
         essg_common::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r))?;
         essg_common::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r))?;

@@ -11,6 +11,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod curriculum;
 pub mod eval;
+pub mod imitation;
 pub mod metrics;
 pub mod remote;
 pub use essg_common::rollout;
@@ -78,6 +79,10 @@ pub struct LearnerArgs {
     /// A Zenoh JSON5 config (TLS, user/password, access control) for the learner's session.
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
+    /// Override `train.threads` (libtorch intra-op threads of the learner; with remote actors
+    /// on the same host leave them their cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Print the status of the running learner of --run-id (reached through --connect) as JSON and exit.
     #[arg(long)]
     pub status: bool,
@@ -193,6 +198,8 @@ pub struct Trainer {
     pub block: u64,
     pub env_steps: u64,
     pub seconds: f64,
+    /// Summary of the imitation pretraining once done (kept in checkpoints).
+    pub imitation: Option<serde_json::Value>,
 }
 
 impl Trainer {
@@ -238,7 +245,7 @@ impl Trainer {
                 remote = Some(remote::Remote::start(&cfg, &cache, netcfg.core_layers, netcfg.core_hidden, dir, device, &stop)?);
             }
         }
-        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, remote, stop, collected: false, eval_pool, block: 0, env_steps: 0, seconds: 0.0 })
+        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, remote, stop, collected: false, eval_pool, block: 0, env_steps: 0, seconds: 0.0, imitation: None })
     }
 
     /// Restores the latest checkpoint of `run`.
@@ -258,6 +265,7 @@ impl Trainer {
         self.block = s["block"].as_u64().context("checkpoint state: block")? + 1;
         self.env_steps = s["env_steps"].as_u64().context("checkpoint state: env_steps")?;
         self.seconds = s["seconds"].as_f64().unwrap_or(0.0);
+        self.imitation = s.get("imitation").filter(|v| !v.is_null()).cloned();
         Ok(())
     }
 
@@ -266,9 +274,27 @@ impl Trainer {
         let (optim, step) = self.adam.state();
         let state = serde_json::json!({
             "block": block, "env_steps": self.env_steps, "seconds": self.seconds, "adam_step": step,
-            "curriculum": self.curriculum.to_json(),
+            "curriculum": self.curriculum.to_json(), "imitation": self.imitation,
         });
         checkpoint::save(run, block, &state, &|p| self.vs.save(p).map_err(|e| e.to_string()), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::msg)
+    }
+
+    /// Imitation pretraining (`[imitation]`): expert dataset on the training scenes,
+    /// behaviour cloning, then the encoder weights copied into this trainer's network (the
+    /// rest stays at its initialisation). Logs to the console and writes `imitation.json`
+    /// into `run_dir` when given. Returns the report and the behaviour-cloned weights.
+    pub fn pretrain(&mut self, run_dir: Option<&Path>) -> Result<(imitation::ImitationReport, nn::VarStore)> {
+        let pool = scene_pool(&self.world, &self.cfg.data.train_scenes, "data.train_scenes")?;
+        let needs = visual_needs(&self.net.cfg, &self.cache);
+        let (report, bc) = imitation::pretrain(&self.cfg, &self.cache, &pool, &self.vs, self.cache.meta.feature_dim as i64, needs, self.net.device, &mut |l| eprintln!("{l}"))
+            .map_err(anyhow::Error::msg)?;
+        if let Some(dir) = run_dir {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            let p = dir.join("imitation.json");
+            std::fs::write(&p, serde_json::to_vec_pretty(&report)?).with_context(|| format!("writing {}", p.display()))?;
+        }
+        self.imitation = Some(report.summary());
+        Ok((report, bc))
     }
 
     /// Evaluates on the held-out scenes.
@@ -406,6 +432,9 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         bail!("{} already holds a run: pass --resume to continue it or choose another --run-dir", run.display());
     }
     std::fs::write(&saved, toml::to_string(&cfg).context("writing the resolved config")?).with_context(|| format!("writing {}", saved.display()))?;
+    if cfg.imitation.enabled && t.block == 0 && t.imitation.is_none() {
+        t.pretrain(Some(&run))?;
+    }
     let mut metrics = metrics::MetricsWriter::open(&run, METRICS, a.resume.then_some(t.block))?;
     let eval_every = cfg.train.eval_every;
     if let Some(r) = &t.remote {
@@ -513,6 +542,9 @@ fn apply_overrides(cfg: &mut RunConfig, a: &LearnerArgs) -> Result<()> {
     }
     if let Some(z) = &a.zenoh_config {
         d.transport.zenoh_config = z.display().to_string();
+    }
+    if let Some(t) = a.threads {
+        cfg.train.threads = t;
     }
     cfg.validate()?;
     Ok(())

@@ -28,6 +28,8 @@ fn every_run_config_parses_and_validates() {
     }
     assert!(n >= 15, "found {n} run configs");
     for (name, algo, depth, cl, space) in [
+        ("baseline", "reinforce", false, false, "sh16"),
+        ("s0", "reinforce", true, false, "sh16"),
         ("s1", "reinforce", true, false, "sh16"),
         ("s2", "ppo", false, false, "sh16"),
         ("s3", "ppo", true, false, "sh16"),
@@ -44,6 +46,12 @@ fn every_run_config_parses_and_validates() {
             essg_learner::config::Algorithm::Reinforce => "reinforce",
         };
         assert_eq!((a, c.net().use_depth, c.curriculum.enabled, c.env.action_space.name()), (algo, depth, cl, space), "{name}");
+        // Imitation pretraining: only the Baseline and S0.
+        assert_eq!(c.imitation.enabled, name == "baseline" || name == "s0", "{name}");
+        if c.imitation.enabled {
+            let il = &c.imitation;
+            assert_eq!((il.max_steps, il.window, il.lr, il.class_weighting, il.beam_width, il.horizon), (80, 8, 1e-4, true, 4, 2), "{name}");
+        }
     }
     let mh = RunConfig::load(&dir.join("mh.toml")).unwrap();
     assert!(mh.curriculum.enabled && mh.ppo.clip == 0.15 && mh.ppo.gae_lambda == 0.97 && mh.ppo.collision_coef == 0.3);
@@ -73,6 +81,9 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("[distributed.transport]\nmode = \"router\"\n", "distributed.transport.mode"),
         ("[distributed.transport]\nlisten = [\"carrier-pigeon\"]\n", "distributed.transport"),
         ("[distributed.transport]\nmode = \"client\"\n", "distributed.transport.connect"),
+        ("[imitation]\nwindow = 0\n", "imitation.window"),
+        ("[imitation]\nlr = 0.0\n", "imitation.lr"),
+        ("[imitation]\nenabled = true\n[env]\naction_space = \"mh\"\n", "imitation.enabled"),
         ("[distributed]\nactors = \"remote\"\n[distributed.transport]\nlisten = []\n", "distributed.transport"),
     ];
     for (i, (text, key)) in cases.iter().enumerate() {
