@@ -103,14 +103,17 @@ fn text(s: &zenoh::sample::Sample) -> String {
     s.payload().try_to_string().map(|t| t.to_string()).unwrap_or_default()
 }
 
-/// Puts `payload` on `k` every 200 ms until `sub` delivers it (declarations take a moment
-/// to reach the router and the publisher); panics after 15 s. Returns everything `sub`
-/// delivered meanwhile.
+/// Publishes `payload` on `k` every 200 ms until `sub` delivers it (declarations take a
+/// moment to reach the router and the publisher); panics after 15 s. Returns everything
+/// `sub` delivered meanwhile. A declared publisher, as the learner and the actors use: it
+/// only sends once the router has told it of a matching subscriber, so this also checks
+/// that the access control passes that declaration on.
 fn put_until_received(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub, what: &str) -> Vec<String> {
+    let publisher = s.declare_publisher(k.to_string()).congestion_control(zenoh::qos::CongestionControl::Block).wait().expect("declare_publisher");
     let t0 = Instant::now();
     let mut seen = Vec::new();
     while t0.elapsed() < Duration::from_secs(15) {
-        put(s, k, payload);
+        publisher.put(payload.to_string()).wait().expect("put");
         while let Some(x) = sub.recv_timeout(Duration::from_millis(200)).expect("subscriber") {
             seen.push(text(&x));
         }
@@ -122,6 +125,7 @@ fn put_until_received(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub, wha
 }
 
 /// Puts `payload` on `k` ten times over 2 s and returns what `sub` delivered up to 1 s later.
+/// `Session::put` sends whether or not a subscriber is known: the stronger attempt.
 fn put_for_a_while(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub) -> Vec<String> {
     let mut seen = Vec::new();
     for _ in 0..10 {
@@ -136,9 +140,19 @@ fn put_for_a_while(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub) -> Vec
     seen
 }
 
-/// The payloads of the replies to a get on `k` (3 s timeout).
+/// What `sub` holds now.
+fn drain(sub: &Sub) -> Vec<String> {
+    let mut out = Vec::new();
+    while let Some(x) = sub.try_recv().expect("subscriber") {
+        out.push(text(&x));
+    }
+    out
+}
+
+/// The payloads of all replies to a get on `k` (3 s timeout).
 fn get(s: &zenoh::Session, k: &str) -> Vec<String> {
-    let replies = s.get(k.to_string()).timeout(Duration::from_secs(3)).wait().expect("get");
+    // No consolidation: every reply counts, a forged one must not hide behind a genuine one.
+    let replies = s.get(k.to_string()).consolidation(zenoh::query::ConsolidationMode::None).timeout(Duration::from_secs(3)).wait().expect("get");
     let mut out = Vec::new();
     while let Ok(r) = replies.recv() {
         if let Ok(sample) = r.result() {
@@ -230,18 +244,23 @@ fn only_authenticated_users_get_through_the_secured_router() {
     get_until(&actor, &key("weights/latest"), "weights-latest", "an actor's get of the latest weights");
 
     // (b) Refused handshakes.
-    let refused = |what: &str, c: zenoh::Config| match open_within(c, Duration::from_secs(30)) {
-        Ok(_) => panic!("{what}: the session opened"),
-        Err(e) => eprintln!("{what}: refused as expected: {e}"),
+    let refused = |what: &str, mut c: zenoh::Config| {
+        c.insert_json5("connect/timeout_ms", "2000").expect("timeout");
+        match open_within(c, Duration::from_secs(30)) {
+            Ok(_) => panic!("{what}: the session opened"),
+            Err(e) => eprintln!("{what}: refused as expected: {e}"),
+        }
     };
+    // Control: the unchanged config opens under the same 2 s limit.
+    let mut ok = r.config("actor", &[]);
+    ok.insert_json5("connect/timeout_ms", "2000").expect("timeout");
+    open_within(ok, Duration::from_secs(30)).expect("the actor's config opens within 2 s").close().wait().expect("close");
     refused("no credentials", r.config("actor", &[("transport/auth/usrpwd/user", "null"), ("transport/auth/usrpwd/password", "null")]));
     refused("wrong password", r.config("actor", &[("transport/auth/usrpwd/password", "\"not-the-password\"")]));
     refused("unknown user", r.config("actor", &[("transport/auth/usrpwd/user", "\"mallory\"")]));
     refused("a CA that is not the router's", r.config("actor", &[("transport/link/tls/root_ca_certificate", "null")]));
     let tcp = format!("[\"tcp/127.0.0.1:{}\"]", r.port);
     refused("plain TCP to the TLS port", r.config("actor", &[("connect/endpoints", tcp.as_str())]));
-    // The same config with the right password opens (the refusals above are not a broken
-    // config): the learner and actor sessions above came from the same files.
 
     // A stranger that keeps trying in the background: its session exists locally but
     // nothing crosses the router.
@@ -264,13 +283,9 @@ fn only_authenticated_users_get_through_the_secured_router() {
     assert!(!got.iter().any(|t| t == "forged-chunk"), "an unauthenticated session reached the learner: {got:?}");
     let stranger_weights = subscribe(&stranger, &key("weights"));
     // The learner's broadcast reaches the actor (control) but not the stranger.
-    let seen_by_actor = put_until_received(&learner, &key("weights"), "weights-v2", &weights_of_actor, "weights to the actor next to a stranger");
-    assert!(seen_by_actor.contains(&"weights-v2".to_string()));
-    std::thread::sleep(Duration::from_secs(1));
-    let mut leaked = Vec::new();
-    while let Some(s) = stranger_weights.try_recv().expect("subscriber") {
-        leaked.push(text(&s));
-    }
+    let got = put_for_a_while(&learner, &key("weights"), "weights-v2", &weights_of_actor);
+    assert!(got.iter().any(|t| t == "weights-v2"), "the actor lost weights: {got:?}");
+    let leaked = drain(&stranger_weights);
     assert!(leaked.is_empty(), "an unauthenticated session received the weights: {leaked:?}");
     assert!(get(&stranger, &key("weights/latest")).is_empty(), "an unauthenticated session read weights/latest");
     get_until(&actor, &key("weights/latest"), "weights-latest", "the actor's get next to a stranger");
@@ -300,7 +315,8 @@ fn access_control_keeps_each_user_to_its_role() {
     // The same for a learner-side subscriber of that key, which the ACL refuses outright.
     let learner_weights = subscribe(&learner, &key("weights"));
     put_for_a_while(&other_actor, &key("weights"), "forged-weights", &weights);
-    assert!(learner_weights.try_recv().expect("subscriber").is_none(), "the learner received weights from an actor");
+    let leaked = drain(&learner_weights);
+    assert!(leaked.is_empty(), "the learner received weights from an actor: {leaked:?}");
 
     // Queryables: an actor answering weights/latest is not heard; the learner is.
     let _forged = queryable(&other_actor, &key("weights/latest"), "forged-latest");
@@ -319,8 +335,11 @@ fn access_control_keeps_each_user_to_its_role() {
     let learner_rollouts = subscribe(&learner, &key("rollout/*"));
     let spy = subscribe(&other_actor, &key("rollout/*"));
     put_until_received(&actor, &key("rollout/a1"), "chunk-1", &learner_rollouts, "an actor's rollout");
-    std::thread::sleep(Duration::from_secs(1));
-    assert!(spy.try_recv().expect("subscriber").is_none(), "an actor read another actor's rollouts");
+    // Seconds more of rollouts, so that the spy's subscription had time to reach the router.
+    let got = put_for_a_while(&actor, &key("rollout/a1"), "chunk-2", &learner_rollouts);
+    assert!(got.iter().any(|t| t == "chunk-2"), "the learner lost rollouts: {got:?}");
+    let leaked = drain(&spy);
+    assert!(leaked.is_empty(), "an actor read another actor's rollouts: {leaked:?}");
 
     // Monitor: status yes; weights, join and publishing no.
     let _status = queryable(&learner, &key("status"), "{\"status\":\"ok\"}");
@@ -330,9 +349,10 @@ fn access_control_keeps_each_user_to_its_role() {
     let got = put_for_a_while(&monitor, &key("rollout/m"), "monitor-chunk", &learner_rollouts);
     assert!(!got.iter().any(|t| t == "monitor-chunk"), "the monitor published a rollout: {got:?}");
     let monitor_weights = subscribe(&monitor, &key("weights"));
-    put_until_received(&learner, &key("weights"), "genuine-v3", &weights, "the learner's weights next to the monitor");
-    std::thread::sleep(Duration::from_secs(1));
-    assert!(monitor_weights.try_recv().expect("subscriber").is_none(), "the monitor received the weights");
+    let got = put_for_a_while(&learner, &key("weights"), "genuine-v3", &weights);
+    assert!(got.iter().any(|t| t == "genuine-v3"), "the actor lost weights: {got:?}");
+    let leaked = drain(&monitor_weights);
+    assert!(leaked.is_empty(), "the monitor received the weights: {leaked:?}");
     // An actor cannot read the status.
     assert!(get(&actor, &key("status")).is_empty(), "an actor read the status");
 
@@ -368,7 +388,7 @@ fn learner_and_actor_train_through_the_secured_router() {
         .arg("--cache")
         .arg(&cache);
     let mut actor = Proc::spawn("actor", ac, r.dir.path());
-    let st = learner.wait_exit(Duration::from_secs(300));
+    let st = learner.wait_exit(Duration::from_secs(180));
     assert!(st.success(), "the learner failed ({st}):\n{}\nactor:\n{}\nrouter:\n{}", learner.output(), actor.output(), r.router.output());
     let out = learner.output();
     assert!(out.contains("actor sec-a1 on") && out.contains("joined"), "the actor never joined:\n{out}");
@@ -378,7 +398,6 @@ fn learner_and_actor_train_through_the_secured_router() {
     let dist: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("distributed.json")).expect("distributed.json")).expect("json");
     assert!(dist["chunks_accepted"].as_u64().unwrap_or(0) >= 2, "chunks accepted: {dist}");
     assert!(actor.output().contains("joined run e2e"), "actor:\n{}", actor.output());
-    eprintln!("LEARNER:\n{}\nACTOR:\n{}\nROUTER:\n{}", learner.output(), actor.output(), r.router.output());
     actor.signal(libc::SIGTERM);
     actor.wait_exit(Duration::from_secs(30));
 }
