@@ -439,7 +439,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     let eval_every = cfg.train.eval_every;
     if let Some(r) = &t.remote {
         let n = r.publish_weights(&t.vs, t.block, t.curriculum.stage(), t.block, t.env_steps)?;
-        eprintln!("essg-learner: run {} listening on {:?}, weights of {:.1} MiB published as version {}", cfg.distributed.run_id, cfg.distributed.transport.listen, n as f64 / 1048576.0, t.block);
+        eprintln!("essg-learner: run {} ({}), weights of {:.1} MiB published as version {}", cfg.distributed.run_id, essg_common::transport::describe(&cfg.distributed.transport), n as f64 / 1048576.0, t.block);
     }
     let stopped = |t: &Trainer| t.stop.load(std::sync::atomic::Ordering::SeqCst);
     while budget_left(&cfg, &t) && !stopped(&t) {
