@@ -7,7 +7,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 source scripts/env.sh
-cargo build --release --locked -p essg-eval -p essg-learner
+# One build for everything: `cargo test --no-run` builds every binary with the features the
+# tests resolve (a plain `cargo build` resolves fewer and scripts/test.sh would rebuild).
+cargo test --release --locked --workspace --no-run
 "$CARGO_TARGET_DIR/release/essg-eval" --action-space sh16 --episodes 10
 run="runs/quickstart-$(date +%Y%m%d-%H%M%S)"
 "$CARGO_TARGET_DIR/release/essg-learner" --config configs/quickstart.toml --run-dir "$run" "$@"

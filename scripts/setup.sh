@@ -21,6 +21,10 @@ install_apt() {
     local missing=()
     command -v cc >/dev/null 2>&1 || missing+=(gcc)
     command -v c++ >/dev/null 2>&1 || missing+=(g++)
+    # The distributed tests: network namespaces with veth links (ip), throwaway TLS
+    # certificates (openssl, scripts/make-certs.sh).
+    command -v ip >/dev/null 2>&1 || missing+=(iproute2)
+    command -v openssl >/dev/null 2>&1 || missing+=(openssl)
     if [ "${#missing[@]}" -gt 0 ]; then
         log "installing Debian packages: ${missing[*]}"
         apt-get update -qq
