@@ -7,7 +7,8 @@
 //!   episode length, one labelled point per run (its last `eval.jsonl` row) and per
 //!   reference policy row.
 //! - `trajectories`: top-down map of a scene (free space, object boxes coloured by what the
-//!   episodes saw, start poses, paths with headings) for episodes of a reference policy.
+//!   episodes saw, start poses, paths with headings) for episodes of a reference policy, or
+//!   of a learned checkpoint (`--run RUN_DIR`: the run's config and latest checkpoint).
 
 use crate::runs::Run;
 use crate::stats::MeanCi;
@@ -27,7 +28,8 @@ pub enum PlotCommand {
     Curves(CurvesArgs),
     /// Path length against Node Recall and episode length at the final evaluation.
     Paths(PathsArgs),
-    /// Top-down trajectory map of episodes of a reference policy on one scene.
+    /// Top-down trajectory map of episodes of a reference policy, or of a run's latest
+    /// checkpoint (--run), on one scene.
     Trajectories(TrajArgs),
 }
 
@@ -112,12 +114,21 @@ impl clap::Args for RunGroups {
 pub struct TrajArgs {
     #[command(flatten)]
     pub world: WorldArgs,
-    /// Scene to draw (default: the first held-out scene).
+    /// Scene to draw (default: the first held-out scene; with --run the run's first
+    /// `data.eval_scenes` scene).
     #[arg(long)]
     pub scene: Option<String>,
-    /// Reference policy: random or oracle.
-    #[arg(long, default_value = "oracle")]
-    pub policy: String,
+    /// Reference policy: random or oracle (default oracle; not with --run).
+    #[arg(long)]
+    pub policy: Option<String>,
+    /// Draw episodes of this run folder's latest checkpoint instead of a reference policy:
+    /// its `config.toml` gives the cache, environment and network (the --cache, --action-space,
+    /// --stage ... options are not used), the checkpoint the weights and curriculum stage.
+    #[arg(long, value_name = "RUN_DIR")]
+    pub run: Option<PathBuf>,
+    /// With --run: take the most probable action instead of sampling.
+    #[arg(long, requires = "run")]
+    pub greedy: bool,
     /// Episodes drawn.
     #[arg(long, default_value_t = 3)]
     pub episodes: usize,
@@ -188,18 +199,54 @@ pub fn run(c: PlotCommand) -> Result<()> {
             }
             paths_svg(&points, &a.out)?;
         }
+        PlotCommand::Trajectories(a) if a.run.is_some() => learned_trajectories(&a)?,
         PlotCommand::Trajectories(a) => {
+            let policy = a.policy.as_deref().unwrap_or("oracle");
             let (world, cache, scenes) = a.world.open()?;
             let scene = match &a.scene {
                 Some(n) => world.scene_index(n).with_context(|| format!("scene {n} is not in the cache"))?,
                 None => scenes[0],
             };
-            let trajs = crate::traj::reference(&world, scene, &a.policy, a.world.stage, a.episodes, a.world.seed)?;
-            let title = format!("{} — {} ({})", world.scenes[scene].name, a.policy, world.cfg.action_space.name());
+            let trajs = crate::traj::reference(&world, scene, policy, a.world.stage, a.episodes, a.world.seed)?;
+            let title = format!("{} — {} ({})", world.scenes[scene].name, policy, world.cfg.action_space.name());
             trajectories_svg(&cache, &world, scene, &trajs, &title, &a.out)?;
         }
     }
     Ok(())
+}
+
+/// `plot trajectories --run RUN_DIR`: the run's config and latest checkpoint (weights and
+/// curriculum stage), episodes of its policy on the scene, the map labelled with the run's
+/// name and the checkpoint's block.
+fn learned_trajectories(a: &TrajArgs) -> Result<()> {
+    let dir = a.run.as_deref().expect("--run given");
+    if let Some(p) = &a.policy {
+        bail!("--policy {p} and --run are exclusive: --run draws the run's own policy");
+    }
+    let cfg_path = dir.join("config.toml");
+    let cfg = essg_learner::config::RunConfig::load(&cfg_path).with_context(|| format!("{}: not a run folder", dir.display()))?;
+    // Drawing never builds a cache (Trainer::new would): the run's must be there.
+    if !cfg.data.cache.exists() {
+        bail!("{}: the run's cache {} does not exist (a relative data.cache is read from the current folder)", cfg_path.display(), cfg.data.cache.display());
+    }
+    let mut t = essg_learner::Trainer::new(cfg, tch::Device::Cpu, None).with_context(|| format!("preparing the run of {}", cfg_path.display()))?;
+    t.resume(dir).with_context(|| format!("loading the latest checkpoint of {}", dir.display()))?;
+    let scene = match &a.scene {
+        Some(n) => t.world.scene_index(n).with_context(|| format!("scene {n} is not in the run's cache {}", t.cache.path.display()))?,
+        None => *t.eval_pool.first().context("the run has no held-out scene (data.eval_scenes)")?,
+    };
+    let needs = essg_common::net::obs::visual_needs(&t.net.cfg, &t.cache);
+    let stage = t.curriculum.stage();
+    let trajs = crate::traj::learned(&t.world, &t.cache, &t.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy)?;
+    let name = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf()).file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
+    let block = t.block.saturating_sub(1);
+    let title = format!(
+        "{} — {name} block {block} ({}, stage {stage}, {})",
+        t.world.scenes[scene].name,
+        t.world.cfg.action_space.name(),
+        if a.greedy { "greedy" } else { "sampled" }
+    );
+    trajectories_svg(&t.cache, &t.world, scene, &trajs, &title, &a.out)
 }
 
 impl WorldArgs {

@@ -1,10 +1,15 @@
 //! Episode trajectories for the top-down maps: the pose after every step of an episode of a
-//! reference policy (or a replayed action sequence), and what the episode saw of each object.
+//! reference policy, of a learned policy (stepped by the rollout actor, then replayed from
+//! its start pose and actions), or of any replayed action sequence, and what the episode saw
+//! of each object.
 
 use anyhow::{bail, Result};
 use essg_common::actions::Action;
+use essg_common::cache::Cache;
 use essg_common::env::{env_seed, Env, EpisodeStats, World};
+use essg_common::net::{PolicyNet, VisualNeeds};
 use essg_common::policy::{random_action, Oracle};
+use essg_common::rollout::Actor;
 use rand::SeedableRng;
 use std::sync::Arc;
 
@@ -128,4 +133,66 @@ pub fn replay(world: &Arc<World>, scene: usize, pos: u32, heading: u16, stage: u
         a
     })?;
     Ok(t)
+}
+
+/// `episodes` episodes of a learned policy on one scene at curriculum `stage`: one env of the
+/// rollout actor per episode (seeded as the learner seeds its actors), stepped in blocks
+/// until every env has ended its first episode (Stop or truncation); each env's start pose
+/// (its first observation) and actions up to that end are then replayed for the poses and
+/// the GSSG. `greedy` takes the most probable action instead of sampling. A replay that does
+/// not end as the actor's episode did is an error (the environment must be deterministic).
+#[allow(clippy::too_many_arguments)]
+pub fn learned(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, stage: u8, episodes: usize, seed: u64, greedy: bool) -> Result<Vec<Trajectory>> {
+    if episodes == 0 {
+        return Ok(Vec::new());
+    }
+    const CHUNK: usize = 16;
+    let b = episodes;
+    let mut actor = Actor::new(world, vec![scene], b, seed, net, needs);
+    actor.greedy = greedy;
+    let headings = world.scenes[scene].space.headings as u32;
+    let mut starts: Vec<(u32, u16)> = Vec::new();
+    let mut actions: Vec<Vec<Action>> = vec![Vec::new(); b];
+    let mut ends: Vec<Option<EpisodeStats>> = vec![None; b];
+    let mut steps = 0usize;
+    while ends.iter().any(Option::is_none) {
+        if steps > world.cfg.max_steps as usize + CHUNK {
+            bail!("an episode ran past max_steps ({}) without ending", world.cfg.max_steps);
+        }
+        let blk = actor.collect(net, cache, CHUNK, stage).map_err(anyhow::Error::msg)?;
+        if starts.is_empty() {
+            starts = blk.obs[..b].iter().map(|o| (o.pose / headings, (o.pose % headings) as u16)).collect();
+        }
+        for e in 0..b {
+            if ends[e].is_some() {
+                continue;
+            }
+            for s in 0..blk.t {
+                actions[e].push(blk.actions[s * b + e]);
+                if blk.dones[s * b + e] {
+                    // The env's first episode ends in this block: its first finished episode here.
+                    ends[e] = blk.episodes.iter().find(|(k, _)| *k == e).map(|(_, st)| st.clone());
+                    break;
+                }
+            }
+        }
+        steps += CHUNK;
+    }
+    let mut out = Vec::with_capacity(b);
+    for e in 0..b {
+        let (pos, heading) = starts[e];
+        let t = replay(world, scene, pos, heading, stage, &actions[e])?;
+        let want = ends[e].as_ref().expect("every env ended an episode");
+        if t.actions.len() != actions[e].len() || t.stats.length != want.length || t.stats.node_recall != want.node_recall || t.stats.stopped != want.stopped {
+            bail!(
+                "replaying episode {e} diverged from the actor's (length {} vs {}, node recall {} vs {})",
+                t.stats.length,
+                want.length,
+                t.stats.node_recall,
+                want.node_recall
+            );
+        }
+        out.push(t);
+    }
+    Ok(out)
 }
