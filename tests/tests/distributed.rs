@@ -219,7 +219,8 @@ fn faults_on_separate_hosts_kill_cut_and_learner_restart() {
     let mut a = spawn_in(&h1, "host-a", &ep1);
     a.wait_for("joined run e2e", Duration::from_secs(60));
 
-    // 2. Cut b's link for longer than Zenoh's lease, then heal it: b leaves, rejoins.
+    // 2. Cut b's link (its veth goes down, so both ends see the transport fail), then heal
+    // it: b is seen leaving, blocks go on with a, b reconnects and rejoins.
     let n = blocks_done(&l);
     wait_blocks(&mut l, n + 1, Duration::from_secs(120));
     h2.set_link(false);
