@@ -137,8 +137,7 @@ listen = ["{listen}"]
     p
 }
 
-/// Builds the procedural cache of [`small_config`] once per process with the learner's own
-/// builder (runs `essg-learner --eval-only` would need a checkpoint, so use essg-cache).
+/// Builds the procedural cache of [`small_config`] with `essg-cache` unless it exists.
 pub fn build_small_cache(path: &Path) {
     if path.exists() {
         return;

@@ -120,6 +120,13 @@ fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &str, instance
     Ok(Joined { spec: spec.clone(), instance, cache, _world: world, vs, net, actor })
 }
 
+/// A weights message, decoded and checked against the run.
+fn decode_weights(bytes: &[u8], limit: u64, run: &str) -> Result<Weights, wire::WireError> {
+    let w: Weights = wire::decode(MsgKind::Weights, bytes, limit)?;
+    w.validate(run)?;
+    Ok(w)
+}
+
 /// Asks the learner to admit this actor; `Ok(None)` when no learner answered in time.
 fn join(session: &zenoh::Session, keys: &Keys, req: &JoinRequest, limit: u64) -> Result<Option<JoinReply>> {
     let payload = wire::encode(MsgKind::JoinRequest, req, false);
@@ -255,7 +262,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
         let j = joined.as_mut().expect("joined above");
         // Swap in the newest weights (between chunks), with their stage and mode.
         if let Some(bytes) = weights_box.take() {
-            match wire::decode::<Weights>(MsgKind::Weights, &bytes, limit).and_then(|w| w.validate(&a.run_id).map(|_| w)) {
+            match decode_weights(&bytes, limit, &a.run_id) {
                 Ok(w) if w.learner_instance != j.instance => tracing::debug!("weights of another learner instance ignored"),
                 Ok(w) if version.is_some_and(|v| w.version <= v) => {}
                 Ok(w) => {
@@ -285,7 +292,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
                 return;
             }
             let Some(bytes) = weights_box.take() else { return };
-            match wire::decode::<Weights>(MsgKind::Weights, &bytes, limit).and_then(|w| w.validate(&a.run_id).map(|_| w)) {
+            match decode_weights(&bytes, limit, &a.run_id) {
                 Ok(w) if w.learner_instance == *instance && w.stage == stage && swapped.is_some_and(|v| w.version > v) => {
                     match params::import(vs, &w.tensors) {
                         Ok(()) => swapped = Some(w.version),

@@ -103,6 +103,16 @@ fn count_drop(st: &mut State, reason: &str, actor: &str, detail: &str) {
     tracing::warn!("dropped a chunk from {actor:?}: {reason}: {detail}");
 }
 
+/// Drops (and counts as stale) the pending chunks whose policy version `stale` rejects.
+fn drop_stale(st: &mut State, stale: impl Fn(u64) -> bool) {
+    let version = st.version;
+    let (old, keep): (Vec<Chunk>, Vec<Chunk>) = st.pending.drain(..).partition(|c| stale(c.policy_version));
+    st.pending = keep.into();
+    for c in old {
+        count_drop(st, "stale", &c.actor, &format!("policy version {}, the learner is at {version}", c.policy_version));
+    }
+}
+
 /// What chunks are checked against, owned by the drain thread.
 struct Limits {
     run: String,
@@ -387,14 +397,7 @@ impl Remote {
             st.env_steps = env_steps;
             // Synchronous mode: what was made under older weights can no longer be used.
             if self.cfg.synchronous {
-                let old: Vec<Chunk> = st.pending.drain(..).collect();
-                for c in old {
-                    if c.policy_version != version {
-                        count_drop(&mut st, "stale", &c.actor, &format!("policy version {} after version {version} was published", c.policy_version));
-                    } else {
-                        st.pending.push_back(c);
-                    }
-                }
+                drop_stale(&mut st, |v| v != version);
             }
         }
         self.publisher.put(arc.as_slice()).wait().map_err(zerr("publishing weights"))?;
@@ -427,14 +430,7 @@ impl Remote {
             } else {
                 // Chunks that fell more than max_policy_lag behind while waiting are dropped.
                 let (version, max_lag) = (st.version, self.cfg.max_policy_lag);
-                let old: Vec<Chunk> = st.pending.drain(..).collect();
-                for c in old {
-                    if version.saturating_sub(c.policy_version) > max_lag {
-                        count_drop(&mut st, "stale", &c.actor, &format!("policy version {}, {} behind the learner's {version}", c.policy_version, version - c.policy_version));
-                    } else {
-                        st.pending.push_back(c);
-                    }
-                }
+                drop_stale(&mut st, |v| version.saturating_sub(v) > max_lag);
                 let envs: usize = st.pending.iter().map(|c| c.b as usize).sum();
                 if envs >= want_envs && (!first || live.len() >= self.cfg.min_actors) {
                     let mut v = Vec::new();

@@ -162,14 +162,15 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
     let (masks, full, acts_all) = block_inputs(net, blk, cache, needs)?;
     // Old log-probs and values under the current weights, before the first epoch. With
     // `behaviour_logp` (asynchronous mode) the ratio is taken against the behaviour policy.
-    let (mut old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), String> {
+    let (old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), String> {
         let out = full.forward(net)?;
+        let values = Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())?;
+        if blk.behaviour_logp {
+            return Ok((blk.logp.clone(), values));
+        }
         let (lp, _) = logp_entropy(&out, &acts_all, &masks);
-        Ok((Vec::try_from(&lp).map_err(|e: tch::TchError| e.to_string())?, Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())?))
+        Ok((Vec::try_from(&lp).map_err(|e: tch::TchError| e.to_string())?, values))
     })?;
-    if blk.behaviour_logp {
-        old_logp.clone_from(&blk.logp);
-    }
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
     let mut stats = UpdateStats::default();
     let groups: Vec<Vec<usize>> = (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();

@@ -208,6 +208,29 @@ impl<'a> PoseRecord<'a> {
     }
 }
 
+/// Depth in metres out of the stored u16 little-endian millimetres (the one decoding of
+/// depth, shared by the cache reader and pixels carried by rollout chunks).
+pub fn depth_from_mm(stored: &[u8], out: &mut [f32]) -> Result<(), String> {
+    if out.len() * 2 != stored.len() {
+        return Err(format!("depth buffer of {} values for a {}-value image", out.len(), stored.len() / 2));
+    }
+    for (o, c) in out.iter_mut().zip(stored.chunks_exact(2)) {
+        *o = u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0;
+    }
+    Ok(())
+}
+
+/// Features out of their stored little-endian f32 bytes.
+pub fn features_from_le(stored: &[u8], out: &mut [f32]) -> Result<(), String> {
+    if out.len() * 4 != stored.len() {
+        return Err(format!("feature buffer of {} values for {} features", out.len(), stored.len() / 4));
+    }
+    for (o, c) in out.iter_mut().zip(stored.chunks_exact(4)) {
+        *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+    }
+    Ok(())
+}
+
 /// Encodes a pose record.
 pub fn encode_pose(
     sightings: &[Sighting],

@@ -143,13 +143,7 @@ impl Cache {
         self.with_record(scene, pose, |rec| {
             let block = rec.images()?;
             if let Some(out) = depth_m {
-                let d = rec.depth_of(&block).ok_or("the cache stores no depth images")?;
-                if out.len() * 2 != d.len() {
-                    return Err(format!("depth buffer of {} values for a {}-value image", out.len(), d.len() / 2));
-                }
-                for (o, c) in out.iter_mut().zip(d.chunks_exact(2)) {
-                    *o = u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0;
-                }
+                depth_from_mm(rec.depth_of(&block).ok_or("the cache stores no depth images")?, out)?;
             }
             if let Some(out) = rgb {
                 let c = rec.rgb_of(&block).ok_or("the cache stores no RGB images")?;
@@ -165,14 +159,19 @@ impl Cache {
     /// Copies the frozen-backbone features of a pose (`meta.feature_dim` floats).
     pub fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
         self.with_record(scene, pose, |rec| {
-            let f = rec.features.ok_or("the cache stores no backbone features")?;
-            if out.len() * 4 != f.len() {
-                return Err(format!("feature buffer of {} values for {} features", out.len(), f.len() / 4));
-            }
-            for (o, c) in out.iter_mut().zip(f.chunks_exact(4)) {
-                *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-            }
-            Ok(())
+            features_from_le(rec.features.ok_or("the cache stores no backbone features")?, out)
+        })
+    }
+
+    /// The stored bytes of a pose's inputs, decompressed: depth (u16 LE millimetres), RGB and
+    /// features (f32 LE), each empty when not wanted or not stored.
+    pub fn read_stored(&self, scene: usize, pose: u32, depth: bool, rgb: bool, features: bool) -> Result<(Vec<u8>, Vec<u8>, Vec<u8>), CacheError> {
+        self.with_record(scene, pose, |rec| {
+            let block = if depth || rgb { rec.images()? } else { Default::default() };
+            let d = if depth { rec.depth_of(&block).ok_or("the cache stores no depth images")?.to_vec() } else { Vec::new() };
+            let c = if rgb { rec.rgb_of(&block).ok_or("the cache stores no RGB images")?.to_vec() } else { Vec::new() };
+            let f = if features { rec.features.ok_or("the cache stores no backbone features")?.to_vec() } else { Vec::new() };
+            Ok((d, c, f))
         })
     }
 

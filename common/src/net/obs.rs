@@ -4,6 +4,7 @@
 
 use super::graph::{GraphBatch, GraphRef, GraphTensors};
 use crate::actions::Action;
+use crate::cache::format::{depth_from_mm, features_from_le};
 use crate::cache::Cache;
 use crate::env::Env;
 use crate::error::CacheError;
@@ -115,27 +116,10 @@ pub struct PoseImages {
 }
 
 impl PoseImages {
-    /// Copies a pose's stored inputs out of `cache`.
+    /// Copies a pose's stored inputs out of `cache`, as stored.
     pub fn read(cache: &Cache, scene: usize, pose: u32, needs: VisualNeeds) -> Result<PoseImages, CacheError> {
-        let px = cache.meta.params.image_size as usize;
-        let px = px * px;
-        let mut out = PoseImages { scene: scene as u16, pose, ..Default::default() };
-        if needs.rgb_features > 0 {
-            let mut f = vec![0f32; needs.rgb_features];
-            cache.read_features(scene, pose, &mut f)?;
-            out.features = f.iter().flat_map(|x| x.to_le_bytes()).collect();
-        }
-        if needs.depth {
-            let mut d = vec![0f32; px];
-            cache.read_images(scene, pose, Some(&mut d), None)?;
-            // The cache stores whole millimetres, so this round trip is exact.
-            out.depth_mm = d.iter().flat_map(|x| ((x * 1000.0).round() as u16).to_le_bytes()).collect();
-        }
-        if needs.rgb_images {
-            out.rgb = vec![0u8; px * 3];
-            cache.read_images(scene, pose, None, Some(&mut out.rgb))?;
-        }
-        Ok(out)
+        let (depth_mm, rgb, features) = cache.read_stored(scene, pose, needs.depth, needs.rgb_images, needs.rgb_features > 0)?;
+        Ok(PoseImages { scene: scene as u16, pose, depth_mm, rgb, features })
     }
 }
 
@@ -161,24 +145,12 @@ impl VisualSource for CarriedImages {
         self.image_size
     }
     fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
-        let p = self.get(scene, pose)?;
-        if p.features.len() != out.len() * 4 {
-            return Err(carried_err(format!("pose {scene}/{pose}: {} feature bytes for {} features", p.features.len(), out.len())));
-        }
-        for (o, c) in out.iter_mut().zip(p.features.chunks_exact(4)) {
-            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-        }
-        Ok(())
+        features_from_le(&self.get(scene, pose)?.features, out).map_err(|e| carried_err(format!("pose {scene}/{pose}: {e}")))
     }
     fn read_images(&self, scene: usize, pose: u32, depth_m: Option<&mut [f32]>, rgb: Option<&mut [u8]>) -> Result<(), CacheError> {
         let p = self.get(scene, pose)?;
         if let Some(out) = depth_m {
-            if p.depth_mm.len() != out.len() * 2 {
-                return Err(carried_err(format!("pose {scene}/{pose}: {} depth bytes for {} pixels", p.depth_mm.len(), out.len())));
-            }
-            for (o, c) in out.iter_mut().zip(p.depth_mm.chunks_exact(2)) {
-                *o = u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0;
-            }
+            depth_from_mm(&p.depth_mm, out).map_err(|e| carried_err(format!("pose {scene}/{pose}: {e}")))?;
         }
         if let Some(out) = rgb {
             if p.rgb.len() != out.len() {
