@@ -27,6 +27,23 @@ use std::sync::Arc;
 pub struct EvalArgs {
     #[command(subcommand)]
     pub command: Option<EvalCommand>,
+    #[command(flatten)]
+    pub world: WorldArgs,
+    /// Policies to evaluate: `random`, `oracle` (comma separated).
+    #[arg(long, default_value = "random,oracle")]
+    pub policy: String,
+    /// Episodes per held-out scene.
+    #[arg(long, default_value_t = 30)]
+    pub episodes: usize,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Which cache, action space, stage, held-out scenes and seed: the arguments shared by
+/// `essg-eval` and its `plot` subcommands.
+#[derive(clap::Args, Debug, Clone)]
+pub struct WorldArgs {
     /// Cache file; without it the embedded default (procedural kitchens) is built.
     #[arg(long)]
     pub cache: Option<PathBuf>,
@@ -36,9 +53,6 @@ pub struct EvalArgs {
     /// Number of procedural kitchens of the embedded default.
     #[arg(long, default_value_t = 12)]
     pub procgen: usize,
-    /// Policies to evaluate: `random`, `oracle` (comma separated).
-    #[arg(long, default_value = "random,oracle")]
-    pub policy: String,
     /// Action space: sh16, sh504 or mh.
     #[arg(long, default_value = "mh")]
     pub action_space: String,
@@ -48,18 +62,12 @@ pub struct EvalArgs {
     /// Held-out scenes (default: FloorPlan28-30 when the cache has them, else its last three).
     #[arg(long)]
     pub heldout: Option<String>,
-    /// Episodes per held-out scene.
-    #[arg(long, default_value_t = 30)]
-    pub episodes: usize,
     /// Seed of the start poses and of the random policy.
     #[arg(long, default_value_t = 7271)]
     pub seed: u64,
     /// Reproduce the reference code's lattice-rounding kinematics.
     #[arg(long)]
     pub reference_kinematics: bool,
-    /// Print JSON instead of the table.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Subcommands; without one, `essg-eval` evaluates the reference policies.
@@ -73,8 +81,15 @@ pub enum EvalCommand {
     },
 }
 
-/// Opens the cache (building the embedded default at `default_cache` when `cache` is
-/// `None` and it is missing) and prepares the world and its held-out scenes.
+impl WorldArgs {
+    /// Opens the cache (building the embedded default at `default_cache` when `cache` is
+    /// `None` and it is missing) and prepares the world and its held-out scenes.
+    pub fn open(&self) -> Result<(Arc<World>, Cache, Vec<usize>)> {
+        open_world(self.cache.as_deref(), &self.default_cache, self.procgen, &self.action_space, self.reference_kinematics, self.heldout.as_deref())
+    }
+}
+
+/// As [`WorldArgs::open`], with the arguments spelled out.
 pub fn open_world(cache: Option<&std::path::Path>, default_cache: &std::path::Path, procgen: usize, action_space: &str, reference_kinematics: bool, heldout: Option<&str>) -> Result<(Arc<World>, Cache, Vec<usize>)> {
     let space = ActionSpace::parse(action_space).with_context(|| format!("unknown action space {action_space:?} (sh16, sh504, mh)"))?;
     let path = match cache {
@@ -142,13 +157,13 @@ pub fn run(a: EvalArgs) -> Result<()> {
     if let Some(EvalCommand::Plot { figure }) = a.command {
         return plot::run(figure);
     }
-    let (world, cache, scenes) = open_world(a.cache.as_deref(), &a.default_cache, a.procgen, &a.action_space, a.reference_kinematics, a.heldout.as_deref())?;
+    let (world, cache, scenes) = a.world.open()?;
     let space = world.cfg.action_space;
     let path = cache.path.clone();
     let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate(&world, &scenes, p, a.stage, a.episodes, a.seed)?;
+        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed)?;
         rows.push(TableRow::from_episodes(&format!("{p} ({})", space.name()), &eps));
     }
     if a.json {

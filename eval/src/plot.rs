@@ -10,6 +10,7 @@
 //!   episodes saw, start poses, paths with headings) for episodes of a reference policy, or
 //!   of a learned checkpoint (`--run RUN_DIR`: the run's config and latest checkpoint).
 
+use crate::WorldArgs;
 use crate::runs::Run;
 use crate::stats::MeanCi;
 use crate::traj::{Seen, Trajectory};
@@ -137,29 +138,6 @@ pub struct TrajArgs {
 }
 
 /// The cache and environment options shared by the figures that step episodes.
-#[derive(Args, Debug, Clone)]
-pub struct WorldArgs {
-    /// Cache file; without it the embedded default (procedural kitchens) is built.
-    #[arg(long)]
-    pub cache: Option<PathBuf>,
-    #[arg(long, default_value = "runs/default-cache.lmdb")]
-    pub default_cache: PathBuf,
-    #[arg(long, default_value_t = 12)]
-    pub procgen: usize,
-    /// Action space: sh16, sh504 or mh.
-    #[arg(long, default_value = "mh")]
-    pub action_space: String,
-    #[arg(long, default_value_t = 4)]
-    pub stage: u8,
-    /// Held-out scenes (default: FloorPlan28-30 when the cache has them, else its last three).
-    #[arg(long)]
-    pub heldout: Option<String>,
-    #[arg(long, default_value_t = 7271)]
-    pub seed: u64,
-    #[arg(long)]
-    pub reference_kinematics: bool,
-}
-
 pub fn run(c: PlotCommand) -> Result<()> {
     match c {
         PlotCommand::Curves(a) => {
@@ -249,13 +227,6 @@ fn learned_trajectories(a: &TrajArgs) -> Result<()> {
     trajectories_svg(&t.cache, &t.world, scene, &trajs, &title, &a.out)
 }
 
-impl WorldArgs {
-    /// Opens (or builds) the cache and prepares the world and its held-out scenes.
-    pub fn open(&self) -> Result<(std::sync::Arc<essg_common::env::World>, Cache, Vec<usize>)> {
-        crate::open_world(self.cache.as_deref(), &self.default_cache, self.procgen, &self.action_space, self.reference_kinematics, self.heldout.as_deref())
-    }
-}
-
 /// Pairs `--runs` groups with `--label`s and loads the run folders.
 pub fn load_groups(runs: &[Vec<PathBuf>], labels: &[String]) -> Result<Vec<(String, Vec<Run>)>> {
     if !labels.is_empty() && labels.len() != runs.len() {
@@ -287,6 +258,11 @@ pub const PALETTE: [RGBColor; 10] = [
 
 fn colour(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
+}
+
+/// The legend of a panel, in the figures' one style.
+fn legend<'a, CT: plotters::coord::CoordTranslate>(chart: &mut ChartContext<'a, SVGBackend<'a>, CT>, at: SeriesLabelPosition) -> Result<()> {
+    chart.configure_series_labels().position(at).background_style(WHITE.mix(0.85)).border_style(BLACK.mix(0.4)).label_font(("sans-serif", 13)).draw().map_err(e)
 }
 
 fn e<E: std::fmt::Display>(err: E) -> anyhow::Error {
@@ -380,14 +356,7 @@ pub fn curves_svg(groups: &[(String, Vec<Run>)], metrics: &[String], out: &Path)
             chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, col.filled()))).map_err(e)?;
         }
         if pi == 0 {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.4))
-                .label_font(("sans-serif", 13))
-                .draw()
-                .map_err(e)?;
+            legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
         }
     }
     root.present().map_err(e)
@@ -450,14 +419,7 @@ pub fn paths_svg(points: &[ScatterPoint], out: &Path) -> Result<()> {
             }
         }
         if pi == 0 {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.4))
-                .label_font(("sans-serif", 13))
-                .draw()
-                .map_err(e)?;
+            legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         }
     }
     root.present().map_err(e)
