@@ -14,6 +14,7 @@ pub mod eval;
 pub mod imitation;
 pub mod metrics;
 pub mod remote;
+pub mod runlock;
 pub use essg_common::rollout;
 pub mod updates;
 
@@ -279,14 +280,22 @@ impl Trainer {
         checkpoint::save(run, block, &state, &|p| self.vs.save(p).map_err(|e| e.to_string()), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::msg)
     }
 
+    /// Indices of the training scenes (`data.train_scenes`) in the cache.
+    pub fn train_pool(&self) -> Result<Vec<usize>> {
+        scene_pool(&self.world, &self.cfg.data.train_scenes, "data.train_scenes")
+    }
+
     /// Imitation pretraining (`[imitation]`): expert dataset on the training scenes,
     /// behaviour cloning, then the encoder weights copied into this trainer's network (the
     /// rest stays at its initialisation). Logs to the console and writes `imitation.json`
-    /// into `run_dir` when given. Returns the report and the behaviour-cloned weights.
+    /// into `run_dir` when given. The dataset is stored in `imitation.dataset`, else in
+    /// `il-dataset.bin` in `run_dir`, and loaded instead of regenerated when that file
+    /// exists. Returns the report and the behaviour-cloned weights.
     pub fn pretrain(&mut self, run_dir: Option<&Path>) -> Result<(imitation::ImitationReport, nn::VarStore)> {
-        let pool = scene_pool(&self.world, &self.cfg.data.train_scenes, "data.train_scenes")?;
+        let pool = self.train_pool()?;
         let needs = visual_needs(&self.net.cfg, &self.cache);
-        let (report, bc) = imitation::pretrain(&self.cfg, &self.cache, &pool, &self.vs, self.cache.meta.feature_dim as i64, needs, self.net.device, &mut |l| eprintln!("{l}"))
+        let dataset = imitation::dataset_path(&self.cfg.imitation, run_dir);
+        let (report, bc) = imitation::pretrain(&self.cfg, &self.cache, &pool, dataset.as_deref(), &self.vs, self.cache.meta.feature_dim as i64, needs, self.net.device, &mut |l| eprintln!("{l}"))
             .map_err(anyhow::Error::msg)?;
         if let Some(dir) = run_dir {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -415,6 +424,13 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         cfg.train.blocks = b;
     }
     apply_overrides(&mut cfg, &a)?;
+    // One training learner per run folder, taken before anything in it is touched.
+    let _lock = if a.eval_only {
+        None
+    } else {
+        std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
+        Some(runlock::RunLock::acquire(&run)?)
+    };
     let mut t = Trainer::new(cfg.clone(), device, (!a.eval_only).then_some(run.as_path()))?;
     if a.eval_only {
         t.resume(&run)?;
@@ -424,7 +440,6 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&row)?);
         return Ok(());
     }
-    std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
     if a.resume {
         t.resume(&run)?;
         eprintln!("resuming {} at block {}", run.display(), t.block);

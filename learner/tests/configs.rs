@@ -83,6 +83,7 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("[distributed.transport]\nmode = \"client\"\n", "distributed.transport.connect"),
         ("[imitation]\nwindow = 0\n", "imitation.window"),
         ("[imitation]\nlr = 0.0\n", "imitation.lr"),
+        ("[imitation]\ndataset = \"\"\n", "imitation.dataset"),
         ("[imitation]\nenabled = true\n[env]\naction_space = \"mh\"\n", "imitation.enabled"),
         ("[distributed]\nactors = \"remote\"\n[distributed.transport]\nlisten = []\n", "distributed.transport"),
     ];

@@ -1,11 +1,13 @@
 //! Imitation pretraining on a tiny setup (two real kitchens, the `small` network): behaviour
 //! cloning fits the expert's actions clearly above chance, the RL trainer starts from the
 //! pretrained encoder weights with core and heads at their initialisation, and a run does
-//! the pretraining once (recorded in its checkpoints, not repeated on --resume).
+//! the pretraining once (recorded in its checkpoints, not repeated on --resume). The stored
+//! dataset (`il-dataset.bin`) round-trips to the same demonstrations, and the loader refuses
+//! truncated, corrupted, foreign and mismatched files with the reason.
 
 use clap::Parser;
 use essg_learner::config::RunConfig;
-use essg_learner::imitation::is_encoder_variable;
+use essg_learner::imitation::{self, is_encoder_variable, Dataset};
 use essg_learner::{LearnerArgs, Trainer};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -140,4 +142,136 @@ fn a_run_pretrains_once_and_resume_does_not_repeat_it() {
     essg_learner::run(args(&["--resume", "--blocks", "2"])).unwrap();
     assert!(!run.join("imitation.json").exists(), "the resumed run pretrained again");
     assert!(run.join("checkpoints/ckpt-000001").exists());
+}
+
+/// A trainer on the tiny setup with `n` expert trajectories per training scene (two scenes).
+fn small_trainer(dir: &Path, n: usize) -> essg_learner::Trainer {
+    let p = dir.join("run.toml");
+    std::fs::write(&p, config_text(dir, 1, 1).replace("trajectories_per_scene = 8", &format!("trajectories_per_scene = {n}"))).unwrap();
+    let cfg = RunConfig::load(&p).unwrap();
+    assert_eq!(cfg.imitation.trajectories_per_scene, n);
+    Trainer::new(cfg, tch::Device::Cpu, None).unwrap()
+}
+
+fn assert_same_demos(a: &Dataset, b: &Dataset) {
+    assert_eq!(a.demos.len(), b.demos.len());
+    for (k, (x, y)) in a.demos.iter().zip(&b.demos).enumerate() {
+        assert_eq!(x.scene, y.scene, "demo {k}: scene");
+        assert_eq!(x.start, y.start, "demo {k}: start pose");
+        assert_eq!(x.actions, y.actions, "demo {k}: actions");
+        assert_eq!(x.ending, y.ending, "demo {k}: ending");
+        assert_eq!(x.coverage, y.coverage, "demo {k}: coverage");
+        assert_eq!(x.obs.len(), y.obs.len(), "demo {k}: observations");
+        for (t, (o, p)) in x.obs.iter().zip(&y.obs).enumerate() {
+            assert!(o == p, "demo {k} step {t}: replayed observation differs");
+        }
+        assert!(x == y, "demo {k}");
+    }
+    // The statistics too, up to the generation time of an independent generation.
+    let secs = |d: &Dataset| imitation::GenerationStats { seconds: 0.0, ..d.stats.clone() };
+    assert_eq!(secs(a), secs(b));
+}
+
+#[test]
+fn the_stored_dataset_round_trips_and_is_loaded_instead_of_regenerated() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = small_trainer(dir.path(), 2);
+    let pool = t.train_pool().unwrap();
+    let path = dir.path().join("run").join(imitation::DATASET_FILE);
+    let mut lines = Vec::new();
+    let (generated, loaded) = imitation::obtain_dataset(&t.cfg, &t.cache, &pool, Some(&path), &mut |l| lines.push(l.to_string())).unwrap();
+    assert!(!loaded && lines.iter().any(|l| l.contains("generated")) && lines.iter().any(|l| l.contains("wrote the dataset")), "{lines:?}");
+    assert_eq!(generated.demos.len(), 4);
+    assert!(generated.demos.iter().all(|d| d.actions.last() == Some(&0)), "every trajectory ends with Stop");
+    // Written atomically: only the file itself is left in its folder.
+    let left: Vec<_> = std::fs::read_dir(path.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, vec![std::ffi::OsString::from(imitation::DATASET_FILE)]);
+    // A fresh generation equals the first one, and the loaded file equals both.
+    let fresh = imitation::generate(&t.cache, &t.cfg, &pool, imitation::dataset_seed(&t.cfg)).unwrap();
+    assert_same_demos(&generated, &fresh);
+    let t0 = std::time::Instant::now();
+    let back = imitation::load_dataset(&path, &t.cache, &t.cfg, &pool, imitation::dataset_seed(&t.cfg)).unwrap();
+    eprintln!(
+        "il dataset: {} trajectories, {} samples, {} bytes, loaded and replayed in {:.3} s (generated in {:.3} s)",
+        back.stats.trajectories,
+        back.stats.samples,
+        std::fs::metadata(&path).unwrap().len(),
+        t0.elapsed().as_secs_f64(),
+        generated.stats.seconds
+    );
+    assert_same_demos(&generated, &back);
+    assert_eq!(generated.stats, back.stats, "the stored statistics, generation time included");
+    // The pretraining's path: the existing file is loaded, not regenerated.
+    lines.clear();
+    let (again, loaded) = imitation::obtain_dataset(&t.cfg, &t.cache, &pool, Some(&path), &mut |l| lines.push(l.to_string())).unwrap();
+    assert!(loaded && lines.iter().any(|l| l.contains("loaded the stored dataset")) && !lines.iter().any(|l| l.starts_with("imitation: generated")), "{lines:?}");
+    assert_same_demos(&generated, &again);
+    // Other generation parameters: refused, naming what differs.
+    let mut other = t.cfg.clone();
+    other.imitation.trajectories_per_scene = 3;
+    other.imitation.beam_width = 2;
+    let e = imitation::obtain_dataset(&other, &t.cache, &pool, Some(&path), &mut |_| {}).err().expect("refused");
+    assert!(e.contains(&path.display().to_string()) && e.contains("imitation.trajectories_per_scene: file 2, run 3") && e.contains("imitation.beam_width: file 4, run 2"), "{e}");
+    let mut other = t.cfg.clone();
+    other.train.seed += 1;
+    let e = imitation::load_dataset(&path, &t.cache, &other, &pool, imitation::dataset_seed(&other)).err().expect("refused");
+    assert!(e.contains("seed (from train.seed)"), "{e}");
+    let e = imitation::load_dataset(&path, &t.cache, &t.cfg, &pool[..1], imitation::dataset_seed(&t.cfg)).err().expect("refused");
+    assert!(e.contains("scenes (data.train_scenes)"), "{e}");
+    // `[imitation] dataset` overrides the run folder's file.
+    let mut cfg = t.cfg.imitation.clone();
+    assert_eq!(imitation::dataset_path(&cfg, Some(dir.path())), Some(dir.path().join("il-dataset.bin")));
+    assert_eq!(imitation::dataset_path(&cfg, None), None);
+    cfg.dataset = Some(path.clone());
+    assert_eq!(imitation::dataset_path(&cfg, Some(dir.path())), Some(path.clone()));
+}
+
+#[test]
+fn the_loader_refuses_truncated_corrupted_foreign_and_mismatched_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut t = small_trainer(dir.path(), 1);
+    let pool = t.train_pool().unwrap();
+    let seed = imitation::dataset_seed(&t.cfg);
+    let data = imitation::generate(&t.cache, &t.cfg, &pool, seed).unwrap();
+    let good = imitation::encode_dataset(&data, &t.cache, &t.cfg, &pool, seed).unwrap();
+    let bad = dir.path().join("bad.bin");
+    let refuse = |t: &essg_learner::Trainer, bytes: &[u8], reason: &str| {
+        std::fs::write(&bad, bytes).unwrap();
+        let e = imitation::load_dataset(&bad, &t.cache, &t.cfg, &pool, seed).err().unwrap_or_else(|| panic!("accepted a file that should fail with {reason:?}"));
+        assert!(e.contains(&bad.display().to_string()) && e.contains(reason), "expected {reason:?}: {e}");
+        eprintln!("refused: {e}");
+    };
+    let mid = good.len() / 2;
+    refuse(&t, &good[..good.len() - 1], "truncated IL dataset");
+    refuse(&t, &good[..mid], "truncated IL dataset");
+    refuse(&t, &good[..20], "truncated IL dataset");
+    let mut flipped = good.clone();
+    flipped[mid] ^= 0x10;
+    refuse(&t, &flipped, "checksum of the body does not match");
+    let mut flipped = good.clone();
+    flipped[30] ^= 0x01; // inside the stored checksum
+    refuse(&t, &flipped, "checksum of the body does not match");
+    let mut flipped = good.clone();
+    flipped[1] ^= 0x01; // the magic
+    refuse(&t, &flipped, "not an essg IL dataset");
+    let mut newer = good.clone();
+    newer[8] = 99;
+    refuse(&t, &newer, "format version 99");
+    let mut longer = good.clone();
+    longer.push(0);
+    refuse(&t, &longer, "corrupted IL dataset");
+    refuse(&t, &[], "not an essg IL dataset");
+    refuse(&t, &std::fs::read(dir.path().join("run.toml")).unwrap(), "not an essg IL dataset");
+    refuse(&t, &std::fs::read(dir.path().join("cache.lmdb")).unwrap(), "not an essg IL dataset");
+    // A file made on another env cache.
+    let real = t.cache.meta.content_hash.clone();
+    t.cache.meta.content_hash = "0".repeat(64);
+    refuse(&t, &good, "generated on another env cache");
+    t.cache.meta.content_hash = real;
+    // A missing file names it too; the intact bytes load.
+    let e = imitation::load_dataset(&dir.path().join("absent.bin"), &t.cache, &t.cfg, &pool, seed).err().expect("refused");
+    assert!(e.contains("absent.bin") && e.contains("cannot read"), "{e}");
+    std::fs::write(&bad, &good).unwrap();
+    let back = imitation::load_dataset(&bad, &t.cache, &t.cfg, &pool, seed).unwrap();
+    assert_same_demos(&data, &back);
 }

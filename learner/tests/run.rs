@@ -98,3 +98,31 @@ fn bad_inputs_are_refused_clearly() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("ppo.clip") && !err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn a_second_learner_on_a_live_run_folder_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), 10_000);
+    let run = dir.path().join("live");
+    let mut first = Command::new(env!("CARGO_BIN_EXE_essg-learner"))
+        .args(["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for its first checkpoint: the lock is taken long before.
+    let t0 = std::time::Instant::now();
+    while !run.join("checkpoints/LATEST").exists() {
+        assert!(t0.elapsed().as_secs() < 300, "the first learner wrote no checkpoint in 300 s");
+        assert!(first.try_wait().unwrap().is_none(), "the first learner ended early");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap(), "--resume"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("in use by another essg-learner") && err.contains(&format!("pid {}", first.id())), "{err}");
+    // A killed holder leaves no lock behind: the run resumes from its checkpoint.
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let out = learner(&["--run-dir", run.to_str().unwrap(), "--resume", "--blocks", "3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
