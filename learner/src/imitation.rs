@@ -200,6 +200,18 @@ fn generation_world(cache: &Cache, cfg: &RunConfig) -> Result<Arc<World>, String
     World::new(cache, env_cfg).map_err(|e| e.to_string())
 }
 
+/// The observations the policy sees before each of the SH16 `actions`, taken from `start`
+/// in `scene` (the recording of `generate` and the replay of a stored dataset).
+fn replay(env: &mut Env, scene: usize, start: (u32, u16), actions: &[i64]) -> Result<Vec<StepObs>, String> {
+    env.reset_to(scene, start.0, start.1);
+    let mut o = Vec::with_capacity(actions.len());
+    for (i, &a) in actions.iter().enumerate() {
+        o.push(obs::observe(env));
+        env.step(Action::Single(a as u16)).map_err(|e| format!("step {i}: {e}"))?;
+    }
+    Ok(o)
+}
+
 /// Expert demonstrations on the scenes of `pool` (indices of the cache's scenes).
 pub fn generate(cache: &Cache, cfg: &RunConfig, pool: &[usize], seed: u64) -> Result<Dataset, String> {
     let il = &cfg.imitation;
@@ -227,17 +239,13 @@ pub fn generate(cache: &Cache, cfg: &RunConfig, pool: &[usize], seed: u64) -> Re
                 st.rejected += 1;
                 continue;
             }
-            // Replay for the observations before each action.
-            env.reset_to(scene, p, h);
-            let mut o = Vec::with_capacity(t.actions.len());
             let mut acts = Vec::with_capacity(t.actions.len());
             for &a in &t.actions {
-                o.push(obs::observe(&env));
                 let Action::Single(i) = a else { return Err("the expert produced a non-SH16 action".into()) };
                 acts.push(i as i64);
                 st.class_counts[i as usize] += 1;
-                env.step(a)?;
             }
+            let o = replay(&mut env, scene, (p, h), &acts)?;
             *st.endings.entry(format!("{:?}", t.ending).to_lowercase()).or_default() += 1;
             cov_sum += t.coverage as f64;
             coverable += t.coverable as f64;
@@ -475,8 +483,6 @@ pub fn load_dataset(path: &Path, cache: &Cache, cfg: &RunConfig, pool: &[usize],
         if t.samples.is_empty() || t.samples.last().map(|&(_, a)| a) != Some(0) {
             return Err(bad("the trajectory does not end with Stop".into()));
         }
-        env.reset_to(scene, t.start_pos, t.start_heading);
-        let mut o = Vec::with_capacity(t.samples.len());
         let mut acts = Vec::with_capacity(t.samples.len());
         for (i, &(step, a)) in t.samples.iter().enumerate() {
             if step as usize != i {
@@ -488,10 +494,9 @@ pub fn load_dataset(path: &Path, cache: &Cache, cfg: &RunConfig, pool: &[usize],
             if a == 0 && i + 1 != t.samples.len() {
                 return Err(bad(format!("step {i}: Stop before the last step")));
             }
-            o.push(obs::observe(&env));
             acts.push(a as i64);
-            env.step(Action::Single(a as u16)).map_err(|e| bad(format!("step {i}: {e}")))?;
         }
+        let o = replay(&mut env, scene, (t.start_pos, t.start_heading), &acts).map_err(bad)?;
         demos.push(Demo { scene, start: (t.start_pos, t.start_heading), obs: o, actions: acts, coverage: t.coverage, ending: t.ending });
     }
     let samples: usize = demos.iter().map(|d| d.actions.len()).sum();
