@@ -15,8 +15,8 @@ if [ -z "${ESSG_BENCH_NO_TORCH:-}" ]; then
     fi
     export ESSG_TORCH_PYTHON="$venv/bin/python"
 fi
-cargo bench --locked -p essg-common --bench env_step
-cargo bench --locked -p essg-common --bench cache_build
+cargo bench --locked -p essg-sim --bench env_step
+cargo bench --locked -p essg-sim --bench cache_build
 cargo bench --locked -p essg-learner --bench learner
 # The distributed bench starts the workspace's binaries (built by cargo test with the
 # same features as the bench).

@@ -12,13 +12,14 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use essg_common::cache::Cache;
-use essg_common::env::World;
-use essg_common::keys::{check_id, Keys};
-use essg_common::net::{obs::visual_needs, params, PolicyNet};
-use essg_common::rollout::{Actor, ChunkHeader};
-use essg_common::transport::{open_session, stop_flag, TransportConfig};
-use essg_common::wire::{self, ActorSpec, JoinReply, JoinRequest, MsgKind, Weights};
+use essg_sim::cache::Cache;
+use essg_sim::env::{World, MAX_ENVS};
+use essg_proto::keys::{check_id, Keys};
+use essg_net::{visual_needs, params, PolicyNet};
+use essg_net::rollout::{Actor, ChunkHeader};
+use essg_proto::signal::stop_flag;
+use essg_proto::transport::{open_session, ConnectArgs, TransportConfig};
+use essg_proto::wire::{self, ActorSpec, JoinReply, JoinRequest, MsgKind, Weights};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
@@ -32,15 +33,9 @@ pub struct ActorArgs {
     /// Environments stepped in one batch.
     #[arg(long, default_value_t = 16)]
     pub envs: usize,
-    /// Zenoh endpoint of the learner or a router (repeatable), e.g. tcp/10.0.0.2:7447.
-    #[arg(long, required = true)]
-    pub connect: Vec<String>,
-    /// Zenoh mode: peer (to the learner) or client (through a router).
-    #[arg(long, default_value = "peer")]
-    pub mode: String,
-    /// A Zenoh JSON5 config for TLS, user/password authentication and access control.
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
+    /// Connection flags: --connect (required) names the learner or a router.
+    #[command(flatten)]
+    pub transport: ConnectArgs,
     /// Run id: the actor only talks to the learner of this run.
     #[arg(long, default_value = "essg")]
     pub run_id: String,
@@ -111,7 +106,7 @@ fn seed_of(base: u64, id: &str) -> u64 {
 fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &str, instance: u64) -> Result<Joined> {
     let cache = Cache::open(cache_path)?;
     let world = World::new(&cache, spec.env.clone())?;
-    let names = essg_common::sources::parse_scene_list(&spec.train_scenes).map_err(anyhow::Error::msg)?;
+    let names = essg_sim::sources::parse_scene_list(&spec.train_scenes).map_err(anyhow::Error::msg)?;
     let pool = names.iter().map(|n| world.scene_index(n).with_context(|| format!("train scene {n} is not in {}", cache_path.display()))).collect::<Result<Vec<_>>>()?;
     let vs = nn::VarStore::new(Device::Cpu);
     let net = PolicyNet::new(&vs.root(), &spec.net, spec.env.action_space, cache.meta.feature_dim as i64);
@@ -150,23 +145,24 @@ pub fn run(a: ActorArgs) -> Result<()> {
     let id = a.id.clone().unwrap_or_else(|| format!("{}-{}", host_name(), std::process::id()));
     check_id("actor id", &id).map_err(anyhow::Error::msg)?;
     let keys = Keys::new(&a.run_id).map_err(anyhow::Error::msg)?;
-    if a.envs == 0 || a.envs > 4096 {
-        bail!("--envs {}: use 1 to 4096", a.envs);
+    if a.envs == 0 || a.envs > MAX_ENVS {
+        bail!("--envs {}: use 1 to {MAX_ENVS}", a.envs);
     }
     if a.threads > 0 {
         tch::set_num_threads(a.threads as i32);
     }
-    let tcfg = TransportConfig {
-        mode: a.mode.clone(),
-        connect: a.connect.clone(),
-        listen: Vec::new(),
-        zenoh_config: a.zenoh_config.as_ref().map(|p| p.display().to_string()).unwrap_or_default(),
-        ..Default::default()
-    };
+    if a.transport.connect.is_empty() {
+        bail!("--connect: name the learner's or a router's endpoint, e.g. --connect tcp/10.0.0.2:7447");
+    }
+    if !a.transport.listen.is_empty() {
+        bail!("--listen: an actor only connects (to the learner or a router)");
+    }
+    let mut tcfg = TransportConfig::default();
+    a.transport.apply(&mut tcfg);
     tcfg.validate("--connect").map_err(|(k, r)| anyhow::anyhow!("{k}: {r}"))?;
     let limit = tcfg.max_message_bytes();
     let stop = stop_flag();
-    eprintln!("essg-actor {id}: connecting to {:?} (run {})", a.connect, a.run_id);
+    eprintln!("essg-actor {id}: connecting to {:?} (run {})", tcfg.connect, a.run_id);
     let Some(session) = open_session(&tcfg, &stop).map_err(anyhow::Error::msg)? else {
         eprintln!("essg-actor {id}: stopped before connecting");
         return Ok(());

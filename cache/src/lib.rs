@@ -4,36 +4,16 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use essg_common::backbone::Backbone;
-use essg_common::cache::{build_cache_with, Cache, CacheParams, Progress};
-use essg_common::labels;
-use essg_common::procgen::ProcgenConfig;
-use essg_common::scene::Scene;
-use essg_common::sources;
-use essg_common::visibility::VisibilityModel;
+use essg_sim::cache::{build_cache_with, Cache, CacheParams, Progress};
+use essg_sim::labels;
+use essg_sim::procgen::ProcgenConfig;
+use essg_sim::scene::Scene;
+use essg_sim::sources;
+use essg_sim::visibility::VisibilityModel;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
 use std::sync::Mutex;
-
-/// Starts tracing (`RUST_LOG`, default `info`) on standard error.
-pub fn telemetry_init() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
-}
-
-/// The body of every essg binary's `main`: tracing, argument parsing, `run`, and the error
-/// chain printed once with the exit code 1.
-pub fn main_with<A: Parser>(name: &str, run: fn(A) -> Result<()>) -> std::process::ExitCode {
-    telemetry_init();
-    match run(A::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("{name}: error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
-}
 
 #[derive(Parser, Debug)]
 #[command(name = "essg-cache", version, about = "Build, inspect, verify and query cached ESSG environments")]
@@ -238,13 +218,13 @@ fn build(a: BuildArgs) -> Result<()> {
     if let Some(t) = a.threads {
         rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
     }
-    let backbone = a.backbone.as_deref().map(Backbone::load).transpose()?;
+    let backbone = load_backbone(a.backbone.as_deref())?;
     let scenes = a.source.load()?;
     let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(0) };
     bar.set_style(ProgressStyle::with_template("{msg:>14} [{bar:40}] {pos}/{len} poses {per_sec} eta {eta}").unwrap().progress_chars("=> "));
     let scene_name = Mutex::new(String::new());
     let t0 = std::time::Instant::now();
-    let meta = build_cache_with(&a.out, &scenes, &params, backbone.as_ref(), &|p| match p {
+    let meta = build_cache_with(&a.out, &scenes, &params, backbone.as_deref(), &|p| match p {
         Progress::Scene { name, poses, .. } => {
             bar.set_length(poses as u64);
             bar.set_position(0);
@@ -322,6 +302,17 @@ fn visible(a: VisibleArgs) -> Result<()> {
     let mut answer = |q: &PoseQuery| -> Result<serde_json::Value> {
         let si = c.scene_index(&q.scene)?;
         let cs = &c.scenes[si];
+        // A camera outside the free space sees nothing the agent could: refuse it.
+        if !(q.x.is_finite() && q.z.is_finite() && q.rot.is_finite()) {
+            bail!("{}: pose ({}, {}, rot {}) is not finite", q.scene, q.x, q.z, q.rot);
+        }
+        if !cs.record.space.is_free(q.x, q.z) {
+            bail!("{}: ({}, {}) is outside the scene's free space (the agent cannot stand there; cached positions span x {:.2}..{:.2}, z {:.2}..{:.2})", q.scene, q.x, q.z,
+                cs.record.space.positions.iter().map(|p| p.0 as f32 * cs.record.space.resolution).fold(f32::INFINITY, f32::min),
+                cs.record.space.positions.iter().map(|p| p.0 as f32 * cs.record.space.resolution).fold(f32::NEG_INFINITY, f32::max),
+                cs.record.space.positions.iter().map(|p| p.1 as f32 * cs.record.space.resolution).fold(f32::INFINITY, f32::min),
+                cs.record.space.positions.iter().map(|p| p.1 as f32 * cs.record.space.resolution).fold(f32::NEG_INFINITY, f32::max));
+        }
         let m = models[si].get_or_insert_with(|| VisibilityModel::new(&cs.record.scene, &cs.record.space, &c.meta.params.view));
         let seen = m.visible(&m.camera(q.x, q.z, q.rot, q.horizon));
         let objects: Vec<serde_json::Value> = seen
@@ -393,5 +384,22 @@ mod tests {
     fn cli_is_consistent() {
         use clap::CommandFactory;
         super::Cli::command().debug_assert();
+    }
+}
+
+/// The frozen backbone of `build --backbone`, when this build has the feature.
+#[cfg(feature = "backbone")]
+fn load_backbone(path: Option<&std::path::Path>) -> Result<Option<Box<dyn essg_sim::cache::FeatureExtractor>>> {
+    Ok(match path {
+        Some(p) => Some(Box::new(essg_sim::backbone::Backbone::load(p)?)),
+        None => None,
+    })
+}
+
+#[cfg(not(feature = "backbone"))]
+fn load_backbone(path: Option<&std::path::Path>) -> Result<Option<Box<dyn essg_sim::cache::FeatureExtractor>>> {
+    match path {
+        Some(p) => bail!("--backbone {}: this essg-cache was built without libtorch; build it with `cargo build --release -p essg-cache --features backbone`", p.display()),
+        None => Ok(None),
     }
 }

@@ -54,6 +54,12 @@ fn build_inspect_verify_and_query() {
     assert!(out.status.success());
     assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 2);
 
+    // A pose outside the scene's free space is refused, not answered with nothing.
+    let out = bin().arg("visible").arg(&cache).args(["--scene", "FloorPlan1", "--x", "40", "--z", "40", "--rot", "0"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("outside the scene's free space") && err.contains("FloorPlan1"), "{err}");
+
     // A scene the cache does not hold is named in the error.
     let out = bin().arg("visible").arg(&cache).args(["--scene", "FloorPlan5", "--x", "0", "--z", "0", "--rot", "0"]).output().unwrap();
     assert!(!out.status.success());

@@ -3,6 +3,7 @@
 //! Without `--cache` it builds the embedded default first: procedural kitchens, the last
 //! three held out. `essg-eval plot ...` draws the paper's figures as SVG files (`plot`).
 
+pub mod ceiling;
 pub mod plot;
 pub mod runs;
 pub mod stats;
@@ -10,14 +11,13 @@ pub mod traj;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use essg_common::actions::ActionSpace;
-use essg_common::cache::{build_cache, Cache};
-use essg_common::env::{env_seed, Env, EnvConfig, EpisodeStats, World};
-use essg_common::eval::{format_table, TableRow};
-use essg_common::kinematics::KinematicsMode;
-use essg_common::policy::{random_action, Oracle};
-use essg_common::procgen::ProcgenConfig;
-use essg_common::sources;
+use essg_sim::actions::ActionSpace;
+use essg_sim::cache::Cache;
+use essg_sim::env::{env_seed, Env, EnvConfig, EpisodeStats, World};
+use essg_sim::eval::{format_table, TableRow};
+use essg_sim::kinematics::KinematicsMode;
+use essg_sim::policy::{random_action, Oracle};
+use essg_sim::sources;
 use rand::SeedableRng;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -68,6 +68,25 @@ pub struct WorldArgs {
     /// Reproduce the reference code's lattice-rounding kinematics.
     #[arg(long)]
     pub reference_kinematics: bool,
+    /// Step budget of an episode (default: the paper's 40).
+    #[arg(long)]
+    pub max_steps: Option<u32>,
+}
+
+impl Default for WorldArgs {
+    fn default() -> Self {
+        WorldArgs {
+            cache: None,
+            default_cache: PathBuf::from("runs/default-cache.lmdb"),
+            procgen: 12,
+            action_space: "mh".into(),
+            stage: 4,
+            heldout: None,
+            seed: 7271,
+            reference_kinematics: false,
+            max_steps: None,
+        }
+    }
 }
 
 /// Subcommands; without one, `essg-eval` evaluates the reference policies.
@@ -79,36 +98,35 @@ pub enum EvalCommand {
         #[command(subcommand)]
         figure: plot::PlotCommand,
     },
+    /// The Node Recall ceiling of the held-out scenes (what the kinematics and redundancy
+    /// control let any policy complete, with no step limit) beside the oracle at 20 and 40
+    /// steps, and the nodes that can never be completed, with the reason.
+    Ceiling(ceiling::CeilingArgs),
 }
 
 impl WorldArgs {
     /// Opens the cache (building the embedded default at `default_cache` when `cache` is
     /// `None` and it is missing) and prepares the world and its held-out scenes.
     pub fn open(&self) -> Result<(Arc<World>, Cache, Vec<usize>)> {
-        open_world(self.cache.as_deref(), &self.default_cache, self.procgen, &self.action_space, self.reference_kinematics, self.heldout.as_deref())
-    }
-}
-
-/// As [`WorldArgs::open`], with the arguments spelled out.
-pub fn open_world(cache: Option<&std::path::Path>, default_cache: &std::path::Path, procgen: usize, action_space: &str, reference_kinematics: bool, heldout: Option<&str>) -> Result<(Arc<World>, Cache, Vec<usize>)> {
+        let (cache, default_cache, procgen, action_space, reference_kinematics, heldout) =
+            (self.cache.as_deref(), &self.default_cache, self.procgen, &self.action_space, self.reference_kinematics, self.heldout.as_deref());
     let space = ActionSpace::parse(action_space).with_context(|| format!("unknown action space {action_space:?} (sh16, sh504, mh)"))?;
     let path = match cache {
         Some(p) => p.to_path_buf(),
-        None => {
-            if !default_cache.exists() {
-                eprintln!("building the embedded default cache ({procgen} procedural kitchens) at {}", default_cache.display());
-                let scenes = sources::procedural(&ProcgenConfig::default(), procgen, 0);
-                build_cache(default_cache, &scenes, &essg_common::cache::CacheParams::small(), &|_| {})?;
-            }
-            default_cache.to_path_buf()
-        }
+        None => default_cache.to_path_buf(),
     };
-    let cache = Cache::open(&path)?;
+    let cache = if cache.is_none() {
+        sources::open_or_build(&path, &essg_sim::cache::CacheParams::small(), &sources::SceneSource::Procedural { count: procgen }, &|_| {})?
+    } else {
+        Cache::open(&path)?
+    };
     let cfg = EnvConfig {
         action_space: space,
         kinematics: if reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
+        max_steps: self.max_steps.unwrap_or(EnvConfig::default().max_steps),
         ..EnvConfig::default()
     };
+    cfg.validate()?;
     let world = World::new(&cache, cfg)?;
     let names: Vec<String> = match heldout {
         Some(s) => sources::parse_scene_list(s).map_err(anyhow::Error::msg)?,
@@ -121,8 +139,9 @@ pub fn open_world(cache: Option<&std::path::Path>, default_cache: &std::path::Pa
             }
         }
     };
-    let scenes = essg_common::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
+    let scenes = essg_sim::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
     Ok((world, cache, scenes))
+    }
 }
 
 /// Runs `episodes` episodes per scene of `scenes` with a policy, returning their stats.
@@ -154,8 +173,10 @@ pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, e
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
-    if let Some(EvalCommand::Plot { figure }) = a.command {
-        return plot::run(figure);
+    match a.command {
+        Some(EvalCommand::Plot { figure }) => return plot::run(figure),
+        Some(EvalCommand::Ceiling(c)) => return ceiling::run(c),
+        None => {}
     }
     let (world, cache, scenes) = a.world.open()?;
     let space = world.cfg.action_space;

@@ -16,8 +16,8 @@ use crate::stats::MeanCi;
 use crate::traj::{Seen, Trajectory};
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Args, Subcommand};
-use essg_common::cache::Cache;
-use essg_common::eval::TableRow;
+use essg_sim::cache::Cache;
+use essg_sim::eval::TableRow;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -213,7 +213,7 @@ fn learned_trajectories(a: &TrajArgs) -> Result<()> {
         Some(n) => t.world.scene_index(n).with_context(|| format!("scene {n} is not in the run's cache {}", t.cache.path.display()))?,
         None => *t.eval_pool.first().context("the run has no held-out scene (data.eval_scenes)")?,
     };
-    let needs = essg_common::net::obs::visual_needs(&t.net.cfg, &t.cache);
+    let needs = essg_sim::obs::visual_needs(&t.net.cfg, &t.cache);
     let stage = t.curriculum.stage();
     let trajs = crate::traj::learned(&t.world, &t.cache, &t.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy)?;
     let name = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf()).file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
@@ -426,7 +426,7 @@ pub fn paths_svg(points: &[ScatterPoint], out: &Path) -> Result<()> {
 }
 
 /// Horizontal runs of free space, sampled at `cell` metres: `(x0, x1, z0, z1)` rectangles.
-pub fn free_runs(space: &essg_common::freespace::FreeSpace, cell: f32) -> Vec<(f32, f32, f32, f32)> {
+pub fn free_runs(space: &essg_sim::freespace::FreeSpace, cell: f32) -> Vec<(f32, f32, f32, f32)> {
     let w = space.nx as f32 * space.fine_cell;
     let h = space.nz as f32 * space.fine_cell;
     let (nx, nz) = ((w / cell).ceil() as usize, (h / cell).ceil() as usize);
@@ -454,7 +454,7 @@ pub fn free_runs(space: &essg_common::freespace::FreeSpace, cell: f32) -> Vec<(f
 /// glimpsed, red ground-truth nodes no episode saw, grey outline the rest), per episode its
 /// path (a polyline), a heading triangle at each pose, a ring at the start and crosses at
 /// collisions; the legend gives each episode's length, Node Recall and path length.
-pub fn trajectories_svg(cache: &Cache, world: &essg_common::env::World, scene: usize, trajs: &[Trajectory], title: &str, out: &Path) -> Result<()> {
+pub fn trajectories_svg(cache: &Cache, world: &essg_sim::env::World, scene: usize, trajs: &[Trajectory], title: &str, out: &Path) -> Result<()> {
     mkparent(out)?;
     let space = &world.scenes[scene].space;
     let record = &cache.scenes[scene].record;

@@ -4,7 +4,7 @@
 
 use crate::stats::{mean_ci95, MeanCi};
 use anyhow::{bail, Context, Result};
-use essg_common::eval::TableRow;
+use essg_sim::eval::TableRow;
 use std::collections::BTreeMap;
 use std::path::Path;
 

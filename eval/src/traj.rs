@@ -4,12 +4,12 @@
 //! of each object.
 
 use anyhow::{bail, Result};
-use essg_common::actions::Action;
-use essg_common::cache::Cache;
-use essg_common::env::{env_seed, Env, EpisodeStats, World};
-use essg_common::net::{PolicyNet, VisualNeeds};
-use essg_common::policy::{random_action, Oracle};
-use essg_common::rollout::Actor;
+use essg_sim::actions::Action;
+use essg_sim::cache::Cache;
+use essg_sim::env::{env_seed, Env, EpisodeStats, World};
+use essg_net::{PolicyNet, VisualNeeds};
+use essg_sim::policy::{random_action, Oracle};
+use essg_net::rollout::Actor;
 use rand::SeedableRng;
 use std::sync::Arc;
 

@@ -3,8 +3,8 @@
 //! the poses the actor visited, labelled with the run and block.
 
 use clap::Parser;
-use essg_common::cache::{build_cache, CacheParams};
-use essg_common::procgen::ProcgenConfig;
+use essg_sim::cache::{build_cache, CacheParams};
+use essg_sim::procgen::ProcgenConfig;
 use std::path::Path;
 use std::process::Command;
 
@@ -30,7 +30,7 @@ fn tiny_run(dir: &Path) -> std::path::PathBuf {
     let cache = dir.join("tiny.lmdb");
     let mut params = CacheParams::small();
     params.image_size = 16;
-    build_cache(&cache, &essg_common::sources::procedural(&ProcgenConfig::default(), 3, 0), &params, &|_| {}).unwrap();
+    build_cache(&cache, &essg_sim::sources::procedural(&ProcgenConfig::default(), 3, 0), &params, &|_| {}).unwrap();
     let cfg = dir.join("run.toml");
     std::fs::write(
         &cfg,
@@ -78,7 +78,7 @@ fn learned_checkpoint_map_has_a_path_per_episode() {
     t.resume(&run).unwrap();
     assert_eq!(t.block, 1);
     let scene = t.world.scene_index("Proc0002").unwrap();
-    let needs = essg_common::net::obs::visual_needs(&t.net.cfg, &t.cache);
+    let needs = essg_sim::obs::visual_needs(&t.net.cfg, &t.cache);
     let stage = t.curriculum.stage();
     for greedy in [false, true] {
         let out = d.path().join(format!("learned-{greedy}.svg"));

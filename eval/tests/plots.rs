@@ -2,8 +2,8 @@
 //! from synthetic run folders and a tiny procedural cache; the CI arithmetic against known
 //! values.
 
-use essg_common::cache::{build_cache, CacheParams};
-use essg_common::procgen::ProcgenConfig;
+use essg_sim::cache::{build_cache, CacheParams};
+use essg_sim::procgen::ProcgenConfig;
 use essg_eval::runs::{aggregate, Metrics, Run};
 use essg_eval::stats::{mean_ci95, t975};
 use std::path::{Path, PathBuf};
@@ -195,7 +195,7 @@ fn trajectories_svg_draws_paths_headings_and_objects() {
     let cache = d.path().join("tiny.lmdb");
     let mut params = CacheParams::small();
     params.image_size = 8;
-    let scenes = essg_common::sources::procedural(&ProcgenConfig::default(), 3, 0);
+    let scenes = essg_sim::sources::procedural(&ProcgenConfig::default(), 3, 0);
     build_cache(&cache, &scenes, &params, &|_| {}).unwrap();
     for policy in ["oracle", "random"] {
         let out = d.path().join(format!("traj-{policy}.svg"));
@@ -210,7 +210,7 @@ fn trajectories_svg_draws_paths_headings_and_objects() {
         let svg = Svg::load(&out);
         // The same episodes through the library: a path per episode, a heading triangle
         // per pose (start included), a start ring per episode.
-        let (world, c, _) = essg_eval::open_world(Some(&cache), Path::new("unused"), 0, "mh", false, Some("Proc0001")).unwrap();
+        let (world, c, _) = essg_eval::WorldArgs { cache: Some(cache.clone()), procgen: 0, heldout: Some("Proc0001".into()), ..Default::default() }.open().unwrap();
         let s = world.scene_index("Proc0001").unwrap();
         let trajs = essg_eval::traj::reference(&world, s, policy, 4, 2, 5).unwrap();
         let poses: usize = trajs.iter().map(|t| t.poses.len()).sum();

@@ -6,11 +6,11 @@
 //! paper's 224 px only changes the CNN cost). Uses FloorPlan1-3 of ../shared.
 //! Run: `cargo bench -p essg-learner --bench learner`.
 
-use essg_common::actions::ActionSpace;
-use essg_common::cache::{build_cache, Cache, CacheParams};
-use essg_common::env::{EnvConfig, World};
-use essg_common::net::{obs::visual_needs, NetConfig, PolicyNet};
-use essg_common::sources;
+use essg_sim::actions::ActionSpace;
+use essg_sim::cache::{build_cache, Cache, CacheParams};
+use essg_sim::env::{EnvConfig, World};
+use essg_net::{visual_needs, NetConfig, PolicyNet};
+use essg_sim::sources;
 use essg_learner::adam::Adam;
 use essg_learner::config::PpoConfig;
 use essg_learner::rollout::Actor;
@@ -25,13 +25,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Writes a block as the tensors `ppo_torch.py` reads.
-fn export_block(blk: &essg_learner::rollout::Block, cache: &Cache, needs: essg_common::net::VisualNeeds, file: &Path) {
-    use essg_common::net::{ObsTensors, StepObs};
+fn export_block(blk: &essg_learner::rollout::Block, cache: &Cache, needs: essg_net::VisualNeeds, file: &Path) {
+    use essg_net::{ObsTensors, StepObs};
     use tch::Tensor;
     let refs: Vec<&StepObs> = blk.obs.iter().collect();
     let o = ObsTensors::build(&refs, cache, needs, Device::Cpu).unwrap();
     let (adv, ret) = essg_learner::updates::gae(blk, &blk.values, 0.99, 0.97);
-    let m = essg_common::actions::StageMask::new(ActionSpace::Mh, 4);
+    let m = essg_sim::actions::StageMask::new(ActionSpace::Mh, 4);
     let mut named: Vec<(String, Tensor)> = vec![
         ("rgb".into(), o.rgb_images.as_ref().unwrap().shallow_clone()),
         ("depth".into(), o.depth.as_ref().unwrap().shallow_clone()),
@@ -94,7 +94,7 @@ fn main() {
         let mut times = Vec::new();
         for _ in 0..3 {
             let t = Instant::now();
-            let s = ppo_update(&net, &vs, &mut adam, &blk, &cache, needs, &cfgp, 0.05).unwrap();
+            let s = ppo_update(&net, &vs, &mut adam, &blk, &cache, needs, &cfgp, 0.05, 0.0).unwrap();
             assert_eq!(s.epochs, 4);
             times.push(t.elapsed().as_secs_f64());
         }

@@ -3,9 +3,10 @@
 //! reason of any refusal. The resolved config is written into the run folder.
 
 use crate::curriculum::CurriculumConfig;
-use essg_common::env::EnvConfig;
-use essg_common::error::ConfigError;
-use essg_common::net::NetConfig;
+use essg_sim::env::{EnvConfig, MAX_ENVS};
+use essg_sim::error::ConfigError;
+use essg_net::NetConfig;
+use essg_sim::expert::ExpertConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -33,6 +34,10 @@ pub struct DataConfig {
     /// Training and held-out scenes (names in the cache).
     pub train_scenes: String,
     pub eval_scenes: String,
+    /// Procedural kitchens (`Proc0000`...) built into the cache after the layouts and added
+    /// to the training scenes: more kitchens to learn from than the paper's 27 (beyond the
+    /// paper; 0: none).
+    pub train_procgen: usize,
 }
 
 impl Default for DataConfig {
@@ -43,8 +48,9 @@ impl Default for DataConfig {
             scenes: "1-30".into(),
             procgen: 0,
             cache_preset: "small".into(),
-            train_scenes: essg_common::sources::TRAIN_SCENES.into(),
-            eval_scenes: essg_common::sources::HELDOUT_SCENES.into(),
+            train_scenes: essg_sim::sources::TRAIN_SCENES.into(),
+            eval_scenes: essg_sim::sources::HELDOUT_SCENES.into(),
+            train_procgen: 0,
         }
     }
 }
@@ -103,6 +109,59 @@ pub struct ReinforceConfig {
 impl Default for ReinforceConfig {
     fn default() -> Self {
         ReinforceConfig { lr: 5e-4, gamma: 0.97, entropy_coef: 0.05, collision_coef: 0.3, max_grad_norm: 0.5 }
+    }
+}
+
+/// `[teacher]`: learning from the oracle while training (beyond the paper; off in its
+/// configs). With `kind = "oracle"` the in-process actor asks the oracle planner
+/// (`essg_sim::policy::Oracle`, which reads the cache) for its action in every state the
+/// policy visits, and the PPO loss adds `coef` times the negative log-probability of that
+/// action (over the heads it uses): DAgger with the learner's own states, mixed into PPO.
+/// The coefficient falls linearly from `coef` to `final_coef` over `decay_blocks` blocks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TeacherConfig {
+    /// `none` or `oracle`.
+    pub kind: String,
+    pub coef: f64,
+    pub final_coef: f64,
+    pub decay_blocks: u64,
+    /// Soft targets: the oracle's motion scores through a softmax of this temperature (in
+    /// units of visibility gain); 0: the one-hot of its action.
+    pub temperature: f64,
+}
+
+impl Default for TeacherConfig {
+    fn default() -> Self {
+        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0 }
+    }
+}
+
+impl TeacherConfig {
+    pub fn enabled(&self) -> bool {
+        self.kind == "oracle"
+    }
+
+    /// The imitation coefficient of block `block` (0 when off).
+    pub fn coef_at(&self, block: u64) -> f64 {
+        if !self.enabled() {
+            return 0.0;
+        }
+        let f = if self.decay_blocks == 0 { 1.0 } else { (block as f64 / self.decay_blocks as f64).min(1.0) };
+        self.coef + (self.final_coef - self.coef) * f
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.kind != "none" && self.kind != "oracle" {
+            return Err(ConfigError::invalid("teacher.kind", format!("{:?}: use none or oracle", self.kind)));
+        }
+        if !(self.coef >= 0.0 && self.coef <= 100.0) || !(self.final_coef >= 0.0 && self.final_coef <= 100.0) {
+            return Err(ConfigError::invalid("teacher.coef", "coef and final_coef must be between 0 and 100"));
+        }
+        if !(self.temperature >= 0.0 && self.temperature <= 10.0) {
+            return Err(ConfigError::invalid("teacher.temperature", "must be between 0 and 10"));
+        }
+        Ok(())
     }
 }
 
@@ -172,7 +231,7 @@ pub struct DistConfig {
     pub max_policy_lag: u64,
     /// `compact` (cached poses; the actor's cache must hash the same as the learner's) or
     /// `full` (chunks carry the images).
-    pub encoding: essg_common::wire::Encoding,
+    pub encoding: essg_proto::wire::Encoding,
     /// Wait for this many actors before the first block.
     pub min_actors: usize,
     /// Synchronous mode: complete a block with the chunks received after this many seconds
@@ -184,7 +243,7 @@ pub struct DistConfig {
     pub spawn_envs: usize,
     /// Chunks waiting for the learner beyond this many MiB are dropped (and counted).
     pub max_pending_mib: u64,
-    pub transport: essg_common::transport::TransportConfig,
+    pub transport: essg_proto::transport::TransportConfig,
 }
 
 impl Default for DistConfig {
@@ -194,13 +253,13 @@ impl Default for DistConfig {
             run_id: "essg".into(),
             synchronous: true,
             max_policy_lag: 2,
-            encoding: essg_common::wire::Encoding::Compact,
+            encoding: essg_proto::wire::Encoding::Compact,
             min_actors: 1,
             block_timeout_s: 600.0,
             spawn_actors: 0,
             spawn_envs: 16,
             max_pending_mib: 2048,
-            transport: essg_common::transport::TransportConfig { listen: vec!["tcp/127.0.0.1:7447".into()], ..Default::default() },
+            transport: essg_proto::transport::TransportConfig { listen: vec!["tcp/127.0.0.1:7447".into()], ..Default::default() },
         }
     }
 }
@@ -219,7 +278,8 @@ pub struct RunConfig {
     pub curriculum: CurriculumConfig,
     pub distributed: DistConfig,
     /// Imitation-learning pretraining of the encoders (Baseline, S0).
-    pub imitation: crate::imitation::ImitationConfig,
+    pub imitation: ImitationConfig,
+    pub teacher: TeacherConfig,
 }
 
 impl Default for RunConfig {
@@ -234,7 +294,8 @@ impl Default for RunConfig {
             reinforce: ReinforceConfig::default(),
             curriculum: CurriculumConfig::default(),
             distributed: DistConfig::default(),
-            imitation: crate::imitation::ImitationConfig::default(),
+            imitation: ImitationConfig::default(),
+            teacher: TeacherConfig::default(),
         }
     }
 }
@@ -249,8 +310,12 @@ impl RunConfig {
     }
 
     /// The network config: `[net]` when given, else the preset's.
+    /// The network of the run: `[net]`, or the preset; its egocentric input length follows
+    /// `[env.ego]`.
     pub fn net(&self) -> NetConfig {
-        self.net.clone().unwrap_or_else(|| NetConfig::preset(&self.preset).unwrap_or_else(NetConfig::small))
+        let mut n = self.net.clone().unwrap_or_else(|| NetConfig::preset(&self.preset).unwrap_or_else(NetConfig::small));
+        n.ego_inputs = self.env.ego.len() as i64;
+        n
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -262,8 +327,8 @@ impl RunConfig {
         self.env.validate()?;
         self.curriculum.validate().map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
         let t = &self.train;
-        if t.envs == 0 || t.envs > 4096 {
-            return Err(inv("train.envs", "must be between 1 and 4096"));
+        if t.envs == 0 || t.envs > MAX_ENVS {
+            return Err(inv("train.envs", &format!("must be between 1 and {MAX_ENVS}")));
         }
         if t.rollout == 0 || t.rollout > 10_000 {
             return Err(inv("train.rollout", "must be between 1 and 10000"));
@@ -307,11 +372,11 @@ impl RunConfig {
         if p.minibatches == 0 || p.minibatches > t.envs {
             return Err(inv("ppo.minibatches", &format!("must be between 1 and train.envs ({})", t.envs)));
         }
-        if self.curriculum.enabled && self.env.action_space == essg_common::actions::ActionSpace::Sh16 {
+        if self.curriculum.enabled && self.env.action_space == essg_sim::actions::ActionSpace::Sh16 {
             return Err(inv("curriculum.enabled", "the curriculum stages apply to sh504 and mh, not sh16"));
         }
         let d = &self.distributed;
-        essg_common::keys::check_id("run id", &d.run_id).map_err(|r| inv("distributed.run_id", &r))?;
+        essg_proto::keys::check_id("run id", &d.run_id).map_err(|r| inv("distributed.run_id", &r))?;
         d.transport.validate("distributed.transport").map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
         if d.min_actors == 0 || d.min_actors > 1024 {
             return Err(inv("distributed.min_actors", "must be between 1 and 1024"));
@@ -319,8 +384,8 @@ impl RunConfig {
         if !(d.block_timeout_s > 0.0 && d.block_timeout_s.is_finite()) {
             return Err(inv("distributed.block_timeout_s", "must be a positive number of seconds"));
         }
-        if d.spawn_envs == 0 || d.spawn_envs > 4096 {
-            return Err(inv("distributed.spawn_envs", "must be between 1 and 4096"));
+        if d.spawn_envs == 0 || d.spawn_envs > MAX_ENVS {
+            return Err(inv("distributed.spawn_envs", &format!("must be between 1 and {MAX_ENVS}")));
         }
         if d.max_pending_mib == 0 {
             return Err(inv("distributed.max_pending_mib", "must be at least 1"));
@@ -332,11 +397,125 @@ impl RunConfig {
             return Err(inv("distributed.synchronous", "REINFORCE is on-policy: use synchronous blocks"));
         }
         self.imitation.validate()?;
-        if self.imitation.enabled && self.env.action_space != essg_common::actions::ActionSpace::Sh16 {
+        self.teacher.validate()?;
+        if self.data.train_procgen > 0 && self.data.procgen > 0 {
+            return Err(inv("data.train_procgen", "adds procedural kitchens to a cache of layouts; this cache is procedural already (data.procgen)"));
+        }
+        if self.data.train_procgen > 10_000 {
+            return Err(inv("data.train_procgen", "must be at most 10000"));
+        }
+        if self.data.train_procgen > 0 && self.distributed.actors != ActorsMode::Local {
+            return Err(inv("data.train_procgen", "the extra training kitchens are drawn by the in-process actor: use distributed.actors = \"local\""));
+        }
+        if self.teacher.enabled() && self.distributed.actors != ActorsMode::Local {
+            return Err(inv("teacher.kind", "the oracle teacher labels the in-process actor's states: use distributed.actors = \"local\""));
+        }
+        if self.teacher.enabled() && self.train.algorithm != Algorithm::Ppo {
+            return Err(inv("teacher.kind", "the oracle teacher is mixed into PPO: use train.algorithm = \"ppo\""));
+        }
+        if self.imitation.enabled && self.env.action_space != essg_sim::actions::ActionSpace::Sh16 {
             return Err(inv("imitation.enabled", "the expert demonstrates SH16 actions: use env.action_space = \"sh16\""));
         }
-        essg_common::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r))?;
-        essg_common::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r))?;
+        essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r))?;
+        essg_sim::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r))?;
         Ok(())
+    }
+}
+
+/// `[imitation]`: IL pretraining (the Baseline and S0 scenarios).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImitationConfig {
+    pub enabled: bool,
+    /// Accepted expert trajectories per training scene.
+    pub trajectories_per_scene: usize,
+    /// Step budget of an expert trajectory, the final Stop included.
+    pub max_steps: u32,
+    /// Steps of a behaviour-cloning window (recurrent over the window).
+    pub window: usize,
+    pub epochs: u32,
+    pub lr: f64,
+    /// Windows per gradient step.
+    pub batch: usize,
+    /// Inverse-frequency class weights in the cross entropy.
+    pub class_weighting: bool,
+    pub max_grad_norm: f64,
+    /// Start poses tried per trajectory before a scene gives up.
+    pub attempts: usize,
+    /// The expert's beam search.
+    pub beam_width: usize,
+    pub horizon: usize,
+    /// The stored dataset (`None`: `il-dataset.bin` in the run folder). Loaded instead of
+    /// generated when it exists and matches the cache and the generation parameters.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<PathBuf>,
+}
+
+impl Default for ImitationConfig {
+    fn default() -> Self {
+        ImitationConfig {
+            enabled: false,
+            trajectories_per_scene: 20,
+            max_steps: 80,
+            window: 8,
+            epochs: 10,
+            lr: 1e-4,
+            batch: 32,
+            class_weighting: true,
+            max_grad_norm: 0.5,
+            attempts: 4,
+            beam_width: 4,
+            horizon: 2,
+            dataset: None,
+        }
+    }
+}
+
+impl ImitationConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let inv = |k: &str, r: &str| Err(ConfigError::invalid(&format!("imitation.{k}"), r));
+        if self.trajectories_per_scene == 0 || self.trajectories_per_scene > 10_000 {
+            return inv("trajectories_per_scene", "must be between 1 and 10000");
+        }
+        if self.max_steps < 2 || self.max_steps > 1000 {
+            return inv("max_steps", "must be between 2 and 1000");
+        }
+        if self.window == 0 || self.window > 256 {
+            return inv("window", "must be between 1 and 256");
+        }
+        if self.epochs == 0 || self.epochs > 10_000 {
+            return inv("epochs", "must be between 1 and 10000");
+        }
+        if !(self.lr > 0.0 && self.lr <= 1.0) {
+            return inv("lr", "must be in (0, 1]");
+        }
+        if self.batch == 0 || self.batch > essg_sim::env::MAX_ENVS {
+            return inv("batch", &format!("must be between 1 and {}", essg_sim::env::MAX_ENVS));
+        }
+        if !(self.max_grad_norm > 0.0 && self.max_grad_norm.is_finite()) {
+            return inv("max_grad_norm", "must be a positive number");
+        }
+        if self.attempts == 0 || self.attempts > 100 {
+            return inv("attempts", "must be between 1 and 100");
+        }
+        if self.beam_width == 0 || self.beam_width > 64 {
+            return inv("beam_width", "must be between 1 and 64");
+        }
+        if self.horizon == 0 || self.horizon > 3 {
+            return inv("horizon", "must be between 1 and 3");
+        }
+        if let Some(p) = &self.dataset {
+            if p.as_os_str().is_empty() {
+                return inv("dataset", "must be a file path (leave it out for <run-dir>/il-dataset.bin)");
+            }
+            if p.as_os_str().to_string_lossy().ends_with('/') || p.is_dir() {
+                return inv("dataset", &format!("{} is a folder, expected a file path", p.display()));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn expert(&self) -> ExpertConfig {
+        ExpertConfig { max_steps: self.max_steps, beam_width: self.beam_width, horizon: self.horizon, ..ExpertConfig::default() }
     }
 }

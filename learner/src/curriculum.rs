@@ -3,7 +3,7 @@
 //! After every training block the learner feeds the block's aggregated rollout statistics
 //! (mean Node Recall, return and episode length) to [`Curriculum::end_block`] and reads back
 //! the stage (1..=4, sent to the actors with the weights; the masks live in
-//! `essg_common::actions`) and the entropy coefficient for the next block.
+//! `essg_sim::actions`) and the entropy coefficient for the next block.
 //!
 //! Hyperparameters: the paper's appendix "Adaptive Curriculum for Large Discrete Action
 //! Spaces", table "Curriculum learning hyperparameters for large action spaces": min. stage

@@ -3,9 +3,9 @@
 //! final-table columns.
 
 use crate::rollout::Actor;
-use essg_common::cache::Cache;
-use essg_common::env::{EpisodeStats, World};
-use essg_common::net::{PolicyNet, VisualNeeds};
+use essg_sim::cache::Cache;
+use essg_sim::env::{EpisodeStats, World};
+use essg_net::{PolicyNet, VisualNeeds};
 use std::sync::Arc;
 
 /// Runs one episode in each of `episodes` envs per scene and returns all episodes.

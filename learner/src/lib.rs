@@ -7,6 +7,7 @@
 //! weights are broadcast after every update.
 
 pub mod adam;
+pub mod block_metrics;
 pub mod checkpoint;
 pub mod config;
 pub mod curriculum;
@@ -15,20 +16,19 @@ pub mod imitation;
 pub mod metrics;
 pub mod remote;
 pub mod runlock;
-pub use essg_common::rollout;
+pub use essg_net::rollout;
 pub mod updates;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use config::{ActorsMode, Algorithm, RunConfig};
 use curriculum::{BlockStats, Curriculum};
-use essg_common::actions::StageMask;
-use essg_common::cache::{build_cache, Cache, CacheParams};
-use essg_common::env::{EpisodeStats, World};
-use essg_common::eval::{format_table, TableRow};
-use essg_common::net::{obs::visual_needs, PolicyNet};
-use essg_common::procgen::ProcgenConfig;
-use essg_common::sources;
+use essg_sim::actions::StageMask;
+use essg_sim::cache::{Cache, CacheParams};
+use essg_sim::env::{EpisodeStats, World};
+use essg_sim::eval::{format_table, TableRow};
+use essg_net::{visual_needs, PolicyNet};
+use essg_sim::sources::{self, SceneSource};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -44,9 +44,13 @@ pub struct LearnerArgs {
     /// Run folder: resolved config, metrics, checkpoints, evaluations.
     #[arg(long, default_value = "runs/run")]
     pub run_dir: PathBuf,
-    /// Continue the run in --run-dir from its latest checkpoint.
+    /// Continue the run in --run-dir from its latest intact checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// With --resume or --eval-only: this checkpoint (a folder of RUN/checkpoints/, e.g.
+    /// ckpt-000010) instead of the latest intact one.
+    #[arg(long)]
+    pub resume_from: Option<String>,
     /// Only evaluate the latest checkpoint of --run-dir on the held-out scenes.
     #[arg(long)]
     pub eval_only: bool,
@@ -56,6 +60,10 @@ pub struct LearnerArgs {
     /// Override the config's block budget.
     #[arg(long)]
     pub blocks: Option<u64>,
+    /// Train for this many seconds of block time (collection and updates) instead of the
+    /// config's budget (with --blocks too: whichever comes first).
+    #[arg(long)]
+    pub seconds: Option<u64>,
     /// `cpu` or `cuda` (falls back to the CPU with a warning when CUDA cannot be loaded).
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -65,21 +73,16 @@ pub struct LearnerArgs {
     /// Override `distributed.spawn_actors`: essg-actor processes to start on this host.
     #[arg(long)]
     pub spawn_actors: Option<usize>,
-    /// Override `distributed.transport.listen` (repeatable), e.g. tcp/0.0.0.0:7447.
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Override `distributed.transport.connect` (repeatable); with --status, the learner or router to ask.
-    #[arg(long)]
-    pub connect: Vec<String>,
+    /// Connection flags (override `distributed.transport`); with --status, --connect names
+    /// the learner or router to ask.
+    #[command(flatten)]
+    pub transport: essg_proto::transport::ConnectArgs,
     /// Override `distributed.run_id`.
     #[arg(long)]
     pub run_id: Option<String>,
     /// Override `distributed.synchronous`: `sync` or `async`.
     #[arg(long)]
     pub sync_mode: Option<String>,
-    /// A Zenoh JSON5 config (TLS, user/password, access control) for the learner's session.
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
     /// Override `train.threads` (libtorch intra-op threads of the learner; with remote actors
     /// on the same host leave them their cores).
     #[arg(long)]
@@ -108,39 +111,7 @@ pub fn select_device(name: &str) -> Result<Device> {
     }
 }
 
-/// The metric columns of every block (TensorBoard tags), in order.
-pub const METRICS: &[&str] = &[
-    "Rollout/score",
-    "Rollout/return",
-    "Rollout/episode_length",
-    "Rollout/move_success",
-    "Rollout/episodes",
-    "Loss/policy",
-    "Loss/value",
-    "Loss/collision",
-    "policy/entropy",
-    "policy/approx_kl",
-    "policy/clip_fraction",
-    "policy/collision_acc",
-    "policy/grad_norm",
-    "policy/explained_variance",
-    "policy/epochs",
-    "policy/num_valid_actions",
-    "curriculum/stage",
-    "curriculum/entropy_coef",
-    "Block/seconds",
-    "Block/steps_per_s",
-    "Dist/actors",
-    "Dist/policy_lag_min",
-    "Dist/policy_lag_mean",
-    "Dist/policy_lag_max",
-    "Dist/dropped_chunks",
-    "Eval/node_recall",
-    "Eval/return",
-    "Eval/episode_length",
-    "Eval/move_success",
-    "Eval/path_length",
-];
+pub use block_metrics::{BlockMetrics, METRICS};
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
@@ -158,17 +129,17 @@ fn block_stats(eps: &[EpisodeStats]) -> Option<BlockStats> {
 /// Opens the run's cache, building it first when it does not exist.
 pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
     let d = &cfg.data;
-    if !d.cache.exists() {
-        let params = CacheParams::preset(&d.cache_preset).with_context(|| format!("data.cache_preset {:?}: use paper or small", d.cache_preset))?;
-        let scenes = if d.procgen > 0 {
-            sources::procedural(&ProcgenConfig::default(), d.procgen, 0)
-        } else {
-            sources::load_layouts(&d.kitchens, &sources::parse_scene_list(&d.scenes).map_err(anyhow::Error::msg)?)?
-        };
-        eprintln!("building cache {} ({} scenes, preset {})", d.cache.display(), scenes.len(), d.cache_preset);
-        build_cache(&d.cache, &scenes, &params, &|_| {})?;
+    let params = CacheParams::preset(&d.cache_preset).with_context(|| format!("data.cache_preset {:?}: use paper or small", d.cache_preset))?;
+    let source = if d.procgen > 0 { SceneSource::Procedural { count: d.procgen } } else { SceneSource::Layouts { dir: d.kitchens.clone(), scenes: d.scenes.clone(), procedural: d.train_procgen } };
+    if !d.cache.exists() && d.procgen == 0 && d.kitchens.as_os_str().is_empty() {
+        bail!("cache {} does not exist and data.kitchens is empty: name the layout folder to build it from (or data.procgen for procedural kitchens)", d.cache.display());
     }
-    Ok(Cache::open(&d.cache)?)
+    let progress = |p: essg_sim::cache::Progress| {
+        if let essg_sim::cache::Progress::Scene { index, name, poses } = p {
+            eprintln!("building cache {}: scene {} ({name}, {poses} poses)", d.cache.display(), index + 1);
+        }
+    };
+    sources::open_or_build(&d.cache, &params, &source, &progress).with_context(|| format!("cache {}", d.cache.display()))
 }
 
 fn scene_pool(world: &World, spec: &str, key: &str) -> Result<Vec<usize>> {
@@ -212,7 +183,11 @@ impl Trainer {
         }
         let cache = prepare_cache(&cfg)?;
         let world = World::new(&cache, cfg.env.clone())?;
-        let train_pool = scene_pool(&world, &cfg.data.train_scenes, "data.train_scenes")?;
+        let mut train_pool = scene_pool(&world, &cfg.data.train_scenes, "data.train_scenes")?;
+        for i in 0..cfg.data.train_procgen as u64 {
+            let n = essg_sim::procgen::proc_name(i);
+            train_pool.push(world.scene_index(&n).with_context(|| format!("data.train_procgen: {n} is not in the cache {} (delete it to rebuild it with the procedural kitchens)", cfg.data.cache.display()))?);
+        }
         let eval_pool = scene_pool(&world, &cfg.data.eval_scenes, "data.eval_scenes")?;
         let netcfg = cfg.net();
         if cache.meta.feature_dim == 0 && !cache.meta.params.stores_rgb() {
@@ -222,7 +197,7 @@ impl Trainer {
             bail!("net.use_depth: the cache {} stores no depth images", cache.path.display());
         }
         for (k, convs) in [("net.rgb_convs", &netcfg.rgb_convs), ("net.depth_convs", &netcfg.depth_convs)] {
-            if essg_common::net::NetConfig::conv_output(convs, cache.meta.params.image_size as i64) == 0 {
+            if essg_net::NetConfig::conv_output(convs, cache.meta.params.image_size as i64) == 0 {
                 bail!("{k}: the conv stack does not fit the cache's {} px images", cache.meta.params.image_size);
             }
         }
@@ -236,11 +211,17 @@ impl Trainer {
         let adam = adam::Adam::new(&vs, lr);
         let curriculum = Curriculum::new(cfg.curriculum.clone());
         let needs = visual_needs(&netcfg, &cache);
-        let stop = essg_common::transport::stop_flag();
+        let stop = essg_proto::signal::stop_flag();
         let (mut actor, mut remote) = (None, None);
         match (run_dir, cfg.distributed.actors) {
             (None, _) => {}
-            (Some(_), ActorsMode::Local) => actor = Some(rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs)),
+            (Some(_), ActorsMode::Local) => {
+                let mut a = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
+                if cfg.teacher.enabled() {
+                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, curriculum.stage(), cfg.train.envs, cfg.teacher.temperature as f32));
+                }
+                actor = Some(a);
+            }
             (Some(dir), ActorsMode::Remote) => {
                 std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
                 remote = Some(remote::Remote::start(&cfg, &cache, netcfg.core_layers, netcfg.core_hidden, dir, device, &stop)?);
@@ -249,9 +230,18 @@ impl Trainer {
         Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, remote, stop, collected: false, eval_pool, block: 0, env_steps: 0, seconds: 0.0, imitation: None })
     }
 
-    /// Restores the latest checkpoint of `run`.
+    /// Restores the latest intact checkpoint of `run`.
     pub fn resume(&mut self, run: &Path) -> Result<()> {
-        let ck = checkpoint::load_latest(run).map_err(anyhow::Error::msg)?;
+        self.resume_from(run, None)
+    }
+
+    /// Restores checkpoint `name` of `run`, or the latest intact one.
+    pub fn resume_from(&mut self, run: &Path, name: Option<&str>) -> Result<()> {
+        let ck = match name {
+            Some(n) => checkpoint::load_named(run, n),
+            None => checkpoint::load_latest(run, &mut |w| eprintln!("essg-learner: warning: {w}")),
+        }
+        .map_err(anyhow::Error::msg)?;
         self.vs.load(&ck.weights).with_context(|| format!("loading {}", ck.weights.display()))?;
         let s = &ck.state;
         let step = s["adam_step"].as_i64().context("checkpoint state: adam_step")?;
@@ -312,8 +302,8 @@ impl Trainer {
         eval::evaluate(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, self.cfg.train.eval_deterministic).map_err(anyhow::Error::msg)
     }
 
-    /// Runs one block: collect, update, curriculum. Returns the metric values (eval columns NaN).
-    pub fn train_block(&mut self) -> Result<(Vec<f64>, Vec<EpisodeStats>)> {
+    /// Runs one block: collect, update, curriculum. Returns its metrics (the evaluation's NaN).
+    pub fn train_block(&mut self) -> Result<(BlockMetrics, Vec<EpisodeStats>)> {
         let t0 = Instant::now();
         let stage = self.curriculum.stage();
         let (blk, info) = match (&mut self.actor, &self.remote) {
@@ -324,17 +314,20 @@ impl Trainer {
             (None, Some(r)) => r.next_block(self.cfg.train.envs, !std::mem::replace(&mut self.collected, true), &self.stop)?,
             (None, None) => bail!("this trainer has no actors (evaluation only)"),
         };
+        let collect_secs = t0.elapsed().as_secs_f64();
         let needs = visual_needs(&self.net.cfg, &self.cache);
         let (base, stats) = match self.cfg.train.algorithm {
             Algorithm::Ppo => {
                 let ec = self.curriculum.entropy_coef(self.cfg.ppo.entropy_coef);
-                (ec, updates::ppo_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, ec).map_err(anyhow::Error::msg)?)
+                let tc = self.cfg.teacher.coef_at(self.block);
+                (ec, updates::ppo_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, ec, tc).map_err(anyhow::Error::msg)?)
             }
             Algorithm::Reinforce => {
                 let ec = self.curriculum.entropy_coef(self.cfg.reinforce.entropy_coef);
                 (ec, updates::reinforce_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.reinforce, ec).map_err(anyhow::Error::msg)?)
             }
         };
+        let update_secs = t0.elapsed().as_secs_f64() - collect_secs;
         let eps: Vec<EpisodeStats> = blk.episodes.into_iter().map(|(_, e)| e).collect();
         let steps = (blk.t * blk.b) as u64;
         self.env_steps += steps;
@@ -345,41 +338,41 @@ impl Trainer {
         self.seconds += secs;
         let valid = StageMask::new(self.cfg.env.action_space, stage);
         let n_valid = match self.cfg.env.action_space {
-            essg_common::actions::ActionSpace::Sh16 => 16,
+            essg_sim::actions::ActionSpace::Sh16 => 16,
             _ => valid.num_motions(),
         };
-        let row = vec![
-            mean(eps.iter().map(|e| e.node_recall as f64)),
-            mean(eps.iter().map(|e| e.episode_return as f64)),
-            mean(eps.iter().map(|e| e.length as f64)),
-            mean(eps.iter().filter_map(|e| e.move_success_rate().map(|v| v as f64))),
-            eps.len() as f64,
-            stats.policy_loss,
-            stats.value_loss,
-            stats.collision_loss,
-            stats.entropy,
-            stats.approx_kl,
-            stats.clip_fraction,
-            stats.collision_acc,
-            stats.grad_norm,
-            stats.explained_variance,
-            stats.epochs as f64,
-            n_valid as f64,
-            stage as f64,
-            base,
-            secs,
-            steps as f64 / secs,
-            info.actors as f64,
-            info.lag_min as f64,
-            info.lag_mean,
-            info.lag_max as f64,
-            info.dropped_total as f64,
-            f64::NAN,
-            f64::NAN,
-            f64::NAN,
-            f64::NAN,
-            f64::NAN,
-        ];
+        let row = BlockMetrics {
+            score: mean(eps.iter().map(|e| e.node_recall as f64)),
+            episode_return: mean(eps.iter().map(|e| e.episode_return as f64)),
+            episode_length: mean(eps.iter().map(|e| e.length as f64)),
+            move_success: mean(eps.iter().filter_map(|e| e.move_success_rate().map(|v| v as f64))),
+            episodes: eps.len() as f64,
+            policy_loss: stats.policy_loss,
+            value_loss: stats.value_loss,
+            collision_loss: stats.collision_loss,
+            entropy: stats.entropy,
+            approx_kl: stats.approx_kl,
+            clip_fraction: stats.clip_fraction,
+            collision_acc: stats.collision_acc,
+            grad_norm: stats.grad_norm,
+            explained_variance: stats.explained_variance,
+            epochs: stats.epochs as f64,
+            num_valid_actions: n_valid as f64,
+            stage: stage as f64,
+            entropy_coef: base,
+            seconds: secs,
+            steps_per_s: steps as f64 / secs,
+            actors: info.actors as f64,
+            policy_lag_min: info.lag_min as f64,
+            policy_lag_mean: info.lag_mean,
+            policy_lag_max: info.lag_max as f64,
+            dropped_chunks: info.dropped_total as f64,
+            imitation_loss: stats.imitation_loss,
+            teacher_agreement: stats.teacher_agreement,
+            collect_seconds: collect_secs,
+            update_seconds: update_secs,
+            ..BlockMetrics::default()
+        };
         Ok((row, eps))
     }
 }
@@ -399,12 +392,10 @@ fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
 
 pub fn run(a: LearnerArgs) -> Result<()> {
     if a.status {
-        let mut tc = essg_common::transport::TransportConfig { connect: a.connect.clone(), ..Default::default() };
+        let mut tc = essg_proto::transport::TransportConfig::default();
+        a.transport.apply(&mut tc);
         if tc.connect.is_empty() {
             tc.connect = vec!["tcp/127.0.0.1:7447".into()];
-        }
-        if let Some(z) = &a.zenoh_config {
-            tc.zenoh_config = z.display().to_string();
         }
         tc.validate("--connect").map_err(|(k, r)| anyhow::anyhow!("{k}: {r}"))?;
         let run = a.run_id.clone().unwrap_or_else(|| "essg".into());
@@ -423,7 +414,18 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     if let Some(b) = a.blocks {
         cfg.train.blocks = b;
     }
+    if let Some(sec) = a.seconds {
+        // A wall-clock budget replaces the others (blocks and env steps of the config).
+        cfg.train.seconds = sec;
+        if a.blocks.is_none() {
+            cfg.train.blocks = 0;
+        }
+        cfg.train.env_steps = 0;
+    }
     apply_overrides(&mut cfg, &a)?;
+    if a.resume_from.is_some() && !(a.resume || a.eval_only) {
+        bail!("--resume-from goes with --resume or --eval-only");
+    }
     // One training learner per run folder, taken before anything in it is touched.
     let _lock = if a.eval_only {
         None
@@ -433,7 +435,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     };
     let mut t = Trainer::new(cfg.clone(), device, (!a.eval_only).then_some(run.as_path()))?;
     if a.eval_only {
-        t.resume(&run)?;
+        t.resume_from(&run, a.resume_from.as_deref())?;
         let eps = t.evaluate(a.episodes, cfg.train.seed ^ 0xe7a1)?;
         let row = TableRow::from_episodes(&format!("block {}", t.block - 1), &eps);
         print!("{}", format_table(std::slice::from_ref(&row)));
@@ -441,7 +443,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         return Ok(());
     }
     if a.resume {
-        t.resume(&run)?;
+        t.resume_from(&run, a.resume_from.as_deref())?;
         eprintln!("resuming {} at block {}", run.display(), t.block);
     } else if run.join("checkpoints").exists() {
         bail!("{} already holds a run: pass --resume to continue it or choose another --run-dir", run.display());
@@ -454,7 +456,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     let eval_every = cfg.train.eval_every;
     if let Some(r) = &t.remote {
         let n = r.publish_weights(&t.vs, t.block, t.curriculum.stage(), t.block, t.env_steps)?;
-        eprintln!("essg-learner: run {} ({}), weights of {:.1} MiB published as version {}", cfg.distributed.run_id, essg_common::transport::describe(&cfg.distributed.transport), n as f64 / 1048576.0, t.block);
+        eprintln!("essg-learner: run {} ({}), weights of {:.1} MiB published as version {}", cfg.distributed.run_id, essg_proto::transport::describe(&cfg.distributed.transport), n as f64 / 1048576.0, t.block);
     }
     let stopped = |t: &Trainer| t.stop.load(std::sync::atomic::Ordering::SeqCst);
     while budget_left(&cfg, &t) && !stopped(&t) {
@@ -478,16 +480,23 @@ pub fn run(a: LearnerArgs) -> Result<()> {
             Err(e) => return Err(e),
         };
         if let Some(e) = evaluated {
-            let n = METRICS.len();
-            row[n - 5..].copy_from_slice(&[e.node_recall, e.episodic_return, e.episode_length, e.move_success_rate, e.path_length]);
+            row.eval_node_recall = e.node_recall;
+            row.eval_return = e.episodic_return;
+            row.eval_episode_length = e.episode_length;
+            row.eval_move_success = e.move_success_rate;
+            row.eval_path_length = e.path_length;
         }
-        metrics.write_block(block, t.env_steps, &row)?;
+        metrics.write_block(block, t.env_steps, &row.row())?;
+        let m = &row;
         println!(
             "block {block:>5} | steps {:>9} | {:>6.0} steps/s | score {:.3} | ret {:.3} | len {:.1} | msr {:.3} | pi {:+.4} v {:.4} H {:.3} kl {:.4} | stage {}",
-            t.env_steps, row[19], row[0], row[1], row[2], row[3], row[5], row[6], row[8], row[9], row[16]
+            t.env_steps, m.steps_per_s, m.score, m.episode_return, m.episode_length, m.move_success, m.policy_loss, m.value_loss, m.entropy, m.approx_kl, m.stage
         );
+        if m.teacher_agreement.is_finite() {
+            println!("            | imitation {:.3} | teacher agreement {:.3} | collect {:.2} s update {:.2} s", m.imitation_loss, m.teacher_agreement, m.collect_seconds, m.update_seconds);
+        }
         if t.remote.is_some() {
-            println!("            | actors {} | policy lag {}/{:.2}/{} | dropped chunks {}", row[20], row[21], row[22], row[23], row[24]);
+            println!("            | actors {} | policy lag {}/{:.2}/{} | dropped chunks {}", m.actors, m.policy_lag_min, m.policy_lag_mean, m.policy_lag_max, m.dropped_chunks);
         }
         t.block += 1;
         if let Some(r) = &t.remote {
@@ -539,12 +548,7 @@ fn apply_overrides(cfg: &mut RunConfig, a: &LearnerArgs) -> Result<()> {
             d.actors = ActorsMode::Remote;
         }
     }
-    if !a.listen.is_empty() {
-        d.transport.listen = a.listen.clone();
-    }
-    if !a.connect.is_empty() {
-        d.transport.connect = a.connect.clone();
-    }
+    a.transport.apply(&mut d.transport);
     if let Some(r) = &a.run_id {
         d.run_id = r.clone();
     }
@@ -554,9 +558,6 @@ fn apply_overrides(cfg: &mut RunConfig, a: &LearnerArgs) -> Result<()> {
             "async" => false,
             other => bail!("--sync-mode {other:?}: use sync or async"),
         };
-    }
-    if let Some(z) = &a.zenoh_config {
-        d.transport.zenoh_config = z.display().to_string();
     }
     if let Some(t) = a.threads {
         cfg.train.threads = t;

@@ -1,4 +1,4 @@
 //! essg-learner: thin entry point; the command lives in the library.
 fn main() -> std::process::ExitCode {
-    essg_cache::main_with::<essg_learner::LearnerArgs>("essg-learner", essg_learner::run)
+    essg_proto::cli::main_with::<essg_learner::LearnerArgs>("essg-learner", essg_learner::run)
 }

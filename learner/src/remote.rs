@@ -10,13 +10,14 @@
 
 use crate::config::{DistConfig, RunConfig};
 use anyhow::{bail, Context, Result};
-use essg_common::actions::ActionSpace;
-use essg_common::cache::Cache;
-use essg_common::keys::{check_id, Keys};
-use essg_common::net::params;
-use essg_common::rollout::Block;
-use essg_common::transport::open_session;
-use essg_common::wire::{self, ActorSpec, Chunk, ChunkLimits, Encoding, JoinReply, JoinRequest, MsgKind, Weights};
+use essg_sim::actions::ActionSpace;
+use essg_sim::cache::Cache;
+use essg_sim::env::MAX_ENVS;
+use essg_proto::keys::{check_id, Keys};
+use essg_net::params;
+use essg_net::rollout::Block;
+use essg_proto::transport::open_session;
+use essg_proto::wire::{self, ActorSpec, Chunk, ChunkLimits, Encoding, JoinReply, JoinRequest, MsgKind, Weights};
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
@@ -213,8 +214,8 @@ impl Remote {
                             return Err(format!("this learner runs {run:?}, not {:?}", req.run));
                         }
                         check_id("actor id", &req.actor)?;
-                        if req.envs == 0 || req.envs > 4096 {
-                            return Err(format!("{} envs: use 1 to 4096", req.envs));
+                        if req.envs == 0 || req.envs as usize > MAX_ENVS {
+                            return Err(format!("{} envs: use 1 to {MAX_ENVS}", req.envs));
                         }
                         if enc == Encoding::Compact && !req.cache_hash.is_empty() && req.cache_hash != my_hash {
                             return Err(format!(
@@ -567,7 +568,7 @@ fn drain_loop(rx: mpsc::Receiver<(String, Vec<u8>)>, sh: Arc<Shared>, lim: Limit
                 continue;
             }
         };
-        let checked = chunk.validate(&ChunkLimits { run: &lim.run, t: lim.t, space: lim.space, state_layers: lim.layers, state_hidden: lim.hidden, poses: &lim.poses, max_envs: 4096 });
+        let checked = chunk.validate(&ChunkLimits { run: &lim.run, t: lim.t, space: lim.space, state_layers: lim.layers, state_hidden: lim.hidden, poses: &lim.poses, max_envs: MAX_ENVS as u32 });
         let mut st = sh.lock();
         if let Err(e) = checked {
             count_drop(&mut st, e.reason(), &key, &e.to_string());
@@ -622,7 +623,7 @@ fn drain_loop(rx: mpsc::Receiver<(String, Vec<u8>)>, sh: Arc<Shared>, lim: Limit
 }
 
 /// `essg-learner --status`: asks the learner of `run` for its status and returns the JSON.
-pub fn query_status(transport: &essg_common::transport::TransportConfig, run: &str, timeout: Duration) -> Result<String> {
+pub fn query_status(transport: &essg_proto::transport::TransportConfig, run: &str, timeout: Duration) -> Result<String> {
     let keys = Keys::new(run).map_err(anyhow::Error::msg)?;
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();

@@ -4,14 +4,18 @@
 //! log-probs and values recomputed before the first epoch) and REINFORCE with entropy and
 //! the collision loss (one step per block).
 //!
-//! Fixed against the authors' code: the value is bootstrapped at the rollout cut and at
-//! truncation instead of treating them as terminal.
+//! The value is bootstrapped at the rollout cut (the episode goes on in the next block), as
+//! the authors' code did not; the episode's step budget (40) ends the task, and neither the
+//! policy nor the critic sees the step count, so the cap is terminal for the value target
+//! (bootstrapping it as if the episode went on taught the critic returns that never come).
+//! On an MH Stop step only the Stop head acted: the rotation and length heads' log-probs and
+//! entropies enter neither the PPO ratio, nor REINFORCE's gradient, nor the entropy bonus.
 
 use crate::adam::Adam;
 use crate::config::{PpoConfig, ReinforceConfig};
-use essg_common::rollout::{action_indices, head_masks, Block};
-use essg_common::cache::Cache;
-use essg_common::net::{masked_entropy, masked_log_softmax, ObsTensors, Outputs, PolicyNet, StepObs, VisualNeeds, VisualSource};
+use essg_net::rollout::{action_indices, head_masks, Block};
+use essg_sim::cache::Cache;
+use essg_net::{masked_entropy, masked_log_softmax, ObsTensors, Outputs, PolicyNet, StepObs, VisualNeeds, VisualSource};
 use serde::Serialize;
 use tch::{nn::VarStore, Kind, Reduction, Tensor};
 
@@ -28,26 +32,37 @@ pub struct UpdateStats {
     pub grad_norm: f64,
     pub epochs: u32,
     pub explained_variance: f64,
+    /// Negative log-probability of the teacher's actions (`[teacher]`; NaN without one).
+    pub imitation_loss: f64,
+    /// Fraction of the block's actions equal to the teacher's (NaN without one).
+    pub teacher_agreement: f64,
 }
 
 /// Generalised advantage estimation per env sequence. `values` are V(s_t); the next value
-/// is `bootstrap` at truncation and at the rollout cut, 0 at a Stop, else V(s_{t+1}).
+/// is `bootstrap` at the rollout cut, 0 at the end of an episode (Stop or the step budget),
+/// else V(s_{t+1}).
 pub fn gae(blk: &Block, values: &[f32], gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
-    let (t, b) = (blk.t, blk.b);
+    gae_steps(blk.t, blk.b, &blk.rewards, &blk.dones, &blk.bootstrap, values, gamma, lambda)
+}
+
+/// [`gae`] over time-major arrays (row `s * b + e`): `dones` ends an episode (Stop or the
+/// step budget), `bootstrap` is V of the state after the last row.
+#[allow(clippy::too_many_arguments)]
+pub fn gae_steps(t: usize, b: usize, rewards: &[f32], dones: &[bool], bootstrap: &[f32], values: &[f32], gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
     let mut adv = vec![0f32; t * b];
     for e in 0..b {
         let mut next_adv = 0.0f64;
         for s in (0..t).rev() {
             let k = s * b + e;
-            let done = blk.dones[k];
-            let next_v = if blk.truncated[k] || (s == t - 1 && !done) {
-                blk.bootstrap[k] as f64
+            let done = dones[k];
+            let next_v = if s == t - 1 && !done {
+                bootstrap[k] as f64
             } else if done {
                 0.0
             } else {
                 values[k + b] as f64
             };
-            let delta = blk.rewards[k] as f64 + gamma * next_v - values[k] as f64;
+            let delta = rewards[k] as f64 + gamma * next_v - values[k] as f64;
             let carry = if done || s == t - 1 { 0.0 } else { next_adv };
             next_adv = delta + gamma * lambda * carry;
             adv[k] = next_adv as f32;
@@ -115,15 +130,34 @@ impl Replay {
     }
 }
 
-/// Log-prob of the taken actions and entropy over the admissible actions, summed over heads.
+/// Per row and head, whether the head acted: every head of a single-head space; for MH the
+/// Stop head always, rotation and length only when the action was not Stop.
+pub fn acting_heads(actions: &Tensor, heads: usize) -> Vec<Option<Tensor>> {
+    if heads == 3 {
+        let moved = actions.select(1, 2).eq(0).to_kind(Kind::Float);
+        vec![Some(moved.shallow_clone()), Some(moved), None]
+    } else {
+        (0..heads).map(|_| None).collect()
+    }
+}
+
+/// Log-prob of the taken actions and entropy over the admissible actions, summed over the
+/// heads that acted.
 fn logp_entropy(out: &Outputs, actions: &Tensor, masks: &[Tensor]) -> (Tensor, Tensor) {
     let mut logp = Tensor::zeros([actions.size()[0]], (Kind::Float, actions.device()));
     let mut ent = Tensor::zeros([actions.size()[0]], (Kind::Float, actions.device()));
+    let acted = acting_heads(actions, out.logits.len());
     for (h, (l, m)) in out.logits.iter().zip(masks).enumerate() {
         let m = m.expand_as(l);
         let lp = masked_log_softmax(l, &m);
-        logp = logp + lp.gather(1, &actions.select(1, h as i64).unsqueeze(1), false).squeeze_dim(1);
-        ent = ent + masked_entropy(&lp, &m);
+        let mut lp_a = lp.gather(1, &actions.select(1, h as i64).unsqueeze(1), false).squeeze_dim(1);
+        let mut e = masked_entropy(&lp, &m);
+        if let Some(w) = &acted[h] {
+            lp_a = lp_a * w;
+            e = e * w;
+        }
+        logp = logp + lp_a;
+        ent = ent + e;
     }
     (logp, ent)
 }
@@ -154,8 +188,10 @@ fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds)
     Ok((head_masks(net.space, blk.stage, dev), replay, acts))
 }
 
-/// One PPO phase over the block.
-pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64) -> Result<UpdateStats, String> {
+/// One PPO phase over the block; with teacher labels in the block and `teacher_coef` > 0
+/// the loss adds `teacher_coef` times their negative log-probability.
+#[allow(clippy::too_many_arguments)]
+pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64, teacher_coef: f64) -> Result<UpdateStats, String> {
     let dev = net.device;
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
@@ -172,7 +208,12 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
         Ok((Vec::try_from(&lp).map_err(|e: tch::TchError| e.to_string())?, values))
     })?;
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
-    let mut stats = UpdateStats::default();
+    let mut stats = UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, ..UpdateStats::default() };
+    let width: usize = net.space.head_sizes().iter().sum();
+    let taught = blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
+    if taught {
+        stats.teacher_agreement = blk.actions.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
+    }
     let groups: Vec<Vec<usize>> = (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();
     let replays: Vec<Replay> = if cfg.minibatches == 1 { vec![full] } else { groups.iter().map(|g| Replay::new(blk, g, blk.visual_source(cache), needs, dev)).collect::<Result<_, _>>()? };
     let ret_all = Tensor::from_slice(&ret);
@@ -201,7 +242,16 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
             let value_loss = (v - &r).pow_tensor_scalar(2).maximum(&(v_clipped - &r).pow_tensor_scalar(2)).mean(Kind::Float) * 0.5;
             let entropy = ent.mean(Kind::Float);
             let (coll, acc) = collision_terms(&out, &rp.gather_bool(&blk.translation, dev), &rp.gather_bool(&blk.collided, dev));
-            let loss: Tensor = &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef;
+            let mut loss: Tensor = &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef;
+            if taught && teacher_coef > 0.0 {
+                let t_acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.teacher[k]).collect::<Vec<_>>())).view([-1, heads]).to_device(dev);
+                let width: usize = net.space.head_sizes().iter().sum();
+                let targets: Vec<f32> = rp.rows.iter().flat_map(|&k| blk.teacher_targets[k * width..(k + 1) * width].iter().copied()).collect();
+                let targets = Tensor::from_slice(&targets).view([-1, width as i64]).to_device(dev);
+                let imitation = soft_cross_entropy(&out, &t_acts, &targets, &masks).mean(Kind::Float);
+                stats.imitation_loss = imitation.double_value(&[]);
+                loss = loss + imitation * teacher_coef;
+            }
             Adam::zero_grad(vs);
             loss.backward();
             stats.grad_norm = adam.step(vs, cfg.max_grad_norm);
@@ -218,6 +268,36 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
     let resid = (Tensor::from_slice(&ret) - Tensor::from_slice(&old_values)).var(false).double_value(&[]);
     stats.explained_variance = if var_ret > 0.0 { 1.0 - resid / var_ret } else { f64::NAN };
     Ok(stats)
+}
+
+/// Per row: the cross entropy of the heads that acted in the teacher's action with the
+/// teacher's per-head target distributions (`targets`: the heads' classes side by side).
+fn soft_cross_entropy(out: &Outputs, teacher_actions: &Tensor, targets: &Tensor, masks: &[Tensor]) -> Tensor {
+    let acted = acting_heads(teacher_actions, out.logits.len());
+    let mut ce = Tensor::zeros([teacher_actions.size()[0]], (Kind::Float, teacher_actions.device()));
+    let mut off = 0i64;
+    for (h, (l, m)) in out.logits.iter().zip(masks).enumerate() {
+        let n = l.size()[1];
+        let m = m.expand_as(l);
+        let lp = masked_log_softmax(l, &m).masked_fill(&m.logical_not(), 0.0);
+        let q = targets.narrow(1, off, n);
+        let mut c = -(q * lp).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+        if let Some(w) = &acted[h] {
+            c = c * w;
+        }
+        ce = ce + c;
+        off += n;
+    }
+    ce
+}
+
+/// Whether two actions are the same decision (for MH, any two Stops are).
+fn same_action(a: essg_sim::actions::Action, b: essg_sim::actions::Action) -> bool {
+    use essg_sim::actions::Action::Multi;
+    match (a, b) {
+        (Multi { stop: true, .. }, Multi { stop: true, .. }) => true,
+        _ => a == b,
+    }
 }
 
 /// One REINFORCE step over the block.
@@ -245,5 +325,48 @@ pub fn reinforce_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &B
         approx_kl: f64::NAN,
         clip_fraction: f64::NAN,
         explained_variance: f64::NAN,
+        imitation_loss: f64::NAN,
+        teacher_agreement: f64::NAN,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use essg_sim::actions::ActionSpace;
+    use tch::Device;
+
+    #[test]
+    fn the_step_budget_is_terminal_and_the_rollout_cut_bootstraps() {
+        // One env, 3 steps; the episode ends at row 1 (Stop or the 40-step cap alike), a new
+        // one starts at row 2 and is cut by the block's end.
+        let (rewards, values, boot) = ([1.0f32, 2.0, 3.0], [0.5f32, 0.25, 0.75], [9.0f32; 3]);
+        let (adv, ret) = gae_steps(3, 1, &rewards, &[false, true, false], &boot, &values, 0.5, 1.0);
+        // Row 2: r + gamma * bootstrap - V.
+        assert!((adv[2] - (3.0 + 0.5 * 9.0 - 0.75)).abs() < 1e-6);
+        // Row 1 ends the episode: nothing after it, however the episode ended.
+        assert!((adv[1] - (2.0 - 0.25)).abs() < 1e-6);
+        // Row 0 carries row 1 (lambda 1: the Monte-Carlo return minus V).
+        assert!((ret[0] - (1.0 + 0.5 * 2.0)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn on_a_stop_only_the_stop_head_counts() {
+        // MH heads: rotation (24), length (21), stop (2); rows: a Stop, then a move.
+        let dev = Device::Cpu;
+        let logits: Vec<Tensor> = ActionSpace::Mh.head_sizes().iter().map(|&n| Tensor::randn([2, n as i64], (Kind::Float, dev))).collect();
+        let out = Outputs { logits, value: Tensor::zeros([2], (Kind::Float, dev)), collision: None };
+        let masks: Vec<Tensor> = ActionSpace::Mh.head_sizes().iter().map(|&n| Tensor::ones([1, n as i64], (Kind::Bool, dev))).collect();
+        let acts = Tensor::from_slice(&[3i64, 5, 1, 7, 2, 0]).view([2, 3]);
+        let (logp, ent) = logp_entropy(&out, &acts, &masks);
+        let lp: Vec<Tensor> = out.logits.iter().map(|l| l.log_softmax(-1, Kind::Float)).collect();
+        let h = |t: &Tensor| -(t.exp() * t).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+        let stop_row = lp[2].double_value(&[0, 1]);
+        let move_row = lp[0].double_value(&[1, 7]) + lp[1].double_value(&[1, 2]) + lp[2].double_value(&[1, 0]);
+        assert!((logp.double_value(&[0]) - stop_row).abs() < 1e-5, "a Stop's log-prob is the Stop head's alone");
+        assert!((logp.double_value(&[1]) - move_row).abs() < 1e-5, "a move's log-prob sums the three heads");
+        let (h0, h1, h2) = (h(&lp[0]), h(&lp[1]), h(&lp[2]));
+        assert!((ent.double_value(&[0]) - h2.double_value(&[0])).abs() < 1e-5);
+        assert!((ent.double_value(&[1]) - (h0.double_value(&[1]) + h1.double_value(&[1]) + h2.double_value(&[1]))).abs() < 1e-4);
+    }
 }

@@ -12,7 +12,7 @@ fn every_run_config_parses_and_validates() {
         if p.extension().is_some_and(|x| x == "toml") {
             let c = RunConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
             let name = p.file_name().unwrap().to_str().unwrap().to_string();
-            if name.ends_with("-small.toml") || name == "quickstart.toml" {
+            if name.ends_with("-small.toml") || name == "quickstart.toml" || name == "recipe.toml" {
                 assert_eq!(c.preset, "small", "{name}");
             } else {
                 // The paper's sizes: state 1888 with depth, 1632 without; LSTM 1024.

@@ -126,3 +126,48 @@ fn a_second_learner_on_a_live_run_folder_is_refused() {
     let out = learner(&["--run-dir", run.to_str().unwrap(), "--resume", "--blocks", "3"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+/// Regression: 4 KiB flipped inside the newest checkpoint's weights used to be resumed
+/// without a word, and rotation then deleted the last good checkpoint. Now the damaged one
+/// is named, the newest intact one is resumed, and `--resume-from` picks one explicitly.
+#[test]
+fn a_damaged_checkpoint_falls_back_to_the_newest_intact_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), 4);
+    let run = dir.path().join("run");
+    let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ck = run.join("checkpoints");
+    let newest = std::fs::read_to_string(ck.join("LATEST")).unwrap().trim().to_string();
+    let mut all: Vec<String> = std::fs::read_dir(&ck).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).filter(|n| n.starts_with("ckpt-")).collect();
+    all.sort();
+    assert_eq!(all.len(), 2, "{all:?}");
+    let older = all[0].clone();
+    assert!(ck.join(&newest).join("MANIFEST.json").exists());
+    // Flip 4 KiB in the middle of the newest weights.
+    let w = ck.join(&newest).join("weights.safetensors");
+    let mut bytes = std::fs::read(&w).unwrap();
+    let mid = bytes.len() / 2;
+    for b in &mut bytes[mid..mid + 4096] {
+        *b ^= 0xa5;
+    }
+    std::fs::write(&w, &bytes).unwrap();
+    // An explicit choice of the damaged one is refused with the file and the fault.
+    let out = learner(&["--run-dir", run.to_str().unwrap(), "--eval-only", "--episodes", "1", "--resume-from", &newest]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("weights.safetensors") && err.contains("corrupted"), "{err}");
+    // An unknown one names those the run has.
+    let out = learner(&["--run-dir", run.to_str().unwrap(), "--eval-only", "--episodes", "1", "--resume-from", "ckpt-000099"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains(&older));
+    // A plain resume warns, naming both, and continues from the intact one.
+    let out = learner(&["--run-dir", run.to_str().unwrap(), "--resume", "--blocks", "5"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains(&format!("checkpoint {newest} is damaged")) && err.contains(&format!("resuming from {older}")), "{err}");
+    let block: u64 = older.trim_start_matches("ckpt-").parse().unwrap();
+    assert!(err.contains(&format!("at block {}", block + 1)), "{err}");
+    // Whatever rotation kept, the newest checkpoint verifies.
+    let newest = std::fs::read_to_string(ck.join("LATEST")).unwrap().trim().to_string();
+    essg_learner::checkpoint::verify(&ck.join(&newest)).unwrap();
+}

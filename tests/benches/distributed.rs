@@ -11,14 +11,14 @@
 //! This bench re-runs itself as the publisher and subscriber processes (ESSG_BENCH_CHILD).
 //! Run: `cargo bench -p essg-tests --bench distributed` (after building the workspace).
 
-use essg_common::actions::ActionSpace;
-use essg_common::cache::{build_cache, Cache, CacheParams};
-use essg_common::env::{EnvConfig, World};
-use essg_common::keys::Keys;
-use essg_common::net::{obs::visual_needs, params, NetConfig, PolicyNet};
-use essg_common::rollout::{Actor, ChunkHeader};
-use essg_common::transport::TransportConfig;
-use essg_common::wire::{self, Chunk, Encoding, JoinRequest, MsgKind, Weights};
+use essg_sim::actions::ActionSpace;
+use essg_sim::cache::{build_cache, Cache, CacheParams};
+use essg_sim::env::{EnvConfig, World};
+use essg_proto::keys::Keys;
+use essg_net::{visual_needs, params, NetConfig, PolicyNet};
+use essg_net::rollout::{Actor, ChunkHeader};
+use essg_proto::transport::TransportConfig;
+use essg_proto::wire::{self, Chunk, Encoding, JoinRequest, MsgKind, Weights};
 use essg_learner::config::{ActorsMode, RunConfig};
 use essg_learner::remote::Remote;
 use essg_tests::*;
@@ -48,7 +48,7 @@ fn cache_at(size: u32, scenes: usize) -> PathBuf {
     if !p.exists() {
         let mut params = CacheParams::small();
         params.image_size = size;
-        build_cache(&p, &essg_common::sources::procedural(&Default::default(), scenes, 0), &params, &|_| {}).unwrap();
+        build_cache(&p, &essg_sim::sources::procedural(&Default::default(), scenes, 0), &params, &|_| {}).unwrap();
     }
     p
 }
@@ -75,7 +75,7 @@ fn real_chunk(cache: &Cache, enc: Encoding) -> Chunk {
 
 fn client(ep: &str) -> zenoh::Session {
     let tc = TransportConfig { mode: "client".into(), connect: vec![ep.into()], ..Default::default() };
-    essg_common::transport::open_session(&tc, &Arc::new(AtomicBool::new(false))).unwrap().unwrap()
+    essg_proto::transport::open_session(&tc, &Arc::new(AtomicBool::new(false))).unwrap().unwrap()
 }
 
 /// Child: joins, then publishes `n` copies of the chunk in `file` with its own id and seq.
@@ -236,7 +236,7 @@ fn e2e(extra: &[&str]) -> f64 {
     let port = free_port();
     let st = Command::new(bin("essg-learner"))
         .current_dir(&root)
-        .args(["--config", "configs/quickstart.toml", "--blocks", "6", "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--config", "configs/sh16-procgen-small.toml", "--blocks", "6", "--listen", &format!("tcp/127.0.0.1:{port}")])
         .arg("--run-dir")
         .arg(&run)
         .args(extra)

@@ -102,7 +102,7 @@ fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
     zc.insert_json5("connect/endpoints", &format!("[\"{ep}\"]")).unwrap();
     zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
     let z = zenoh::open(zc).wait().unwrap();
-    let mut bad_version = essg_common::wire::encode(essg_common::wire::MsgKind::Chunk, &1u8, true);
+    let mut bad_version = essg_proto::wire::encode(essg_proto::wire::MsgKind::Chunk, &1u8, true);
     bad_version[4] = 99;
     for msg in [b"hello".to_vec(), vec![b'x'; 64], bad_version] {
         z.put("essg/e2e/rollout/intruder", msg).wait().unwrap();

@@ -1,0 +1,245 @@
+//! The policy network: encoders (RGB, depth, previous action, stagnation signal, LSSG and
+//! GSSG graph encoders) concatenated into the state vector, a 2-layer LSTM core, the action
+//! heads (SH: one categorical; MH: rotation, length and Stop), the value head and the
+//! collision head on the depth features (bypassing the core).
+//!
+//! Parameters live under stable names (`rgb`, `depth`, `lssg`, `gssg`, `core`, `heads`, ...)
+//! so actor and learner load the same checkpoints.
+
+use essg_sim::netconfig::NetConfig;
+use crate::graph::GraphEncoder;
+use crate::obs::ObsTensors;
+use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
+use tch::{nn, nn::Module, nn::RNN, Device, Kind, Tensor};
+
+enum RgbEncoder {
+    /// Trainable head on cached frozen-backbone features.
+    Features(nn::Linear),
+    /// Small CNN trained end to end on the cached RGB images.
+    Cnn(Vec<nn::Conv2D>, nn::Linear),
+}
+
+/// A stack of strided convolutions named `conv0`, `conv1`, ... under `p`.
+pub fn conv_stack(p: &nn::Path, input: i64, convs: &[[i64; 3]]) -> Vec<nn::Conv2D> {
+    let mut c_in = input;
+    convs
+        .iter()
+        .enumerate()
+        .map(|(i, &[c, k, s])| {
+            let conv = nn::conv2d(p / format!("conv{i}"), c_in, c, k, nn::ConvConfig { stride: s, ..Default::default() });
+            c_in = c;
+            conv
+        })
+        .collect()
+}
+
+/// ReLU convolutions, then global average pooling: `[n, channels]`.
+pub fn run_convs(convs: &[nn::Conv2D], x: &Tensor) -> Tensor {
+    run_convs_columns(convs, x, 1)
+}
+
+/// ReLU convolutions, then average pooling to `columns` column bands (1: global):
+/// `[n, channels * columns]`.
+pub fn run_convs_columns(convs: &[nn::Conv2D], x: &Tensor, columns: i64) -> Tensor {
+    let mut y = x.shallow_clone();
+    for c in convs {
+        y = c.forward(&y).relu();
+    }
+    if columns <= 1 {
+        y.mean_dim([2i64, 3].as_slice(), false, Kind::Float)
+    } else {
+        y.adaptive_avg_pool2d([1, columns]).flatten(1, -1)
+    }
+}
+
+struct Mlp2(nn::Linear, nn::Linear);
+
+impl Mlp2 {
+    fn new(p: &nn::Path, i: i64, h: i64, o: i64) -> Self {
+        Mlp2(nn::linear(p / "l1", i, h, Default::default()), nn::linear(p / "l2", h, o, Default::default()))
+    }
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.1.forward(&self.0.forward(x).relu())
+    }
+}
+
+/// Encoded inputs of a batch of steps.
+pub struct Encoded {
+    /// State vector without the stagnation embedding: `[M, state_dim - stagnation_dim]`.
+    pub partial: Tensor,
+    pub depth_feat: Option<Tensor>,
+    /// GSSG embedding `[M, graph_dim]` (the stagnation signal's input).
+    pub gssg: Tensor,
+}
+
+/// Outputs of the heads for a batch of steps.
+pub struct Outputs {
+    /// Raw logits per head (`[M, n]`), masks not applied.
+    pub logits: Vec<Tensor>,
+    pub value: Tensor,
+    pub collision: Option<Tensor>,
+}
+
+pub struct PolicyNet {
+    pub cfg: NetConfig,
+    pub space: ActionSpace,
+    pub device: Device,
+    rgb: RgbEncoder,
+    depth: Option<(Vec<nn::Conv2D>, nn::Linear)>,
+    collision: Option<Mlp2>,
+    act_emb: Vec<nn::Embedding>,
+    ego: Option<nn::Linear>,
+    stag: Mlp2,
+    lssg: GraphEncoder,
+    gssg: GraphEncoder,
+    core: nn::LSTM,
+    post: nn::Linear,
+    post_norm: nn::LayerNorm,
+    heads: Vec<Mlp2>,
+    value: Mlp2,
+}
+
+impl PolicyNet {
+    /// Builds the network under `p`. `rgb_features` is the dimension of cached backbone
+    /// features (0: the small RGB CNN on images).
+    pub fn new(p: &nn::Path, cfg: &NetConfig, space: ActionSpace, rgb_features: i64) -> PolicyNet {
+        let c = cfg;
+        let rgb = if rgb_features > 0 {
+            RgbEncoder::Features(nn::linear(p / "rgb" / "head", rgb_features, c.rgb_dim, Default::default()))
+        } else {
+            let last = c.rgb_convs.last().map_or(3, |l| l[0]);
+            RgbEncoder::Cnn(conv_stack(&(p / "rgb"), 3, &c.rgb_convs), nn::linear(p / "rgb" / "out", last, c.rgb_dim, Default::default()))
+        };
+        let depth = c.use_depth.then(|| {
+            let last = c.depth_convs.last().map_or(1, |l| l[0]);
+            (conv_stack(&(p / "depth"), 1, &c.depth_convs), nn::linear(p / "depth" / "out", last * c.depth_columns.max(1), c.depth_dim, Default::default()))
+        });
+        let collision = c.use_depth.then(|| Mlp2::new(&(p / "collision"), c.depth_dim, c.collision_hidden, 1));
+        let act_emb = match space {
+            ActionSpace::Mh => vec![
+                nn::embedding(p / "action" / "rotation", MH_ROTATIONS as i64 + 1, c.action_dim, Default::default()),
+                nn::embedding(p / "action" / "length", MH_LENGTHS as i64 + 1, c.action_dim, Default::default()),
+            ],
+            _ => vec![nn::embedding(p / "action" / "single", space.head_sizes()[0] as i64 + 1, c.action_dim, Default::default())],
+        };
+        let heads: Vec<Mlp2> = space.head_sizes().iter().enumerate().map(|(i, &n)| Mlp2::new(&(p / "heads" / format!("h{i}")), c.core_hidden, c.head_hidden, n as i64)).collect();
+        if space == ActionSpace::Mh {
+            // Stop head prior: logits (0, ln(p / (1 - p))) with a near-zero output layer.
+            let out = &heads[2].1;
+            tch::no_grad(|| {
+                let mut w = out.ws.shallow_clone();
+                let _ = w.f_mul_scalar_(0.01).expect("scale");
+                if let Some(b) = &out.bs {
+                    let prior = Tensor::from_slice(&[0.0f32, (c.stop_prior / (1.0 - c.stop_prior)).ln() as f32]).to_device(p.device());
+                    let mut b = b.shallow_clone();
+                    b.copy_(&prior);
+                }
+            });
+        }
+        let core = nn::lstm(p / "core", c.state_dim(), c.core_hidden, nn::RNNConfig { num_layers: c.core_layers, batch_first: true, ..Default::default() });
+        PolicyNet {
+            cfg: c.clone(),
+            space,
+            device: p.device(),
+            rgb,
+            depth,
+            collision,
+            act_emb,
+            ego: (c.ego_inputs > 0).then(|| nn::linear(p / "ego", c.ego_inputs, c.ego_dim, Default::default())),
+            stag: Mlp2::new(&(p / "stagnation"), 3, c.stagnation_hidden, c.stagnation_dim),
+            lssg: GraphEncoder::new(&(p / "lssg"), c),
+            gssg: GraphEncoder::new(&(p / "gssg"), c),
+            core,
+            post: nn::linear(p / "post", c.core_hidden, c.core_hidden, Default::default()),
+            post_norm: nn::layer_norm(p / "post_norm", vec![c.core_hidden], Default::default()),
+            heads,
+            value: Mlp2::new(&(p / "value"), c.core_hidden, c.head_hidden, 1),
+        }
+    }
+
+    /// Zero recurrent state for `b` envs: `(h, c)`, each `[layers, b, core_hidden]`.
+    pub fn zero_state(&self, b: i64) -> (Tensor, Tensor) {
+        let z = Tensor::zeros([self.cfg.core_layers, b, self.cfg.core_hidden], (Kind::Float, self.device));
+        (z.shallow_clone(), z)
+    }
+
+    /// Encodes every input except the stagnation signal.
+    pub fn encode(&self, o: &ObsTensors) -> Result<Encoded, String> {
+        let rgb = match (&self.rgb, &o.rgb_features, &o.rgb_images) {
+            (RgbEncoder::Features(l), Some(f), _) => l.forward(f).relu(),
+            (RgbEncoder::Cnn(convs, out), _, Some(img)) => out.forward(&run_convs(convs, img)).relu(),
+            (RgbEncoder::Features(_), ..) => return Err("the network reads cached backbone features; the cache has none".into()),
+            (RgbEncoder::Cnn(..), ..) => return Err("the network reads RGB images; the cache stores none".into()),
+        };
+        let depth_feat = match (&self.depth, &o.depth) {
+            (Some((convs, out)), Some(d)) => Some(out.forward(&run_convs_columns(convs, &(d.clamp(0.0, 10.0) / 10.0), self.cfg.depth_columns)).relu()),
+            (Some(_), None) => return Err("the network reads depth images; the cache stores none".into()),
+            (None, _) => None,
+        };
+        let act = match self.space {
+            ActionSpace::Mh => self.act_emb[0].forward(&o.prev_action.select(1, 0)) + self.act_emb[1].forward(&o.prev_action.select(1, 1)),
+            _ => self.act_emb[0].forward(&o.prev_action.select(1, 0)),
+        };
+        let lssg = self.lssg.forward(&o.lssg);
+        let gssg = self.gssg.forward(&o.gssg);
+        let mut parts = vec![rgb];
+        if let Some(d) = &depth_feat {
+            parts.push(d.shallow_clone());
+        }
+        parts.extend([act, lssg, gssg.shallow_clone()]);
+        match (&self.ego, &o.ego) {
+            (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => parts.push(l.forward(e).relu()),
+            (Some(_), Some(e)) => return Err(format!("the network reads {} egocentric inputs, the observations carry {}", self.cfg.ego_inputs, e.size()[1])),
+            (Some(_), None) => return Err("the network reads egocentric inputs ([env.ego]); the observations carry none".into()),
+            (None, Some(_)) => return Err("the observations carry egocentric inputs the network does not read".into()),
+            (None, None) => {}
+        }
+        Ok(Encoded { partial: Tensor::cat(&parts, 1), depth_feat, gssg })
+    }
+
+    /// Runs the core over `t` steps of `b` envs (inputs time-major: row `k * b + e` is step
+    /// `k` of env `e`) from `state`, zeroing the state of an env before a step whose
+    /// `starts[k * b + e]` is 1 (a new episode). Returns the head outputs and the final state.
+    pub fn core(&self, enc: &Encoded, stagnation: &Tensor, starts: &Tensor, t: i64, b: i64, state: &(Tensor, Tensor)) -> (Outputs, (Tensor, Tensor)) {
+        let x = Tensor::cat(&[enc.partial.shallow_clone(), self.stag.forward(stagnation)], 1);
+        let x = x.view([t, b, -1]);
+        let keep: Tensor = (starts.to_kind(Kind::Float) * -1.0 + 1.0).view([t, 1, b, 1]);
+        let (mut h, mut c) = (state.0.shallow_clone(), state.1.shallow_clone());
+        let mut outs = Vec::with_capacity(t as usize);
+        for k in 0..t {
+            let m = keep.get(k);
+            h = &h * &m;
+            c = &c * &m;
+            let (y, st) = self.core.seq_init(&x.get(k).unsqueeze(1), &nn::LSTMState((h, c)));
+            let nn::LSTMState((h2, c2)) = st;
+            h = h2;
+            c = c2;
+            outs.push(y.squeeze_dim(1));
+        }
+        let y = Tensor::cat(&outs, 0);
+        let z = self.post_norm.forward(&self.post.forward(&y)).relu();
+        let logits = self.heads.iter().map(|hd| hd.forward(&z)).collect();
+        let value = self.value.forward(&z).squeeze_dim(1);
+        let collision = match (&self.collision, &enc.depth_feat) {
+            (Some(m), Some(d)) => Some(m.forward(d).squeeze_dim(1)),
+            _ => None,
+        };
+        (Outputs { logits, value, collision }, (h, c))
+    }
+}
+
+/// Log-softmax over the admissible entries (`mask` true); inadmissible entries get -inf.
+pub fn masked_log_softmax(logits: &Tensor, mask: &Tensor) -> Tensor {
+    logits.masked_fill(&mask.logical_not(), f64::NEG_INFINITY).log_softmax(-1, Kind::Float)
+}
+
+/// Entropy of each row over the admissible entries only.
+pub fn masked_entropy(logp: &Tensor, mask: &Tensor) -> Tensor {
+    let safe = logp.masked_fill(&mask.logical_not(), 0.0);
+    -(safe.exp() * &safe).masked_fill(&mask.logical_not(), 0.0).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
+}
+
+/// Number of trainable parameters.
+pub fn parameter_count(vs: &nn::VarStore) -> i64 {
+    vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
+}

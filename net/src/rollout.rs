@@ -1,0 +1,575 @@
+//! The local actor: a batch of envs stepped with the current policy, producing one block
+//! (T steps of B envs, time-major) with everything the updates need: observations (compact:
+//! cached poses stand for the images), actions, behaviour log-probs and values, rewards,
+//! episode boundaries, collision labels, the value bootstraps at truncation and at the
+//! rollout cut, and the recurrent state at the block's start. A block travels as one
+//! rollout chunk of the wire (`Block::to_chunk`); the learner puts the chunks of several
+//! actors side by side into one block (`Block::from_chunks`).
+
+use essg_sim::actions::{Action, ActionSpace, StageMask};
+use essg_sim::cache::Cache;
+use essg_sim::env::{env_seed, Env, EpisodeStats, World};
+use crate::{ObsTensors, PolicyNet};
+use essg_sim::obs::{self, CarriedImages, PoseImages, StepObs, VisualNeeds, VisualSource};
+use essg_proto::wire::{flag, Chunk, Encoding};
+use essg_sim::stagnation::{Stagnation, StagnationParams};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use essg_sim::coverage::ReachTables;
+use essg_sim::policy::Oracle;
+use rayon::prelude::*;
+use std::sync::Arc;
+use tch::{Device, Kind, Tensor};
+
+/// Logit masks of a curriculum stage as tensors, one per head.
+pub fn head_masks(space: ActionSpace, stage: u8, device: Device) -> Vec<Tensor> {
+    let m = StageMask::new(space, stage);
+    let t = |v: &[bool]| Tensor::from_slice(v).view([1, v.len() as i64]).to_device(device);
+    match space {
+        ActionSpace::Mh => vec![t(&m.rotation), t(&m.length), t(&[true, true])],
+        _ => vec![t(&m.single)],
+    }
+}
+
+/// Per-head indices of actions (`[n, heads]`).
+pub fn action_indices(actions: &[Action]) -> Vec<i64> {
+    actions
+        .iter()
+        .flat_map(|a| match *a {
+            Action::Single(i) => vec![i as i64],
+            Action::Multi { rotation, length, stop } => vec![rotation as i64, length as i64, stop as i64],
+        })
+        .collect()
+}
+
+/// One block of experience.
+pub struct Block {
+    pub t: usize,
+    pub b: usize,
+    pub obs: Vec<StepObs>,
+    pub actions: Vec<Action>,
+    pub logp: Vec<f32>,
+    pub values: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub dones: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// The observation starts an episode (the recurrent state is zeroed before it).
+    pub starts: Vec<bool>,
+    pub translation: Vec<bool>,
+    pub collided: Vec<bool>,
+    /// `V(s_{t+1})` at the rollout cut (the last step of each env whose episode goes on);
+    /// 0 elsewhere (the end of an episode, Stop or the step budget, is terminal).
+    pub bootstrap: Vec<f32>,
+    pub h0: (Tensor, Tensor),
+    pub stage: u8,
+    /// Finished episodes with the index of their env.
+    pub episodes: Vec<(usize, EpisodeStats)>,
+    /// Images carried by full-encoding chunks; `None`: read them from the cache.
+    pub images: Option<CarriedImages>,
+    /// Use the behaviour log-probs in the PPO ratio (asynchronous mode, where the block was
+    /// collected under older weights) instead of recomputing them.
+    pub behaviour_logp: bool,
+    /// The teacher's action in each state (`[teacher]`), empty without a teacher.
+    pub teacher: Vec<Action>,
+    /// The teacher's target distribution of each head in each state, the heads' classes
+    /// side by side (`ActionSpace::head_sizes`), empty without a teacher.
+    pub teacher_targets: Vec<f32>,
+}
+
+/// Identity of a chunk on the wire.
+pub struct ChunkHeader<'a> {
+    pub run: &'a str,
+    pub actor: &'a str,
+    pub seq: u64,
+    pub learner_instance: u64,
+    pub policy_version: u64,
+}
+
+fn tensor_f32(t: &Tensor) -> Result<Vec<f32>, String> {
+    Vec::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())
+}
+
+impl Block {
+    /// Where the block's images come from.
+    pub fn visual_source<'a>(&'a self, cache: &'a Cache) -> &'a dyn VisualSource {
+        match &self.images {
+            Some(c) => c,
+            None => cache,
+        }
+    }
+
+    /// The block as a rollout chunk; `Full` copies the stored inputs of every visited pose
+    /// out of `cache`.
+    pub fn to_chunk(&self, h: &ChunkHeader<'_>, encoding: Encoding, cache: &Cache, needs: VisualNeeds, steps_per_s: f32) -> Result<Chunk, String> {
+        let n = self.t * self.b;
+        let flags = (0..n)
+            .map(|k| {
+                (self.dones[k] as u8 * flag::DONE)
+                    | (self.truncated[k] as u8 * flag::TRUNCATED)
+                    | (self.starts[k] as u8 * flag::START)
+                    | (self.translation[k] as u8 * flag::TRANSLATION)
+                    | (self.collided[k] as u8 * flag::COLLIDED)
+            })
+            .collect();
+        let shape = self.h0.0.size();
+        let mut images = Vec::new();
+        if encoding == Encoding::Full {
+            let mut seen = std::collections::HashSet::new();
+            for o in &self.obs {
+                if seen.insert((o.scene, o.pose)) {
+                    images.push(PoseImages::read(cache, o.scene as usize, o.pose, needs).map_err(|e| e.to_string())?);
+                }
+            }
+        }
+        Ok(Chunk {
+            run: h.run.to_string(),
+            actor: h.actor.to_string(),
+            seq: h.seq,
+            learner_instance: h.learner_instance,
+            policy_version: h.policy_version,
+            stage: self.stage,
+            t: self.t as u32,
+            b: self.b as u32,
+            obs: self.obs.clone(),
+            actions: self.actions.clone(),
+            logp: self.logp.clone(),
+            values: self.values.clone(),
+            rewards: self.rewards.clone(),
+            bootstrap: self.bootstrap.clone(),
+            flags,
+            state_shape: [shape[0] as u32, shape[1] as u32, shape[2] as u32],
+            h0: tensor_f32(&self.h0.0)?,
+            c0: tensor_f32(&self.h0.1)?,
+            episodes: self.episodes.iter().map(|(e, s)| (*e as u32, s.clone())).collect(),
+            encoding,
+            images,
+            steps_per_s,
+        })
+    }
+
+    /// One block out of validated chunks of the same length, their envs side by side in
+    /// the order given. The block's stage is the highest of the chunks'.
+    pub fn from_chunks(chunks: &[Chunk], image_size: usize, device: Device) -> Result<Block, String> {
+        let first = chunks.first().ok_or("no chunks")?;
+        let t = first.t as usize;
+        if chunks.iter().any(|c| c.t as usize != t) {
+            return Err("chunks of different lengths".into());
+        }
+        let b: usize = chunks.iter().map(|c| c.b as usize).sum();
+        let n = t * b;
+        let mut blk = Block {
+            t,
+            b,
+            obs: Vec::with_capacity(n),
+            actions: Vec::with_capacity(n),
+            logp: Vec::with_capacity(n),
+            values: Vec::with_capacity(n),
+            rewards: Vec::with_capacity(n),
+            dones: Vec::with_capacity(n),
+            truncated: Vec::with_capacity(n),
+            starts: Vec::with_capacity(n),
+            translation: Vec::with_capacity(n),
+            collided: Vec::with_capacity(n),
+            bootstrap: Vec::with_capacity(n),
+            h0: (Tensor::new(), Tensor::new()),
+            stage: chunks.iter().map(|c| c.stage).max().unwrap_or(0),
+            episodes: Vec::new(),
+            images: None,
+            behaviour_logp: false,
+            teacher: Vec::new(),
+            teacher_targets: Vec::new(),
+        };
+        for s in 0..t {
+            for c in chunks {
+                let cb = c.b as usize;
+                for k in s * cb..(s + 1) * cb {
+                    blk.obs.push(c.obs[k].clone());
+                    blk.actions.push(c.actions[k]);
+                    blk.logp.push(c.logp[k]);
+                    blk.values.push(c.values[k]);
+                    blk.rewards.push(c.rewards[k]);
+                    blk.bootstrap.push(c.bootstrap[k]);
+                    let f = c.flags[k];
+                    blk.dones.push(f & flag::DONE != 0);
+                    blk.truncated.push(f & flag::TRUNCATED != 0);
+                    blk.starts.push(f & flag::START != 0);
+                    blk.translation.push(f & flag::TRANSLATION != 0);
+                    blk.collided.push(f & flag::COLLIDED != 0);
+                }
+            }
+        }
+        let mut offset = 0usize;
+        let (mut hs, mut cs) = (Vec::new(), Vec::new());
+        for c in chunks {
+            blk.episodes.extend(c.episodes.iter().map(|(e, st)| (*e as usize + offset, st.clone())));
+            let shape = [c.state_shape[0] as i64, c.state_shape[1] as i64, c.state_shape[2] as i64];
+            hs.push(Tensor::from_slice(&c.h0).view(shape));
+            cs.push(Tensor::from_slice(&c.c0).view(shape));
+            offset += c.b as usize;
+        }
+        blk.h0 = (Tensor::cat(&hs, 1).to_device(device), Tensor::cat(&cs, 1).to_device(device));
+        if chunks.iter().any(|c| c.encoding == Encoding::Full) {
+            let mut carried = CarriedImages { image_size, poses: Default::default() };
+            for c in chunks {
+                if c.encoding != Encoding::Full {
+                    return Err("a block cannot mix compact and full chunks".into());
+                }
+                for p in &c.images {
+                    carried.poses.insert((p.scene, p.pose), p.clone());
+                }
+            }
+            blk.images = Some(carried);
+        }
+        Ok(blk)
+    }
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ActorSnapshot {
+    envs: Vec<essg_sim::env::EnvSnapshot>,
+    trackers: Vec<Stagnation>,
+    fresh: Vec<bool>,
+    rng: Pcg64Mcg,
+}
+
+pub struct Actor {
+    pub envs: Vec<Env>,
+    trackers: Vec<Stagnation>,
+    /// Last GSSG embedding of each env (`b * graph_dim`, empty before the first step).
+    prev_gssg: Vec<f32>,
+    fresh: Vec<bool>,
+    state: (Tensor, Tensor),
+    rng: Pcg64Mcg,
+    stag: StagnationParams,
+    needs: VisualNeeds,
+    device: Device,
+    /// Take the most probable action instead of sampling (evaluation).
+    pub greedy: bool,
+    /// Labels every visited state with the oracle's action (`[teacher]`).
+    pub teacher: Option<Teacher>,
+}
+
+/// The oracle planner as a teacher: one oracle per env (their kinematic tables shared),
+/// labelling the states the policy visits, in parallel over the envs. Its targets are
+/// per-head distributions: where the oracle chose greedily among scored motions, the
+/// marginals over each head of `softmax(score / temperature)` over the motions (the
+/// student's heads are independent, so the cross entropy with the joint soft target is the
+/// sum of the heads' cross entropies with these marginals); elsewhere (walking to a target,
+/// Stop) and with temperature 0, the one-hot of its action.
+pub struct Teacher {
+    tables: Arc<ReachTables>,
+    oracles: Vec<Oracle>,
+    pub temperature: f32,
+}
+
+impl Teacher {
+    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32) -> Teacher {
+        let tables = Arc::new(ReachTables::new(space, stage));
+        Teacher { oracles: (0..envs).map(|_| Oracle::with_tables(Arc::clone(&tables))).collect(), tables, temperature }
+    }
+
+    /// The oracle's action in each env's current state at curriculum `stage`, and the target
+    /// distributions (`head_sizes` summed per env).
+    pub fn label(&mut self, envs: &[Env], stage: u8) -> (Vec<Action>, Vec<f32>) {
+        if self.tables.stage != stage || self.oracles.len() != envs.len() {
+            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature);
+        }
+        let space = self.tables.space;
+        let temp = self.temperature;
+        let rows: Vec<(Action, Vec<f32>)> = envs
+            .par_iter()
+            .zip(self.oracles.par_iter_mut())
+            .map(|(e, o)| {
+                let a = o.act(e);
+                (a, soft_targets(space, a, &o.last_scores, temp))
+            })
+            .collect();
+        let mut acts = Vec::with_capacity(rows.len());
+        let mut targets = Vec::new();
+        for (a, t) in rows {
+            acts.push(a);
+            targets.extend(t);
+        }
+        (acts, targets)
+    }
+}
+
+/// Per-head target distributions of a teacher's action (see [`Teacher`]); colliding motions
+/// get no weight when a motion that does not collide was scored.
+pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, bool)], temperature: f32) -> Vec<f32> {
+    let sizes = space.head_sizes();
+    let offsets: Vec<usize> = sizes.iter().scan(0, |o, &n| { let v = *o; *o += n; Some(v) }).collect();
+    let mut out = vec![0f32; sizes.iter().sum()];
+    let one_hot = |out: &mut [f32], a: Action, w: f32| {
+        for (h, &i) in action_indices(&[a]).iter().enumerate() {
+            out[offsets[h] + i as usize] += w;
+        }
+    };
+    let is_stop = space.decode(action).is_some_and(|c| c.stop);
+    if is_stop || temperature <= 0.0 || scores.is_empty() {
+        one_hot(&mut out, action, 1.0);
+        return out;
+    }
+    let free = scores.iter().any(|x| !x.2);
+    let kept = |x: &(Action, f32, bool)| !(free && x.2);
+    let best = scores.iter().filter(|x| kept(x)).map(|x| x.1).fold(f32::NEG_INFINITY, f32::max);
+    let w: Vec<f32> = scores.iter().map(|x| if kept(x) { ((x.1 - best) / temperature).exp() } else { 0.0 }).collect();
+    let z: f32 = w.iter().sum();
+    for (&(a, _, _), &wi) in scores.iter().zip(&w) {
+        if wi > 0.0 {
+            one_hot(&mut out, a, wi / z);
+        }
+    }
+    out
+}
+
+impl Actor {
+    pub fn new(world: &Arc<World>, pool: Vec<usize>, n: usize, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
+        let envs = (0..n).map(|i| Env::new(Arc::clone(world), pool.clone(), env_seed(seed, i))).collect();
+        Actor {
+            envs,
+            trackers: vec![Stagnation::default(); n],
+            prev_gssg: Vec::new(),
+            fresh: vec![true; n],
+            state: net.zero_state(n as i64),
+            rng: Pcg64Mcg::seed_from_u64(env_seed(seed, 1 << 20)),
+            stag: world.cfg.stagnation.clone(),
+            needs,
+            device: net.device,
+            greedy: false,
+            teacher: None,
+        }
+    }
+
+    /// The network's visual inputs this actor reads from its cache.
+    pub fn needs(&self) -> VisualNeeds {
+        self.needs
+    }
+
+    pub fn set_stage(&mut self, stage: u8) {
+        self.envs.iter_mut().for_each(|e| e.set_stage(stage));
+    }
+
+    /// Observations of `rows` with their stagnation inputs, and the encoded batch.
+    /// `commit` updates the trackers and the stored GSSG embeddings (false for look-ahead).
+    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, ObsTensors, crate::Encoded), String> {
+        let mut o: Vec<StepObs> = rows.iter().map(|&e| obs::observe(&self.envs[e])).collect();
+        let refs: Vec<&StepObs> = o.iter().collect();
+        let mut ot = ObsTensors::build(&refs, cache, self.needs, self.device).map_err(|e| e.to_string())?;
+        let enc = net.encode(&ot)?;
+        let dim = enc.gssg.size()[1] as usize;
+        let cur: Vec<f32> = Vec::try_from(enc.gssg.flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())?;
+        if commit && self.prev_gssg.len() != self.envs.len() * dim {
+            self.prev_gssg = vec![0.0; self.envs.len() * dim];
+        }
+        for (k, &e) in rows.iter().enumerate() {
+            let now = &cur[k * dim..(k + 1) * dim];
+            let prev = self.prev_gssg.get(e * dim..(e + 1) * dim).filter(|_| !self.fresh[e]);
+            let mut tr = self.trackers[e];
+            o[k].stagnation = tr.observe(&self.stag, prev, now);
+            if commit {
+                self.trackers[e] = tr;
+                self.prev_gssg[e * dim..(e + 1) * dim].copy_from_slice(now);
+            }
+        }
+        let stag: Vec<f32> = o.iter().flat_map(|s| s.stagnation).collect();
+        ot.stagnation = Tensor::from_slice(&stag).view([rows.len() as i64, 3]).to_device(self.device);
+        Ok((o, ot, enc))
+    }
+
+    fn sample(&mut self, space: ActionSpace, logits: &[Tensor], masks: &[Tensor]) -> Result<(Vec<Action>, Vec<f32>), String> {
+        let n = logits[0].size()[0] as usize;
+        let mut idx = vec![vec![0usize; logits.len()]; n];
+        let mut logp = vec![0f32; n];
+        let mut stop_logp = vec![0f32; n];
+        for (h, (l, m)) in logits.iter().zip(masks).enumerate() {
+            let lp = crate::masked_log_softmax(l, &m.expand_as(l));
+            let k = lp.size()[1] as usize;
+            let v: Vec<f32> = Vec::try_from(lp.flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())?;
+            for r in 0..n {
+                let row = &v[r * k..(r + 1) * k];
+                let mut pick = row.iter().rposition(|x| x.is_finite()).unwrap_or(0);
+                if self.greedy {
+                    pick = (0..k).filter(|&j| row[j].is_finite()).max_by(|&a, &b| row[a].total_cmp(&row[b])).unwrap_or(pick);
+                } else {
+                    let u: f32 = self.rng.gen();
+                    let mut acc = 0.0;
+                    for (j, x) in row.iter().enumerate() {
+                        acc += x.exp();
+                        if u < acc && x.is_finite() {
+                            pick = j;
+                            break;
+                        }
+                    }
+                }
+                idx[r][h] = pick;
+                logp[r] += row[pick];
+                if h == 2 {
+                    stop_logp[r] = row[pick];
+                }
+            }
+        }
+        if space == ActionSpace::Mh {
+            // On a Stop only the Stop head acted (heads: rotation, length, stop), as in the
+            // learner's log-probs (`updates::acting_heads`).
+            for r in 0..n {
+                if idx[r][2] == 1 {
+                    logp[r] = stop_logp[r];
+                }
+            }
+        }
+        let actions = idx
+            .iter()
+            .map(|i| match space {
+                ActionSpace::Mh => Action::Multi { rotation: i[0] as u8, length: i[1] as u8, stop: i[2] == 1 },
+                _ => Action::Single(i[0] as u16),
+            })
+            .collect();
+        Ok((actions, logp))
+    }
+
+    /// Collects `t` steps from every env with `net` at curriculum `stage`.
+    pub fn collect(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8) -> Result<Block, String> {
+        tch::no_grad(|| self.collect_inner(net, cache, t, stage, &mut || {}))
+    }
+
+    /// As [`Actor::collect`], calling `between_steps` after every step but the last: a
+    /// remote actor swaps newer weights into `net`'s variables there (asynchronous mode).
+    pub fn collect_with(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, String> {
+        tch::no_grad(|| self.collect_inner(net, cache, t, stage, between_steps))
+    }
+
+    fn collect_inner(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, String> {
+        let b = self.envs.len();
+        let space = net.space;
+        let masks = head_masks(space, stage, self.device);
+        self.set_stage(stage);
+        let mut blk = Block {
+            t,
+            b,
+            obs: Vec::with_capacity(t * b),
+            actions: Vec::with_capacity(t * b),
+            logp: Vec::with_capacity(t * b),
+            values: Vec::with_capacity(t * b),
+            rewards: Vec::with_capacity(t * b),
+            dones: Vec::with_capacity(t * b),
+            truncated: Vec::with_capacity(t * b),
+            starts: Vec::with_capacity(t * b),
+            translation: Vec::with_capacity(t * b),
+            collided: Vec::with_capacity(t * b),
+            bootstrap: vec![0.0; t * b],
+            h0: (self.state.0.copy(), self.state.1.copy()),
+            stage,
+            episodes: Vec::new(),
+            images: None,
+            behaviour_logp: false,
+            teacher: Vec::new(),
+            teacher_targets: Vec::new(),
+        };
+        let all: Vec<usize> = (0..b).collect();
+        for step in 0..t {
+            let (o, ot, enc) = self.observe_rows(net, cache, &all, true)?;
+            let starts: Vec<i64> = self.fresh.iter().map(|&f| f as i64).collect();
+            let st = Tensor::from_slice(&starts).to_device(self.device);
+            let (out, state) = net.core(&enc, &ot.stagnation, &st, 1, b as i64, &self.state);
+            let (actions, logp) = self.sample(space, &out.logits, &masks)?;
+            let values: Vec<f32> = Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())?;
+            blk.starts.extend(self.fresh.iter().copied());
+            self.state = state;
+            if let Some(teacher) = &mut self.teacher {
+                let (acts, targets) = teacher.label(&self.envs, stage);
+                blk.teacher.extend(acts);
+                blk.teacher_targets.extend(targets);
+            }
+            for (e, &a) in actions.iter().enumerate() {
+                let info = self.envs[e].step(a)?;
+                blk.rewards.push(info.reward);
+                blk.dones.push(info.done);
+                blk.truncated.push(info.truncated);
+                blk.translation.push(info.translation);
+                blk.collided.push(info.collided);
+                self.fresh[e] = false;
+            }
+            for e in 0..b {
+                if blk.dones[step * b + e] {
+                    blk.episodes.push((e, self.envs[e].episode_stats()));
+                    self.envs[e].reset();
+                    self.trackers[e].reset();
+                    self.fresh[e] = true;
+                }
+            }
+            blk.obs.extend(o);
+            blk.actions.extend(actions);
+            blk.logp.extend(logp);
+            blk.values.extend(values);
+            if step + 1 < t {
+                between_steps();
+            }
+        }
+        // Bootstrap at the rollout cut: the value of each env's next observation.
+        let live: Vec<usize> = (0..b).filter(|&e| !blk.dones[(t - 1) * b + e]).collect();
+        if !live.is_empty() {
+            let v = self.values_of(net, cache, &live)?;
+            for (k, &e) in live.iter().enumerate() {
+                blk.bootstrap[(t - 1) * b + e] = v[k];
+            }
+        }
+        Ok(blk)
+    }
+
+    /// The actor's state for a checkpoint: envs, trackers and RNG as JSON, recurrent state
+    /// and the last GSSG embeddings as tensors.
+    pub fn snapshot(&self) -> (Vec<u8>, Vec<(String, Tensor)>) {
+        let snap = ActorSnapshot {
+            envs: self.envs.iter().map(|e| e.snapshot()).collect(),
+            trackers: self.trackers.clone(),
+            fresh: self.fresh.clone(),
+            rng: self.rng.clone(),
+        };
+        // MessagePack: the RNG states are 128-bit integers, which JSON cannot hold.
+        let bytes = rmp_serde::to_vec_named(&snap).expect("actor snapshot encodes");
+        let mut t = vec![("h".to_string(), self.state.0.shallow_clone()), ("c".to_string(), self.state.1.shallow_clone())];
+        if !self.prev_gssg.is_empty() {
+            let b = self.envs.len() as i64;
+            t.push(("prev_gssg".to_string(), Tensor::from_slice(&self.prev_gssg).view([b, -1])));
+        }
+        (bytes, t)
+    }
+
+    /// Restores a snapshot taken by [`Actor::snapshot`] over the same world and network.
+    pub fn restore(&mut self, world: &Arc<World>, bytes: &[u8], tensors: &[(String, Tensor)]) -> Result<(), String> {
+        let snap: ActorSnapshot = rmp_serde::from_slice(bytes).map_err(|e| format!("actor state: {e}"))?;
+        if snap.envs.len() != self.envs.len() {
+            return Err(format!("checkpoint has {} envs, this run has {}", snap.envs.len(), self.envs.len()));
+        }
+        self.envs = snap.envs.into_iter().map(|s| Env::restore(Arc::clone(world), s)).collect::<Result<_, _>>()?;
+        self.trackers = snap.trackers;
+        self.fresh = snap.fresh;
+        self.rng = snap.rng;
+        let find = |k: &str| tensors.iter().find(|(n, _)| n == k).map(|(_, t)| t.to_device(self.device));
+        let (h, c) = (find("h").ok_or("checkpoint lacks the recurrent state h")?, find("c").ok_or("checkpoint lacks the recurrent state c")?);
+        if h.size() != self.state.0.size() {
+            return Err(format!("recurrent state of shape {:?}, the network needs {:?}", h.size(), self.state.0.size()));
+        }
+        self.state = (h, c);
+        self.prev_gssg = match find("prev_gssg") {
+            Some(p) => Vec::try_from(p.flatten(0, -1)).map_err(|e| format!("checkpoint prev_gssg: {e}"))?,
+            None => Vec::new(),
+        };
+        if self.trackers.len() != self.envs.len() || self.fresh.len() != self.envs.len() {
+            return Err("actor state sizes disagree".into());
+        }
+        Ok(())
+    }
+
+    /// Values of the current observations of `rows` from their current recurrent state,
+    /// without changing any actor state.
+    fn values_of(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize]) -> Result<Vec<f32>, String> {
+        let (_, ot, enc) = self.observe_rows(net, cache, rows, false)?;
+        let idx = Tensor::from_slice(&rows.iter().map(|&r| r as i64).collect::<Vec<_>>()).to_device(self.device);
+        let st = (self.state.0.index_select(1, &idx), self.state.1.index_select(1, &idx));
+        let zeros = Tensor::zeros([rows.len() as i64], (Kind::Int64, self.device));
+        let (out, _) = net.core(&enc, &ot.stagnation, &zeros, 1, rows.len() as i64, &st);
+        Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())
+    }
+}

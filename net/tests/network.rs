@@ -1,0 +1,133 @@
+//! The policy network on real observations: shapes, masks, and gradients reaching every
+//! trainable part (the graph encoders included).
+
+use crate::support;
+
+use essg_sim::actions::{ActionSpace, StageMask};
+use essg_sim::cache::Cache;
+use essg_sim::env::{BatchEnv, EnvConfig, World};
+use essg_net::{self as net, NetConfig, ObsTensors, PolicyNet};
+use essg_sim::obs;
+use std::sync::{Arc, OnceLock};
+use tch::{nn, nn::OptimizerConfig, Device, Kind, Tensor};
+
+fn cache() -> &'static Cache {
+    static C: OnceLock<(tempfile::TempDir, Cache)> = OnceLock::new();
+    &C.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut p = support::tiny_params();
+        p.image_size = 32;
+        let (_, c) = support::build(dir.path(), "net.lmdb", &[support::kitchen(1)], &p);
+        (dir, c)
+    })
+    .1
+}
+
+fn steps(space: ActionSpace, n: usize, t: usize) -> Vec<net::StepObs> {
+    let world = World::new(cache(), EnvConfig { action_space: space, ..EnvConfig::default() }).unwrap();
+    let mut b = BatchEnv::new(Arc::clone(&world), vec![0], n, 5);
+    let motions = space.motions(4);
+    let mut out = Vec::new();
+    for k in 0..t {
+        out.extend(b.envs.iter().map(obs::observe));
+        let acts: Vec<_> = (0..n).map(|i| motions[(i * 31 + k * 7) % motions.len()]).collect();
+        b.step(&acts).unwrap();
+    }
+    out
+}
+
+#[test]
+fn forward_shapes_and_masked_distributions() {
+    tch::set_num_threads(1);
+    tch::manual_seed(0);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    let st = steps(ActionSpace::Mh, 4, 3);
+    let refs: Vec<&net::StepObs> = st.iter().collect();
+    let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
+    let enc = netw.encode(&o).unwrap();
+    assert_eq!(enc.partial.size(), [12, cfg.state_dim() - cfg.stagnation_dim]);
+    let starts = Tensor::zeros([12], (Kind::Int64, Device::Cpu));
+    let (out, state) = netw.core(&enc, &o.stagnation, &starts, 3, 4, &netw.zero_state(4));
+    assert_eq!(out.logits.len(), 3);
+    assert_eq!(out.logits[0].size(), [12, 24]);
+    assert_eq!(out.logits[1].size(), [12, 21]);
+    assert_eq!(out.logits[2].size(), [12, 2]);
+    assert_eq!(out.value.size(), [12]);
+    assert_eq!(out.collision.unwrap().size(), [12]);
+    assert_eq!(state.0.size(), [cfg.core_layers, 4, cfg.core_hidden]);
+    // Stage 1 masks: 8 rotations, 2 lengths; masked entries get probability 0 and the
+    // entropy is that of the admissible set.
+    let m = StageMask::new(ActionSpace::Mh, 1);
+    let rmask = Tensor::from_slice(&m.rotation).view([1, 24]).expand([12, 24], false);
+    let logp = net::masked_log_softmax(&out.logits[0], &rmask);
+    let p: Vec<f64> = Vec::try_from(logp.exp().sum_dim_intlist([-1i64].as_slice(), false, Kind::Double)).unwrap();
+    assert!(p.iter().all(|s| (s - 1.0).abs() < 1e-5));
+    let masked_p: f64 = logp.exp().masked_select(&rmask.logical_not()).sum(Kind::Double).double_value(&[]);
+    assert_eq!(masked_p, 0.0);
+    let uniform = net::masked_entropy(&net::masked_log_softmax(&Tensor::zeros([1, 24], (Kind::Float, Device::Cpu)), &rmask.get(0).unsqueeze(0)), &rmask.get(0).unsqueeze(0));
+    assert!((uniform.double_value(&[0]) - (8f64).ln()).abs() < 1e-5);
+}
+
+#[test]
+fn one_update_changes_every_trainable_part() {
+    tch::set_num_threads(1);
+    tch::manual_seed(1);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    let before: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.detach().copy())).collect();
+    let mut st = steps(ActionSpace::Mh, 3, 4);
+    for (i, s) in st.iter_mut().enumerate() {
+        s.stagnation = [0.1 * i as f32, 0.05, 0.5];
+    }
+    let refs: Vec<&net::StepObs> = st.iter().collect();
+    let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
+    assert!(o.gssg.num_edges > 0 && o.lssg.num_edges > 0, "real views carry edges");
+    let indeg = Tensor::zeros([o.gssg.node_type.size()[0]], (Kind::Float, Device::Cpu)).index_add(0, &o.gssg.dst, &Tensor::ones([o.gssg.num_edges], (Kind::Float, Device::Cpu)));
+    eprintln!("gssg nodes {} edges {} max in-degree {}", o.gssg.node_type.size()[0], o.gssg.num_edges, indeg.max().double_value(&[]));
+    let mut opt = nn::Adam::default().build(&vs, 1e-3).unwrap();
+    let enc = netw.encode(&o).unwrap();
+    let starts = Tensor::zeros([12], (Kind::Int64, Device::Cpu));
+    let (out, _) = netw.core(&enc, &o.stagnation, &starts, 4, 3, &netw.zero_state(3));
+    let loss = out.logits.iter().map(|l| l.log_softmax(-1, Kind::Float).select(1, 0).mean(Kind::Float)).fold(out.value.pow_tensor_scalar(2).mean(Kind::Float), |a, b| a - b)
+        + out.collision.unwrap().pow_tensor_scalar(2).mean(Kind::Float);
+    opt.zero_grad();
+    loss.backward();
+    opt.step();
+    let after = vs.variables();
+    let mut unchanged = Vec::new();
+    for (k, v0) in &before {
+        let v1 = &after[k];
+        if v1.requires_grad() && (v1 - v0).abs().max().double_value(&[]) == 0.0 {
+            unchanged.push(k.clone());
+        }
+    }
+    // Embedding rows of types, relations and actions absent from this batch do not move,
+    // but every weight tensor must.
+    assert!(unchanged.is_empty(), "parameters without gradient: {unchanged:?}");
+    assert!(before.iter().any(|(k, _)| k.starts_with("gssg.hgt0")) && before.iter().any(|(k, _)| k.starts_with("lssg.hgt1")));
+}
+
+#[test]
+fn mh_stop_head_starts_at_its_prior() {
+    tch::manual_seed(3);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    let st = steps(ActionSpace::Mh, 4, 2);
+    let refs: Vec<&net::StepObs> = st.iter().collect();
+    let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
+    let enc = netw.encode(&o).unwrap();
+    let starts = Tensor::zeros([8], (Kind::Int64, Device::Cpu));
+    let (out, _) = netw.core(&enc, &o.stagnation, &starts, 2, 4, &netw.zero_state(4));
+    let p_stop: Vec<f32> = Vec::try_from(out.logits[2].softmax(-1, Kind::Float).select(1, 1)).unwrap();
+    let prior = essg_sim::netconfig::STOP_PRIOR as f32;
+    assert!(p_stop.iter().all(|&p| (p - prior).abs() < 0.5 * prior), "{p_stop:?}");
+    // A fresh policy's episodes run to the 40-step budget about as often as the uniform
+    // random policy's (1/505 per step): the earlier prior of 1/40 ended 64 % of them early.
+    let early = |p: f32| 1.0 - (1.0 - p).powi(40);
+    let worst = p_stop.iter().copied().fold(0.0f32, f32::max);
+    assert!(early(worst) < 0.15 && early(0.025) > 0.6, "P(Stop before the budget) {:.3}", early(worst));
+}

@@ -1,0 +1,38 @@
+//! essg-sim: everything of an ESSG environment that runs without a network or a transport.
+//!
+//! Scenes (`scene`, `procgen`, `sources`) become cached environments (`freespace`,
+//! `visibility`, `relations`, `render`, `cache`); the environment (`kinematics`, `actions`,
+//! `graph`, `reward`, `stagnation`, `env`) steps batches of them; `obs` is what a step
+//! contributes to the policy's input as plain data and `netconfig` the network's sizes (both
+//! carried by the wire); `policy` holds the reference policies, `expert` the imitation
+//! expert's tours and `eval` the paper's metrics. No libtorch and no Zenoh: the frozen
+//! ResNet backbone of `essg-cache build --backbone` is the feature `backbone`.
+
+pub mod actions;
+#[cfg(feature = "backbone")]
+pub mod backbone;
+pub mod cache;
+pub mod camera;
+pub mod env;
+pub mod error;
+pub mod ego;
+pub mod eval;
+pub mod expert;
+pub mod freespace;
+pub mod geom;
+pub mod graph;
+pub mod kinematics;
+pub mod coverage;
+pub mod labels;
+pub mod netconfig;
+pub mod obs;
+pub mod policy;
+pub mod procgen;
+pub mod relations;
+pub mod render;
+pub mod reward;
+pub mod scene;
+pub mod sources;
+pub mod stagnation;
+pub mod visibility;
+pub mod vocab;

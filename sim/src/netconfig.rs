@@ -1,0 +1,194 @@
+//! Sizes of the policy network, from config: the `paper` preset is the paper's dimension
+//! table (state 1888 with depth, LSTM 1024, 224 px images), `small` is sized for CPU runs.
+
+use serde::{Deserialize, Serialize};
+
+/// The default MH Stop prior: 1 / (24 x 21 motions + Stop).
+pub const STOP_PRIOR: f64 = 1.0 / 505.0;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetConfig {
+    /// RGB embedding (the trainable head on cached backbone features, or the small CNN).
+    pub rgb_dim: i64,
+    /// Small RGB CNN when no backbone features are cached: (channels, kernel, stride) per layer.
+    pub rgb_convs: Vec<[i64; 3]>,
+    pub use_depth: bool,
+    /// Depth CNN: (channels, kernel, stride) per layer (paper: 32/8/4, 64/4/2, 64/3/1).
+    pub depth_convs: Vec<[i64; 3]>,
+    pub depth_dim: i64,
+    pub action_dim: i64,
+    pub stagnation_hidden: i64,
+    pub stagnation_dim: i64,
+    pub type_dim: i64,
+    pub graph_hidden: i64,
+    pub graph_heads: i64,
+    pub graph_layers: i64,
+    pub rel_dim: i64,
+    /// Graph embedding (node pool and edge pool, half each), for the LSSG and the GSSG.
+    pub graph_dim: i64,
+    pub core_hidden: i64,
+    pub core_layers: i64,
+    pub head_hidden: i64,
+    pub collision_hidden: i64,
+    /// Initial probability of the MH Stop head (its output layer starts near zero with this
+    /// prior in the bias). 0.5 is the plain initialisation, which stops half the episodes
+    /// at their first step. The default 1/505 is the uniform random policy's chance of Stop
+    /// among the 505 joint MH actions, so a fresh policy's episodes run to the budget as
+    /// random's do (92 % of them reach 40 steps); the earlier 1/40 ended 64 % of the first
+    /// episodes early, and training spent its first ~300 blocks undoing that. The paper is
+    /// silent.
+    pub stop_prior: f64,
+    /// Length of the egocentric input vector (`[env.ego]`; 0: none, as in the paper). The
+    /// run config derives it from the env settings.
+    pub ego_inputs: i64,
+    /// Embedding of the egocentric inputs (a ReLU layer into the state vector).
+    pub ego_dim: i64,
+    /// Columns the depth CNN's output keeps (1: global average pooling, the paper's; more:
+    /// average over rows only, per column band, so "blocked straight ahead" is representable).
+    pub depth_columns: i64,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl NetConfig {
+    pub fn paper() -> Self {
+        NetConfig {
+            rgb_dim: 512,
+            rgb_convs: vec![[32, 8, 4], [64, 4, 2], [64, 3, 1]],
+            use_depth: true,
+            depth_convs: vec![[32, 8, 4], [64, 4, 2], [64, 3, 1]],
+            depth_dim: 256,
+            action_dim: 64,
+            stagnation_hidden: 64,
+            stagnation_dim: 32,
+            type_dim: 128,
+            graph_hidden: 128,
+            graph_heads: 4,
+            graph_layers: 2,
+            rel_dim: 64,
+            graph_dim: 512,
+            core_hidden: 1024,
+            core_layers: 2,
+            head_hidden: 1024,
+            collision_hidden: 128,
+            stop_prior: STOP_PRIOR,
+            ego_inputs: 0,
+            ego_dim: 128,
+            depth_columns: 1,
+        }
+    }
+
+    pub fn small() -> Self {
+        NetConfig {
+            rgb_dim: 64,
+            rgb_convs: vec![[16, 4, 2], [32, 3, 2], [32, 3, 1]],
+            use_depth: true,
+            depth_convs: vec![[16, 4, 2], [32, 3, 2], [32, 3, 1]],
+            depth_dim: 64,
+            action_dim: 16,
+            stagnation_hidden: 32,
+            stagnation_dim: 16,
+            type_dim: 16,
+            graph_hidden: 32,
+            graph_heads: 4,
+            graph_layers: 2,
+            rel_dim: 16,
+            graph_dim: 64,
+            core_hidden: 128,
+            core_layers: 2,
+            head_hidden: 128,
+            collision_hidden: 32,
+            stop_prior: STOP_PRIOR,
+            ego_inputs: 0,
+            ego_dim: 128,
+            depth_columns: 1,
+        }
+    }
+
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "small" => Some(Self::small()),
+            _ => None,
+        }
+    }
+
+    /// Width of the concatenated state vector fed to the core.
+    pub fn state_dim(&self) -> i64 {
+        self.rgb_dim + if self.use_depth { self.depth_dim } else { 0 } + self.action_dim + self.stagnation_dim + 2 * self.graph_dim + if self.ego_inputs > 0 { self.ego_dim } else { 0 }
+    }
+
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let pos = [
+            ("rgb_dim", self.rgb_dim),
+            ("depth_dim", self.depth_dim),
+            ("action_dim", self.action_dim),
+            ("stagnation_hidden", self.stagnation_hidden),
+            ("stagnation_dim", self.stagnation_dim),
+            ("type_dim", self.type_dim),
+            ("graph_hidden", self.graph_hidden),
+            ("graph_heads", self.graph_heads),
+            ("graph_layers", self.graph_layers),
+            ("rel_dim", self.rel_dim),
+            ("graph_dim", self.graph_dim),
+            ("core_hidden", self.core_hidden),
+            ("core_layers", self.core_layers),
+            ("head_hidden", self.head_hidden),
+            ("collision_hidden", self.collision_hidden),
+            ("ego_dim", self.ego_dim),
+            ("depth_columns", self.depth_columns),
+        ];
+        for (k, v) in pos {
+            if !(1..=65536).contains(&v) {
+                return Err((format!("net.{k}"), "must be between 1 and 65536".into()));
+            }
+        }
+        if !(0..=1 << 20).contains(&self.ego_inputs) {
+            return Err(("net.ego_inputs".into(), "must be between 0 and 2^20".into()));
+        }
+        if !(self.stop_prior > 0.0 && self.stop_prior < 1.0) {
+            return Err(("net.stop_prior".into(), "must be a probability in (0, 1)".into()));
+        }
+        if self.graph_hidden % self.graph_heads != 0 {
+            return Err(("net.graph_hidden".into(), format!("must be a multiple of graph_heads ({})", self.graph_heads)));
+        }
+        if self.graph_dim % 2 != 0 {
+            return Err(("net.graph_dim".into(), "must be even (node pool and edge pool, half each)".into()));
+        }
+        for (k, convs) in [("rgb_convs", &self.rgb_convs), ("depth_convs", &self.depth_convs)] {
+            if convs.is_empty() || convs.iter().any(|c| c.iter().any(|&x| x < 1)) {
+                return Err((format!("net.{k}"), "needs at least one layer of positive (channels, kernel, stride)".into()));
+            }
+        }
+        Ok(())
+    }
+
+    /// Spatial size left after a conv stack on `size` pixels (0 when it does not fit).
+    pub fn conv_output(convs: &[[i64; 3]], size: i64) -> i64 {
+        convs.iter().fold(size, |s, c| if s >= c[1] { (s - c[1]) / c[2] + 1 } else { 0 })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_preset_matches_the_dimension_table() {
+        let p = NetConfig::paper();
+        assert_eq!(p.state_dim(), 1888);
+        assert_eq!(NetConfig { use_depth: false, ..NetConfig::paper() }.state_dim(), 1632);
+        assert_eq!(p.core_hidden, 1024);
+        assert!(NetConfig::conv_output(&p.depth_convs, 224) > 0);
+        assert!(NetConfig::conv_output(&NetConfig::small().depth_convs, 32) > 0);
+        p.validate().unwrap();
+        NetConfig::small().validate().unwrap();
+        let bad = NetConfig { graph_hidden: 30, ..NetConfig::small() };
+        assert_eq!(bad.validate().unwrap_err().0, "net.graph_hidden");
+    }
+}

@@ -1,0 +1,280 @@
+//! Reference policies: uniform random, and an oracle planner that reads the cache and plans
+//! greedily for recall (the upper bound of what the step budget can reach).
+//!
+//! The random policy draws uniformly from the admissible actions, Stop counted as one of
+//! them (for MH this is the uniform distribution over the joint action, not over each
+//! head). The oracle scores every admissible motion by the visibility it adds to the
+//! ground-truth nodes that this episode can still complete (`coverage`), with a two-step
+//! look-ahead over a coarse action set and the collision penalty on both steps; when nothing
+//! nearby adds anything it walks to the pose with the best gain per distance, distances
+//! counted in moves the kinematics really make (`coverage::Reach`); it never takes a motion
+//! that leaves the pose unchanged, and it stops when every coverable node is complete or no
+//! reachable pose adds anything.
+//!
+//! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
+//! to the target, so where no move along the target's heading shortened the lattice
+//! distance the idle motion (rotation 0, length 0, first in order) won the tie and was taken
+//! forever: with budgets of 100 and 400 steps the oracle's Node Recall stayed at its 40-step
+//! figure while its episodes grew to 68 and 254 steps (`tests: oracle_ends_its_episodes_by_stop`).
+
+use crate::actions::{Action, ActionSpace};
+use crate::coverage::{Coverage, Reach, ReachTables};
+use crate::env::{Env, EnvScene};
+use crate::kinematics;
+use rand::Rng;
+use std::sync::Arc;
+
+/// Uniform random action among the admissible ones (Stop included once).
+pub fn random_action<R: Rng>(space: ActionSpace, motions: &[Action], rng: &mut R) -> Action {
+    let k = rng.gen_range(0..=motions.len());
+    if k == motions.len() {
+        space.stop()
+    } else {
+        motions[k]
+    }
+}
+
+/// The oracle planner: its admissible motions, the kinematic tables of the scenes it has
+/// seen, and the current episode's coverable set and navigation target.
+pub struct Oracle {
+    motions: Vec<Action>,
+    look: Vec<Action>,
+    scratch: Vec<(u16, f32)>,
+    reach: Arc<ReachTables>,
+    /// The episode this state belongs to: (scene, start position, start heading).
+    episode: Option<(usize, u32, u16)>,
+    /// Per object of the scene: a ground-truth node this episode can complete.
+    useful: Vec<bool>,
+    /// Navigation target (position, heading), held until worthless or unreachable.
+    target: Option<(u32, u16)>,
+    /// (step, diversity) at the last change of the GSSG: a watchdog against loops.
+    last_change: (u32, u32),
+    /// The scored motions of the last `act` when it chose greedily by visibility gain
+    /// (empty when it walked to a target or stopped), with whether each collides: a
+    /// teacher's soft targets.
+    pub last_scores: Vec<(Action, f32, bool)>,
+}
+
+impl Oracle {
+    pub fn new(space: ActionSpace, stage: u8) -> Oracle {
+        Oracle::with_tables(Arc::new(ReachTables::new(space, stage)))
+    }
+
+    /// An oracle sharing its kinematic tables (and so their action set) with others.
+    pub fn with_tables(tables: Arc<ReachTables>) -> Oracle {
+        let (space, stage) = (tables.space, tables.stage);
+        let motions = space.motions(stage);
+        // Coarse look-ahead set: 45-degree turns with a few lengths (subset of admissible).
+        let look: Vec<Action> = motions
+            .iter()
+            .copied()
+            .filter(|&a| match space.decode(a) {
+                Some(c) => c.rotation_deg % 45 == 0 && [0.0f32, 0.3, 0.6, 1.0, 1.5].iter().any(|l| (c.length - l).abs() < 1e-4),
+                None => false,
+            })
+            .collect();
+        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new() }
+    }
+
+    /// The kinematic table of a scene for this oracle's action set (built once per scene).
+    pub fn reach(&self, env: &Env, scene: usize) -> Arc<Reach> {
+        self.reach.get(env.world(), scene)
+    }
+
+    /// Starts a new episode's state when the env has been reset since the last call.
+    fn begin_episode(&mut self, env: &Env) {
+        let start = (env.scene(), env.position(), env.heading());
+        if env.steps() == 0 || self.episode.map_or(true, |e| e.0 != env.scene()) {
+            let reach = self.reach(env, env.scene());
+            let cov = Coverage::of_start(env.world(), &reach, env.position(), env.heading());
+            let s = &env.world().scenes[env.scene()];
+            self.useful = vec![false; s.n_objects];
+            for &o in &s.gt_nodes {
+                self.useful[o as usize] = cov.coverable(o);
+            }
+            self.episode = Some(start);
+            self.target = None;
+            self.last_change = (env.steps(), env.graph().diversity);
+        }
+    }
+
+    /// Visibility gain (towards the discovery threshold) of visiting `poses` in order,
+    /// with the environment's aggregation and redundancy rules (an object already observed
+    /// from a position, in the episode or earlier in `poses`, adds nothing from it again).
+    fn gain(&mut self, env: &Env, s: &EnvScene, poses: &[(u32, u16)]) -> f32 {
+        let cfg = &env.world().cfg.graph;
+        let g = env.graph();
+        // (object, global visibility so far, positions of `poses` it was observed from)
+        self.scratch.clear();
+        let mut gain = 0.0;
+        for (k, &(pos, h)) in poses.iter().enumerate() {
+            for &(o, l) in s.local(s.pose(pos, h)) {
+                // Only ground-truth nodes this episode can complete count towards Node Recall.
+                if !self.useful.get(o as usize).copied().unwrap_or(false) {
+                    continue;
+                }
+                let earlier = poses[..k].iter().any(|&(p, hh)| p == pos && s.local(s.pose(p, hh)).iter().any(|x| x.0 == o));
+                if cfg.redundancy_control && (g.was_observed(o as u32, pos) || earlier) {
+                    continue;
+                }
+                let (cur, seen) = match self.scratch.iter().find(|x| x.0 == o) {
+                    Some(x) => (x.1, true),
+                    None => (g.g[o as usize], g.is_seen(o as u32)),
+                };
+                let new = if seen { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
+                gain += new.min(cfg.tau) - cur.min(cfg.tau);
+                match self.scratch.iter_mut().find(|x| x.0 == o) {
+                    Some(x) => x.1 = new,
+                    None => self.scratch.push((o, new)),
+                }
+            }
+        }
+        gain
+    }
+
+    fn motion(env: &Env, s: &EnvScene, pos: u32, h: u16, a: Action) -> Option<(u32, u16, bool)> {
+        let cfg = &env.world().cfg;
+        let c = cfg.action_space.decode(a)?;
+        if c.stop {
+            return None;
+        }
+        let turn = c.rotation_deg / (360 / s.space.headings);
+        let m = kinematics::apply(&s.space, cfg.kinematics, cfg.substep, pos, h, c.length, turn);
+        let collided = c.length > 0.0 && (m.blocked || m.actual_dist < c.length - cfg.reward.collision_tolerance);
+        Some((m.pos, m.heading, collided))
+    }
+
+    /// The oracle's action for the env's current state.
+    pub fn act(&mut self, env: &Env) -> Action {
+        let space = env.world().cfg.action_space;
+        self.begin_episode(env);
+        self.last_scores.clear();
+        let g = env.graph();
+        if g.n_discovered >= g.n_gt_nodes {
+            return space.stop();
+        }
+        let world = Arc::clone(env.world());
+        let s = &world.scenes[env.scene()];
+        let (pos, h) = (env.position(), env.heading());
+        if g.diversity != self.last_change.1 {
+            self.last_change = (env.steps(), g.diversity);
+        }
+        // Watchdog: a walk to a target takes at most two actions per position, and each one
+        // ends with a new observation; past that nothing will change any more.
+        if env.steps().saturating_sub(self.last_change.0) > 2 * s.space.num_positions() as u32 + 50 {
+            return space.stop();
+        }
+        let collision_cost = |col: bool| if col { 0.01 } else { 0.0 };
+        let mut best: Option<(f32, Action)> = None;
+        let motions = std::mem::take(&mut self.motions);
+        let look = std::mem::take(&mut self.look);
+        let left = world.cfg.max_steps.saturating_sub(env.steps());
+        // Many motions end at the same pose (blocked moves, for one): score each pose once.
+        let mut seen: std::collections::HashMap<(u32, u16), (f32, f32)> = std::collections::HashMap::new();
+        for &a in &motions {
+            let Some((p1, h1, col)) = Self::motion(env, s, pos, h, a) else { continue };
+            if (p1, h1) == (pos, h) {
+                continue; // gains nothing now, and the next state is this one again
+            }
+            let (g1, g2) = match seen.get(&(p1, h1)) {
+                Some(&v) => v,
+                None => {
+                    let g1 = self.gain(env, s, &[(p1, h1)]);
+                    let mut g2 = g1;
+                    if left > 1 {
+                        for &b in &look {
+                            if let Some((p2, h2, col2)) = Self::motion(env, s, p1, h1, b) {
+                                // The second move pays its collision too, as it will when it
+                                // is the first: otherwise waiting in front of a colliding
+                                // move (0.8 G) beats taking it (G - 0.01) for every G < 0.05.
+                                g2 = g2.max(self.gain(env, s, &[(p1, h1), (p2, h2)]) - collision_cost(col2));
+                            }
+                        }
+                    }
+                    seen.insert((p1, h1), (g1, g2));
+                    (g1, g2)
+                }
+            };
+            let score = g1 + 0.8 * (g2 - g1) - collision_cost(col);
+            self.last_scores.push((a, score, col));
+            if best.map_or(true, |(b, _)| score > b) {
+                best = Some((score, a));
+            }
+        }
+        self.motions = motions;
+        self.look = look;
+        match best {
+            Some((score, a)) if score > 1e-4 => a,
+            _ => {
+                self.last_scores.clear();
+                self.navigate(env, s).unwrap_or(space.stop())
+            }
+        }
+    }
+
+    /// Walks towards the pose with the best gain per distance (in moves); `None` when no
+    /// reachable pose gains anything.
+    fn navigate(&mut self, env: &Env, s: &EnvScene) -> Option<Action> {
+        let (pos, h0, hs) = (env.position(), env.heading(), s.space.headings);
+        let reach = self.reach(env, env.scene());
+        if let Some((t, th)) = self.target {
+            if self.gain(env, s, &[(t, th)]) <= 1e-4 {
+                self.target = None;
+            }
+        }
+        for _attempt in 0..2 {
+            if self.target.is_none() {
+                let from = reach.distances(s, pos, h0, false);
+                let mut best: Option<(f32, u32, u16)> = None;
+                for p in 0..s.space.num_positions() as u32 {
+                    if from[p as usize] == u32::MAX {
+                        continue;
+                    }
+                    for h in reach.headings(s, h0) {
+                        let gain = self.gain(env, s, &[(p, h)]);
+                        if gain > 1e-4 {
+                            let v = gain / (1.0 + from[p as usize] as f32);
+                            if best.map_or(true, |(b, _, _)| v > b) {
+                                best = Some((v, p, h));
+                            }
+                        }
+                    }
+                }
+                let (_, t, th) = best?;
+                self.target = Some((t, th));
+            }
+            let (t, th) = self.target?;
+            let to = reach.distances(s, t, h0, true);
+            if to[pos as usize] == u32::MAX {
+                self.target = None; // a one-way move took the agent out of its basin: choose again
+                continue;
+            }
+            // Lexicographic: moves left to the target; then, at the target, the heading
+            // error, or on the way whether the new heading has a translation that gets
+            // closer; then no collision. From any pose either a translation along the
+            // current heading gets closer or a turn in place faces one that does, so the
+            // distance falls at least every second action.
+            let mut choice: Option<((u32, u32, bool), Action)> = None;
+            for &a in &self.motions {
+                let Some((p1, h1, col)) = Self::motion(env, s, pos, h0, a) else { continue };
+                if (p1, h1) == (pos, h0) || to[p1 as usize] == u32::MAX {
+                    continue;
+                }
+                let d = to[p1 as usize];
+                let next = if p1 == t {
+                    ((h1 as i32 - th as i32).rem_euclid(hs as i32)).min((th as i32 - h1 as i32).rem_euclid(hs as i32)) as u32
+                } else if reach.succ[s.pose(p1, h1) as usize].iter().any(|&q| to[q as usize] < d) {
+                    0
+                } else {
+                    1
+                };
+                let key = (d, next, col);
+                if choice.map_or(true, |(k, _)| key < k) {
+                    choice = Some((key, a));
+                }
+            }
+            return choice.map(|c| c.1);
+        }
+        None
+    }
+}

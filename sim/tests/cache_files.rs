@@ -1,0 +1,139 @@
+//! Cache files: round trip, and bad files refused with an error naming the file.
+
+use crate::support;
+
+use essg_sim::cache::{Cache, FORMAT_VERSION};
+use essg_sim::error::CacheError;
+use std::io::{Seek, SeekFrom, Write};
+
+#[test]
+fn a_built_cache_reads_back_and_verifies() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenes = support::procedural(2, 11);
+    let (path, c) = support::build(dir.path(), "a.lmdb", &scenes, &support::tiny_params());
+    assert_eq!(c.meta.format_version, FORMAT_VERSION);
+    assert_eq!(c.scenes.len(), 2);
+    for (s, cs) in scenes.iter().zip(&c.scenes) {
+        assert_eq!(cs.name(), s.name);
+        assert_eq!(cs.num_poses(), cs.record.space.num_poses());
+        assert!(!cs.record.gt_nodes.is_empty());
+        // Every sighted object is a ground-truth node, every edge id is in range.
+        for p in 0..cs.num_poses() as u32 {
+            for v in cs.pose_sightings(p) {
+                assert!(cs.record.gt_nodes.binary_search(&v.object).is_ok());
+            }
+            assert!(cs.pose_edges(p).iter().all(|&e| (e as usize) < cs.record.gt_edges.len()));
+        }
+    }
+    let mut depth = vec![0f32; 64];
+    let mut rgb = vec![0u8; 192];
+    c.read_images(0, 5, Some(&mut depth), Some(&mut rgb)).unwrap();
+    assert!(depth.iter().all(|&d| d > 0.0 && d < 20.0), "depth in metres inside the room: {depth:?}");
+    let r = c.verify().unwrap();
+    assert_eq!(r.content_hash, c.meta.content_hash);
+    drop(c);
+    // Rebuilding the same scenes gives the same content hash (deterministic build).
+    let (_, again) = support::build(dir.path(), "b.lmdb", &scenes, &support::tiny_params());
+    assert_eq!(again.meta.content_hash, Cache::open(&path).unwrap().meta.content_hash);
+}
+
+#[test]
+fn truncated_cache_is_refused_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, c) = support::build(dir.path(), "t.lmdb", &support::procedural(1, 3), &support::tiny_params());
+    drop(c);
+    let len = std::fs::metadata(&path).unwrap().len();
+    let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+    f.set_len(len / 2).unwrap();
+    drop(f);
+    let e = Cache::open(&path).err().expect("truncated cache must be refused");
+    let msg = e.to_string();
+    assert!(matches!(e, CacheError::Corrupt { .. }), "{msg}");
+    assert!(msg.contains("t.lmdb") && msg.contains("truncated"), "{msg}");
+}
+
+#[test]
+fn garbage_and_missing_files_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("garbage.lmdb");
+    std::fs::write(&g, vec![0x5au8; 64 * 1024]).unwrap();
+    let e = Cache::open(&g).err().unwrap();
+    assert!(matches!(e, CacheError::NotACache { .. }), "{e}");
+    assert!(e.to_string().contains("garbage.lmdb"));
+    let e = Cache::open(&dir.path().join("absent.lmdb")).err().unwrap();
+    assert!(e.to_string().contains("absent.lmdb"), "{e}");
+}
+
+#[test]
+fn corrupted_records_fail_verification() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut p = support::tiny_params();
+    p.compress_images = false; // raw pixels, so the test can find and damage them in the file
+    let (path, c) = support::build(dir.path(), "c.lmdb", &support::procedural(1, 5), &p);
+    drop(c);
+    // Flip bytes inside the RGB region of the data pages: find a run of the renderer's
+    // wall colour and damage it, leaving LMDB's own page structure alone.
+    let mut bytes = std::fs::read(&path).unwrap();
+    // Walls are (170, 170, 160) shaded by 0.75 (x-facing) or 0.88 (z-facing).
+    let walls = [[127u8, 127, 120], [149, 149, 140]];
+    // Damage every such run (LMDB keeps stale copies of pages; some runs are live).
+    let runs: Vec<usize> =
+        (0..bytes.len().saturating_sub(12)).filter(|&i| walls.iter().any(|c| bytes[i..i + 12].chunks(3).all(|p| p == c))).step_by(7).collect();
+    assert!(!runs.is_empty(), "an RGB run of wall colour");
+    let mut f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+    for at in runs {
+        bytes[at] ^= 0xff;
+        f.seek(SeekFrom::Start(at as u64)).unwrap();
+        f.write_all(&bytes[at..at + 1]).unwrap();
+    }
+    drop(f);
+    let c = Cache::open(&path).expect("image damage does not break the structure");
+    match c.verify() {
+        Err(e @ CacheError::HashMismatch { .. }) => assert!(e.to_string().contains("c.lmdb")),
+        other => panic!("expected a hash mismatch, got {other:?}"),
+    }
+}
+
+#[test]
+fn other_format_versions_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, c) = support::build(dir.path(), "v.lmdb", &support::procedural(1, 9), &support::tiny_params());
+    drop(c);
+    // Rewrite the version in the metadata JSON in place (same length).
+    let mut bytes = std::fs::read(&path).unwrap();
+    let key = format!("\"format_version\":{FORMAT_VERSION}");
+    let at = bytes.windows(key.len()).position(|w| w == key.as_bytes()).expect("metadata record");
+    let new = format!("\"format_version\":{}", FORMAT_VERSION + 8);
+    assert_eq!(new.len(), key.len());
+    bytes[at..at + key.len()].copy_from_slice(new.as_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    match Cache::open(&path) {
+        Err(e @ CacheError::Version { .. }) => {
+            let m = e.to_string();
+            assert!(m.contains("v.lmdb") && m.contains(&format!("{}", FORMAT_VERSION + 8)), "{m}");
+        }
+        other => panic!("expected a version error, got {:?}", other.err()),
+    }
+}
+
+#[test]
+fn compressed_images_read_back_exactly_and_smaller() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenes = support::procedural(1, 13);
+    let mut raw = support::tiny_params();
+    raw.image_size = 32;
+    raw.compress_images = false;
+    let mut lz = raw.clone();
+    lz.compress_images = true;
+    let (pa, a) = support::build(dir.path(), "raw.lmdb", &scenes, &raw);
+    let (pb, b) = support::build(dir.path(), "lz4.lmdb", &scenes, &lz);
+    let (mut d1, mut d2) = (vec![0f32; 1024], vec![0f32; 1024]);
+    let (mut c1, mut c2) = (vec![0u8; 3072], vec![0u8; 3072]);
+    for pose in (0..a.scenes[0].num_poses() as u32).step_by(97) {
+        a.read_images(0, pose, Some(&mut d1), Some(&mut c1)).unwrap();
+        b.read_images(0, pose, Some(&mut d2), Some(&mut c2)).unwrap();
+        assert_eq!((&d1, &c1), (&d2, &c2), "pose {pose}");
+    }
+    let (sa, sb) = (std::fs::metadata(pa).unwrap().len(), std::fs::metadata(pb).unwrap().len());
+    assert!(sb * 2 < sa, "compressed {sb} bytes vs raw {sa}");
+}

@@ -1,0 +1,162 @@
+//! The environment over a cache: determinism, the reward terms, episode bookkeeping, and
+//! the reference policies on held-out real kitchens.
+
+use crate::support;
+
+use essg_sim::actions::{Action, ActionSpace};
+use essg_sim::cache::Cache;
+use essg_sim::env::{BatchEnv, Env, EnvConfig, World};
+use essg_sim::policy::{random_action, Oracle};
+use rand::SeedableRng;
+use std::sync::{Arc, OnceLock};
+
+fn cache() -> &'static Cache {
+    static C: OnceLock<(tempfile::TempDir, Cache)> = OnceLock::new();
+    &C.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let scenes: Vec<_> = [1u32, 2, 28, 29, 30].iter().map(|&n| support::kitchen(n)).collect();
+        let mut p = support::tiny_params();
+        p.image_size = 0;
+        let (_, c) = support::build(dir.path(), "env.lmdb", &scenes, &p);
+        (dir, c)
+    })
+    .1
+}
+
+fn world(space: ActionSpace) -> Arc<World> {
+    World::new(cache(), EnvConfig { action_space: space, ..EnvConfig::default() }).unwrap()
+}
+
+fn run_batch(seed: u64) -> (Vec<f32>, Vec<u32>) {
+    let w = world(ActionSpace::Mh);
+    let mut b = BatchEnv::new(Arc::clone(&w), vec![0, 1], 8, seed);
+    let motions = ActionSpace::Mh.motions(4);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+    let (mut rewards, mut poses) = (Vec::new(), Vec::new());
+    for _ in 0..200 {
+        let acts: Vec<Action> = (0..8).map(|_| random_action(ActionSpace::Mh, &motions, &mut rng)).collect();
+        rewards.extend(b.step(&acts).unwrap().iter().map(|i| i.reward));
+        poses.extend(b.envs.iter().map(|e| e.pose()));
+    }
+    (rewards, poses)
+}
+
+#[test]
+fn batches_are_deterministic_for_a_seed() {
+    let a = run_batch(7271);
+    assert_eq!(a, run_batch(7271));
+    assert_ne!(a.1, run_batch(861).1);
+}
+
+#[test]
+fn rewards_follow_the_paper_terms() {
+    let w = world(ActionSpace::Mh);
+    let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+    let r = w.cfg.reward.clone();
+    // Idle: nothing new (redundancy), only the time penalty.
+    let idle = e.step(Action::Multi { rotation: 0, length: 0, stop: false }).unwrap();
+    assert!((idle.reward + r.rho).abs() < 1e-6, "idle reward {}", idle.reward);
+    assert!(!idle.translation && !idle.collided);
+    // Stop right away after 1 step since the last new object: no stop bonus.
+    let st = e.step(ActionSpace::Mh.stop()).unwrap();
+    assert!(st.done && st.stopped && !st.truncated);
+    assert!((st.reward + r.rho).abs() < 1e-6);
+    // A run into a wall collides; a stop after >= 5 stagnating steps earns the bonus.
+    e.reset();
+    let mut collided = None;
+    for _ in 0..30 {
+        let i = e.step(Action::Multi { rotation: 0, length: 20, stop: false }).unwrap();
+        if i.collided {
+            collided = Some(i);
+            break;
+        }
+    }
+    let c = collided.expect("2 m moves along one heading hit a wall within 30 steps");
+    assert!(c.actual_dist < c.target_dist);
+    for _ in 0..5 {
+        e.step(Action::Multi { rotation: 0, length: 0, stop: false }).unwrap();
+    }
+    let stop = e.step(ActionSpace::Mh.stop()).unwrap();
+    assert!((stop.reward - (r.stop_bonus - r.rho)).abs() < 1e-6, "stop reward {}", stop.reward);
+    let s = e.episode_stats();
+    assert!(s.collisions >= 1 && s.translations >= 1 && s.stopped);
+}
+
+#[test]
+fn episodes_truncate_at_the_budget() {
+    let w = world(ActionSpace::Sh16);
+    let mut e = Env::new(Arc::clone(&w), vec![2], 3);
+    let mut last = None;
+    for t in 1..=40 {
+        let i = e.step(Action::Single(2)).unwrap(); // 45 degree turn in place
+        assert_eq!(i.done, t == 40);
+        last = Some(i);
+    }
+    assert!(last.unwrap().truncated);
+    assert_eq!(e.episode_stats().length, 40);
+    assert!(e.step(Action::Single(99)).is_err(), "foreign actions are refused");
+}
+
+#[test]
+fn curriculum_masks_refuse_inadmissible_actions() {
+    let w = world(ActionSpace::Mh);
+    let mut e = Env::new(w, vec![0], 5);
+    e.set_stage(1);
+    assert!(e.step(Action::Multi { rotation: 1, length: 3, stop: false }).is_err(), "15 degrees is not in stage 1");
+    assert!(e.step(Action::Multi { rotation: 3, length: 3, stop: false }).is_ok());
+}
+
+#[test]
+fn oracle_beats_random_on_heldout_kitchens() {
+    let w = world(ActionSpace::Mh);
+    let motions = ActionSpace::Mh.motions(4);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+    let (mut r_sum, mut o_sum, mut n) = (0.0, 0.0, 0);
+    for scene in 2..5 {
+        let mut e = Env::new(Arc::clone(&w), vec![scene], scene as u64);
+        let mut oracle = Oracle::new(ActionSpace::Mh, 4);
+        for _ in 0..4 {
+            e.reset();
+            while !e.step(random_action(ActionSpace::Mh, &motions, &mut rng)).unwrap().done {}
+            r_sum += e.episode_stats().node_recall;
+            e.reset();
+            while !e.step(oracle.act(&e)).unwrap().done {}
+            o_sum += e.episode_stats().node_recall;
+            n += 1;
+        }
+    }
+    let (r, o) = (r_sum / n as f32, o_sum / n as f32);
+    assert!(o > r + 0.1 && o > 0.8, "oracle {o:.3} vs random {r:.3}");
+}
+
+/// Regression: the oracle used to take the idle motion forever once its lattice walk found
+/// no move that shortened the distance (with 100 and 400 steps it kept its 40-step Node
+/// Recall while its episodes grew to 68 and 254 steps). With no effective step limit every
+/// episode must end by its own Stop, having completed at least what it completes in 40
+/// steps, and never more than the start's coverable set.
+#[test]
+fn oracle_ends_its_episodes_by_stop() {
+    use essg_sim::coverage::{Coverage, Reach};
+    let long = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 400, ..EnvConfig::default() }).unwrap();
+    let short = world(ActionSpace::Mh);
+    for scene in 2..5 {
+        let reach = Reach::build(&long, scene, ActionSpace::Mh, 4);
+        let (mut el, mut es) = (Env::new(Arc::clone(&long), vec![scene], 11), Env::new(Arc::clone(&short), vec![scene], 11));
+        let (mut ol, mut os) = (Oracle::new(ActionSpace::Mh, 4), Oracle::new(ActionSpace::Mh, 4));
+        for _ in 0..3 {
+            el.reset();
+            es.reset();
+            assert_eq!((el.position(), el.heading()), (es.position(), es.heading()), "same starts");
+            let cov = Coverage::of_start(&long, &reach, el.position(), el.heading());
+            while !el.step(ol.act(&el)).unwrap().done {}
+            while !es.step(os.act(&es)).unwrap().done {}
+            let (l, s) = (el.episode_stats(), es.episode_stats());
+            assert!(l.stopped && !l.truncated, "{}: the oracle ran to the 400-step budget ({} steps, recall {:.3})", l.scene, l.length, l.node_recall);
+            assert!(l.length < 150, "{}: {} steps", l.scene, l.length);
+            assert!(l.node_recall + 1e-6 >= s.node_recall, "{}: {:.3} with 400 steps, {:.3} with 40", l.scene, l.node_recall, s.node_recall);
+            let found = el.graph().n_discovered;
+            assert!(found as usize <= cov.n_coverable(), "{}: discovered {found}, coverable {}", l.scene, cov.n_coverable());
+            assert!(cov.node_recall_ceiling() >= l.node_recall - 1e-6);
+        }
+    }
+}

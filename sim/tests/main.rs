@@ -1,0 +1,12 @@
+//! essg-sim's integration tests, one binary: cache files and their refusals, configs, the
+//! environment core, the expert, kinematics properties on the real kitchens, and the scene
+//! graph (visibility, relations, aggregation, the simulator's labels).
+
+mod support;
+
+mod cache_files;
+mod configs;
+mod env_core;
+mod expert;
+mod kinematics_props;
+mod scene_graph;
