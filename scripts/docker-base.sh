@@ -7,15 +7,38 @@
 # The root folder is kept under the build cache ($ESSG_CACHE_DIR, scripts/env.sh), so a warm
 # machine whose Docker Engine starts empty only re-imports it; nothing is done when the image
 # already exists. Installs debootstrap with apt-get when it is missing (needs root).
-# Environment: ESSG_BASE_IMAGE (default essg-base:bookworm), ESSG_DEBIAN_MIRROR (default
-# http://deb.debian.org/debian). Prints `docker_base_seconds: S s` at the end.
+# Environment: ESSG_BASE_IMAGE (default essg-base:bookworm), ESSG_DEBIAN_MIRROR (default: the
+# mirror this machine's own apt sources use for bookworm, read from /etc/apt/sources.list and
+# /etc/apt/sources.list.d/, one-line or deb822 format; no host is named here). Prints
+# `docker_base_seconds: S s` at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 ESSG_CACHE_DIR="${ESSG_CACHE_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/essg}"
 IMAGE="${ESSG_BASE_IMAGE:-essg-base:bookworm}"
-MIRROR="${ESSG_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
 SUITE=bookworm
+
+# The first apt source of this machine that serves $SUITE itself (not -updates/-security).
+apt_mirror() {
+    local f
+    for f in /etc/apt/sources.list /etc/apt/sources.list.d/*.list; do
+        [ -f "$f" ] || continue
+        awk -v s="$SUITE" '$1 == "deb" { u = ""; for (i = 2; i <= NF; i++) { if ($i ~ /^\[/) { while ($i !~ /\]$/ && i < NF) i++; continue } if (u == "") { u = $i; continue } if ($i == s) { print u; exit } break } }' "$f"
+    done
+    for f in /etc/apt/sources.list.d/*.sources; do
+        [ -f "$f" ] || continue
+        awk -v s="$SUITE" 'BEGIN { RS = ""; FS = "\n" } {
+            t = ""; u = ""; ok = 0
+            for (i = 1; i <= NF; i++) {
+                if ($i ~ /^Types:/) t = $i
+                if ($i ~ /^URIs:/) { u = $i; sub(/^URIs:[ \t]*/, "", u); sub(/[ \t].*/, "", u) }
+                if ($i ~ /^Suites:/) { n = split($i, w, /[ \t]+/); for (j = 2; j <= n; j++) if (w[j] == s) ok = 1 }
+            }
+            if (t ~ /(^|[ \t])deb([ \t]|$)/ && ok && u != "") { print u; exit }
+        }' "$f"
+    done
+}
+MIRROR="${ESSG_DEBIAN_MIRROR:-$(apt_mirror | head -n 1)}"
 ROOT="$ESSG_CACHE_DIR/docker/$SUITE-minbase"
 
 log() { printf '[docker-base] %s\n' "$*" >&2; }
@@ -32,6 +55,7 @@ if docker image inspect "$IMAGE" >/dev/null 2>&1; then
 fi
 
 if [ ! -f "$ROOT/.essg-complete" ]; then
+    [ -n "$MIRROR" ] || die "no apt source of this machine serves $SUITE: set ESSG_DEBIAN_MIRROR to a Debian mirror"
     if ! command -v debootstrap >/dev/null 2>&1; then
         [ "$(id -u)" = 0 ] || die "debootstrap is missing and installing it needs root"
         log "installing debootstrap"

@@ -391,7 +391,7 @@ mod tests {
 #[cfg(feature = "backbone")]
 fn load_backbone(path: Option<&std::path::Path>) -> Result<Option<Box<dyn essg_sim::cache::FeatureExtractor>>> {
     Ok(match path {
-        Some(p) => Some(Box::new(essg_sim::backbone::Backbone::load(p)?)),
+        Some(p) => Some(Box::new(essg_net::backbone::Backbone::load(p)?)),
         None => None,
     })
 }

@@ -41,6 +41,10 @@ pub struct CurvesArgs {
     /// Metrics to plot, one panel each (comma separated).
     #[arg(long, default_value = "Eval/node_recall,Eval/return,Rollout/move_success")]
     pub metrics: String,
+    /// The x axis: `block`, or `seconds` of block time (collection and updates, the sum of
+    /// Block/seconds before the point; the first run of a label gives a label's clock).
+    #[arg(long, default_value = "block")]
+    pub x: String,
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -146,7 +150,12 @@ pub fn run(c: PlotCommand) -> Result<()> {
             }
             let groups = load_groups(&a.runs.groups, &a.runs.labels)?;
             let metrics: Vec<String> = a.metrics.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
-            curves_svg(&groups, &metrics, &a.out)?;
+            let seconds = match a.x.as_str() {
+                "block" => false,
+                "seconds" => true,
+                other => bail!("--x {other:?}: use block or seconds"),
+            };
+            curves_svg_x(&groups, &metrics, seconds, &a.out)?;
         }
         PlotCommand::Paths(a) => {
             let groups = load_groups(&a.runs.groups, &a.runs.labels)?;
@@ -302,6 +311,11 @@ pub fn curve(runs: &[Run], metric: &str) -> Vec<(u64, MeanCi)> {
 /// points at its blocks and a 95 % CI band (a polygon, drawn where at least one block has
 /// two or more seeds).
 pub fn curves_svg(groups: &[(String, Vec<Run>)], metrics: &[String], out: &Path) -> Result<()> {
+    curves_svg_x(groups, metrics, false, out)
+}
+
+/// [`curves_svg`] with the x axis in seconds of block time when `seconds`.
+pub fn curves_svg_x(groups: &[(String, Vec<Run>)], metrics: &[String], seconds: bool, out: &Path) -> Result<()> {
     if metrics.is_empty() {
         bail!("no metrics to plot");
     }
@@ -315,7 +329,15 @@ pub fn curves_svg(groups: &[(String, Vec<Run>)], metrics: &[String], out: &Path)
     root.fill(&WHITE).map_err(e)?;
     let panels = root.split_evenly((1, metrics.len()));
     for (pi, (panel, m)) in panels.iter().zip(metrics).enumerate() {
-        let curves: Vec<(usize, &String, Vec<(u64, MeanCi)>)> = groups.iter().enumerate().map(|(i, (l, rs))| (i, l, curve(rs, m))).collect();
+        let curves: Vec<(usize, &String, Vec<(u64, MeanCi)>)> = groups
+            .iter()
+            .enumerate()
+            .map(|(i, (l, rs))| {
+                let c = curve(rs, m);
+                let c = if seconds { c.into_iter().map(|(b, v)| (rs[0].seconds_before(b).round() as u64, v)).collect() } else { c };
+                (i, l, c)
+            })
+            .collect();
         let pts = curves.iter().flat_map(|(_, _, c)| c);
         let (mut x0, mut x1, mut y0, mut y1) = (u64::MAX, 0u64, f64::INFINITY, f64::NEG_INFINITY);
         for (b, c) in pts {
@@ -336,7 +358,8 @@ pub fn curves_svg(groups: &[(String, Vec<Run>)], metrics: &[String], out: &Path)
             .y_label_area_size(55)
             .build_cartesian_2d(xr, y0..y1)
             .map_err(e)?;
-        chart.configure_mesh().x_desc("block").y_desc(m.as_str()).light_line_style(WHITE.mix(0.0)).draw().map_err(e)?;
+        let xd = if seconds { "block time (s)" } else { "block" };
+        chart.configure_mesh().x_desc(xd).y_desc(m.as_str()).light_line_style(WHITE.mix(0.0)).draw().map_err(e)?;
         for (i, label, c) in &curves {
             if c.is_empty() {
                 continue;

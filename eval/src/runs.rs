@@ -128,6 +128,12 @@ impl Run {
         pts.into_iter().collect()
     }
 
+    /// Seconds of block time (the sum of `Block/seconds`) of the blocks before `block`: the
+    /// clock of an evaluation made before that block trains.
+    pub fn seconds_before(&self, block: u64) -> f64 {
+        self.metrics.series("Block/seconds").unwrap_or_default().iter().filter(|(b, _)| *b < block).map(|(_, s)| s).sum()
+    }
+
     /// The last held-out evaluation (the final table row of the run).
     pub fn final_row(&self) -> Option<&(u64, TableRow)> {
         self.evals.last()

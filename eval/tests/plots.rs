@@ -234,3 +234,27 @@ fn trajectories_svg_draws_paths_headings_and_objects() {
     assert!(!bin().args(["plot", "trajectories", "--cache"]).arg(&cache).args(["--scene", "Nope", "--out"]).arg(&out).output().unwrap().status.success());
     assert!(!bin().args(["plot", "trajectories", "--cache"]).arg(&cache).args(["--policy", "greedy", "--out"]).arg(&out).output().unwrap().status.success());
 }
+
+#[test]
+fn curves_against_block_time_put_each_point_at_the_seconds_before_it() {
+    let d = tempfile::tempdir().unwrap();
+    let run = d.path().join("timed");
+    std::fs::create_dir_all(&run).unwrap();
+    // 5 blocks of 10 s; held-out evaluations before blocks 0, 2 and 4.
+    let mut csv = String::from("block,env_steps,Block/seconds,Eval/node_recall\n");
+    for b in 0..5u64 {
+        let ev = if b % 2 == 0 { format!("{}", 0.5 + 0.1 * b as f64) } else { String::new() };
+        csv.push_str(&format!("{b},{},10,{ev}\n", 100 * (b + 1)));
+    }
+    std::fs::write(run.join("metrics.csv"), csv).unwrap();
+    let runs = vec![essg_eval::runs::Run::load(&run).unwrap()];
+    assert_eq!(runs[0].seconds_before(0), 0.0);
+    assert_eq!(runs[0].seconds_before(4), 40.0);
+    let out = d.path().join("t.svg");
+    let st = bin().args(["plot", "curves", "--metrics", "Eval/node_recall", "--x", "seconds", "--runs"]).arg(&run).args(["--out"]).arg(&out).status().unwrap();
+    assert!(st.success());
+    let svg = Svg::load(&out);
+    assert!(svg.text.contains("block time (s)"));
+    assert_eq!(svg.count("circle", true), 3);
+    assert!(!bin().args(["plot", "curves", "--x", "weeks", "--runs"]).arg(&run).args(["--out"]).arg(&out).output().unwrap().status.success());
+}

@@ -257,6 +257,10 @@ impl Trainer {
         self.env_steps = s["env_steps"].as_u64().context("checkpoint state: env_steps")?;
         self.seconds = s["seconds"].as_f64().unwrap_or(0.0);
         self.imitation = s.get("imitation").filter(|v| !v.is_null()).cloned();
+        if let (Some(r), Some(d)) = (&self.remote, s.get("dropped_chunks")) {
+            let earlier: std::collections::BTreeMap<String, u64> = serde_json::from_value(d.clone()).context("checkpoint state: dropped_chunks")?;
+            r.restore_dropped(&earlier);
+        }
         Ok(())
     }
 
@@ -266,6 +270,7 @@ impl Trainer {
         let state = serde_json::json!({
             "block": block, "env_steps": self.env_steps, "seconds": self.seconds, "adam_step": step,
             "curriculum": self.curriculum.to_json(), "imitation": self.imitation,
+            "dropped_chunks": self.remote.as_ref().map(|r| r.dropped()).unwrap_or_default(),
         });
         checkpoint::save(run, block, &state, &|p| self.vs.save(p).map_err(|e| e.to_string()), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::msg)
     }
@@ -366,7 +371,7 @@ impl Trainer {
             policy_lag_min: info.lag_min as f64,
             policy_lag_mean: info.lag_mean,
             policy_lag_max: info.lag_max as f64,
-            dropped_chunks: info.dropped_total as f64,
+            dropped_chunks: info.dropped as f64,
             imitation_loss: stats.imitation_loss,
             teacher_agreement: stats.teacher_agreement,
             collect_seconds: collect_secs,

@@ -77,6 +77,8 @@ struct State {
     actors: BTreeMap<String, ActorStatus>,
     pending: VecDeque<Chunk>,
     dropped: BTreeMap<String, u64>,
+    /// The total of `dropped` when the previous block was assembled.
+    dropped_at_block: u64,
     accepted: u64,
     version: u64,
     stage: u8,
@@ -135,7 +137,8 @@ pub struct BlockInfo {
     pub lag_min: u64,
     pub lag_mean: f64,
     pub lag_max: u64,
-    pub dropped_total: u64,
+    /// Chunks refused or dropped since the previous block (every reason).
+    pub dropped: u64,
 }
 
 /// The learner's transport: session, queryables, subscribers, drain thread and any actors
@@ -177,6 +180,7 @@ impl Remote {
                 actors: BTreeMap::new(),
                 pending: VecDeque::new(),
                 dropped: BTreeMap::new(),
+                dropped_at_block: 0,
                 accepted: 0,
                 version: 0,
                 stage: 0,
@@ -457,13 +461,28 @@ impl Remote {
             lag_min: lags.iter().copied().min().unwrap_or(0),
             lag_max: lags.iter().copied().max().unwrap_or(0),
             lag_mean: lags.iter().sum::<u64>() as f64 / lags.len().max(1) as f64,
-            dropped_total: st.dropped.values().sum(),
+            dropped: st.dropped.values().sum::<u64>() - st.dropped_at_block,
         };
+        st.dropped_at_block = st.dropped.values().sum();
         st.lag = (info.lag_min, info.lag_mean, info.lag_max);
         drop(st);
         let mut blk = Block::from_chunks(&chunks, self.image_size, self.device).map_err(anyhow::Error::msg)?;
         blk.behaviour_logp = !self.cfg.synchronous;
         Ok((blk, info))
+    }
+
+    /// The drop counts by reason over the run (every learner instance of it).
+    pub fn dropped(&self) -> BTreeMap<String, u64> {
+        self.shared.lock().dropped.clone()
+    }
+
+    /// Restores the counts of earlier instances of the run (from a checkpoint).
+    pub fn restore_dropped(&self, earlier: &BTreeMap<String, u64>) {
+        let mut st = self.shared.lock();
+        for (k, v) in earlier {
+            *st.dropped.entry(k.clone()).or_default() += v;
+        }
+        st.dropped_at_block = st.dropped.values().sum();
     }
 
     pub fn status(&self) -> Status {

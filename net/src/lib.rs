@@ -1,10 +1,12 @@
 //! essg-net: the policy network in libtorch (tch), shared by actor inference and learner
 //! training. `model` is the network with its heads, `graph` the HGT encoder of the LSSG and
 //! GSSG, `obs` the batching of plain observations (`essg_sim::obs`) into tensors, `params`
-//! the weights as named tensors for the wire, and `rollout` the batched actor that the
+//! the weights as named tensors for the wire, `backbone` the frozen ResNet18 whose features
+//! `essg-cache build --backbone` stores, and `rollout` the batched actor that the
 //! in-process and remote actors share (it steps `essg_sim` envs with the network and cuts
 //! rollout chunks for the wire).
 
+pub mod backbone;
 pub mod graph;
 pub mod model;
 pub mod obs;

@@ -1,13 +1,13 @@
-//! The frozen ResNet18 backbone of `essg-cache build --backbone` (essg-sim's feature
-//! `backbone`): features stored per pose equal a fresh forward pass; a bad weights file is
-//! refused with its name.
+//! The frozen ResNet18 backbone of `essg-cache build --backbone` (`essg_net::backbone`):
+//! features stored per pose equal a fresh forward pass; a bad weights file is refused with
+//! its name.
 
 use crate::support;
 use essg_sim::cache::Cache;
 
 #[test]
 fn backbone_features_are_stored_per_pose() {
-    use essg_sim::backbone::{Backbone, FEATURE_DIM};
+    use essg_net::backbone::{Backbone, FEATURE_DIM};
     use essg_sim::cache::build_cache_with;
     tch::set_num_threads(1);
     let dir = tempfile::tempdir().unwrap();

@@ -6,11 +6,10 @@
 //! contributes to the policy's input as plain data and `netconfig` the network's sizes (both
 //! carried by the wire); `policy` holds the reference policies, `expert` the imitation
 //! expert's tours and `eval` the paper's metrics. No libtorch and no Zenoh: the frozen
-//! ResNet backbone of `essg-cache build --backbone` is the feature `backbone`.
+//! ResNet backbone of `essg-cache build --backbone` lives in `essg-net` and reaches the
+//! cache builder through the `cache::FeatureExtractor` trait.
 
 pub mod actions;
-#[cfg(feature = "backbone")]
-pub mod backbone;
 pub mod cache;
 pub mod camera;
 pub mod env;

@@ -132,7 +132,8 @@ fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
         assert_eq!(r[col(&h, "Dist/policy_lag_max")], 0.0);
         assert!(r[col(&h, "Rollout/score")].is_finite() || r[col(&h, "Rollout/episodes")] == 0.0);
     }
-    assert_eq!(rows[4][col(&h, "Dist/dropped_chunks")], 3.0, "exactly the three foreign messages were dropped");
+    // Dist/dropped_chunks counts per block: over the run, exactly the three foreign messages.
+    assert_eq!(rows.iter().map(|r| r[col(&h, "Dist/dropped_chunks")]).sum::<f64>(), 3.0, "exactly the three foreign messages were dropped");
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("distributed.json")).unwrap()).unwrap();
     assert!(summary["chunks_accepted"].as_u64().unwrap() >= 10);
     // The actors outlive the learner and stop cleanly on SIGTERM.

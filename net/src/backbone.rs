@@ -72,7 +72,7 @@ impl Backbone {
     }
 }
 
-impl crate::cache::FeatureExtractor for Backbone {
+impl essg_sim::cache::FeatureExtractor for Backbone {
     fn dim(&self) -> usize {
         FEATURE_DIM
     }
