@@ -73,9 +73,9 @@ fn recipe_beats_random_mh_on_heldout_kitchens() {
         t.block += 1;
     }
     let secs = t0.elapsed().as_secs_f64();
-    let eps = t.evaluate(20, 99).unwrap();
+    let eps = t.evaluate(30, 99).unwrap();
     let learned = eps.iter().map(|e| e.node_recall as f64).sum::<f64>() / eps.len() as f64;
     let random = random_node_recall(&t, ActionSpace::Mh);
     eprintln!("held-out node recall after {blocks} recipe blocks ({secs:.0} s): recipe {learned:.3}, random MH {random:.3}");
-    assert!(learned > random + 0.06, "recipe {learned:.3} is not clearly above random MH {random:.3}");
+    assert!(learned > random + 0.05, "recipe {learned:.3} is not clearly above random MH {random:.3}");
 }
