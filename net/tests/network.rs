@@ -114,7 +114,8 @@ fn one_update_changes_every_trainable_part() {
 fn mh_stop_head_starts_at_its_prior() {
     tch::manual_seed(3);
     let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = NetConfig::small();
+    // The recipe's prior (the default, 1/40, is checked by the early-stop figure below).
+    let cfg = NetConfig { stop_prior: essg_sim::netconfig::UNIFORM_STOP_PRIOR, ..NetConfig::small() };
     let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
     let st = steps(ActionSpace::Mh, 4, 2);
     let refs: Vec<&net::StepObs> = st.iter().collect();
@@ -123,11 +124,11 @@ fn mh_stop_head_starts_at_its_prior() {
     let starts = Tensor::zeros([8], (Kind::Int64, Device::Cpu));
     let (out, _) = netw.core(&enc, &o.stagnation, &starts, 2, 4, &netw.zero_state(4));
     let p_stop: Vec<f32> = Vec::try_from(out.logits[2].softmax(-1, Kind::Float).select(1, 1)).unwrap();
-    let prior = essg_sim::netconfig::STOP_PRIOR as f32;
+    let prior = cfg.stop_prior as f32;
     assert!(p_stop.iter().all(|&p| (p - prior).abs() < 0.5 * prior), "{p_stop:?}");
     // A fresh policy's episodes run to the 40-step budget about as often as the uniform
     // random policy's (1/505 per step): the earlier prior of 1/40 ended 64 % of them early.
     let early = |p: f32| 1.0 - (1.0 - p).powi(40);
     let worst = p_stop.iter().copied().fold(0.0f32, f32::max);
-    assert!(early(worst) < 0.15 && early(0.025) > 0.6, "P(Stop before the budget) {:.3}", early(worst));
+    assert!(early(worst) < 0.15 && early(essg_sim::netconfig::STOP_PRIOR as f32) > 0.6, "P(Stop before the budget) {:.3}", early(worst));
 }

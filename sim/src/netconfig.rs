@@ -3,8 +3,11 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The default MH Stop prior: 1 / (24 x 21 motions + Stop).
-pub const STOP_PRIOR: f64 = 1.0 / 505.0;
+/// The default MH Stop prior (the paper is silent): one Stop per 40-step budget.
+pub const STOP_PRIOR: f64 = 0.025;
+/// The uniform random policy's chance of Stop among the 505 joint MH actions: the recipe's
+/// `net.stop_prior` (an option; 1/40 ends 64 % of a fresh policy's episodes before step 40).
+pub const UNIFORM_STOP_PRIOR: f64 = 1.0 / 505.0;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -33,11 +36,9 @@ pub struct NetConfig {
     pub collision_hidden: i64,
     /// Initial probability of the MH Stop head (its output layer starts near zero with this
     /// prior in the bias). 0.5 is the plain initialisation, which stops half the episodes
-    /// at their first step. The default 1/505 is the uniform random policy's chance of Stop
-    /// among the 505 joint MH actions, so a fresh policy's episodes run to the budget as
-    /// random's do (92 % of them reach 40 steps); the earlier 1/40 ended 64 % of the first
-    /// episodes early, and training spent its first ~300 blocks undoing that. The paper is
-    /// silent.
+    /// at their first step; the default 1/40 is one Stop per step budget (the paper is
+    /// silent). It ends 1 - (39/40)^40 = 64 % of a fresh policy's episodes before step 40;
+    /// `UNIFORM_STOP_PRIOR` (1/505, the recipe's) ends 8 %, as the random policy's do.
     pub stop_prior: f64,
     /// Length of the egocentric input vector (`[env.ego]`; 0: none, as in the paper). The
     /// run config derives it from the env settings.
