@@ -211,6 +211,12 @@ impl GlobalGraph {
     }
 
     /// The GSSG nodes and their global visibility.
+    /// Whether object `o` is a ground-truth node.
+    #[inline]
+    pub fn is_gt_node(&self, o: u32) -> bool {
+        self.gt_node[o as usize]
+    }
+
     pub fn nodes(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
         self.seen.iter().enumerate().filter(|(_, &s)| s).map(|(i, _)| (i as u32, self.g[i]))
     }

@@ -85,7 +85,7 @@ pub fn observe(env: &Env) -> StepObs {
     }
     let ego_vec = if ego.enabled {
         let tau = world.cfg.graph.tau;
-        let below: Vec<(f32, f32, f32)> = g.nodes().filter(|&(o, v)| v < tau && s.gt_nodes.contains(&o)).map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v)).collect();
+        let below: Vec<(f32, f32, f32)> = g.nodes().filter(|&(o, v)| v < tau && g.is_gt_node(o)).map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v)).collect();
         env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps() as f32 / world.cfg.max_steps as f32)
     } else {
         Vec::new()
