@@ -51,6 +51,22 @@ pub struct ActorArgs {
     /// Stop after publishing this many chunks (0: run until SIGTERM).
     #[arg(long, default_value_t = 0)]
     pub max_chunks: u64,
+    /// Give up with an error when no learner of the run has answered for this many seconds
+    /// (at the start, or after the learner went away); 0: wait until SIGTERM.
+    #[arg(long, default_value_t = 0)]
+    pub wait_timeout: u64,
+}
+
+/// Why no learner answers yet: nothing connected at the endpoints, or connected but no
+/// learner of this run among the peers.
+fn link_state(session: &zenoh::Session, run: &str) -> String {
+    let peers = session.info().peers_zid().wait().count();
+    let routers = session.info().routers_zid().wait().count();
+    if peers + routers == 0 {
+        "nothing is connected at the endpoint: no process listens there, or it refuses the connection".into()
+    } else {
+        format!("connected to {peers} peer(s) and {routers} router(s), but no learner of run {run} is alive there (check --run-id)")
+    }
 }
 
 fn host_name() -> String {
@@ -203,13 +219,20 @@ pub fn run(a: ActorArgs) -> Result<()> {
     let mut last_chunk_version = None::<u64>;
     let (mut seq, mut published) = (0u64, 0u64);
     let mut logged_wait = Instant::now() - Duration::from_secs(60);
+    let mut waiting_since = Instant::now();
     while !stop.load(Ordering::SeqCst) {
+        // No learner alive (not yet, or not any more) for longer than --wait-timeout: give up.
+        if learner_up.load(Ordering::SeqCst) {
+            waiting_since = Instant::now();
+        } else if a.wait_timeout > 0 && waiting_since.elapsed() > Duration::from_secs(a.wait_timeout) {
+            bail!("no learner of run {} answered within --wait-timeout {} s at {:?}: {}", a.run_id, a.wait_timeout, tcfg.connect, link_state(&session, &a.run_id));
+        }
         // (Re)join after every appearance of a learner.
         let epoch = learner_epoch.load(Ordering::SeqCst);
         if epoch != seen_epoch || joined.is_none() {
             if !learner_up.load(Ordering::SeqCst) {
                 if logged_wait.elapsed() > Duration::from_secs(10) {
-                    eprintln!("essg-actor {id}: waiting for the learner of run {}", a.run_id);
+                    eprintln!("essg-actor {id}: waiting for the learner of run {} at {:?}: {}", a.run_id, tcfg.connect, link_state(&session, &a.run_id));
                     logged_wait = Instant::now();
                 }
                 std::thread::sleep(Duration::from_millis(50));

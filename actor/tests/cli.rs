@@ -1,5 +1,7 @@
 //! The essg-actor command: bad arguments are refused with the argument named, before any
-//! connection is made; SIGTERM ends an actor that is still waiting for its learner.
+//! connection is made; SIGTERM ends an actor that is still waiting for its learner; with
+//! `--wait-timeout` an actor whose endpoint has no learner gives up, naming the endpoint and
+//! the reason.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -50,6 +52,20 @@ fn sigterm_stops_an_actor_waiting_for_its_learner() {
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(st.success(), "{st}");
+}
+
+#[test]
+fn an_actor_without_a_learner_gives_up_after_its_wait_timeout() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let t0 = Instant::now();
+    let o = actor().args(["--connect", &endpoint, "--run-id", "nobody", "--wait-timeout", "2"]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(t0.elapsed() < Duration::from_secs(30), "gave up after {:?}", t0.elapsed());
+    assert!(err.contains("no learner of run nobody") && err.contains(&endpoint), "{err}");
+    assert!(err.contains("nothing is connected at the endpoint"), "{err}");
+    assert!(!err.contains('\u{1b}'), "no ANSI colour codes in a redirected log: {err}");
 }
 
 extern "C" {

@@ -6,7 +6,8 @@
 pub mod ceiling;
 pub mod plot;
 pub mod runs;
-pub mod stats;
+/// Mean and 95 % t-intervals over seeds (in essg-sim, shared with the learner's sweep).
+pub use essg_sim::stats;
 pub mod traj;
 
 use anyhow::{bail, Context, Result};
@@ -116,7 +117,7 @@ impl WorldArgs {
         None => default_cache.to_path_buf(),
     };
     let cache = if cache.is_none() {
-        sources::open_or_build(&path, &essg_sim::cache::CacheParams::small(), &sources::SceneSource::Procedural { count: procgen }, &|_| {})?
+        sources::open_or_build(&path, &essg_sim::cache::CacheParams::small(), &sources::SceneSource::Procedural { count: procgen }, &|_| {}, None)?
     } else {
         Cache::open(&path)?
     };

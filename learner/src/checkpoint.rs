@@ -9,14 +9,37 @@
 //! naming both; `--resume-from NAME` picks one (and must verify). Rotation keeps the newest
 //! `KEEP` checkpoints and never deletes the newest one that verifies.
 
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use tch::Tensor;
+
+/// The trainer's counters and controller states, `state.json` of a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainerState {
+    /// The last block the checkpoint includes.
+    pub block: u64,
+    pub env_steps: u64,
+    /// Block time so far (collection and updates), seconds.
+    #[serde(default)]
+    pub seconds: f64,
+    /// Adam's step count (its moments are in `optim.safetensors`).
+    pub adam_step: i64,
+    /// The curriculum controller (`Curriculum::to_json`).
+    pub curriculum: serde_json::Value,
+    /// The imitation pretraining's summary once done.
+    #[serde(default)]
+    pub imitation: Option<serde_json::Value>,
+    /// Remote actors: chunks dropped so far, by reason.
+    #[serde(default)]
+    pub dropped_chunks: BTreeMap<String, u64>,
+}
 
 const KEEP: usize = 2;
 const MANIFEST: &str = "MANIFEST.json";
 
 pub struct Checkpoint {
-    pub state: serde_json::Value,
+    pub state: TrainerState,
     /// The actor's envs, trackers and RNG (MessagePack).
     pub actor_state: Vec<u8>,
     pub weights: PathBuf,
@@ -32,7 +55,7 @@ fn io(p: &Path, e: impl std::fmt::Display) -> String {
 pub fn save(
     run: &Path,
     block: u64,
-    state: &serde_json::Value,
+    state: &TrainerState,
     write_weights: &dyn Fn(&Path) -> Result<(), String>,
     optim: &[(String, Tensor)],
     actor: &[(String, Tensor)],
@@ -154,7 +177,7 @@ pub fn load_named(run: &Path, name: &str) -> Result<Checkpoint, String> {
 
 fn load_dir(d: &Path) -> Result<Checkpoint, String> {
     let sp = d.join("state.json");
-    let state: serde_json::Value = serde_json::from_slice(&std::fs::read(&sp).map_err(|e| io(&sp, e))?).map_err(|e| io(&sp, e))?;
+    let state: TrainerState = serde_json::from_slice(&std::fs::read(&sp).map_err(|e| io(&sp, e))?).map_err(|e| io(&sp, format!("not a trainer state: {e}")))?;
     let read = |f: &str| -> Result<Vec<(String, Tensor)>, String> {
         let p = d.join(f);
         if p.exists() {
@@ -166,4 +189,29 @@ fn load_dir(d: &Path) -> Result<Checkpoint, String> {
     let ap = d.join("actor.msgpack");
     let actor_state = std::fs::read(&ap).map_err(|e| io(&ap, e))?;
     Ok(Checkpoint { state, actor_state, weights: d.join("weights.safetensors"), optim: read("optim.safetensors")?, actor: read("actor.safetensors")? })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_trainer_state_round_trips_and_names_a_missing_field() {
+        let s = TrainerState {
+            block: 7,
+            env_steps: 640,
+            seconds: 12.5,
+            adam_step: 32,
+            curriculum: serde_json::json!({"stage": 2}),
+            imitation: None,
+            dropped_chunks: BTreeMap::from([("stale".to_string(), 3)]),
+        };
+        let text = serde_json::to_string(&s).unwrap();
+        assert_eq!(serde_json::from_str::<TrainerState>(&text).unwrap(), s);
+        // The state of an earlier version (no block time, no drop counts) still loads.
+        let old: TrainerState = serde_json::from_str(r#"{"block": 1, "env_steps": 2, "adam_step": 3, "curriculum": {}}"#).unwrap();
+        assert_eq!((old.seconds, old.dropped_chunks.len()), (0.0, 0));
+        let e = serde_json::from_str::<TrainerState>(r#"{"block": 1, "adam_step": 3, "curriculum": {}}"#).unwrap_err();
+        assert!(e.to_string().contains("env_steps"), "{e}");
+    }
 }

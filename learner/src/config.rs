@@ -232,8 +232,15 @@ pub struct DistConfig {
     /// `compact` (cached poses; the actor's cache must hash the same as the learner's) or
     /// `full` (chunks carry the images).
     pub encoding: essg_proto::wire::Encoding,
-    /// Wait for this many actors before the first block.
+    /// Wait for this many actors before the first block; after it, see `below_min_actors`.
     pub min_actors: usize,
+    /// What a block does when fewer than `min_actors` actors are alive after the first:
+    /// `continue` (the default: the block goes on with the actors there, fewer env steps,
+    /// and a warning says how many) or `wait` (the block waits until `min_actors` actors
+    /// have delivered, at most `min_actors_timeout_s`, then the run fails naming them).
+    pub below_min_actors: BelowMinActors,
+    /// `below_min_actors = "wait"`: how long a block waits for `min_actors` actors.
+    pub min_actors_timeout_s: f64,
     /// Synchronous mode: complete a block with the chunks received after this many seconds
     /// (stragglers are cut off).
     pub block_timeout_s: f64,
@@ -246,6 +253,15 @@ pub struct DistConfig {
     pub transport: essg_proto::transport::TransportConfig,
 }
 
+/// `distributed.below_min_actors`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BelowMinActors {
+    #[default]
+    Continue,
+    Wait,
+}
+
 impl Default for DistConfig {
     fn default() -> Self {
         DistConfig {
@@ -255,6 +271,8 @@ impl Default for DistConfig {
             max_policy_lag: 2,
             encoding: essg_proto::wire::Encoding::Compact,
             min_actors: 1,
+            below_min_actors: BelowMinActors::Continue,
+            min_actors_timeout_s: 600.0,
             block_timeout_s: 600.0,
             spawn_actors: 0,
             spawn_envs: 16,
@@ -380,6 +398,9 @@ impl RunConfig {
         d.transport.validate("distributed.transport").map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
         if d.min_actors == 0 || d.min_actors > 1024 {
             return Err(inv("distributed.min_actors", "must be between 1 and 1024"));
+        }
+        if !(d.min_actors_timeout_s > 0.0 && d.min_actors_timeout_s.is_finite()) {
+            return Err(inv("distributed.min_actors_timeout_s", "must be a positive number of seconds"));
         }
         if !(d.block_timeout_s > 0.0 && d.block_timeout_s.is_finite()) {
             return Err(inv("distributed.block_timeout_s", "must be a positive number of seconds"));

@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod remote;
 pub mod runlock;
 pub use essg_net::rollout;
+pub mod sweep;
 pub mod updates;
 
 use anyhow::{bail, Context, Result};
@@ -36,8 +37,10 @@ use std::time::Instant;
 use tch::{nn, Device};
 
 #[derive(Parser, Debug)]
-#[command(name = "essg-learner", version, about = "Train an ESSG navigation policy (PPO or REINFORCE) from a config")]
+#[command(name = "essg-learner", version, about = "Train an ESSG navigation policy (PPO or REINFORCE) from a config", args_conflicts_with_subcommands = true)]
 pub struct LearnerArgs {
+    #[command(subcommand)]
+    pub command: Option<LearnerCommand>,
     /// Run config (configs/*.toml). With --resume the run folder's own config is used.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -57,6 +60,9 @@ pub struct LearnerArgs {
     /// Episodes per held-out scene with --eval-only (the paper's final table uses 30).
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
+    /// With --eval-only: argmax actions (`train.eval_deterministic`) instead of sampling.
+    #[arg(long)]
+    pub greedy: bool,
     /// Override the config's block budget.
     #[arg(long)]
     pub blocks: Option<u64>,
@@ -90,6 +96,14 @@ pub struct LearnerArgs {
     /// Print the status of the running learner of --run-id (reached through --connect) as JSON and exit.
     #[arg(long)]
     pub status: bool,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum LearnerCommand {
+    /// The paper's scenario table: every scenario x seed as a run folder (resumable), each
+    /// run's final held-out evaluation, results.md / results.json with 95 % intervals over
+    /// seeds beside the paper's figures, and the curves and path-length figures.
+    Sweep(sweep::SweepArgs),
 }
 
 /// Loads libtorch's CUDA library (dropped by `--as-needed` linking) and picks the device.
@@ -139,7 +153,9 @@ pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
             eprintln!("building cache {}: scene {} ({name}, {poses} poses)", d.cache.display(), index + 1);
         }
     };
-    sources::open_or_build(&d.cache, &params, &source, &progress).with_context(|| format!("cache {}", d.cache.display()))
+    // SIGTERM during the build stops it and removes its partial files.
+    let stop = essg_proto::signal::stop_flag();
+    sources::open_or_build(&d.cache, &params, &source, &progress, Some(&stop)).with_context(|| format!("cache {}", d.cache.display()))
 }
 
 fn scene_pool(world: &World, spec: &str, key: &str) -> Result<Vec<usize>> {
@@ -190,13 +206,16 @@ impl Trainer {
         }
         let eval_pool = scene_pool(&world, &cfg.data.eval_scenes, "data.eval_scenes")?;
         let netcfg = cfg.net();
-        if cache.meta.feature_dim == 0 && !cache.meta.params.stores_rgb() {
+        let rgb_cnn = netcfg.use_rgb && cache.meta.feature_dim == 0;
+        if rgb_cnn && !cache.meta.params.stores_rgb() {
             bail!("{}: the cache stores neither RGB images nor backbone features", cache.path.display());
         }
         if netcfg.use_depth && !cache.meta.params.stores_depth() {
             bail!("net.use_depth: the cache {} stores no depth images", cache.path.display());
         }
-        for (k, convs) in [("net.rgb_convs", &netcfg.rgb_convs), ("net.depth_convs", &netcfg.depth_convs)] {
+        // Only the conv stacks the network runs must fit the cache's images.
+        let stacks = [(rgb_cnn, "net.rgb_convs", &netcfg.rgb_convs), (netcfg.use_depth, "net.depth_convs", &netcfg.depth_convs)];
+        for (_, k, convs) in stacks.into_iter().filter(|s| s.0) {
             if essg_net::NetConfig::conv_output(convs, cache.meta.params.image_size as i64) == 0 {
                 bail!("{k}: the conv stack does not fit the cache's {} px images", cache.meta.params.image_size);
             }
@@ -244,22 +263,20 @@ impl Trainer {
         .map_err(anyhow::Error::msg)?;
         self.vs.load(&ck.weights).with_context(|| format!("loading {}", ck.weights.display()))?;
         let s = &ck.state;
-        let step = s["adam_step"].as_i64().context("checkpoint state: adam_step")?;
-        self.adam.restore(&ck.optim, step).map_err(anyhow::Error::msg)?;
-        self.curriculum = Curriculum::from_json(&s["curriculum"]).map_err(anyhow::Error::msg)?;
+        self.adam.restore(&ck.optim, s.adam_step).map_err(anyhow::Error::msg)?;
+        self.curriculum = Curriculum::from_json(&s.curriculum).map_err(anyhow::Error::msg)?;
         if let Some(actor) = &mut self.actor {
             if ck.actor_state.is_empty() {
                 bail!("the checkpoint holds no local actor state (it comes from a run with remote actors)");
             }
             actor.restore(&self.world, &ck.actor_state, &ck.actor).map_err(anyhow::Error::msg)?;
         }
-        self.block = s["block"].as_u64().context("checkpoint state: block")? + 1;
-        self.env_steps = s["env_steps"].as_u64().context("checkpoint state: env_steps")?;
-        self.seconds = s["seconds"].as_f64().unwrap_or(0.0);
-        self.imitation = s.get("imitation").filter(|v| !v.is_null()).cloned();
-        if let (Some(r), Some(d)) = (&self.remote, s.get("dropped_chunks")) {
-            let earlier: std::collections::BTreeMap<String, u64> = serde_json::from_value(d.clone()).context("checkpoint state: dropped_chunks")?;
-            r.restore_dropped(&earlier);
+        self.block = s.block + 1;
+        self.env_steps = s.env_steps;
+        self.seconds = s.seconds;
+        self.imitation = s.imitation.clone().filter(|v| !v.is_null());
+        if let Some(r) = &self.remote {
+            r.restore_dropped(&s.dropped_chunks);
         }
         Ok(())
     }
@@ -267,11 +284,15 @@ impl Trainer {
     pub fn save_checkpoint(&self, run: &Path, block: u64) -> Result<PathBuf> {
         let (actor_bytes, actor_t) = self.actor.as_ref().map(|a| a.snapshot()).unwrap_or_default();
         let (optim, step) = self.adam.state();
-        let state = serde_json::json!({
-            "block": block, "env_steps": self.env_steps, "seconds": self.seconds, "adam_step": step,
-            "curriculum": self.curriculum.to_json(), "imitation": self.imitation,
-            "dropped_chunks": self.remote.as_ref().map(|r| r.dropped()).unwrap_or_default(),
-        });
+        let state = checkpoint::TrainerState {
+            block,
+            env_steps: self.env_steps,
+            seconds: self.seconds,
+            adam_step: step,
+            curriculum: self.curriculum.to_json(),
+            imitation: self.imitation.clone(),
+            dropped_chunks: self.remote.as_ref().map(|r| r.dropped()).unwrap_or_default(),
+        };
         checkpoint::save(run, block, &state, &|p| self.vs.save(p).map_err(|e| e.to_string()), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::msg)
     }
 
@@ -396,6 +417,9 @@ fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
 }
 
 pub fn run(a: LearnerArgs) -> Result<()> {
+    if let Some(LearnerCommand::Sweep(s)) = a.command {
+        return sweep::run(s);
+    }
     if a.status {
         let mut tc = essg_proto::transport::TransportConfig::default();
         a.transport.apply(&mut tc);
@@ -431,6 +455,12 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     if a.resume_from.is_some() && !(a.resume || a.eval_only) {
         bail!("--resume-from goes with --resume or --eval-only");
     }
+    if a.greedy {
+        if !a.eval_only {
+            bail!("--greedy goes with --eval-only (for training runs set train.eval_deterministic)");
+        }
+        cfg.train.eval_deterministic = true;
+    }
     // One training learner per run folder, taken before anything in it is touched.
     let _lock = if a.eval_only {
         None
@@ -442,7 +472,8 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     if a.eval_only {
         t.resume_from(&run, a.resume_from.as_deref())?;
         let eps = t.evaluate(a.episodes, cfg.train.seed ^ 0xe7a1)?;
-        let row = TableRow::from_episodes(&format!("block {}", t.block - 1), &eps);
+        let label = format!("block {}{}", t.block - 1, if cfg.train.eval_deterministic { " greedy" } else { "" });
+        let row = TableRow::from_episodes(&label, &eps);
         print!("{}", format_table(std::slice::from_ref(&row)));
         println!("{}", serde_json::to_string(&row)?);
         return Ok(());

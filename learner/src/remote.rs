@@ -8,7 +8,7 @@
 //! logged. Blocks are assembled synchronously (one policy version, every live actor's
 //! chunk, stragglers cut off after a timeout) or asynchronously (bounded policy lag).
 
-use crate::config::{DistConfig, RunConfig};
+use crate::config::{BelowMinActors, DistConfig, RunConfig};
 use anyhow::{bail, Context, Result};
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::Cache;
@@ -415,16 +415,27 @@ impl Remote {
         let t0 = Instant::now();
         let mut waited_log = Instant::now();
         let mut st = self.shared.lock();
+        // `min_actors` holds for the first block, and for every block with `below_min_actors = "wait"`.
+        let wait = self.cfg.below_min_actors == BelowMinActors::Wait;
+        let hold_min = first || wait;
+        let min = self.cfg.min_actors;
         let chunks: Vec<Chunk> = loop {
             if stop.load(Ordering::SeqCst) {
                 bail!("stopped while waiting for rollout chunks");
             }
             let live: Vec<String> = st.actors.values().filter(|a| a.alive && a.joined).map(|a| a.id.clone()).collect();
+            if wait && !first && t0.elapsed().as_secs_f64() > self.cfg.min_actors_timeout_s {
+                bail!(
+                    "the block waited {:.0} s (distributed.min_actors_timeout_s) for distributed.min_actors = {min} actors with below_min_actors = \"wait\"; alive and joined: {} {live:?}",
+                    t0.elapsed().as_secs_f64(),
+                    live.len()
+                );
+            }
             if self.cfg.synchronous {
                 let have: Vec<String> = st.pending.iter().map(|c| c.actor.clone()).collect();
-                let enough = !first || have.len() >= self.cfg.min_actors;
+                let enough = !hold_min || have.len() >= min;
                 let all_in = !live.is_empty() && live.iter().all(|a| have.contains(a));
-                if (all_in && enough) || (!have.is_empty() && t0.elapsed() > timeout) {
+                if (all_in && enough) || (!have.is_empty() && t0.elapsed() > timeout && (!wait || enough)) {
                     if !all_in {
                         eprintln!("essg-learner: block completed without {:?} after {:.0} s", live.iter().filter(|a| !have.contains(a)).collect::<Vec<_>>(), t0.elapsed().as_secs_f64());
                     }
@@ -437,7 +448,7 @@ impl Remote {
                 let (version, max_lag) = (st.version, self.cfg.max_policy_lag);
                 drop_stale(&mut st, |v| version.saturating_sub(v) > max_lag);
                 let envs: usize = st.pending.iter().map(|c| c.b as usize).sum();
-                if envs >= want_envs && (!first || live.len() >= self.cfg.min_actors) {
+                if envs >= want_envs && (!hold_min || live.len() >= min) {
                     let mut v = Vec::new();
                     let mut got = 0;
                     while got < want_envs {
@@ -449,7 +460,7 @@ impl Remote {
                 }
             }
             if waited_log.elapsed() > Duration::from_secs(15) {
-                eprintln!("essg-learner: waiting for rollout chunks ({} actors alive and joined, {} chunks pending)", live.len(), st.pending.len());
+                eprintln!("essg-learner: waiting for rollout chunks ({} actors alive and joined, {} chunks pending, min_actors {min})", live.len(), st.pending.len());
                 waited_log = Instant::now();
             }
             st = self.shared.cv.wait_timeout(st, Duration::from_millis(100)).unwrap_or_else(|p| p.into_inner()).0;
@@ -464,6 +475,10 @@ impl Remote {
             dropped: st.dropped.values().sum::<u64>() - st.dropped_at_block,
         };
         st.dropped_at_block = st.dropped.values().sum();
+        if info.actors < min {
+            let steps: u64 = chunks.iter().map(|c| c.b as u64 * c.t as u64).sum();
+            eprintln!("essg-learner: warning: this block has {} actor(s), below distributed.min_actors = {min} (below_min_actors = \"continue\"): {steps} env steps", info.actors);
+        }
         st.lag = (info.lag_min, info.lag_mean, info.lag_max);
         drop(st);
         let mut blk = Block::from_chunks(&chunks, self.image_size, self.device).map_err(anyhow::Error::msg)?;

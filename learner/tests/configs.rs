@@ -12,9 +12,14 @@ fn every_run_config_parses_and_validates() {
         if p.extension().is_some_and(|x| x == "toml") {
             let c = RunConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
             let name = p.file_name().unwrap().to_str().unwrap().to_string();
-            if name.ends_with("-small.toml") || name == "quickstart.toml" || name == "recipe.toml" {
+            if name.ends_with("-small.toml") || name == "quickstart.toml" || name.starts_with("recipe") {
                 assert_eq!(c.preset, "small", "{name}");
             } else {
+                // The paper's inputs, reward and core: no option beyond the paper is on.
+                let n = c.net();
+                assert!(n.use_rgb && n.use_graphs && n.core == essg_sim::netconfig::CoreKind::Lstm, "{name}: the paper's network");
+                assert_eq!(c.env.reward.kind, essg_sim::reward::RewardKind::Paper, "{name}: the paper's reward");
+                assert!(!c.env.ego.enabled && !c.teacher.enabled(), "{name}: no egocentric inputs, no teacher");
                 // The paper's sizes: state 1888 with depth, 1632 without; LSTM 1024.
                 let want = if c.net().use_depth { 1888 } else { 1632 };
                 assert_eq!(c.net().state_dim(), want, "{}", p.display());

@@ -52,8 +52,9 @@ fn ppo_beats_random_on_heldout_kitchens() {
     assert!(learned > random + 0.05, "PPO {learned:.3} is not clearly above random {random:.3}");
 }
 
-/// The recipe (configs/recipe.toml: the oracle teacher mixed into PPO, egocentric inputs,
-/// column-band depth) learns the MH task fast: after a short run on FloorPlan1-27 its
+/// The recipe (configs/recipe.toml: the oracle teacher mixed into PPO, the egocentric maps,
+/// the recall reward, the lean feed-forward network) learns the MH task fast: after a short
+/// run on FloorPlan1-27 (and 40 procedural kitchens) its
 /// held-out Node Recall on FloorPlan28-30 is clearly above the uniform random MH policy's
 /// on the same scenes.
 #[test]

@@ -171,3 +171,88 @@ fn a_damaged_checkpoint_falls_back_to_the_newest_intact_one() {
     let newest = std::fs::read_to_string(ck.join("LATEST")).unwrap().trim().to_string();
     essg_learner::checkpoint::verify(&ck.join(&newest)).unwrap();
 }
+
+/// `essg-learner sweep` on two tiny scenarios x two seeds: every run gets its final
+/// held-out evaluation and the results table; a second sweep skips what is done; a run
+/// whose `final.json` is gone (killed before its final evaluation) is resumed, not retrained.
+#[test]
+fn sweep_skips_finished_runs_and_resumes_unfinished_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = config(dir.path(), 1);
+    let b = dir.path().join("sh16.toml");
+    std::fs::write(&b, std::fs::read_to_string(&a).unwrap().replace("action_space = \"mh\"", "action_space = \"sh16\"").replace("enabled = true", "enabled = false")).unwrap();
+    let out = dir.path().join("sweep");
+    let scenarios = format!("{},{}", a.display(), b.display());
+    let sweep = || learner(&["sweep", "--scenarios", &scenarios, "--seeds", "2", "--seed", "3", "--budget", "blocks:2", "--episodes", "1", "--out", out.to_str().unwrap()]);
+    let first = sweep();
+    let text = String::from_utf8_lossy(&first.stdout).to_string();
+    assert!(first.status.success(), "{text}\n{}", String::from_utf8_lossy(&first.stderr));
+    let runs = ["run-seed3", "run-seed4", "sh16-seed3", "sh16-seed4"];
+    let mtime = |r: &str| std::fs::metadata(out.join("runs").join(r).join("final.json")).unwrap().modified().unwrap();
+    let before: Vec<_> = runs.iter().map(|r| mtime(r)).collect();
+    let results: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let table = results["scenarios"].as_array().unwrap();
+    assert_eq!(table.len(), 2);
+    assert!(table.iter().all(|s| s["seeds"] == 2 && s["node_recall"]["mean"].as_f64().is_some_and(|v| (0.0..=1.0).contains(&v))));
+    assert_eq!(results["runs"].as_array().unwrap().iter().map(|r| r["blocks"].as_u64().unwrap()).collect::<Vec<_>>(), vec![2; 4]);
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("| run | 2 |") && md.contains("| sh16 | 2 |"), "{md}");
+    // Again: everything is done.
+    let second = sweep();
+    let text = String::from_utf8_lossy(&second.stdout).to_string();
+    assert!(second.status.success() && text.matches("skipped").count() == 4, "{text}");
+    assert_eq!(runs.iter().map(|r| mtime(r)).collect::<Vec<_>>(), before);
+    // A run without its final table is resumed from its checkpoint and evaluated again.
+    std::fs::remove_file(out.join("runs/sh16-seed4/final.json")).unwrap();
+    let third = sweep();
+    let text = String::from_utf8_lossy(&third.stdout).to_string();
+    assert!(third.status.success() && text.contains("sh16-seed4: resuming") && text.matches("skipped").count() == 3, "{text}");
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("runs/sh16-seed4/final.json")).unwrap()).unwrap();
+    assert_eq!(r["blocks"], 2, "resumed, not trained again");
+    // A nonsense budget is refused before anything runs.
+    let bad = learner(&["sweep", "--scenarios", &scenarios, "--budget", "weeks:2", "--out", dir.path().join("bad").to_str().unwrap()]);
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--budget"));
+}
+
+/// SIGTERM while the learner builds its cache stops the build and leaves no partial files.
+#[test]
+fn sigterm_during_the_cache_build_leaves_no_partial_cache() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("big.lmdb");
+    let cfg = dir.path().join("big.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "preset = \"small\"\n[data]\ncache = \"{}\"\nkitchens = \"\"\nprocgen = 400\ntrain_scenes = \"Proc0000\"\neval_scenes = \"Proc0001\"\n[train]\nenvs = 2\nrollout = 4\nblocks = 1\n[env]\naction_space = \"mh\"\n",
+            cache.display()
+        ),
+    )
+    .unwrap();
+    let mut c = Command::new(env!("CARGO_BIN_EXE_essg-learner"))
+        .args(["--config", cfg.to_str().unwrap(), "--run-dir", dir.path().join("run").to_str().unwrap()])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(c.stderr.take().unwrap());
+    let mut text = String::new();
+    let mut line = String::new();
+    while !line.contains("scene 3 (") {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "the learner ended before building:\n{text}");
+        text += &line;
+    }
+    assert!(cache.with_extension("partial").exists(), "the build writes its partial file first");
+    // SAFETY: kill(2) on our own child.
+    unsafe { kill(c.id() as i32, 15) };
+    let t0 = std::time::Instant::now();
+    let st = c.wait().unwrap();
+    std::io::Read::read_to_string(&mut err, &mut text).unwrap();
+    assert!(t0.elapsed() < std::time::Duration::from_secs(30), "the build went on after SIGTERM");
+    assert!(!st.success() && text.contains("stopped by a signal"), "{st}: {text}");
+    assert!(!cache.with_extension("partial").exists() && !cache.exists(), "files left behind: {:?}", std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect::<Vec<_>>());
+}
+
+extern "C" {
+    fn kill(pid: i32, sig: i32) -> i32;
+}

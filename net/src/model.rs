@@ -3,10 +3,14 @@
 //! heads (SH: one categorical; MH: rotation, length and Stop), the value head and the
 //! collision head on the depth features (bypassing the core).
 //!
+//! Options beyond the paper (its configs leave them off): the egocentric inputs' embedding,
+//! a feed-forward core (`net.core = "mlp"`), and a state vector without the RGB embedding
+//! or the graph encoders (`net.use_rgb`, `net.use_graphs`).
+//!
 //! Parameters live under stable names (`rgb`, `depth`, `lssg`, `gssg`, `core`, `heads`, ...)
 //! so actor and learner load the same checkpoints.
 
-use essg_sim::netconfig::NetConfig;
+use essg_sim::netconfig::{CoreKind, NetConfig};
 use crate::graph::GraphEncoder;
 use crate::obs::ObsTensors;
 use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
@@ -68,8 +72,15 @@ pub struct Encoded {
     /// State vector without the stagnation embedding: `[M, state_dim - stagnation_dim]`.
     pub partial: Tensor,
     pub depth_feat: Option<Tensor>,
-    /// GSSG embedding `[M, graph_dim]` (the stagnation signal's input).
+    /// The stagnation signal's input: the GSSG embedding `[M, graph_dim]` (the paper's), or
+    /// the egocentric embedding `[M, ego_dim]` without `net.use_graphs`.
     pub gssg: Tensor,
+}
+
+/// The core: the paper's LSTM, or feed-forward ReLU layers.
+enum Core {
+    Lstm(nn::LSTM),
+    Mlp(Vec<nn::Linear>),
 }
 
 /// Outputs of the heads for a batch of steps.
@@ -84,15 +95,14 @@ pub struct PolicyNet {
     pub cfg: NetConfig,
     pub space: ActionSpace,
     pub device: Device,
-    rgb: RgbEncoder,
+    rgb: Option<RgbEncoder>,
     depth: Option<(Vec<nn::Conv2D>, nn::Linear)>,
     collision: Option<Mlp2>,
     act_emb: Vec<nn::Embedding>,
     ego: Option<nn::Linear>,
     stag: Mlp2,
-    lssg: GraphEncoder,
-    gssg: GraphEncoder,
-    core: nn::LSTM,
+    graphs: Option<(GraphEncoder, GraphEncoder)>,
+    core: Core,
     post: nn::Linear,
     post_norm: nn::LayerNorm,
     heads: Vec<Mlp2>,
@@ -104,12 +114,14 @@ impl PolicyNet {
     /// features (0: the small RGB CNN on images).
     pub fn new(p: &nn::Path, cfg: &NetConfig, space: ActionSpace, rgb_features: i64) -> PolicyNet {
         let c = cfg;
-        let rgb = if rgb_features > 0 {
-            RgbEncoder::Features(nn::linear(p / "rgb" / "head", rgb_features, c.rgb_dim, Default::default()))
-        } else {
-            let last = c.rgb_convs.last().map_or(3, |l| l[0]);
-            RgbEncoder::Cnn(conv_stack(&(p / "rgb"), 3, &c.rgb_convs), nn::linear(p / "rgb" / "out", last, c.rgb_dim, Default::default()))
-        };
+        let rgb = c.use_rgb.then(|| {
+            if rgb_features > 0 {
+                RgbEncoder::Features(nn::linear(p / "rgb" / "head", rgb_features, c.rgb_dim, Default::default()))
+            } else {
+                let last = c.rgb_convs.last().map_or(3, |l| l[0]);
+                RgbEncoder::Cnn(conv_stack(&(p / "rgb"), 3, &c.rgb_convs), nn::linear(p / "rgb" / "out", last, c.rgb_dim, Default::default()))
+            }
+        });
         let depth = c.use_depth.then(|| {
             let last = c.depth_convs.last().map_or(1, |l| l[0]);
             (conv_stack(&(p / "depth"), 1, &c.depth_convs), nn::linear(p / "depth" / "out", last * c.depth_columns.max(1), c.depth_dim, Default::default()))
@@ -136,7 +148,12 @@ impl PolicyNet {
                 }
             });
         }
-        let core = nn::lstm(p / "core", c.state_dim(), c.core_hidden, nn::RNNConfig { num_layers: c.core_layers, batch_first: true, ..Default::default() });
+        let core = match c.core {
+            CoreKind::Lstm => Core::Lstm(nn::lstm(p / "core", c.state_dim(), c.core_hidden, nn::RNNConfig { num_layers: c.core_layers, batch_first: true, ..Default::default() })),
+            CoreKind::Mlp => Core::Mlp(
+                (0..c.core_layers).map(|i| nn::linear(p / "core" / format!("l{i}"), if i == 0 { c.state_dim() } else { c.core_hidden }, c.core_hidden, Default::default())).collect(),
+            ),
+        };
         PolicyNet {
             cfg: c.clone(),
             space,
@@ -147,8 +164,7 @@ impl PolicyNet {
             act_emb,
             ego: (c.ego_inputs > 0).then(|| nn::linear(p / "ego", c.ego_inputs, c.ego_dim, Default::default())),
             stag: Mlp2::new(&(p / "stagnation"), 3, c.stagnation_hidden, c.stagnation_dim),
-            lssg: GraphEncoder::new(&(p / "lssg"), c),
-            gssg: GraphEncoder::new(&(p / "gssg"), c),
+            graphs: c.use_graphs.then(|| (GraphEncoder::new(&(p / "lssg"), c), GraphEncoder::new(&(p / "gssg"), c))),
             core,
             post: nn::linear(p / "post", c.core_hidden, c.core_hidden, Default::default()),
             post_norm: nn::layer_norm(p / "post_norm", vec![c.core_hidden], Default::default()),
@@ -166,10 +182,11 @@ impl PolicyNet {
     /// Encodes every input except the stagnation signal.
     pub fn encode(&self, o: &ObsTensors) -> Result<Encoded, String> {
         let rgb = match (&self.rgb, &o.rgb_features, &o.rgb_images) {
-            (RgbEncoder::Features(l), Some(f), _) => l.forward(f).relu(),
-            (RgbEncoder::Cnn(convs, out), _, Some(img)) => out.forward(&run_convs(convs, img)).relu(),
-            (RgbEncoder::Features(_), ..) => return Err("the network reads cached backbone features; the cache has none".into()),
-            (RgbEncoder::Cnn(..), ..) => return Err("the network reads RGB images; the cache stores none".into()),
+            (None, ..) => None,
+            (Some(RgbEncoder::Features(l)), Some(f), _) => Some(l.forward(f).relu()),
+            (Some(RgbEncoder::Cnn(convs, out)), _, Some(img)) => Some(out.forward(&run_convs(convs, img)).relu()),
+            (Some(RgbEncoder::Features(_)), ..) => return Err("the network reads cached backbone features; the cache has none".into()),
+            (Some(RgbEncoder::Cnn(..)), ..) => return Err("the network reads RGB images; the cache stores none".into()),
         };
         let depth_feat = match (&self.depth, &o.depth) {
             (Some((convs, out)), Some(d)) => Some(out.forward(&run_convs_columns(convs, &(d.clamp(0.0, 10.0) / 10.0), self.cfg.depth_columns)).relu()),
@@ -180,21 +197,29 @@ impl PolicyNet {
             ActionSpace::Mh => self.act_emb[0].forward(&o.prev_action.select(1, 0)) + self.act_emb[1].forward(&o.prev_action.select(1, 1)),
             _ => self.act_emb[0].forward(&o.prev_action.select(1, 0)),
         };
-        let lssg = self.lssg.forward(&o.lssg);
-        let gssg = self.gssg.forward(&o.gssg);
-        let mut parts = vec![rgb];
-        if let Some(d) = &depth_feat {
-            parts.push(d.shallow_clone());
-        }
-        parts.extend([act, lssg, gssg.shallow_clone()]);
-        match (&self.ego, &o.ego) {
-            (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => parts.push(l.forward(e).relu()),
+        let ego = match (&self.ego, &o.ego) {
+            (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => Some(l.forward(e).relu()),
             (Some(_), Some(e)) => return Err(format!("the network reads {} egocentric inputs, the observations carry {}", self.cfg.ego_inputs, e.size()[1])),
             (Some(_), None) => return Err("the network reads egocentric inputs ([env.ego]); the observations carry none".into()),
             (None, Some(_)) => return Err("the observations carry egocentric inputs the network does not read".into()),
-            (None, None) => {}
+            (None, None) => None,
+        };
+        let mut parts: Vec<Tensor> = rgb.into_iter().collect();
+        if let Some(d) = &depth_feat {
+            parts.push(d.shallow_clone());
         }
-        Ok(Encoded { partial: Tensor::cat(&parts, 1), depth_feat, gssg })
+        parts.push(act);
+        let summary = match (&self.graphs, &ego) {
+            (Some((l, g)), _) => {
+                let gssg = g.forward(&o.gssg);
+                parts.extend([l.forward(&o.lssg), gssg.shallow_clone()]);
+                gssg
+            }
+            (None, Some(e)) => e.shallow_clone(),
+            (None, None) => return Err("a network without graph encoders needs the egocentric inputs".into()),
+        };
+        parts.extend(ego);
+        Ok(Encoded { partial: Tensor::cat(&parts, 1), depth_feat, gssg: summary })
     }
 
     /// Runs the core over `t` steps of `b` envs (inputs time-major: row `k * b + e` is step
@@ -202,6 +227,14 @@ impl PolicyNet {
     /// `starts[k * b + e]` is 1 (a new episode). Returns the head outputs and the final state.
     pub fn core(&self, enc: &Encoded, stagnation: &Tensor, starts: &Tensor, t: i64, b: i64, state: &(Tensor, Tensor)) -> (Outputs, (Tensor, Tensor)) {
         let x = Tensor::cat(&[enc.partial.shallow_clone(), self.stag.forward(stagnation)], 1);
+        let lstm = match &self.core {
+            Core::Lstm(l) => l,
+            Core::Mlp(layers) => {
+                // No memory: every row at once; the state passes through untouched.
+                let y = layers.iter().fold(x, |y, l| l.forward(&y).relu());
+                return (self.heads_out(&y, enc), (state.0.shallow_clone(), state.1.shallow_clone()));
+            }
+        };
         let x = x.view([t, b, -1]);
         let keep: Tensor = (starts.to_kind(Kind::Float) * -1.0 + 1.0).view([t, 1, b, 1]);
         let (mut h, mut c) = (state.0.shallow_clone(), state.1.shallow_clone());
@@ -210,21 +243,26 @@ impl PolicyNet {
             let m = keep.get(k);
             h = &h * &m;
             c = &c * &m;
-            let (y, st) = self.core.seq_init(&x.get(k).unsqueeze(1), &nn::LSTMState((h, c)));
+            let (y, st) = lstm.seq_init(&x.get(k).unsqueeze(1), &nn::LSTMState((h, c)));
             let nn::LSTMState((h2, c2)) = st;
             h = h2;
             c = c2;
             outs.push(y.squeeze_dim(1));
         }
         let y = Tensor::cat(&outs, 0);
-        let z = self.post_norm.forward(&self.post.forward(&y)).relu();
+        (self.heads_out(&y, enc), (h, c))
+    }
+
+    /// The heads on the core's output `y` (`[M, core_hidden]`).
+    fn heads_out(&self, y: &Tensor, enc: &Encoded) -> Outputs {
+        let z = self.post_norm.forward(&self.post.forward(y)).relu();
         let logits = self.heads.iter().map(|hd| hd.forward(&z)).collect();
         let value = self.value.forward(&z).squeeze_dim(1);
         let collision = match (&self.collision, &enc.depth_feat) {
             (Some(m), Some(d)) => Some(m.forward(d).squeeze_dim(1)),
             _ => None,
         };
-        (Outputs { logits, value, collision }, (h, c))
+        Outputs { logits, value, collision }
     }
 }
 

@@ -44,8 +44,10 @@ impl ObsTensors {
             }
         }
         let (ni, si) = (n as i64, s as i64);
-        let lg: Vec<GraphRef> = steps.iter().map(|st| GraphRef { nodes: &st.lssg.nodes, edges: &st.lssg.edges }).collect();
-        let gg: Vec<GraphRef> = steps.iter().map(|st| GraphRef { nodes: &st.gssg.nodes, edges: &st.gssg.edges }).collect();
+        // Without `net.use_graphs` the graphs are not batched at all (empty batches).
+        let graphs: &[&StepObs] = if needs.graphs { steps } else { &[] };
+        let lg: Vec<GraphRef> = graphs.iter().map(|st| GraphRef { nodes: &st.lssg.nodes, edges: &st.lssg.edges }).collect();
+        let gg: Vec<GraphRef> = graphs.iter().map(|st| GraphRef { nodes: &st.gssg.nodes, edges: &st.gssg.edges }).collect();
         let prev: Vec<i64> = steps.iter().flat_map(|st| st.prev_action).collect();
         let stag: Vec<f32> = steps.iter().flat_map(|st| st.stagnation).collect();
         let ego_len = steps.first().map_or(0, |st| st.ego.len());

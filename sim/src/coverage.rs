@@ -34,6 +34,12 @@ pub struct Reach {
     /// Per heading class (`heading mod hstep`) and position: the positions one translation
     /// from which ends there.
     pred: Vec<Vec<Vec<u32>>>,
+    /// The distinct translation lengths of the action set, metres.
+    pub lengths: Vec<f32>,
+    /// Per pose and length (`pose * lengths.len() + l`): the translation's outcome (end
+    /// position, distance really travelled, blocked), so that planners need not walk the
+    /// kinematics again.
+    moves: Vec<(u32, f32, bool)>,
 }
 
 fn gcd(a: u16, b: u16) -> u16 {
@@ -59,11 +65,15 @@ impl Reach {
         let hstep = step.max(1);
         let n = s.space.num_positions() as u32;
         let mut succ = vec![Vec::new(); n as usize * hs as usize];
+        let nl = lengths.len();
+        let mut moves = vec![(0u32, 0f32, false); n as usize * hs as usize * nl];
         for p in 0..n {
             for h in 0..hs {
-                let v = &mut succ[s.pose(p, h) as usize];
-                for &l in &lengths {
+                let pose = s.pose(p, h) as usize;
+                let v = &mut succ[pose];
+                for (li, &l) in lengths.iter().enumerate() {
                     let m = kinematics::apply(&s.space, cfg.kinematics, cfg.substep, p, h, l, 0);
+                    moves[pose * nl + li] = (m.pos, m.actual_dist, m.blocked);
                     if m.pos != p && !v.contains(&m.pos) {
                         v.push(m.pos);
                     }
@@ -82,7 +92,18 @@ impl Reach {
                 }
             }
         }
-        Reach { scene, hstep, succ, pred }
+        Reach { scene, hstep, succ, pred, lengths, moves }
+    }
+
+    /// The index of a translation length in [`Reach::lengths`].
+    pub fn length_index(&self, length: f32) -> Option<usize> {
+        self.lengths.iter().position(|l| (l - length).abs() < 1e-6)
+    }
+
+    /// The outcome of translating `lengths[li]` metres from `pos` along heading `h`: (end
+    /// position, distance really travelled, blocked), as `kinematics::apply` gives it.
+    pub fn translation(&self, s: &EnvScene, pos: u32, h: u16, li: usize) -> (u32, f32, bool) {
+        self.moves[s.pose(pos, h) as usize * self.lengths.len() + li]
     }
 
     /// The headings reachable in place from heading `h0`.

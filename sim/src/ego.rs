@@ -8,6 +8,10 @@
 //!   agent and turned to its heading (row 0 ahead), with four channels: floor seen and free,
 //!   floor seen and blocked (obstacles), cells visited, and the remaining deficit
 //!   `max(0, tau - g)` of the GSSG nodes whose box centre lies in the cell;
+//! - optionally (`coarse_cells` > 0) a second, coarse map of `coarse_cells` x
+//!   `coarse_cells` cells of `coarse_cell` metres, also centred on the agent and turned to
+//!   its heading, with the same four channels as fractions of each cell (sampled on the
+//!   fine cells' spacing): the memory of the rest of the room, beyond the fine map's reach;
 //! - `t / T`, whether the last step collided, and the distance it really travelled (in
 //!   units of the longest move, 2 m).
 //!
@@ -38,11 +42,15 @@ pub struct EgoConfig {
     pub cell: f32,
     /// How far a look reaches for the map, metres (the visibility distance).
     pub view_distance: f32,
+    /// Side of the coarse map in cells (0: none; else odd).
+    pub coarse_cells: usize,
+    /// Coarse cell size, metres (sampled at about `cell` spacing).
+    pub coarse_cell: f32,
 }
 
 impl Default for EgoConfig {
     fn default() -> Self {
-        EgoConfig { enabled: false, map_cells: 11, cell: 0.25, view_distance: 1.5 }
+        EgoConfig { enabled: false, map_cells: 11, cell: 0.25, view_distance: 1.5, coarse_cells: 0, coarse_cell: 1.0 }
     }
 }
 
@@ -57,12 +65,18 @@ impl EgoConfig {
         if !(self.view_distance > 0.0 && self.view_distance <= 10.0) {
             return Err(("ego.view_distance".into(), format!("{} m: use (0, 10] m", self.view_distance)));
         }
+        if self.coarse_cells != 0 && (self.coarse_cells % 2 == 0 || !(3..=63).contains(&self.coarse_cells)) {
+            return Err(("ego.coarse_cells".into(), format!("{}: use 0 (none) or an odd number from 3 to 63", self.coarse_cells)));
+        }
+        if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
+            return Err(("ego.coarse_cell".into(), format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));
+        }
         Ok(())
     }
 
     /// Length of the egocentric vector of a step (0 when off).
     pub fn len(&self) -> usize {
-        if self.enabled { self.map_cells * self.map_cells * MAP_CHANNELS + SCALARS } else { 0 }
+        if self.enabled { (self.map_cells * self.map_cells + self.coarse_cells * self.coarse_cells) * MAP_CHANNELS + SCALARS } else { 0 }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -125,41 +139,65 @@ impl EgoMemory {
     /// (box centre x, z, remaining deficit) of nodes below tau.
     #[allow(clippy::too_many_arguments)]
     pub fn features(&self, cfg: &EgoConfig, space: &FreeSpace, x: f32, z: f32, heading_deg: f32, nodes: &[(f32, f32, f32)], t_frac: f32) -> Vec<f32> {
-        let n = cfg.map_cells;
+        let mut out = vec![0f32; cfg.len()];
+        let fine = cfg.map_cells * cfg.map_cells * MAP_CHANNELS;
+        self.map_into(&mut out[..fine], cfg, space, (x, z, heading_deg), nodes, cfg.map_cells, cfg.cell, 1);
+        if cfg.coarse_cells > 0 {
+            // An odd count keeps the samples off the fine cells' borders (the coarse map is
+            // centred on the agent, which stands at a fine cell's centre on the lattice).
+            let sub = ((cfg.coarse_cell / cfg.cell).round() as usize).max(1) | 1;
+            let coarse = cfg.coarse_cells * cfg.coarse_cells * MAP_CHANNELS;
+            self.map_into(&mut out[fine..fine + coarse], cfg, space, (x, z, heading_deg), nodes, cfg.coarse_cells, cfg.coarse_cell, sub);
+        }
+        let k = out.len() - SCALARS;
+        out[k] = t_frac;
+        out[k + 1] = if self.collided { 1.0 } else { 0.0 };
+        out[k + 2] = self.travelled / LONGEST_MOVE;
+        out
+    }
+
+    /// One map of `n` x `n` cells of `size` metres around the pose `(x, z, heading)`, each
+    /// sampled at `sub` x `sub` points: channels 0-2 the fraction of points seen and free,
+    /// seen and blocked, and visited; channel 3 the deficit of the nodes in the cell
+    /// (summed, at most 1).
+    #[allow(clippy::too_many_arguments)]
+    fn map_into(&self, out: &mut [f32], cfg: &EgoConfig, space: &FreeSpace, pose: (f32, f32, f32), nodes: &[(f32, f32, f32)], n: usize, size: f32, sub: usize) {
+        let (x, z, heading_deg) = pose;
         let c = (n / 2) as f32;
-        let mut out = vec![0f32; n * n * MAP_CHANNELS + SCALARS];
         let ((fx, fz), (rx, rz)) = frame(heading_deg);
         let plane = |ch: usize, a: usize, b: usize| (ch * n + a) * n + b;
+        let w = 1.0 / (sub * sub) as f32;
+        // Sample offsets inside a cell, in cell units, centred on the cell's centre.
+        let offs: Vec<f32> = (0..sub).map(|i| (i as f32 + 0.5) / sub as f32 - 0.5).collect();
         for a in 0..n {
-            // Row 0 is the farthest ahead.
-            let fwd = (c - a as f32) * cfg.cell;
             for b in 0..n {
-                let side = (b as f32 - c) * cfg.cell;
-                let (wx, wz) = (x + fwd * fx + side * rx, z + fwd * fz + side * rz);
-                let k = key(cfg.cell, wx, wz);
-                if self.seen.contains(&k) {
-                    let ch = if space.is_free(wx, wz) { 0 } else { 1 };
-                    out[plane(ch, a, b)] = 1.0;
-                }
-                if self.visited.contains(&k) {
-                    out[plane(2, a, b)] = 1.0;
+                for &da in &offs {
+                    for &db in &offs {
+                        // Row 0 is the farthest ahead.
+                        let fwd = (c - a as f32 - da) * size;
+                        let side = (b as f32 - c + db) * size;
+                        let (wx, wz) = (x + fwd * fx + side * rx, z + fwd * fz + side * rz);
+                        let k = key(cfg.cell, wx, wz);
+                        if self.seen.contains(&k) {
+                            let ch = if space.is_free(wx, wz) { 0 } else { 1 };
+                            out[plane(ch, a, b)] += w;
+                        }
+                        if self.visited.contains(&k) {
+                            out[plane(2, a, b)] += w;
+                        }
+                    }
                 }
             }
         }
         for &(ox, oz, deficit) in nodes {
             let (f, s) = to_agent(heading_deg, ox - x, oz - z);
-            let a = (c - f / cfg.cell).round();
-            let b = (c + s / cfg.cell).round();
+            let a = (c - f / size).round();
+            let b = (c + s / size).round();
             if a >= 0.0 && b >= 0.0 && (a as usize) < n && (b as usize) < n {
                 let v = &mut out[plane(3, a as usize, b as usize)];
                 *v = (*v + deficit).min(1.0);
             }
         }
-        let k = n * n * MAP_CHANNELS;
-        out[k] = t_frac;
-        out[k + 1] = if self.collided { 1.0 } else { 0.0 };
-        out[k + 2] = self.travelled / LONGEST_MOVE;
-        out
     }
 
     pub fn seen_cells(&self) -> usize {
@@ -194,5 +232,34 @@ mod tests {
         assert!(m.visited.contains(&(0, 0)));
         assert_eq!(cfg.len(), 11 * 11 * 4 + 3);
         assert!(EgoConfig { map_cells: 10, ..cfg.clone() }.validate().is_err());
+        assert!(EgoConfig { coarse_cells: 4, ..cfg.clone() }.validate().is_err());
+        assert!(EgoConfig { coarse_cells: 9, coarse_cell: 0.1, ..cfg.clone() }.validate().is_err());
+    }
+
+    #[test]
+    fn the_coarse_map_remembers_what_the_fine_map_cannot_reach() {
+        let cfg = EgoConfig { enabled: true, coarse_cells: 9, coarse_cell: 1.0, ..EgoConfig::default() };
+        cfg.validate().unwrap();
+        let scene = crate::procgen::generate(&Default::default(), 0);
+        let space = FreeSpace::build(&scene, &crate::freespace::LatticeParams::default());
+        let mut m = EgoMemory::default();
+        // Look along +z from the origin, then stand 3 m behind it (-z), facing +z again.
+        m.look(&cfg, 0.0, 0.0, 0.0);
+        let f = m.features(&cfg, &space, 0.0, -3.0, 0.0, &[(0.0, 1.0, 0.5)], 0.5);
+        assert_eq!(f.len(), cfg.len());
+        assert_eq!(cfg.len(), (11 * 11 + 9 * 9) * 4 + 3);
+        let fine = 11 * 11 * 4;
+        let seen = |ch0: usize, ch1: usize| f[ch0] + f[ch1];
+        // The fine map reaches 1.25 m ahead: nothing of the first look, 3-4.5 m ahead.
+        assert!((0..11 * 11).all(|i| seen(i, 11 * 11 + i) == 0.0), "the fine map saw nothing");
+        let plane = |ch: usize, a: usize, b: usize| fine + (ch * 9 + a) * 9 + b;
+        // Coarse row 4 is the agent's; row 1 is 3 m ahead, row 0 4 m ahead.
+        let s1 = seen(plane(0, 1, 4), plane(1, 1, 4));
+        assert!(s1 > 0.0 && s1 <= 1.0, "3 m ahead was seen, as a fraction: {s1}");
+        assert_eq!(seen(plane(0, 8, 4), plane(1, 8, 4)), 0.0, "4 m behind was never seen");
+        assert!(f[plane(2, 1, 4)] > 0.0, "the first pose, 3 m ahead, was visited");
+        assert_eq!(f[plane(2, 4, 4)], 0.0, "the current pose is not visited yet");
+        assert!((f[plane(3, 0, 4)] - 0.5).abs() < 1e-6, "the node's deficit lies 4 m ahead");
+        assert_eq!(f[f.len() - 3], 0.5);
     }
 }

@@ -8,11 +8,11 @@
 
 use crate::actions::{Action, ActionSpace, Command, StageMask};
 use crate::cache::{Cache, CachedScene};
-use crate::error::ConfigError;
+use crate::error::{ConfigError, EnvError};
 use crate::freespace::FreeSpace;
 use crate::graph::{GlobalGraph, GraphParams};
 use crate::kinematics::{self, KinematicsMode};
-use crate::reward::{Events, RewardParams};
+use crate::reward::{Events, RewardKind, RewardParams};
 use crate::stagnation::StagnationParams;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -275,7 +275,11 @@ impl Env {
 
     fn current_potential(&self) -> f32 {
         let g = self.graph_ref();
-        self.world.cfg.reward.potential(g.node_recall(), g.mean_visibility(), g.edge_recall(), g.diversity, self.t)
+        let r = &self.world.cfg.reward;
+        match r.kind {
+            RewardKind::Paper => r.potential(g.node_recall(), g.mean_visibility(), g.edge_recall(), g.diversity, self.t),
+            RewardKind::Recall => r.recall_potential(g.node_recall(), g.progress(self.world.cfg.graph.tau)),
+        }
     }
 
     /// Sets the curriculum stage (1..=4) whose masks decide admissibility.
@@ -290,12 +294,12 @@ impl Env {
 
     /// Applies an action. An action outside the space (or inadmissible at the stage) is a
     /// caller bug in a policy and is refused with an error rather than guessed at.
-    pub fn step(&mut self, action: Action) -> Result<StepInfo, String> {
+    pub fn step(&mut self, action: Action) -> Result<StepInfo, EnvError> {
         let world = Arc::clone(&self.world);
         let cfg = &world.cfg;
-        let cmd = cfg.action_space.decode(action).ok_or_else(|| format!("{action:?} is not an action of {}", cfg.action_space.name()))?;
+        let cmd = cfg.action_space.decode(action).ok_or_else(|| EnvError::ForeignAction { action: format!("{action:?}"), space: cfg.action_space.name() })?;
         if !cmd.stop && !cfg.action_space.admissible(action, &self.mask) {
-            return Err(format!("{action:?} is not admissible at curriculum stage {}", self.stage));
+            return Err(EnvError::NotAdmissible { action: format!("{action:?}"), stage: self.stage });
         }
         Ok(self.apply(&world, cmd, action))
     }
@@ -340,7 +344,11 @@ impl Env {
             self.ego.travelled = info.actual_dist;
         }
         let potential = self.current_potential();
-        info.reward = potential - self.potential + ev.reward(&cfg.reward);
+        let events = match cfg.reward.kind {
+            RewardKind::Paper => ev.reward(&cfg.reward),
+            RewardKind::Recall => cfg.reward.recall_events(info.collided, info.stopped, self.graph_ref().node_recall()),
+        };
+        info.reward = potential - self.potential + events;
         self.potential = potential;
         info.truncated = !info.stopped && self.t >= cfg.max_steps;
         info.done = info.stopped || info.truncated;
@@ -447,14 +455,14 @@ impl Env {
     }
 
     /// Rebuilds an env from a snapshot taken over the same world.
-    pub fn restore(world: Arc<World>, s: EnvSnapshot) -> Result<Env, String> {
+    pub fn restore(world: Arc<World>, s: EnvSnapshot) -> Result<Env, EnvError> {
         let n = world.scenes.len();
         if s.pool.is_empty() || s.pool.iter().any(|&p| p >= n) || s.scene >= n {
-            return Err(format!("env snapshot names scenes outside the {n} of the cache"));
+            return Err(EnvError::Snapshot(format!("names scenes outside the {n} of the cache")));
         }
         let sc = &world.scenes[s.scene];
         if s.pos as usize >= sc.space.num_positions() || s.heading >= sc.space.headings || s.graph.g.len() != sc.n_objects {
-            return Err(format!("env snapshot does not fit scene {}", sc.name));
+            return Err(EnvError::Snapshot(format!("does not fit scene {}", sc.name)));
         }
         let mut graphs: Vec<Option<GlobalGraph>> = (0..n).map(|_| None).collect();
         graphs[s.scene] = Some(s.graph);
@@ -535,12 +543,12 @@ impl BatchEnv {
 
     /// Steps every env with its action; returns the step infos. Episodes finished in this
     /// step are appended to the list drained by [`BatchEnv::take_finished`].
-    pub fn step(&mut self, actions: &[Action]) -> Result<&[StepInfo], String> {
+    pub fn step(&mut self, actions: &[Action]) -> Result<&[StepInfo], EnvError> {
         if actions.len() != self.envs.len() {
-            return Err(format!("{} actions for {} envs", actions.len(), self.envs.len()));
+            return Err(EnvError::BatchSize { actions: actions.len(), envs: self.envs.len() });
         }
         for (i, (e, &a)) in self.envs.iter_mut().zip(actions).enumerate() {
-            let info = e.step(a).map_err(|m| format!("env {i}: {m}"))?;
+            let info = e.step(a).map_err(|m| EnvError::InBatch { index: i, source: Box::new(m) })?;
             if info.done {
                 self.finished.push(e.episode_stats());
                 e.reset();

@@ -58,3 +58,27 @@ impl ConfigError {
         ConfigError::Invalid { key: key.to_string(), reason: reason.into() }
     }
 }
+
+/// Refusals of the environment: a policy's action that the env cannot take (a caller bug,
+/// refused rather than guessed at), a batch of the wrong size, or a snapshot that does not
+/// fit the world it is restored into.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("{action} is not an action of {space}")]
+    ForeignAction { action: String, space: &'static str },
+    #[error("{action} is not admissible at curriculum stage {stage}")]
+    NotAdmissible { action: String, stage: u8 },
+    #[error("{actions} actions for {envs} envs")]
+    BatchSize { actions: usize, envs: usize },
+    #[error("env {index}: {source}")]
+    InBatch { index: usize, source: Box<EnvError> },
+    #[error("env snapshot: {0}")]
+    Snapshot(String),
+}
+
+/// The callers that still report errors as text (the rollout, the learner's updates).
+impl From<EnvError> for String {
+    fn from(e: EnvError) -> String {
+        e.to_string()
+    }
+}

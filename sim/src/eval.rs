@@ -16,7 +16,7 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
 }
 
 /// One row of the final table.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TableRow {
     pub label: String,
     pub episodes: usize,

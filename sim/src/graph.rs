@@ -195,6 +195,16 @@ impl GlobalGraph {
         if self.n_gt_nodes == 0 { 0.0 } else { self.n_discovered as f32 / self.n_gt_nodes as f32 }
     }
 
+    /// Mean over ground-truth nodes of `min(g, tau) / tau`: how far the nodes are toward
+    /// discovery (the `recall` reward's progress term).
+    pub fn progress(&self, tau: f32) -> f32 {
+        if self.n_gt_nodes == 0 || tau <= 0.0 {
+            return 0.0;
+        }
+        let sum: f32 = self.g.iter().zip(&self.gt_node).filter(|(_, &gt)| gt).map(|(&g, _)| g.min(tau) / tau).sum();
+        sum / self.n_gt_nodes as f32
+    }
+
     /// Edge recall: ground-truth edges seen over all ground-truth edges.
     pub fn edge_recall(&self) -> f32 {
         if self.n_gt_edges == 0 { 0.0 } else { self.n_edges_seen as f32 / self.n_gt_edges as f32 }

@@ -33,5 +33,6 @@ pub mod reward;
 pub mod scene;
 pub mod sources;
 pub mod stagnation;
+pub mod stats;
 pub mod visibility;
 pub mod vocab;

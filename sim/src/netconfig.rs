@@ -5,6 +5,18 @@ use serde::{Deserialize, Serialize};
 
 /// The default MH Stop prior (the paper is silent): one Stop per 40-step budget.
 pub const STOP_PRIOR: f64 = 0.025;
+/// The recurrent core of the paper (a 2-layer LSTM) or a feed-forward one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CoreKind {
+    /// The paper's: an LSTM of `core_layers` layers, replayed step by step.
+    #[default]
+    Lstm,
+    /// `core_layers` ReLU layers without memory (an option: the egocentric map carries the
+    /// episode's memory). Every row of a block runs in one batch.
+    Mlp,
+}
+
 /// The uniform random policy's chance of Stop among the 505 joint MH actions: the recipe's
 /// `net.stop_prior` (an option; 1/40 ends 64 % of a fresh policy's episodes before step 40).
 pub const UNIFORM_STOP_PRIOR: f64 = 1.0 / 505.0;
@@ -48,6 +60,14 @@ pub struct NetConfig {
     /// Columns the depth CNN's output keeps (1: global average pooling, the paper's; more:
     /// average over rows only, per column band, so "blocked straight ahead" is representable).
     pub depth_columns: i64,
+    /// The core (`lstm`, the paper's, or `mlp`).
+    pub core: CoreKind,
+    /// Whether the state vector holds the RGB embedding (the paper's) or not (an option for
+    /// the egocentric recipe: the map and the node positions say where to go).
+    pub use_rgb: bool,
+    /// Whether the state vector holds the LSSG and GSSG graph encoders (the paper's). Off,
+    /// the stagnation signal compares the egocentric embedding instead of the GSSG's.
+    pub use_graphs: bool,
 }
 
 impl Default for NetConfig {
@@ -81,6 +101,9 @@ impl NetConfig {
             ego_inputs: 0,
             ego_dim: 128,
             depth_columns: 1,
+            core: CoreKind::Lstm,
+            use_rgb: true,
+            use_graphs: true,
         }
     }
 
@@ -108,6 +131,9 @@ impl NetConfig {
             ego_inputs: 0,
             ego_dim: 128,
             depth_columns: 1,
+            core: CoreKind::Lstm,
+            use_rgb: true,
+            use_graphs: true,
         }
     }
 
@@ -121,7 +147,8 @@ impl NetConfig {
 
     /// Width of the concatenated state vector fed to the core.
     pub fn state_dim(&self) -> i64 {
-        self.rgb_dim + if self.use_depth { self.depth_dim } else { 0 } + self.action_dim + self.stagnation_dim + 2 * self.graph_dim + if self.ego_inputs > 0 { self.ego_dim } else { 0 }
+        let on = |b: bool, d: i64| if b { d } else { 0 };
+        on(self.use_rgb, self.rgb_dim) + on(self.use_depth, self.depth_dim) + self.action_dim + self.stagnation_dim + on(self.use_graphs, 2 * self.graph_dim) + on(self.ego_inputs > 0, self.ego_dim)
     }
 
     pub fn validate(&self) -> Result<(), (String, String)> {
@@ -151,6 +178,9 @@ impl NetConfig {
         }
         if !(0..=1 << 20).contains(&self.ego_inputs) {
             return Err(("net.ego_inputs".into(), "must be between 0 and 2^20".into()));
+        }
+        if !self.use_graphs && self.ego_inputs == 0 {
+            return Err(("net.use_graphs".into(), "false needs the egocentric inputs ([env.ego] enabled): the stagnation signal compares the GSSG embedding or the egocentric one".into()));
         }
         if !(self.stop_prior > 0.0 && self.stop_prior < 1.0) {
             return Err(("net.stop_prior".into(), "must be a probability in (0, 1)".into()));
@@ -191,5 +221,10 @@ mod tests {
         NetConfig::small().validate().unwrap();
         let bad = NetConfig { graph_hidden: 30, ..NetConfig::small() };
         assert_eq!(bad.validate().unwrap_err().0, "net.graph_hidden");
+        let lean = NetConfig { use_rgb: false, use_graphs: false, core: CoreKind::Mlp, ..NetConfig::small() };
+        assert_eq!(lean.validate().unwrap_err().0, "net.use_graphs", "without graphs the stagnation signal needs the ego inputs");
+        let lean = NetConfig { ego_inputs: 487, ..lean };
+        lean.validate().unwrap();
+        assert_eq!(lean.state_dim(), 64 + 16 + 16 + 128);
     }
 }

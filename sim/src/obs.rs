@@ -188,10 +188,13 @@ pub struct VisualNeeds {
     pub rgb_features: usize,
     pub rgb_images: bool,
     pub depth: bool,
+    /// Whether the network reads the LSSG and GSSG (`net.use_graphs`).
+    pub graphs: bool,
 }
 
 /// Which visual inputs a network of this config needs from a cache.
 pub fn visual_needs(cfg: &crate::netconfig::NetConfig, cache: &Cache) -> VisualNeeds {
-    VisualNeeds { rgb_features: cache.meta.feature_dim as usize, rgb_images: cache.meta.feature_dim == 0, depth: cfg.use_depth }
+    let rgb = cfg.use_rgb;
+    VisualNeeds { rgb_features: if rgb { cache.meta.feature_dim as usize } else { 0 }, rgb_images: rgb && cache.meta.feature_dim == 0, depth: cfg.use_depth, graphs: cfg.use_graphs }
 }
 

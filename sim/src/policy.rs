@@ -102,27 +102,14 @@ impl Oracle {
     /// with the environment's aggregation and redundancy rules (an object already observed
     /// from a position, in the episode or earlier in `poses`, adds nothing from it again).
     fn gain(&mut self, env: &Env, s: &EnvScene, poses: &[(u32, u16)]) -> f32 {
-        let cfg = &env.world().cfg.graph;
-        let g = env.graph();
-        // (object, global visibility so far, positions of `poses` it was observed from)
+        // (object, global visibility so far) of the objects `poses` have seen
         self.scratch.clear();
         let mut gain = 0.0;
         for (k, &(pos, h)) in poses.iter().enumerate() {
             for &(o, l) in s.local(s.pose(pos, h)) {
-                // Only ground-truth nodes this episode can complete count towards Node Recall.
-                if !self.useful.get(o as usize).copied().unwrap_or(false) {
-                    continue;
-                }
-                let earlier = poses[..k].iter().any(|&(p, hh)| p == pos && s.local(s.pose(p, hh)).iter().any(|x| x.0 == o));
-                if cfg.redundancy_control && (g.was_observed(o as u32, pos) || earlier) {
-                    continue;
-                }
-                let (cur, seen) = match self.scratch.iter().find(|x| x.0 == o) {
-                    Some(x) => (x.1, true),
-                    None => (g.g[o as usize], g.is_seen(o as u32)),
-                };
-                let new = if seen { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
-                gain += new.min(cfg.tau) - cur.min(cfg.tau);
+                let earlier = || poses[..k].iter().any(|&(p, hh)| p == pos && s.local(s.pose(p, hh)).iter().any(|x| x.0 == o));
+                let Some((new, add)) = self.sighting(env, o as u32, l, pos, earlier) else { continue };
+                gain += add;
                 match self.scratch.iter_mut().find(|x| x.0 == o) {
                     Some(x) => x.1 = new,
                     None => self.scratch.push((o, new)),
@@ -132,16 +119,62 @@ impl Oracle {
         gain
     }
 
-    fn motion(env: &Env, s: &EnvScene, pos: u32, h: u16, a: Action) -> Option<(u32, u16, bool)> {
+    /// [`Oracle::gain`] of the two poses `[first, second]`, given `g1` = `gain(&[first])`
+    /// just computed (its per-object state still in the scratch): the first pose is not
+    /// scored again, and the sum runs in the same order, so the value is the same.
+    fn gain_after(&self, env: &Env, s: &EnvScene, g1: f32, first: (u32, u16), second: (u32, u16)) -> f32 {
+        let (pos, h) = second;
+        let mut gain = g1;
+        for &(o, l) in s.local(s.pose(pos, h)) {
+            let earlier = || first.0 == pos && s.local(s.pose(first.0, first.1)).iter().any(|x| x.0 == o);
+            if let Some((_, add)) = self.sighting(env, o as u32, l, pos, earlier) {
+                gain += add;
+            }
+        }
+        gain
+    }
+
+    /// One more sighting of object `o` with local visibility `l` from `pos`, after the
+    /// poses in the scratch (`earlier`: whether one of them, at `pos` too, saw it): its new
+    /// global visibility and its gain toward tau, or `None` when it counts for nothing (not a
+    /// ground-truth node this episode can complete, or a repeat the redundancy control drops).
+    fn sighting(&self, env: &Env, o: u32, l: f32, pos: u32, earlier: impl Fn() -> bool) -> Option<(f32, f32)> {
+        let cfg = &env.world().cfg.graph;
+        let g = env.graph();
+        // Only ground-truth nodes this episode can complete count towards Node Recall.
+        if !self.useful.get(o as usize).copied().unwrap_or(false) {
+            return None;
+        }
+        if cfg.redundancy_control && (g.was_observed(o, pos) || earlier()) {
+            return None;
+        }
+        let (cur, seen) = match self.scratch.iter().find(|x| x.0 as u32 == o) {
+            Some(x) => (x.1, true),
+            None => (g.g[o as usize], g.is_seen(o)),
+        };
+        let new = if seen { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
+        Some((new, new.min(cfg.tau) - cur.min(cfg.tau)))
+    }
+
+    /// Where motion `a` from `(pos, h)` ends, and whether it collides: the scene's move table
+    /// (the kinematics walked once per pose and length), else the kinematics themselves.
+    fn motion(env: &Env, s: &EnvScene, reach: &Reach, pos: u32, h: u16, a: Action) -> Option<(u32, u16, bool)> {
         let cfg = &env.world().cfg;
         let c = cfg.action_space.decode(a)?;
         if c.stop {
             return None;
         }
         let turn = c.rotation_deg / (360 / s.space.headings);
-        let m = kinematics::apply(&s.space, cfg.kinematics, cfg.substep, pos, h, c.length, turn);
-        let collided = c.length > 0.0 && (m.blocked || m.actual_dist < c.length - cfg.reward.collision_tolerance);
-        Some((m.pos, m.heading, collided))
+        let (end, dist, blocked) = match (c.length > 0.0).then(|| reach.length_index(c.length)) {
+            None => (pos, 0.0, false),
+            Some(Some(li)) => reach.translation(s, pos, h, li),
+            Some(None) => {
+                let m = kinematics::apply(&s.space, cfg.kinematics, cfg.substep, pos, h, c.length, turn);
+                (m.pos, m.actual_dist, m.blocked)
+            }
+        };
+        let collided = c.length > 0.0 && (blocked || dist < c.length - cfg.reward.collision_tolerance);
+        Some((end, (h + turn) % s.space.headings, collided))
     }
 
     /// The oracle's action for the env's current state.
@@ -169,10 +202,11 @@ impl Oracle {
         let motions = std::mem::take(&mut self.motions);
         let look = std::mem::take(&mut self.look);
         let left = world.cfg.max_steps.saturating_sub(env.steps());
+        let reach = self.reach(env, env.scene());
         // Many motions end at the same pose (blocked moves, for one): score each pose once.
         let mut seen: std::collections::HashMap<(u32, u16), (f32, f32)> = std::collections::HashMap::new();
         for &a in &motions {
-            let Some((p1, h1, col)) = Self::motion(env, s, pos, h, a) else { continue };
+            let Some((p1, h1, col)) = Self::motion(env, s, &reach, pos, h, a) else { continue };
             if (p1, h1) == (pos, h) {
                 continue; // gains nothing now, and the next state is this one again
             }
@@ -183,11 +217,11 @@ impl Oracle {
                     let mut g2 = g1;
                     if left > 1 {
                         for &b in &look {
-                            if let Some((p2, h2, col2)) = Self::motion(env, s, p1, h1, b) {
+                            if let Some((p2, h2, col2)) = Self::motion(env, s, &reach, p1, h1, b) {
                                 // The second move pays its collision too, as it will when it
                                 // is the first: otherwise waiting in front of a colliding
                                 // move (0.8 G) beats taking it (G - 0.01) for every G < 0.05.
-                                g2 = g2.max(self.gain(env, s, &[(p1, h1), (p2, h2)]) - collision_cost(col2));
+                                g2 = g2.max(self.gain_after(env, s, g1, (p1, h1), (p2, h2)) - collision_cost(col2));
                             }
                         }
                     }
@@ -256,7 +290,7 @@ impl Oracle {
             // distance falls at least every second action.
             let mut choice: Option<((u32, u32, bool), Action)> = None;
             for &a in &self.motions {
-                let Some((p1, h1, col)) = Self::motion(env, s, pos, h0, a) else { continue };
+                let Some((p1, h1, col)) = Self::motion(env, s, &reach, pos, h0, a) else { continue };
                 if (p1, h1) == (pos, h0) || to[p1 as usize] == u32::MAX {
                     continue;
                 }

@@ -2,12 +2,34 @@
 //! `S_t = lambda_node (R_node + lambda_p P_node) + R_edge + lambda_p P_edge + lambda_d D_t - rho t`
 //! plus four event terms (collision, movement, exploration, stop), with every coefficient
 //! from the paper's hyperparameter table.
+//!
+//! `kind = "recall"` is an option beyond the paper (its configs keep `paper`): a reward
+//! aligned with Node Recall. Its potential is `recall_progress * P + recall_node * R_node`,
+//! where `P` is the mean over ground-truth nodes of `min(g, tau) / tau` (per-object progress
+//! toward the discovery threshold); each step costs `step_cost`; a collision costs
+//! `recall_collision` (with no movement bonus for the partial move); and Stop is paid by
+//! what is left to find, `-stop_left * (1 - R_node)`. The paper's potential weighs edge
+//! recall ten times Node Recall and its diversity term pays for every new (object,
+//! position) pair forever, so stopping never pays.
 
 use serde::{Deserialize, Serialize};
+
+/// Which reward an env pays.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardKind {
+    /// The paper's potential and event terms.
+    #[default]
+    Paper,
+    /// The Node-Recall-aligned option (see the module header).
+    Recall,
+}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardParams {
+    /// `paper` (default) or `recall`.
+    pub kind: RewardKind,
     pub lambda_node: f32,
     pub lambda_p: f32,
     pub lambda_d: f32,
@@ -24,6 +46,16 @@ pub struct RewardParams {
     pub collision_tolerance: f32,
     /// A translation earns the movement bonus when it covers more than this.
     pub move_threshold: f32,
+    /// `recall`: weight of the per-object progress toward tau in the potential.
+    pub recall_progress: f32,
+    /// `recall`: weight of Node Recall in the potential.
+    pub recall_node: f32,
+    /// `recall`: cost of every step.
+    pub step_cost: f32,
+    /// `recall`: the collision penalty (<= 0).
+    pub recall_collision: f32,
+    /// `recall`: a Stop pays `-stop_left * (1 - Node Recall)`.
+    pub stop_left: f32,
 }
 
 impl Default for RewardParams {
@@ -41,6 +73,12 @@ impl Default for RewardParams {
             stop_min_steps: 5,
             collision_tolerance: 0.05,
             move_threshold: 0.05,
+            kind: RewardKind::Paper,
+            recall_progress: 1.0,
+            recall_node: 1.0,
+            step_cost: 0.01,
+            recall_collision: -0.05,
+            stop_left: 1.0,
         }
     }
 }
@@ -59,14 +97,24 @@ impl RewardParams {
             ("stop_bonus", self.stop_bonus),
             ("collision_tolerance", self.collision_tolerance),
             ("move_threshold", self.move_threshold),
+            ("recall_progress", self.recall_progress),
+            ("recall_node", self.recall_node),
+            ("step_cost", self.step_cost),
+            ("recall_collision", self.recall_collision),
+            ("stop_left", self.stop_left),
         ];
         for (k, v) in all {
             if !v.is_finite() {
                 return Err((format!("reward.{k}"), "must be a finite number".into()));
             }
         }
-        if self.collision_penalty > 0.0 {
-            return Err(("reward.collision_penalty".into(), "is a penalty and must be <= 0".into()));
+        for (k, v) in [("collision_penalty", self.collision_penalty), ("recall_collision", self.recall_collision)] {
+            if v > 0.0 {
+                return Err((format!("reward.{k}"), "is a penalty and must be <= 0".into()));
+            }
+        }
+        if self.step_cost < 0.0 || self.stop_left < 0.0 {
+            return Err(("reward.step_cost".into(), "step_cost and stop_left are costs and must be >= 0".into()));
         }
         Ok(())
     }
@@ -76,6 +124,26 @@ impl RewardParams {
         self.lambda_node * (node_recall + self.lambda_p * mean_vis) + edge_recall + self.lambda_p * self.p_edge
             + self.lambda_d * diversity as f32
             - self.rho * t as f32
+    }
+}
+
+impl RewardParams {
+    /// The `recall` potential from Node Recall and the per-object progress toward tau.
+    pub fn recall_potential(&self, node_recall: f32, progress: f32) -> f32 {
+        self.recall_progress * progress + self.recall_node * node_recall
+    }
+
+    /// The `recall` event terms of one step: the step cost, a collision, and a Stop with
+    /// `node_recall` reached.
+    pub fn recall_events(&self, collided: bool, stopped: bool, node_recall: f32) -> f32 {
+        let mut r = -self.step_cost;
+        if collided {
+            r += self.recall_collision;
+        }
+        if stopped {
+            r -= self.stop_left * (1.0 - node_recall);
+        }
+        r
     }
 }
 

@@ -4,11 +4,12 @@
 //! Scene lists are written as ranges of FloorPlan numbers (`1-27`, `28-30`, `1,5,9-12`) or
 //! as explicit names (`FloorPlan28,Proc0003`).
 
-use crate::cache::{build_cache, Cache, CacheParams, Progress};
+use crate::cache::{build_cache_until, Cache, CacheParams, Progress};
 use crate::error::{CacheError, LayoutError};
 use crate::procgen::{self, ProcgenConfig};
 use crate::scene::Scene;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 
 /// The paper's split.
 pub const TRAIN_SCENES: &str = "1-27";
@@ -87,11 +88,12 @@ impl SceneSource {
 
 /// Opens the cache at `path`, building it first from `source` with `params` when it does not
 /// exist (`progress` sees the build).
-pub fn open_or_build(path: &Path, params: &CacheParams, source: &SceneSource, progress: &(dyn Fn(Progress) + Sync)) -> Result<Cache, CacheError> {
+/// With `stop`, a build gives up when it is raised and leaves no partial files.
+pub fn open_or_build(path: &Path, params: &CacheParams, source: &SceneSource, progress: &(dyn Fn(Progress) + Sync), stop: Option<&AtomicBool>) -> Result<Cache, CacheError> {
     if !path.exists() {
         let scenes = source.scenes()?;
         tracing::info!("building cache {} ({}, {} scenes)", path.display(), source.describe(), scenes.len());
-        build_cache(path, &scenes, params, progress)?;
+        build_cache_until(path, &scenes, params, None, progress, stop)?;
     }
     Cache::open(path)
 }

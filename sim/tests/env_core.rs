@@ -83,6 +83,46 @@ fn rewards_follow_the_paper_terms() {
 }
 
 #[test]
+fn the_recall_reward_pays_progress_and_charges_time_collisions_and_what_stop_leaves() {
+    use essg_sim::reward::{RewardKind, RewardParams};
+    let reward = RewardParams { kind: RewardKind::Recall, ..RewardParams::default() };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, reward: reward.clone(), ..EnvConfig::default() }).unwrap();
+    let tau = w.cfg.graph.tau;
+    let potential = |e: &Env| reward.recall_potential(e.graph().node_recall(), e.graph().progress(tau));
+    let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+    // Idle: only the step cost (the paper's reward paid its time penalty rho = 0.001).
+    let idle = e.step(Action::Multi { rotation: 0, length: 0, stop: false }).unwrap();
+    assert!((idle.reward + reward.step_cost).abs() < 1e-6, "idle reward {}", idle.reward);
+    // Every step pays its potential difference less the step cost, a collision its penalty
+    // (no movement bonus for the partial move).
+    let (mut sum, mut collided, mut gained) = (0.0f32, false, false);
+    let start = potential(&e);
+    for k in 0..30 {
+        let before = potential(&e);
+        let i = e.step(Action::Multi { rotation: if k % 3 == 0 { 6 } else { 0 }, length: 20, stop: false }).unwrap();
+        if i.done {
+            break;
+        }
+        let expect = potential(&e) - before - reward.step_cost + if i.collided { reward.recall_collision } else { 0.0 };
+        assert!((i.reward - expect).abs() < 1e-5, "step {k}: reward {} expected {expect}", i.reward);
+        collided |= i.collided;
+        gained |= potential(&e) > before;
+        sum += i.reward;
+    }
+    assert!(collided && gained, "the walk should both collide and find something");
+    assert!(sum.is_finite() && potential(&e) > start);
+    // Stop is charged what is left to find.
+    let nr = e.graph().node_recall();
+    assert!(nr < 1.0);
+    let stop = e.step(ActionSpace::Mh.stop()).unwrap();
+    let expect = -reward.step_cost - reward.stop_left * (1.0 - nr);
+    assert!(stop.stopped && (stop.reward - expect).abs() < 1e-5, "stop reward {} expected {expect}", stop.reward);
+    // The paper's configs keep the paper's reward.
+    assert_eq!(EnvConfig::default().reward.kind, RewardKind::Paper);
+    assert!(RewardParams { recall_collision: 0.1, ..reward.clone() }.validate().is_err());
+}
+
+#[test]
 fn episodes_truncate_at_the_budget() {
     let w = world(ActionSpace::Sh16);
     let mut e = Env::new(Arc::clone(&w), vec![2], 3);

@@ -144,6 +144,31 @@ fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
     }
 }
 
+/// With `below_min_actors = "wait"` a block after the first still needs `min_actors`
+/// actors: one of two actors SIGKILLed, the learner trains no block with one actor and,
+/// after `min_actors_timeout_s`, fails naming the setting; the checkpoints stay.
+#[test]
+fn min_actors_is_held_after_the_first_block_when_told_to_wait() {
+    let Loopback { dir, cache, ep, cfg, run } = loopback(2);
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("min_actors = 2", "min_actors = 2\nbelow_min_actors = \"wait\"\nmin_actors_timeout_s = 8");
+    std::fs::write(&cfg, text).unwrap();
+    let mut l = Proc::spawn("learner", learner(dir.path(), &cfg, &run, &["--blocks", "30"]), dir.path());
+    l.wait_for("published as version 0", Duration::from_secs(60));
+    let mut a1 = Proc::spawn("a1", actor("a1", &ep, &cache), dir.path());
+    let mut a2 = Proc::spawn("a2", actor("a2", &ep, &cache), dir.path());
+    wait_blocks(&mut l, 2, Duration::from_secs(120));
+    a2.signal(libc::SIGKILL);
+    a2.wait_exit(Duration::from_secs(10));
+    let code = l.wait_exit(Duration::from_secs(90));
+    assert!(!code.success(), "the learner went on with one actor:\n{}", l.output());
+    assert!(l.output().contains("distributed.min_actors_timeout_s"), "{}", l.output());
+    let (h, rows) = metrics(&run);
+    assert!(rows.len() >= 2 && rows.len() < 30);
+    assert!(rows.iter().all(|r| r[col(&h, "Dist/actors")] == 2.0), "a block ran with fewer than min_actors actors");
+    a1.signal(libc::SIGTERM);
+    a1.wait_exit(Duration::from_secs(30));
+}
+
 #[test]
 fn asynchronous_blocks_keep_the_policy_lag_bounded() {
     let Loopback { dir, cache, ep, cfg, run } = loopback(2);
@@ -217,6 +242,8 @@ fn faults_on_separate_hosts_kill_cut_and_learner_restart() {
     l.wait_for("actor host-a left", Duration::from_secs(30));
     let n = blocks_done(&l);
     wait_blocks(&mut l, n + 2, Duration::from_secs(120));
+    // The default `below_min_actors = "continue"` says so for each such block.
+    assert!(l.output().contains("below distributed.min_actors = 2"), "no warning for the blocks with one actor:\n{}", l.output());
     let mut a = spawn_in(&h1, "host-a", &ep1);
     a.wait_for("joined run e2e", Duration::from_secs(60));
 

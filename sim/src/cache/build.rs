@@ -107,6 +107,19 @@ pub fn build_cache_with(
     backbone: Option<&dyn FeatureExtractor>,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<CacheMeta, CacheError> {
+    build_cache_until(path, scenes, params, backbone, progress, None)
+}
+
+/// [`build_cache_with`] that gives up when `stop` is raised (checked before each scene and
+/// after each chunk of poses), removing its partial files: a stopped build leaves nothing.
+pub fn build_cache_until(
+    path: &Path,
+    scenes: &[Scene],
+    params: &CacheParams,
+    backbone: Option<&dyn FeatureExtractor>,
+    progress: &(dyn Fn(Progress) + Sync),
+    stop: Option<&std::sync::atomic::AtomicBool>,
+) -> Result<CacheMeta, CacheError> {
     params.validate().map_err(|(k, r)| CacheError::Build(format!("parameter {k}: {r}")))?;
     if backbone.is_some() && !(params.stores_rgb() && params.image_size >= 32) {
         return Err(CacheError::Build("backbone features need RGB images of at least 32 px (image_size, rgb)".into()));
@@ -132,7 +145,16 @@ pub fn build_cache_with(
     let mut summaries = Vec::new();
     let size = params.image_size;
     let fdim = backbone.map_or(0, |b| b.dim());
+    let stopped = || stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst));
+    let give_up = |env: heed::Env| {
+        drop(env);
+        lmdb::remove_files(&partial);
+        CacheError::Build(format!("stopped by a signal; the partial cache {} was removed", partial.display()))
+    };
     for (si, scene) in scenes.iter().enumerate() {
+        if stopped() {
+            return Err(give_up(env));
+        }
         let t0 = Instant::now();
         let space = FreeSpace::build(scene, &params.lattice);
         progress(Progress::Scene { index: si, name: scene.name.clone(), poses: space.num_poses() });
@@ -189,6 +211,9 @@ pub fn build_cache_with(
                 .collect();
             lmdb::put_poses(&env, &partial, si as u16, start as u32, &records)?;
             progress(Progress::Poses((end - start) / 2));
+            if stopped() {
+                return Err(give_up(env));
+            }
         }
         summaries.push(SceneSummary {
             name: scene.name.clone(),

@@ -1,0 +1,46 @@
+//! End-to-end training speed of `configs/recipe.toml` on this machine: env steps per second
+//! of block time (collection with the oracle's labels plus the PPO update), over real
+//! blocks of the recipe's own config. The cache holds the 30 real kitchens only (the
+//! recipe's 200 procedural kitchens change the scene pool, not the cost of a step), built
+//! into a temporary folder. Prints `name: value unit` lines:
+//! - `recipe_env_steps_per_s_end_to_end`: median over the timed blocks;
+//! - `recipe_collect_share`: the fraction of block time spent collecting.
+//!
+//! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12).
+
+use essg_learner::config::RunConfig;
+use essg_learner::Trainer;
+use std::path::Path;
+use tch::Device;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let blocks: usize = std::env::var("ESSG_BENCH_BLOCKS").ok().and_then(|t| t.parse().ok()).unwrap_or(12);
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = RunConfig::load(&root.join("configs/recipe.toml")).unwrap();
+    cfg.data.cache = dir.path().join("bench.lmdb");
+    cfg.data.kitchens = root.join("../shared/data/ithor-kitchens/kitchens");
+    cfg.data.train_procgen = 0;
+    cfg.train.eval_every = 0;
+    cfg.validate().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let mut t = Trainer::new(cfg, Device::Cpu, Some(&run)).unwrap();
+    // Two warm-up blocks (allocations, the oracle's tables), then the timed ones.
+    for _ in 0..2 {
+        t.train_block().unwrap();
+    }
+    let (mut rates, mut shares) = (Vec::new(), Vec::new());
+    for _ in 0..blocks {
+        let (m, _) = t.train_block().unwrap();
+        rates.push(m.steps_per_s);
+        shares.push(m.collect_seconds / m.seconds);
+    }
+    println!("recipe_env_steps_per_s_end_to_end: {:.0} steps/s", median(rates));
+    println!("recipe_collect_share: {:.2} fraction", median(shares));
+}
