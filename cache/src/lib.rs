@@ -232,7 +232,7 @@ fn build(a: BuildArgs) -> Result<()> {
             *scene_name.lock().unwrap() = name;
         }
         Progress::Poses(n) => bar.inc(n as u64),
-    })?;
+    }, None)?;
     bar.finish_and_clear();
     let poses: usize = meta.scenes.iter().map(|s| s.poses).sum();
     println!(

@@ -274,45 +274,43 @@ pub fn run(a: SweepArgs) -> Result<()> {
     let mut results = Vec::new();
     for (k, (label, seed, cfg)) in plan.into_iter().enumerate() {
         let k = k + 1;
-        {
-            let name = format!("{label}-seed{seed}");
-            let run_dir = runs_dir.join(&name);
-            let done = run_dir.join("final.json");
-            if done.exists() {
-                let r: RunResult = serde_json::from_slice(&std::fs::read(&done)?).with_context(|| format!("{}: not a sweep result (delete it to redo the run)", done.display()))?;
-                println!("sweep [{k}/{total}] {name}: done (node recall {:.3}), skipped", r.row.node_recall);
-                results.push(r);
-                continue;
-            }
-            let cfg_path = cfg_dir.join(format!("{name}.toml"));
-            std::fs::write(&cfg_path, toml::to_string(&cfg)?).with_context(|| format!("writing {}", cfg_path.display()))?;
-            let resume = run_dir.join("checkpoints").exists();
-            println!("sweep [{k}/{total}] {name}: {} ({})", if resume { "resuming" } else { "training" }, run_dir.display());
-            let t0 = Instant::now();
-            let mut argv: Vec<String> = ["essg-learner", "--run-dir"].iter().map(|s| s.to_string()).collect();
-            argv.push(run_dir.display().to_string());
-            argv.extend(["--device".to_string(), a.device.clone()]);
-            if resume {
-                argv.push("--resume".into());
-            } else {
-                argv.extend(["--config".to_string(), cfg_path.display().to_string()]);
-            }
-            crate::run(LearnerArgs::try_parse_from(&argv)?)?;
-            let wall_file = run_dir.join("sweep-wall-seconds");
-            let before: f64 = std::fs::read_to_string(&wall_file).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0.0);
-            if stop.load(Ordering::SeqCst) {
-                std::fs::write(&wall_file, format!("{}", before + t0.elapsed().as_secs_f64()))?;
-                bail!("stopped by a signal during {name}; rerun the same command to continue the sweep");
-            }
-            let r = final_evaluation(&run_dir, &label, seed, a.episodes, &a.device, before + t0.elapsed().as_secs_f64())?;
-            std::fs::write(&done, serde_json::to_vec_pretty(&r)?)?;
-            std::fs::remove_file(&wall_file).ok();
-            println!(
-                "sweep [{k}/{total}] {name}: node recall {:.3} ± {:.3} over {} episodes, {} blocks, {} env steps, {:.0} s",
-                r.row.node_recall, r.row.node_recall_std, r.row.episodes, r.blocks, r.env_steps, r.wall_seconds
-            );
+        let name = format!("{label}-seed{seed}");
+        let run_dir = runs_dir.join(&name);
+        let done = run_dir.join("final.json");
+        if done.exists() {
+            let r: RunResult = serde_json::from_slice(&std::fs::read(&done)?).with_context(|| format!("{}: not a sweep result (delete it to redo the run)", done.display()))?;
+            println!("sweep [{k}/{total}] {name}: done (node recall {:.3}), skipped", r.row.node_recall);
             results.push(r);
+            continue;
         }
+        let cfg_path = cfg_dir.join(format!("{name}.toml"));
+        std::fs::write(&cfg_path, toml::to_string(&cfg)?).with_context(|| format!("writing {}", cfg_path.display()))?;
+        let resume = run_dir.join("checkpoints").exists();
+        println!("sweep [{k}/{total}] {name}: {} ({})", if resume { "resuming" } else { "training" }, run_dir.display());
+        let t0 = Instant::now();
+        let mut argv: Vec<String> = ["essg-learner", "--run-dir"].iter().map(|s| s.to_string()).collect();
+        argv.push(run_dir.display().to_string());
+        argv.extend(["--device".to_string(), a.device.clone()]);
+        if resume {
+            argv.push("--resume".into());
+        } else {
+            argv.extend(["--config".to_string(), cfg_path.display().to_string()]);
+        }
+        crate::run(LearnerArgs::try_parse_from(&argv)?)?;
+        let wall_file = run_dir.join("sweep-wall-seconds");
+        let before: f64 = std::fs::read_to_string(&wall_file).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0.0);
+        if stop.load(Ordering::SeqCst) {
+            std::fs::write(&wall_file, format!("{}", before + t0.elapsed().as_secs_f64()))?;
+            bail!("stopped by a signal during {name}; rerun the same command to continue the sweep");
+        }
+        let r = final_evaluation(&run_dir, &label, seed, a.episodes, &a.device, before + t0.elapsed().as_secs_f64())?;
+        std::fs::write(&done, serde_json::to_vec_pretty(&r)?)?;
+        std::fs::remove_file(&wall_file).ok();
+        println!(
+            "sweep [{k}/{total}] {name}: node recall {:.3} ± {:.3} over {} episodes, {} blocks, {} env steps, {:.0} s",
+            r.row.node_recall, r.row.node_recall_std, r.row.episodes, r.blocks, r.env_steps, r.wall_seconds
+        );
+        results.push(r);
     }
     let table = aggregate(&results);
     std::fs::write(a.out.join("results.json"), serde_json::to_vec_pretty(&serde_json::json!({ "budget": a.budget, "scale": a.scale, "episodes": a.episodes, "scenarios": table, "runs": results }))?)?;

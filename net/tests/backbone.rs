@@ -21,7 +21,7 @@ fn backbone_features_are_stored_per_pose() {
     p.lattice.headings = 8;
     let scenes = support::procedural(1, 21);
     let path = dir.path().join("f.lmdb");
-    build_cache_with(&path, &scenes, &p, Some(&b as &dyn essg_sim::cache::FeatureExtractor), &|_| {}).unwrap();
+    build_cache_with(&path, &scenes, &p, Some(&b as &dyn essg_sim::cache::FeatureExtractor), &|_| {}, None).unwrap();
     let c = Cache::open(&path).unwrap();
     assert_eq!(c.meta.feature_dim as usize, FEATURE_DIM);
     assert!(c.meta.backbone.as_deref().unwrap().ends_with("resnet18.safetensors"));

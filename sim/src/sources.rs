@@ -4,7 +4,7 @@
 //! Scene lists are written as ranges of FloorPlan numbers (`1-27`, `28-30`, `1,5,9-12`) or
 //! as explicit names (`FloorPlan28,Proc0003`).
 
-use crate::cache::{build_cache_until, Cache, CacheParams, Progress};
+use crate::cache::{build_cache_with, Cache, CacheParams, Progress};
 use crate::error::{CacheError, LayoutError};
 use crate::procgen::{self, ProcgenConfig};
 use crate::scene::Scene;
@@ -93,7 +93,7 @@ pub fn open_or_build(path: &Path, params: &CacheParams, source: &SceneSource, pr
     if !path.exists() {
         let scenes = source.scenes()?;
         tracing::info!("building cache {} ({}, {} scenes)", path.display(), source.describe(), scenes.len());
-        build_cache_until(path, &scenes, params, None, progress, stop)?;
+        build_cache_with(path, &scenes, params, None, progress, stop)?;
     }
     Cache::open(path)
 }

@@ -96,23 +96,13 @@ pub fn build_cache(
     params: &CacheParams,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<CacheMeta, CacheError> {
-    build_cache_with(path, scenes, params, None, progress)
+    build_cache_with(path, scenes, params, None, progress, None)
 }
 
-/// [`build_cache`] with frozen-backbone features per pose when a backbone is given.
+/// [`build_cache`] with frozen-backbone features per pose when a backbone is given; with
+/// `stop`, the build gives up when it is raised (checked before each scene and after each
+/// chunk of poses) and removes its partial files: a stopped build leaves nothing.
 pub fn build_cache_with(
-    path: &Path,
-    scenes: &[Scene],
-    params: &CacheParams,
-    backbone: Option<&dyn FeatureExtractor>,
-    progress: &(dyn Fn(Progress) + Sync),
-) -> Result<CacheMeta, CacheError> {
-    build_cache_until(path, scenes, params, backbone, progress, None)
-}
-
-/// [`build_cache_with`] that gives up when `stop` is raised (checked before each scene and
-/// after each chunk of poses), removing its partial files: a stopped build leaves nothing.
-pub fn build_cache_until(
     path: &Path,
     scenes: &[Scene],
     params: &CacheParams,

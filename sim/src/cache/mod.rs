@@ -6,6 +6,6 @@ pub mod format;
 mod lmdb;
 pub mod reader;
 
-pub use build::{build_cache, build_cache_until, build_cache_with, scene_views, FeatureExtractor, Progress};
+pub use build::{build_cache, build_cache_with, scene_views, FeatureExtractor, Progress};
 pub use format::{CacheMeta, CacheParams, SceneRecord, SceneSummary, FORMAT_VERSION};
 pub use reader::{Cache, CachedScene, VerifyReport};
