@@ -59,6 +59,7 @@ services:
       - /etc/essg/compose.toml
       - --run-dir
       - /runs/${ESSG_RUN_NAME:-compose}
+      - --resume-or-start
     volumes:
       - ${ESSG_COMPOSE_CACHE:-../runs/compose/cache}:/cache:ro
       - ${ESSG_COMPOSE_RUNS:-../runs/compose/runs}:/runs
@@ -87,6 +88,8 @@ services:
       - /cache/procgen6-small.lmdb
       - --threads
       - "1"
+      - --wait-timeout
+      - "${ESSG_ACTOR_WAIT_TIMEOUT:-300}"
     volumes:
       - ${ESSG_COMPOSE_CACHE:-../runs/compose/cache}:/cache:ro
     depends_on:

@@ -10,7 +10,13 @@
 #      compose down (the logs are kept in $ESSG_CACHE_DIR/compose-check/compose.log);
 #   4. checks the run's metrics.csv: one row per configured block, Dist/actors >= ESSG_ACTORS
 #      in the last block, Dist/dropped_chunks 0, Rollout/score a finite number;
-#   5. prints a summary of `name: value unit` lines.
+#   5. runs `up` again on the same run folder: the learner (--resume-or-start) resumes the
+#      finished run at its last block and exits 0 without new rows;
+#   6. prints a summary of `name: value unit` lines.
+# ESSG_COMPOSE_SECURE=1 runs the secured variant instead (deploy/docker-compose.secure.yml
+# over the plain file: certificates and configs from scripts/make-certs.sh, TLS, users and
+# access control at the router) and also checks that the learner went through
+# tls/router:7447.
 # Works with either `docker compose` (v2 plugin) or `docker-compose` (Debian's v1 package,
 # installed with apt-get when neither exists). Exits non-zero with a message on any failure.
 set -euo pipefail
@@ -25,11 +31,18 @@ source scripts/env.sh
 
 ACTORS="${ESSG_ACTORS:-2}"
 TIMEOUT="${ESSG_COMPOSE_TIMEOUT:-600}"
-PROJECT="${ESSG_COMPOSE_PROJECT:-essg-check}"
-WORK="$ESSG_CACHE_DIR/compose-check"
+SECURE="${ESSG_COMPOSE_SECURE:-0}"
 RUN_NAME=compose
 CONFIG=deploy/compose.toml
-FILE=deploy/docker-compose.yml
+FILES=(-f deploy/docker-compose.yml)
+if [ "$SECURE" = 1 ]; then
+    PROJECT="${ESSG_COMPOSE_PROJECT:-essg-check-secure}"
+    WORK="$ESSG_CACHE_DIR/compose-check-secure"
+    FILES+=(-f deploy/docker-compose.secure.yml)
+else
+    PROJECT="${ESSG_COMPOSE_PROJECT:-essg-check}"
+    WORK="$ESSG_CACHE_DIR/compose-check"
+fi
 
 command -v docker >/dev/null 2>&1 || die "docker is not installed"
 docker info >/dev/null 2>&1 || die "the Docker Engine does not answer (is dockerd running?)"
@@ -44,7 +57,7 @@ else
     COMPOSE=(docker-compose)
 fi
 log "using: ${COMPOSE[*]} ($("${COMPOSE[@]}" version --short 2>/dev/null || echo '?'))"
-dc() { "${COMPOSE[@]}" -p "$PROJECT" -f "$FILE" "$@"; }
+dc() { "${COMPOSE[@]}" -p "$PROJECT" "${FILES[@]}" "$@"; }
 
 summary=()
 add() { summary+=("$1: $2 $3"); }
@@ -71,6 +84,10 @@ add docker_image_mb "$(echo "$out" | awk '/^docker_image_mb:/ {print $2}')" MB
 # 3. The deployment, in fresh host folders.
 rm -rf "$WORK"
 mkdir -p "$WORK/cache" "$WORK/runs"
+if [ "$SECURE" = 1 ]; then
+    bash scripts/make-certs.sh "$WORK/certs" --mount /certs >/dev/null || die "scripts/make-certs.sh failed"
+    export ESSG_COMPOSE_CERTS="$WORK/certs"
+fi
 export ESSG_COMPOSE_CACHE="$WORK/cache" ESSG_COMPOSE_RUNS="$WORK/runs" ESSG_RUN_NAME="$RUN_NAME" ESSG_ACTORS="$ACTORS"
 RUN="$WORK/runs/$RUN_NAME"
 LOGS="$WORK/compose.log"
@@ -143,5 +160,26 @@ add compose_last_block_score "$score" node_recall
 add compose_block_seconds_mean "$(awk -F, -v c="$c_sec" 'NR>1 {s += $c; n++} END {printf "%.2f", s / n}' "$csv")" s
 add compose_steps_per_s_last "$(field "$c_sps")" steps/s
 
+# 5. `up` again on the same run folder resumes it (--resume-or-start): the budget is spent,
+# so the learner resumes at the last block, evaluates and exits 0 without new rows.
+t=$(date +%s)
+dc up -d --scale actor="$ACTORS" learner actor >/dev/null 2>&1 || die "the second compose up failed"
+cid=$(dc ps -q learner)
+while [ "$(docker inspect -f '{{.State.Status}}' "$cid")" != exited ]; do
+    [ $(( $(date +%s) - t )) -lt "$TIMEOUT" ] || die "the resumed learner did not exit within $TIMEOUT s"
+    sleep 1
+done
+[ "$(docker inspect -f '{{.State.ExitCode}}' "$cid")" = 0 ] || die "the resumed learner failed: $(docker logs "$cid" 2>&1 | tail -n 5)"
+# (The logs into a variable first: `grep -q` ends the pipe early, which pipefail reports.)
+out=$(docker logs "$cid" 2>&1)
+grep -q "resuming /runs/$RUN_NAME at block $want" <<<"$out" || die "the second up did not resume the run at block $want: $(tail -n 5 <<<"$out")"
+[ "$(( $(wc -l <"$csv") - 1 ))" = "$want" ] || die "the resumed run wrote new block rows"
+add compose_resume_seconds $(( $(date +%s) - t )) s
+
+if [ "$SECURE" = 1 ]; then
+    out=$(dc logs --no-color learner 2>&1)
+    grep -q 'tls/router:7447' <<<"$out" || die "the learner's log does not show the TLS endpoint"
+    summary=("${summary[@]/#compose_/compose_secure_}")
+fi
 log "all checks passed (run folder $RUN)"
 printf '%s\n' "${summary[@]}"

@@ -9,6 +9,8 @@
 //! - `trajectories`: top-down map of a scene (free space, object boxes coloured by what the
 //!   episodes saw, start poses, paths with headings) for episodes of a reference policy, or
 //!   of a learned checkpoint (`--run RUN_DIR`: the run's config and latest checkpoint).
+//! - `trials`: a hyperparameter study's objective J per trial (`essg-learner tune`'s
+//!   `trials.csv`), complete and pruned trials apart, with the best complete J so far.
 
 use crate::WorldArgs;
 use crate::runs::Run;
@@ -32,6 +34,17 @@ pub enum PlotCommand {
     /// Top-down trajectory map of episodes of a reference policy, or of a run's latest
     /// checkpoint (--run), on one scene.
     Trajectories(TrajArgs),
+    /// The objective J per trial of an `essg-learner tune` study (its trials.csv).
+    Trials(TrialsArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct TrialsArgs {
+    /// The study's trials.csv.
+    #[arg(long)]
+    pub csv: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -186,6 +199,7 @@ pub fn run(c: PlotCommand) -> Result<()> {
             }
             paths_svg(&points, &a.out)?;
         }
+        PlotCommand::Trials(a) => trials_svg(&read_trials(&a.csv)?, &a.out)?,
         PlotCommand::Trajectories(a) if a.run.is_some() => learned_trajectories(&a)?,
         PlotCommand::Trajectories(a) => {
             let policy = a.policy.as_deref().unwrap_or("oracle");
@@ -445,6 +459,79 @@ pub fn paths_svg(points: &[ScatterPoint], out: &Path) -> Result<()> {
             legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         }
     }
+    root.present().map_err(e)
+}
+
+/// `(trial, state, J)` of a study's trials.csv (trials without J left out).
+pub fn read_trials(csv: &Path) -> Result<Vec<(u64, String, f64)>> {
+    let text = std::fs::read_to_string(csv).with_context(|| format!("reading {}", csv.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().with_context(|| format!("{}: empty", csv.display()))?.split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).with_context(|| format!("{}: no column {n} (not a trials.csv of essg-learner tune)", csv.display()));
+    let (t, st, j) = (col("trial")?, col("state")?, col("objective")?);
+    let mut out = Vec::new();
+    for (i, l) in lines.enumerate() {
+        let f: Vec<&str> = l.split(',').collect();
+        let bad = || anyhow!("{} line {}: malformed row {l:?}", csv.display(), i + 2);
+        let (Some(tv), Some(sv), Some(jv)) = (f.get(t), f.get(st), f.get(j)) else { return Err(bad()) };
+        if jv.is_empty() {
+            continue;
+        }
+        out.push((tv.parse().map_err(|_| bad())?, sv.to_string(), jv.parse().map_err(|_| bad())?));
+    }
+    Ok(out)
+}
+
+/// Draws J per trial, a colour per state, and the best complete J so far as a step line.
+pub fn trials_svg(trials: &[(u64, String, f64)], out: &Path) -> Result<()> {
+    if trials.is_empty() {
+        bail!("no trial with an objective to plot");
+    }
+    mkparent(out)?;
+    let root = SVGBackend::new(out, (720, 440)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let n = trials.iter().map(|t| t.0).max().unwrap_or(0) as f64;
+    let (y0, y1) = range(trials.iter().map(|t| t.2).fold(f64::INFINITY, f64::min), trials.iter().map(|t| t.2).fold(f64::NEG_INFINITY, f64::max));
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Objective J per trial", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(-0.5..n + 0.5, y0..y1)
+        .map_err(e)?;
+    chart.configure_mesh().x_desc("trial").y_desc("J").light_line_style(WHITE.mix(0.0)).draw().map_err(e)?;
+    let mut states: Vec<&str> = Vec::new();
+    for t in trials {
+        if !states.contains(&t.1.as_str()) {
+            states.push(&t.1);
+        }
+    }
+    for (si, st) in states.iter().enumerate() {
+        let col = colour(si);
+        chart
+            .draw_series(trials.iter().filter(|t| t.1 == *st).map(|t| Circle::new((t.0 as f64, t.2), 5, col.filled())))
+            .map_err(e)?
+            .label(st.to_string())
+            .legend(move |(x, y)| Circle::new((x + 8, y), 5, col.filled()));
+    }
+    let mut best = f64::NEG_INFINITY;
+    let mut line = Vec::new();
+    let mut complete: Vec<&(u64, String, f64)> = trials.iter().filter(|t| t.1 == "complete").collect();
+    complete.sort_by_key(|t| t.0);
+    for t in complete {
+        if t.2 > best {
+            if best.is_finite() {
+                line.push((t.0 as f64, best));
+            }
+            best = t.2;
+        }
+        line.push((t.0 as f64, best));
+    }
+    if !line.is_empty() {
+        line.push((n + 0.5, best));
+        chart.draw_series(LineSeries::new(line, BLACK.stroke_width(1))).map_err(e)?.label("best complete so far").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
+    }
+    legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present().map_err(e)
 }
 

@@ -40,6 +40,7 @@ fn tiny_run(dir: &Path) -> std::path::PathBuf {
 cache = "{}"
 kitchens = ""
 procgen = 3
+image_size = 16
 train_scenes = "Proc0000,Proc0001"
 eval_scenes = "Proc0002"
 [train]

@@ -258,3 +258,22 @@ fn curves_against_block_time_put_each_point_at_the_seconds_before_it() {
     assert_eq!(svg.count("circle", true), 3);
     assert!(!bin().args(["plot", "curves", "--x", "weeks", "--runs"]).arg(&run).args(["--out"]).arg(&out).output().unwrap().status.success());
 }
+
+/// `plot trials`: one circle per trial with an objective (and one per state in the legend),
+/// the best-so-far line; a file that is not a study's trials.csv is refused by name.
+#[test]
+fn trials_figure_has_a_point_per_scored_trial() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("trials.csv");
+    std::fs::write(&csv, "trial,state,objective,blocks,heldout_node_recall,seconds,ppo.lr\n0,complete,0.41,10,0.7,3.0,0.0001\n1,pruned,0.2,4,,1.0,0.0005\n2,complete,0.55,10,0.8,3.0,0.00001\n3,failed,,0,,0.5,0.0001\n4,complete,0.5,10,0.75,3.0,0.0001\n").unwrap();
+    let out = dir.path().join("trials.svg");
+    let st = bin().args(["plot", "trials", "--csv", csv.to_str().unwrap(), "--out", out.to_str().unwrap()]).status().unwrap();
+    assert!(st.success());
+    let svg = Svg::load(&out);
+    // Four scored trials and two legend markers (complete, pruned).
+    assert_eq!(svg.count("circle", true), 6, "{}", svg.text);
+    assert!(svg.count("polyline", false) >= 1, "the best-so-far line");
+    std::fs::write(&csv, "block,env_steps\n0,1\n").unwrap();
+    let o = bin().args(["plot", "trials", "--csv", csv.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not a trials.csv"), "{}", String::from_utf8_lossy(&o.stderr));
+}

@@ -35,6 +35,10 @@ block_metrics! {
     episode_length => "Rollout/episode_length",
     move_success => "Rollout/move_success",
     episodes => "Rollout/episodes",
+    /// Fraction of those episodes that the step limit ended (not their own Stop).
+    truncated => "Rollout/truncated",
+    /// Their mean collisions per step.
+    collision_rate => "Rollout/collision_rate",
     policy_loss => "Loss/policy",
     value_loss => "Loss/value",
     collision_loss => "Loss/collision",

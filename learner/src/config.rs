@@ -38,6 +38,9 @@ pub struct DataConfig {
     /// to the training scenes: more kitchens to learn from than the paper's 27 (beyond the
     /// paper; 0: none).
     pub train_procgen: usize,
+    /// Side of the cache's images in pixels; unset: the preset's (paper 224, small 32). An
+    /// existing cache of another size (or lattice) is refused.
+    pub image_size: Option<u32>,
 }
 
 impl Default for DataConfig {
@@ -51,6 +54,7 @@ impl Default for DataConfig {
             train_scenes: essg_sim::sources::TRAIN_SCENES.into(),
             eval_scenes: essg_sim::sources::HELDOUT_SCENES.into(),
             train_procgen: 0,
+            image_size: None,
         }
     }
 }
@@ -436,6 +440,9 @@ impl RunConfig {
         }
         if self.imitation.enabled && self.env.action_space != essg_sim::actions::ActionSpace::Sh16 {
             return Err(inv("imitation.enabled", "the expert demonstrates SH16 actions: use env.action_space = \"sh16\""));
+        }
+        if self.data.image_size.is_some_and(|s| s > 1024) {
+            return Err(inv("data.image_size", "must be at most 1024 pixels"));
         }
         essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r))?;
         essg_sim::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r))?;

@@ -18,6 +18,7 @@ pub mod remote;
 pub mod runlock;
 pub use essg_net::rollout;
 pub mod sweep;
+pub mod tune;
 pub mod updates;
 
 use anyhow::{bail, Context, Result};
@@ -50,6 +51,10 @@ pub struct LearnerArgs {
     /// Continue the run in --run-dir from its latest intact checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Continue the run in --run-dir when it has a checkpoint, else start it from --config
+    /// (for schedulers and `docker-compose up` run again on the same folder).
+    #[arg(long, conflicts_with = "resume")]
+    pub resume_or_start: bool,
     /// With --resume or --eval-only: this checkpoint (a folder of RUN/checkpoints/, e.g.
     /// ckpt-000010) instead of the latest intact one.
     #[arg(long)]
@@ -104,6 +109,10 @@ pub enum LearnerCommand {
     /// run's final held-out evaluation, results.md / results.json with 95 % intervals over
     /// seeds beside the paper's figures, and the curves and path-length figures.
     Sweep(sweep::SweepArgs),
+    /// The paper's hyperparameter search: TPE over a categorical space (configs/tune/), the
+    /// paper's objective J per block, median or percentile pruning, a study folder that
+    /// resumes after a kill, the trials table and figure, and the best config.
+    Tune(tune::TuneArgs),
 }
 
 /// Loads libtorch's CUDA library (dropped by `--as-needed` linking) and picks the device.
@@ -143,7 +152,10 @@ fn block_stats(eps: &[EpisodeStats]) -> Option<BlockStats> {
 /// Opens the run's cache, building it first when it does not exist.
 pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
     let d = &cfg.data;
-    let params = CacheParams::preset(&d.cache_preset).with_context(|| format!("data.cache_preset {:?}: use paper or small", d.cache_preset))?;
+    let mut params = CacheParams::preset(&d.cache_preset).with_context(|| format!("data.cache_preset {:?}: use paper or small", d.cache_preset))?;
+    if let Some(s) = d.image_size {
+        params.image_size = s;
+    }
     let source = if d.procgen > 0 { SceneSource::Procedural { count: d.procgen } } else { SceneSource::Layouts { dir: d.kitchens.clone(), scenes: d.scenes.clone(), procedural: d.train_procgen } };
     if !d.cache.exists() && d.procgen == 0 && d.kitchens.as_os_str().is_empty() {
         bail!("cache {} does not exist and data.kitchens is empty: name the layout folder to build it from (or data.procgen for procedural kitchens)", d.cache.display());
@@ -155,7 +167,26 @@ pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
     };
     // SIGTERM during the build stops it and removes its partial files.
     let stop = essg_proto::signal::stop_flag();
-    sources::open_or_build(&d.cache, &params, &source, &progress, Some(&stop)).with_context(|| format!("cache {}", d.cache.display()))
+    let cache = sources::open_or_build(&d.cache, &params, &source, &progress, Some(&stop)).with_context(|| format!("cache {}", d.cache.display()))?;
+    check_cache_params(&cache.meta.params, &params, cfg).with_context(|| format!("cache {}", d.cache.display()))?;
+    Ok(cache)
+}
+
+/// An existing cache must have the images and lattice the config expects.
+fn check_cache_params(have: &CacheParams, want: &CacheParams, cfg: &RunConfig) -> Result<()> {
+    let d = &cfg.data;
+    let l = |p: &CacheParams| format!("{} px images, a {} m lattice with {} headings", p.image_size, p.lattice.resolution, p.lattice.headings);
+    if have.image_size != want.image_size || have.lattice.resolution != want.lattice.resolution || have.lattice.headings != want.lattice.headings {
+        bail!(
+            "it holds {} but the config expects {} (data.cache_preset = {:?}{}): point data.cache at a cache built for this config, delete this one to rebuild it{}",
+            l(have),
+            l(want),
+            d.cache_preset,
+            d.image_size.map_or(String::new(), |s| format!(", data.image_size = {s}")),
+            if have.lattice.resolution == want.lattice.resolution && have.lattice.headings == want.lattice.headings { format!(", or set data.image_size = {}", have.image_size) } else { String::new() }
+        );
+    }
+    Ok(())
 }
 
 fn scene_pool(world: &World, spec: &str, key: &str) -> Result<Vec<usize>> {
@@ -373,6 +404,8 @@ impl Trainer {
             episode_length: mean(eps.iter().map(|e| e.length as f64)),
             move_success: mean(eps.iter().filter_map(|e| e.move_success_rate().map(|v| v as f64))),
             episodes: eps.len() as f64,
+            truncated: mean(eps.iter().map(|e| e.truncated as u8 as f64)),
+            collision_rate: mean(eps.iter().map(|e| e.collisions as f64 / e.length.max(1) as f64)),
             policy_loss: stats.policy_loss,
             value_loss: stats.value_loss,
             collision_loss: stats.collision_loss,
@@ -416,9 +449,14 @@ fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
     Ok(())
 }
 
-pub fn run(a: LearnerArgs) -> Result<()> {
-    if let Some(LearnerCommand::Sweep(s)) = a.command {
-        return sweep::run(s);
+pub fn run(mut a: LearnerArgs) -> Result<()> {
+    if a.resume_or_start {
+        a.resume = a.run_dir.join("checkpoints").join("LATEST").exists();
+    }
+    match a.command {
+        Some(LearnerCommand::Sweep(s)) => return sweep::run(s),
+        Some(LearnerCommand::Tune(t)) => return tune::run(t),
+        None => {}
     }
     if a.status {
         let mut tc = essg_proto::transport::TransportConfig::default();

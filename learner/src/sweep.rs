@@ -55,6 +55,9 @@ pub struct SweepArgs {
     /// `cpu` or `cuda`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// libtorch threads of every run (`train.threads`; leave cores to other work).
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 /// A run's budget.
@@ -291,6 +294,9 @@ pub fn run(a: SweepArgs) -> Result<()> {
         let mut argv: Vec<String> = ["essg-learner", "--run-dir"].iter().map(|s| s.to_string()).collect();
         argv.push(run_dir.display().to_string());
         argv.extend(["--device".to_string(), a.device.clone()]);
+        if let Some(t) = a.threads {
+            argv.extend(["--threads".to_string(), t.to_string()]);
+        }
         if resume {
             argv.push("--resume".into());
         } else {
@@ -357,19 +363,24 @@ fn plot(out: &Path, labels: &[String], seed: u64, seeds: u64) {
             g
         })
         .collect();
-    let eval = std::env::current_exe().ok().and_then(|p| p.parent().map(|d| d.join("essg-eval"))).filter(|p| p.is_file());
     for (kind, file) in [("curves", "curves.svg"), ("paths", "paths.svg")] {
         let mut args = vec!["plot".to_string(), kind.to_string()];
         args.extend(groups.iter().cloned());
         args.extend(["--out".to_string(), out.join(file).display().to_string()]);
-        match &eval {
-            Some(bin) => match std::process::Command::new(bin).args(&args).status() {
-                Ok(s) if s.success() => println!("sweep: {}", out.join(file).display()),
-                Ok(s) => eprintln!("sweep: essg-eval plot {kind} failed ({s})"),
-                Err(e) => eprintln!("sweep: essg-eval plot {kind}: {e}"),
-            },
-            None => eprintln!("sweep: essg-eval is not beside this binary; draw the figure with: essg-eval {}", args.join(" ")),
-        }
+        eval_plot(&args, &out.join(file));
+    }
+}
+
+/// Runs `essg-eval ARGS` (a figure) when it sits beside this binary; else says how.
+pub fn eval_plot(args: &[String], file: &Path) {
+    let eval = std::env::current_exe().ok().and_then(|p| p.parent().map(|d| d.join("essg-eval"))).filter(|p| p.is_file());
+    match &eval {
+        Some(bin) => match std::process::Command::new(bin).args(args).status() {
+            Ok(s) if s.success() => println!("figure: {}", file.display()),
+            Ok(s) => eprintln!("essg-eval {} failed ({s})", args.join(" ")),
+            Err(e) => eprintln!("essg-eval {}: {e}", args.join(" ")),
+        },
+        None => eprintln!("essg-eval is not beside this binary; draw the figure with: essg-eval {}", args.join(" ")),
     }
 }
 

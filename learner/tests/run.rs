@@ -256,3 +256,90 @@ fn sigterm_during_the_cache_build_leaves_no_partial_cache() {
 extern "C" {
     fn kill(pid: i32, sig: i32) -> i32;
 }
+
+/// `essg-learner tune` on a tiny config: a study killed (SIGKILL) while a trial trains
+/// continues with the same command, and its trial history (parameters, states, objective
+/// per block, held-out scores) is the one of a study that ran through; the trials table,
+/// the best config and a refusal to continue under another seed.
+#[test]
+fn a_killed_tune_study_resumes_with_the_same_trial_history() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), 1);
+    let space = dir.path().join("space.toml");
+    std::fs::write(
+        &space,
+        "blocks = 6\nwarmup = 4\npruner = \"median\"\npruner_startup = 1\nsampler_startup = 2\nwindow = 2\n[params]\n\"ppo.lr\" = [1e-4, 5e-4, 1e-3]\n\"ppo.entropy_coef\" = [0.01, 0.05]\n",
+    )
+    .unwrap();
+    let args = |out: &Path| -> Vec<String> {
+        ["tune", "--config", cfg.to_str().unwrap(), "--space", space.to_str().unwrap(), "--trials", "4", "--eval-episodes", "1", "--out", out.to_str().unwrap()].iter().map(|s| s.to_string()).collect()
+    };
+    let study = |out: &Path| -> serde_json::Value { serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap() };
+    // What a study that runs through gives.
+    let whole = dir.path().join("whole");
+    let o = Command::new(env!("CARGO_BIN_EXE_essg-learner")).args(args(&whole)).output().unwrap();
+    assert!(o.status.success(), "{}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let reference = study(&whole);
+    let trials = reference["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 4);
+    assert!(trials.iter().all(|t| t["state"] != "running" && t["state"] != "failed"), "{reference:#}");
+    assert!(trials.iter().any(|t| t["state"] == "complete" && t["value"].as_f64().is_some() && t["heldout_node_recall"].as_f64().is_some()));
+    let csv = std::fs::read_to_string(whole.join("trials.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5, "{csv}");
+    assert!(csv.lines().next().unwrap().ends_with("ppo.entropy_coef,ppo.lr"), "{csv}");
+    let best = std::fs::read_to_string(whole.join("best.toml")).unwrap();
+    let best: toml::Value = toml::from_str(&best).unwrap();
+    assert!([1e-4, 5e-4, 1e-3].contains(&best["ppo"]["lr"].as_float().unwrap()));
+    assert_eq!(best["train"]["blocks"].as_integer(), Some(1), "the best config keeps the base config's budget");
+    // The same study, killed while its third trial trains, then continued.
+    let cut = dir.path().join("cut");
+    let mut c = Command::new(env!("CARGO_BIN_EXE_essg-learner")).args(args(&cut)).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let n = std::fs::read(cut.join("study.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok()).map_or(0, |s| s["trials"].as_array().unwrap().len());
+        if n >= 3 && cut.join("trials/trial-002/metrics.csv").exists() {
+            break;
+        }
+        assert!(c.try_wait().unwrap().is_none(), "the study ended before it could be killed");
+        assert!(t0.elapsed() < std::time::Duration::from_secs(300));
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    c.kill().unwrap();
+    c.wait().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_essg-learner")).args(args(&cut)).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains("continuing") && text.contains("tune trial 2: resumed"), "{text}");
+    let strip = |s: serde_json::Value| -> Vec<serde_json::Value> {
+        s["trials"].as_array().unwrap().iter().map(|t| serde_json::json!([t["params"], t["state"], t["value"], t["intermediate"], t["heldout_node_recall"]])).collect()
+    };
+    assert_eq!(strip(study(&cut)), strip(reference));
+    // Another seed on the same folder is refused.
+    let mut other = args(&cut);
+    other.extend(["--seed".into(), "9".into()]);
+    let o = Command::new(env!("CARGO_BIN_EXE_essg-learner")).args(other).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("another config, space or seed"), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A cache whose images are not the size the config expects is refused, naming both sizes
+/// and the way out; `data.image_size` accepts it.
+#[test]
+fn a_cache_of_another_image_size_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache16.lmdb");
+    let mut params = essg_sim::cache::CacheParams::small();
+    params.image_size = 16;
+    essg_sim::cache::build_cache(&cache, &essg_sim::sources::procedural(&Default::default(), 2, 0), &params, &|_| {}).unwrap();
+    let cfg = |extra: &str| {
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, format!("preset = \"small\"\n[data]\ncache = \"{}\"\nkitchens = \"\"\nprocgen = 2\n{extra}train_scenes = \"Proc0000\"\neval_scenes = \"Proc0001\"\n[train]\nenvs = 2\nrollout = 4\nblocks = 1\neval_episodes = 1\nthreads = 1\n[env]\naction_space = \"mh\"\n", cache.display())).unwrap();
+        p
+    };
+    let c = cfg("");
+    let out = learner(&["--config", c.to_str().unwrap(), "--run-dir", dir.path().join("a").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("cache16.lmdb") && err.contains("16 px") && err.contains("32 px") && err.contains("data.image_size = 16"), "{err}");
+    let c = cfg("image_size = 16\n");
+    let out = learner(&["--config", c.to_str().unwrap(), "--run-dir", dir.path().join("b").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -24,7 +24,11 @@ fn key(rest: &str) -> String {
 
 /// Certificates, credentials and the rendered configs of scripts/make-certs.sh in `dir`.
 fn make_certs(dir: &Path) {
-    let o = Command::new("bash").arg(repo().join("scripts/make-certs.sh")).arg(dir).output().expect("bash runs");
+    make_certs_with(dir, &[]);
+}
+
+fn make_certs_with(dir: &Path, args: &[&str]) {
+    let o = Command::new("bash").arg(repo().join("scripts/make-certs.sh")).arg(dir).args(args).output().expect("bash runs");
     assert!(o.status.success(), "make-certs.sh failed:\n{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
 }
 
@@ -46,9 +50,14 @@ struct Secured {
 
 impl Secured {
     fn start() -> Secured {
+        Secured::start_with(&[])
+    }
+
+    /// With further make-certs.sh arguments (`--actor ID`).
+    fn start_with(args: &[&str]) -> Secured {
         let dir = tempfile::tempdir().expect("tempdir");
         let certs = dir.path().join("certs");
-        make_certs(&certs);
+        make_certs_with(&certs, args);
         let port = free_port();
         let mut c = Command::new(bin("essg-router"));
         c.arg("--config").arg(certs.join("router.json5")).args(["--listen", &format!("tls/127.0.0.1:{port}")]);
@@ -364,6 +373,36 @@ fn access_control_keeps_each_user_to_its_role() {
         .expect("essg-learner --status runs");
     assert!(o.status.success(), "essg-learner --status failed: {}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), "{\"status\":\"ok\"}");
+}
+
+/// Per-actor identities (make-certs.sh --actor a1 --actor a2): actor a1 publishes rollouts
+/// and its liveliness token under its own id, and nothing it sends under a2's id reaches
+/// the learner; a2 publishes under its own.
+#[test]
+fn an_actor_identity_cannot_publish_as_another_actor() {
+    let r = Secured::start_with(&["--actor", "a1", "--actor", "a2"]);
+    let learner = r.open("learner");
+    let a1 = r.open("actor-a1");
+    let a2 = r.open("actor-a2");
+    let rollouts = subscribe(&learner, &key("rollout/*"));
+    put_until_received(&a1, &key("rollout/a1"), "a1-own", &rollouts, "a1's rollout under its own id");
+    let got = put_for_a_while(&a1, &key("rollout/a2"), "a1-as-a2", &rollouts);
+    assert!(!got.iter().any(|t| t == "a1-as-a2"), "a1 published as a2: {got:?}");
+    let got = put_until_received(&a2, &key("rollout/a2"), "a2-own", &rollouts, "a2's rollout under its own id");
+    assert!(!got.iter().any(|t| t == "a1-as-a2"), "a1 published as a2: {got:?}");
+    // Liveliness: the learner sees a1's own token, not the one it declares for a2.
+    let alive = learner.liveliness().declare_subscriber(key("alive/actor/*")).wait().expect("liveliness subscriber");
+    let _own = a1.liveliness().declare_token(key("alive/actor/a1")).wait().expect("token");
+    let _forged = a1.liveliness().declare_token(key("alive/actor/a2")).wait().expect("token");
+    let t0 = Instant::now();
+    let mut seen = Vec::new();
+    while t0.elapsed() < Duration::from_secs(5) {
+        while let Some(s) = alive.recv_timeout(Duration::from_millis(200)).expect("liveliness") {
+            seen.push(s.key_expr().as_str().to_string());
+        }
+    }
+    assert!(seen.contains(&key("alive/actor/a1")), "positive control: a1's own token never arrived ({seen:?})");
+    assert!(!seen.contains(&key("alive/actor/a2")), "a1 announced itself as a2: {seen:?}");
 }
 
 /// (d) essg-learner (client, learner config) and one essg-actor (client, actor config)
