@@ -488,6 +488,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
     crate::prepare_cache(&base)?;
     let stop = essg_proto::signal::stop_flag();
     let mut running: Vec<Running> = Vec::new();
+    let mut forwarded = false;
     let trial_paths = |n: usize| (trials_dir.join(format!("trial-{n:03}")), trials_dir.join(format!("trial-{n:03}.toml")), trials_dir.join(format!("trial-{n:03}.log")));
     loop {
         // Fill the free slots: unfinished trials first (a resumed study), then new ones.
@@ -556,9 +557,11 @@ pub fn run(a: TuneArgs) -> Result<()> {
             }
             study.save(&study_path)?;
         }
-        if stop.load(Ordering::SeqCst) {
+        if stop.load(Ordering::SeqCst) && !forwarded {
+            // Once: the children checkpoint and exit; the loop waits for them.
+            forwarded = true;
             for r in &running {
-                // SAFETY: kill(2) on our own children, which checkpoint and exit.
+                // SAFETY: kill(2) on our own children.
                 unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
             }
         }
