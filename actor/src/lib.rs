@@ -14,15 +14,16 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use essg_sim::cache::Cache;
 use essg_sim::env::{World, MAX_ENVS};
-use essg_proto::keys::{check_id, Keys};
+use essg_proto::keys::{ActorId, Keys, RunId};
 use essg_net::{visual_needs, params, PolicyNet};
 use essg_net::rollout::{Actor, ChunkHeader};
-use essg_proto::signal::stop_flag;
+use essg_proto::signal::{on_stop, stop_flag};
 use essg_proto::transport::{open_session, ConnectArgs, TransportConfig};
 use essg_proto::wire::{self, ActorSpec, JoinReply, JoinRequest, MsgKind, Weights};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Condvar, Mutex};
+use std::collections::VecDeque;
+use std::sync::atomic::Ordering;
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 use tch::{nn, Device};
 use zenoh::Wait;
@@ -38,10 +39,10 @@ pub struct ActorArgs {
     pub transport: ConnectArgs,
     /// Run id: the actor only talks to the learner of this run.
     #[arg(long, default_value = "essg")]
-    pub run_id: String,
+    pub run_id: RunId,
     /// Actor id (default: host name and process id).
     #[arg(long)]
-    pub id: Option<String>,
+    pub id: Option<ActorId>,
     /// Cache file (default: the path the learner's config names).
     #[arg(long)]
     pub cache: Option<PathBuf>,
@@ -73,36 +74,6 @@ fn host_name() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_string()).unwrap_or_else(|_| "host".into())
 }
 
-/// Latest bytes a subscriber delivered, with a wake-up for the waiting loop.
-#[derive(Default)]
-struct Mailbox {
-    latest: Mutex<Option<Vec<u8>>>,
-    cv: Condvar,
-}
-
-impl Mailbox {
-    fn put(&self, b: Vec<u8>) {
-        *self.latest.lock().expect("mailbox lock") = Some(b);
-        self.cv.notify_all();
-    }
-    /// Returns bytes taken too early, unless newer ones arrived meanwhile.
-    fn put_back(&self, b: Vec<u8>) {
-        let mut g = self.latest.lock().expect("mailbox lock");
-        if g.is_none() {
-            *g = Some(b);
-        }
-    }
-    fn take(&self) -> Option<Vec<u8>> {
-        self.latest.lock().expect("mailbox lock").take()
-    }
-    fn wait(&self, d: Duration) {
-        let g = self.latest.lock().expect("mailbox lock");
-        if g.is_none() {
-            let _ = self.cv.wait_timeout(g, d);
-        }
-    }
-}
-
 /// What the actor builds once it has joined.
 struct Joined {
     spec: ActorSpec,
@@ -119,7 +90,7 @@ fn seed_of(base: u64, id: &str) -> u64 {
     base ^ u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
-fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &str, instance: u64) -> Result<Joined> {
+fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &ActorId, instance: u64) -> Result<Joined> {
     let cache = Cache::open(cache_path)?;
     let world = World::new(&cache, spec.env.clone())?;
     let names = essg_sim::sources::parse_scene_list(&spec.train_scenes).map_err(anyhow::Error::msg)?;
@@ -138,29 +109,288 @@ fn decode_weights(bytes: &[u8], limit: u64, run: &str) -> Result<Weights, wire::
     Ok(w)
 }
 
-/// Asks the learner to admit this actor; `Ok(None)` when no learner answered in time.
-fn join(session: &zenoh::Session, keys: &Keys, req: &JoinRequest, limit: u64) -> Result<Option<JoinReply>> {
-    let payload = wire::encode(MsgKind::JoinRequest, req, false);
-    let replies = session.get(keys.join()).payload(payload).timeout(Duration::from_secs(3)).wait().map_err(|e| anyhow::anyhow!("join query: {e}"))?;
-    while let Ok(reply) = replies.recv() {
-        match reply.result() {
-            Ok(sample) => {
-                let r: JoinReply = wire::decode(MsgKind::JoinReply, &sample.payload().to_bytes(), limit).map_err(|e| anyhow::anyhow!("join reply: {e}"))?;
-                if r.run != req.run {
-                    continue;
-                }
-                return Ok(Some(r));
-            }
-            Err(e) => tracing::warn!("join query answered with an error: {:?}", e.payload().try_to_string()),
-        }
+/// What the actor's loop reacts to: everything the Zenoh callbacks and the signal handler
+/// hand over, and nothing else (timers are the loop's own deadlines).
+enum Event {
+    /// The learner's liveliness token appeared (`true`, every appearance means a join) or
+    /// went away (`false`).
+    Learner(bool),
+    /// A weights broadcast: the newest replaces any that was not applied yet.
+    Weights(Vec<u8>),
+    /// The latest-weights queryable's answer after a join: kept only when no broadcast came.
+    LatestWeights(Vec<u8>),
+    /// An answer to join attempt `n` (decoded, or why it could not be).
+    JoinReply(u64, Result<JoinReply, String>),
+    /// Join attempt `n` is over (every answer delivered, or its timeout passed).
+    JoinDone(u64),
+    /// SIGTERM or SIGINT.
+    Stop,
+}
+
+/// Sends `JoinDone(n)` when the query's callback is dropped, which Zenoh does once the
+/// query is finished.
+struct OnDrop(mpsc::Sender<Event>, u64);
+
+impl Drop for OnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.send(Event::JoinDone(self.1));
     }
-    Ok(None)
+}
+
+/// A join attempt in flight: its number, and whether it carries the cache hash after a
+/// first attempt without it (the actor was given no `--cache` and learnt the path then).
+struct Joining {
+    n: u64,
+    built: Option<Joined>,
+}
+
+/// The actor's state between events.
+struct Loop<'a> {
+    a: &'a ActorArgs,
+    id: ActorId,
+    keys: Keys,
+    session: &'a zenoh::Session,
+    tx: mpsc::Sender<Event>,
+    limit: u64,
+    connect: Vec<String>,
+    learner_up: bool,
+    /// A learner appeared and has not been joined yet.
+    must_join: bool,
+    joining: Option<Joining>,
+    attempts: u64,
+    retry_at: Instant,
+    joined: Option<Joined>,
+    weights: Option<Vec<u8>>,
+    version: Option<u64>,
+    stage: u8,
+    synchronous: bool,
+    last_chunk_version: Option<u64>,
+    seq: u64,
+    published: u64,
+    waiting_since: Instant,
+    logged_wait: Option<Instant>,
+    stop: bool,
+}
+
+impl Loop<'_> {
+    fn handle(&mut self, ev: Event) -> Result<()> {
+        match ev {
+            Event::Learner(true) => {
+                self.learner_up = true;
+                self.must_join = true;
+                self.joining = None;
+                self.retry_at = Instant::now();
+            }
+            Event::Learner(false) => {
+                self.learner_up = false;
+                self.waiting_since = Instant::now();
+            }
+            Event::Weights(b) => self.weights = Some(b),
+            Event::LatestWeights(b) => {
+                if self.weights.is_none() {
+                    self.weights = Some(b);
+                }
+            }
+            Event::JoinReply(n, r) if self.joining.as_ref().is_some_and(|j| j.n == n) => match r {
+                Ok(reply) if reply.run == self.a.run_id.as_str() => self.on_join_reply(reply)?,
+                Ok(_) => {}
+                Err(e) => tracing::warn!("join query: {e}"),
+            },
+            Event::JoinDone(n) if self.joining.as_ref().is_some_and(|j| j.n == n) => {
+                // No learner answered attempt n: ask again shortly.
+                self.joining = None;
+                self.retry_at = Instant::now() + Duration::from_millis(200);
+            }
+            Event::JoinReply(..) | Event::JoinDone(_) => {}
+            Event::Stop => self.stop = true,
+        }
+        Ok(())
+    }
+
+    /// Sends join attempt `n`; its answers and its end come back as events.
+    fn send_join(&mut self, hash: String, built: Option<Joined>) -> Result<()> {
+        self.attempts += 1;
+        let n = self.attempts;
+        let req = JoinRequest { run: self.a.run_id.to_string(), actor: self.id.clone(), host: host_name(), envs: self.a.envs as u32, cache_hash: hash };
+        let (tx, done, limit) = (self.tx.clone(), OnDrop(self.tx.clone(), n), self.limit);
+        self.session
+            .get(self.keys.join())
+            .payload(wire::encode(MsgKind::JoinRequest, &req, false))
+            .timeout(Duration::from_secs(3))
+            .callback(move |reply| {
+                let _keep = &done;
+                let r = match reply.result() {
+                    Ok(sample) => wire::decode::<JoinReply>(MsgKind::JoinReply, &sample.payload().to_bytes(), limit).map_err(|e| format!("join reply: {e}")),
+                    Err(e) => Err(format!("answered with an error: {:?}", e.payload().try_to_string())),
+                };
+                let _ = tx.send(Event::JoinReply(n, r));
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("join query: {e}"))?;
+        self.joining = Some(Joining { n, built });
+        Ok(())
+    }
+
+    fn on_join_reply(&mut self, reply: JoinReply) -> Result<()> {
+        let run = &self.a.run_id;
+        let spec = reply.accepted.map_err(|r| anyhow::anyhow!("the learner of run {run} refused this actor: {r}"))?;
+        let built = self.joining.take().and_then(|j| j.built);
+        match (built, &mut self.joined) {
+            // The second answer, now with the hash: the envs built from the first are used.
+            (Some(j), _) => self.joined = Some(j),
+            (None, Some(j)) if j.spec == spec => {}
+            (None, _) => {
+                let path = self.a.cache.clone().unwrap_or_else(|| PathBuf::from(&spec.cache));
+                let j = build(&spec, &path, self.a.envs, &self.id, reply.learner_instance)?;
+                if self.a.cache.is_none() && spec.encoding == wire::Encoding::Compact {
+                    // The hash was not known when asking: ask again with it.
+                    let hash = j.cache.meta.content_hash.clone();
+                    return self.send_join(hash, Some(j));
+                }
+                self.joined = Some(j);
+            }
+        }
+        let j = self.joined.as_mut().expect("joined above");
+        j.instance = reply.learner_instance;
+        self.must_join = false;
+        self.version = None;
+        self.last_chunk_version = None;
+        eprintln!("essg-actor {}: joined run {run} ({} envs, learner instance {:x})", self.id, self.a.envs, reply.learner_instance);
+        // The latest weights at once, without waiting for the next broadcast.
+        let tx = self.tx.clone();
+        self.session
+            .get(self.keys.weights_latest())
+            .timeout(Duration::from_secs(10))
+            .callback(move |r| {
+                if let Ok(s) = r.result() {
+                    let _ = tx.send(Event::LatestWeights(s.payload().to_bytes().into_owned()));
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("latest-weights query: {e}"))?;
+        Ok(())
+    }
+
+    /// Timers: the wait timeout, the waiting message, a join (re)try. Returns how long the
+    /// loop may sleep before the next one is due.
+    fn timers(&mut self) -> Result<Duration> {
+        let now = Instant::now();
+        if self.learner_up {
+            self.waiting_since = now;
+        } else {
+            let run = &self.a.run_id;
+            if self.a.wait_timeout > 0 && now.duration_since(self.waiting_since) > Duration::from_secs(self.a.wait_timeout) {
+                bail!("no learner of run {run} answered within --wait-timeout {} s at {:?}: {}", self.a.wait_timeout, self.connect, link_state(self.session, run));
+            }
+            if self.logged_wait.is_none_or(|t| now.duration_since(t) > Duration::from_secs(10)) {
+                eprintln!("essg-actor {}: waiting for the learner of run {run} at {:?}: {}", self.id, self.connect, link_state(self.session, run));
+                self.logged_wait = Some(now);
+            }
+        }
+        if self.learner_up && self.must_join && self.joining.is_none() && now >= self.retry_at {
+            let hash = match (&self.joined, &self.a.cache) {
+                (Some(j), _) => j.cache.meta.content_hash.clone(),
+                (None, Some(p)) => Cache::open(p)?.meta.content_hash.clone(),
+                (None, None) => String::new(),
+            };
+            self.send_join(hash, None)?;
+        }
+        let mut next = Duration::from_secs(1);
+        if !self.learner_up {
+            next = next.min(Duration::from_secs(10).saturating_sub(self.logged_wait.map(|t| t.elapsed()).unwrap_or_default()));
+            if self.a.wait_timeout > 0 {
+                next = next.min(Duration::from_secs(self.a.wait_timeout).saturating_sub(self.waiting_since.elapsed()) + Duration::from_millis(10));
+            }
+        } else if self.must_join && self.joining.is_none() {
+            next = next.min(self.retry_at.saturating_duration_since(now));
+        }
+        Ok(next.max(Duration::from_millis(1)))
+    }
+
+    /// Applies the newest weights it holds, between chunks, with their stage and mode.
+    fn apply_weights(&mut self) -> Result<()> {
+        let (Some(j), Some(bytes)) = (self.joined.as_mut(), self.weights.take()) else { return Ok(()) };
+        match decode_weights(&bytes, self.limit, &self.a.run_id) {
+            Ok(w) if w.learner_instance != j.instance => tracing::debug!("weights of another learner instance ignored"),
+            Ok(w) if self.version.is_some_and(|v| w.version <= v) => {}
+            Ok(w) => {
+                params::import(&j.vs, &w.tensors).map_err(|e| anyhow::anyhow!("weights version {}: {e}", w.version))?;
+                self.version = Some(w.version);
+                self.stage = w.stage;
+                self.synchronous = w.synchronous;
+            }
+            Err(e) => eprintln!("essg-actor {}: refused a weights message: {e}", self.id),
+        }
+        Ok(())
+    }
+
+    /// Whether a chunk is due: joined, holding weights, and (synchronous mode) a version
+    /// that has no chunk yet.
+    fn chunk_due(&self) -> Option<u64> {
+        let v = self.version?;
+        (self.joined.is_some() && !self.must_join && !(self.synchronous && self.last_chunk_version == Some(v))).then_some(v)
+    }
+
+    /// Steps one chunk and publishes it. Events that arrive meanwhile go to `deferred`,
+    /// except (asynchronous mode) newer weights of the same stage, swapped in between steps
+    /// (the chunk carries its oldest version, so its lag is never understated).
+    fn make_chunk(&mut self, v: u64, rx: &mpsc::Receiver<Event>, deferred: &mut VecDeque<Event>, publisher: &zenoh::pubsub::Publisher<'_>) -> Result<()> {
+        let t0 = Instant::now();
+        let (synchronous, stage, limit) = (self.synchronous, self.stage, self.limit);
+        let (run, id) = (&self.a.run_id, &self.id);
+        let (mut swapped, mut swap_err) = (Some(v), None);
+        let mut held = self.weights.take();
+        let Joined { actor, net, cache, vs, spec, instance, .. } = self.joined.as_mut().expect("a chunk is due only when joined");
+        let mut between = || {
+            while let Ok(ev) = rx.try_recv() {
+                match ev {
+                    Event::Weights(b) => held = Some(b),
+                    other => deferred.push_back(other),
+                }
+            }
+            if synchronous || swap_err.is_some() {
+                return;
+            }
+            let Some(bytes) = held.take() else { return };
+            match decode_weights(&bytes, limit, run) {
+                Ok(w) if w.learner_instance == *instance && w.stage == stage && swapped.is_some_and(|s| w.version > s) => match params::import(vs, &w.tensors) {
+                    Ok(()) => swapped = Some(w.version),
+                    Err(e) => swap_err = Some(format!("weights version {}: {e}", w.version)),
+                },
+                // Another stage or learner: left for the chunk boundary.
+                Ok(_) => held = Some(bytes),
+                Err(e) => eprintln!("essg-actor {id}: refused a weights message: {e}"),
+            }
+        };
+        let blk = actor.collect_with(net, cache, spec.rollout as usize, stage, &mut between).map_err(anyhow::Error::msg)?;
+        if let Some(e) = swap_err {
+            bail!(e);
+        }
+        // Weights that came in but were not swapped in wait for the boundary.
+        if self.weights.is_none() {
+            self.weights = held;
+        }
+        self.version = swapped;
+        let j = self.joined.as_ref().expect("joined");
+        let rate = (blk.t * blk.b) as f32 / t0.elapsed().as_secs_f32().max(1e-6);
+        let header = ChunkHeader { run, actor: id, seq: self.seq, learner_instance: j.instance, policy_version: v };
+        let chunk = blk.to_chunk(&header, j.spec.encoding, &j.cache, j.actor.needs(), rate).map_err(anyhow::Error::msg)?;
+        let bytes = wire::encode(MsgKind::Chunk, &chunk, true);
+        if bytes.len() as u64 > limit {
+            bail!("a chunk of {} bytes exceeds the message limit of {limit} bytes: use fewer --envs", bytes.len());
+        }
+        publisher.put(bytes).wait().map_err(|e| anyhow::anyhow!("publishing a chunk: {e}"))?;
+        self.seq += 1;
+        self.published += 1;
+        self.last_chunk_version = Some(v);
+        tracing::info!(target: "essg_actor", "chunk {} of policy {v}: {} transitions, {rate:.0} steps/s", self.seq, blk.t * blk.b);
+        Ok(())
+    }
 }
 
 pub fn run(a: ActorArgs) -> Result<()> {
-    let id = a.id.clone().unwrap_or_else(|| format!("{}-{}", host_name(), std::process::id()));
-    check_id("actor id", &id).map_err(anyhow::Error::msg)?;
-    let keys = Keys::new(&a.run_id).map_err(anyhow::Error::msg)?;
+    let id = a.id.clone().map(Ok).unwrap_or_else(|| ActorId::new(format!("{}-{}", host_name(), std::process::id())))?;
+    let keys = Keys::new(&a.run_id);
     if a.envs == 0 || a.envs > MAX_ENVS {
         bail!("--envs {}: use 1 to {MAX_ENVS}", a.envs);
     }
@@ -184,167 +414,84 @@ pub fn run(a: ActorArgs) -> Result<()> {
         return Ok(());
     };
     let zerr = |what: &str| { let w = what.to_string(); move |e: zenoh::Error| anyhow::anyhow!("{w}: {e}") };
+    let (tx, rx) = mpsc::channel::<Event>();
+    let t = tx.clone();
+    on_stop(move || {
+        let _ = t.send(Event::Stop);
+    });
     let _token = session.liveliness().declare_token(keys.actor_alive(&id)).wait().map_err(zerr("liveliness token"))?;
-
-    // The learner's presence: every appearance bumps the epoch, so the actor joins again.
-    let learner_up = Arc::new(AtomicBool::new(false));
-    let learner_epoch = Arc::new(AtomicU64::new(0));
-    let (up, ep) = (learner_up.clone(), learner_epoch.clone());
+    let t = tx.clone();
     let _learner_sub = session
         .liveliness()
         .declare_subscriber(keys.learner_alive())
         .history(true)
-        .callback(move |s| match s.kind() {
-            zenoh::sample::SampleKind::Put => {
-                up.store(true, Ordering::SeqCst);
-                ep.fetch_add(1, Ordering::SeqCst);
-            }
-            zenoh::sample::SampleKind::Delete => up.store(false, Ordering::SeqCst),
+        .callback(move |s| {
+            let _ = t.send(Event::Learner(s.kind() == zenoh::sample::SampleKind::Put));
         })
         .wait()
         .map_err(zerr("learner liveliness subscriber"))?;
-    let weights_box = Arc::new(Mailbox::default());
-    let wb = weights_box.clone();
-    let _weights_sub = session.declare_subscriber(keys.weights()).callback(move |s| wb.put(s.payload().to_bytes().into_owned())).wait().map_err(zerr("weights subscriber"))?;
-    let publisher = session
-        .declare_publisher(keys.rollout(&id))
-        .congestion_control(zenoh::qos::CongestionControl::Block)
+    let t = tx.clone();
+    let _weights_sub = session
+        .declare_subscriber(keys.weights())
+        .callback(move |s| {
+            let _ = t.send(Event::Weights(s.payload().to_bytes().into_owned()));
+        })
         .wait()
-        .map_err(zerr("rollout publisher"))?;
+        .map_err(zerr("weights subscriber"))?;
+    let publisher = session.declare_publisher(keys.rollout(&id)).congestion_control(zenoh::qos::CongestionControl::Block).wait().map_err(zerr("rollout publisher"))?;
 
-    let cache_hint = a.cache.clone();
-    let mut joined: Option<Joined> = None;
-    let mut seen_epoch = 0u64;
-    let (mut version, mut stage, mut synchronous) = (None::<u64>, 0u8, true);
-    let mut last_chunk_version = None::<u64>;
-    let (mut seq, mut published) = (0u64, 0u64);
-    let mut logged_wait = Instant::now() - Duration::from_secs(60);
-    let mut waiting_since = Instant::now();
-    while !stop.load(Ordering::SeqCst) {
-        // No learner alive (not yet, or not any more) for longer than --wait-timeout: give up.
-        if learner_up.load(Ordering::SeqCst) {
-            waiting_since = Instant::now();
-        } else if a.wait_timeout > 0 && waiting_since.elapsed() > Duration::from_secs(a.wait_timeout) {
-            bail!("no learner of run {} answered within --wait-timeout {} s at {:?}: {}", a.run_id, a.wait_timeout, tcfg.connect, link_state(&session, &a.run_id));
+    let now = Instant::now();
+    let mut l = Loop {
+        a: &a,
+        id: id.clone(),
+        keys,
+        session: &session,
+        tx,
+        limit,
+        connect: tcfg.connect.clone(),
+        learner_up: false,
+        must_join: false,
+        joining: None,
+        attempts: 0,
+        retry_at: now,
+        joined: None,
+        weights: None,
+        version: None,
+        stage: 0,
+        synchronous: true,
+        last_chunk_version: None,
+        seq: 0,
+        published: 0,
+        waiting_since: now,
+        logged_wait: None,
+        stop: stop.load(Ordering::SeqCst),
+    };
+    let mut deferred: VecDeque<Event> = VecDeque::new();
+    while !l.stop {
+        // Every event that is there, then the timers, then a chunk if one is due; the loop
+        // sleeps only when there is nothing to do, until the next event or deadline.
+        while let Some(ev) = deferred.pop_front().or_else(|| rx.try_recv().ok()) {
+            l.handle(ev)?;
         }
-        // (Re)join after every appearance of a learner.
-        let epoch = learner_epoch.load(Ordering::SeqCst);
-        if epoch != seen_epoch || joined.is_none() {
-            if !learner_up.load(Ordering::SeqCst) {
-                if logged_wait.elapsed() > Duration::from_secs(10) {
-                    eprintln!("essg-actor {id}: waiting for the learner of run {} at {:?}: {}", a.run_id, tcfg.connect, link_state(&session, &a.run_id));
-                    logged_wait = Instant::now();
-                }
-                std::thread::sleep(Duration::from_millis(50));
-                continue;
-            }
-            let hash = match (&joined, &cache_hint) {
-                (Some(j), _) => j.cache.meta.content_hash.clone(),
-                (None, Some(p)) => Cache::open(p)?.meta.content_hash.clone(),
-                (None, None) => String::new(),
-            };
-            let req = JoinRequest { run: a.run_id.clone(), actor: id.clone(), host: host_name(), envs: a.envs as u32, cache_hash: hash };
-            let Some(reply) = join(&session, &keys, &req, limit)? else {
-                std::thread::sleep(Duration::from_millis(200));
-                continue;
-            };
-            let spec = reply.accepted.map_err(|r| anyhow::anyhow!("the learner of run {} refused this actor: {r}", a.run_id))?;
-            let same = joined.as_ref().is_some_and(|j| j.spec == spec);
-            if same {
-                joined.as_mut().expect("joined").instance = reply.learner_instance;
-            } else {
-                let path = cache_hint.clone().unwrap_or_else(|| PathBuf::from(&spec.cache));
-                let j = build(&spec, &path, a.envs, &id, reply.learner_instance)?;
-                if cache_hint.is_none() && spec.encoding == wire::Encoding::Compact {
-                    // The hash was not known when asking: ask again with it.
-                    let req = JoinRequest { cache_hash: j.cache.meta.content_hash.clone(), ..req };
-                    let Some(r2) = join(&session, &keys, &req, limit)? else { continue };
-                    r2.accepted.map_err(|r| anyhow::anyhow!("the learner of run {} refused this actor: {r}", a.run_id))?;
-                }
-                joined = Some(j);
-            }
-            seen_epoch = epoch;
-            version = None;
-            last_chunk_version = None;
-            eprintln!("essg-actor {id}: joined run {} ({} envs, learner instance {:x})", a.run_id, a.envs, reply.learner_instance);
-            // The latest weights at once, without waiting for the next broadcast.
-            if let Ok(replies) = session.get(keys.weights_latest()).timeout(Duration::from_secs(10)).wait() {
-                while let Ok(r) = replies.recv() {
-                    if let Ok(s) = r.result() {
-                        if weights_box.latest.lock().expect("mailbox lock").is_none() {
-                            weights_box.put(s.payload().to_bytes().into_owned());
-                        }
-                    }
-                }
-            }
-        }
-        let j = joined.as_mut().expect("joined above");
-        // Swap in the newest weights (between chunks), with their stage and mode.
-        if let Some(bytes) = weights_box.take() {
-            match decode_weights(&bytes, limit, &a.run_id) {
-                Ok(w) if w.learner_instance != j.instance => tracing::debug!("weights of another learner instance ignored"),
-                Ok(w) if version.is_some_and(|v| w.version <= v) => {}
-                Ok(w) => {
-                    params::import(&j.vs, &w.tensors).map_err(|e| anyhow::anyhow!("weights version {}: {e}", w.version))?;
-                    version = Some(w.version);
-                    stage = w.stage;
-                    synchronous = w.synchronous;
-                }
-                Err(e) => eprintln!("essg-actor {id}: refused a weights message: {e}"),
-            }
-        }
-        let Some(v) = version else {
-            weights_box.wait(Duration::from_millis(100));
-            continue;
-        };
-        if synchronous && last_chunk_version == Some(v) {
-            weights_box.wait(Duration::from_millis(100));
-            continue;
-        }
-        let t0 = Instant::now();
-        // Asynchronous mode: newer weights of the same stage are swapped in between steps
-        // (the chunk carries its oldest version, so its lag is never understated).
-        let (mut swapped, mut swap_err) = (version, None);
-        let Joined { actor, net, cache, vs, spec, instance, .. } = j;
-        let mut between = || {
-            if synchronous || swap_err.is_some() {
-                return;
-            }
-            let Some(bytes) = weights_box.take() else { return };
-            match decode_weights(&bytes, limit, &a.run_id) {
-                Ok(w) if w.learner_instance == *instance && w.stage == stage && swapped.is_some_and(|v| w.version > v) => {
-                    match params::import(vs, &w.tensors) {
-                        Ok(()) => swapped = Some(w.version),
-                        Err(e) => swap_err = Some(format!("weights version {}: {e}", w.version)),
-                    }
-                }
-                // Another stage or learner: left for the chunk boundary.
-                Ok(_) => weights_box.put_back(bytes),
-                Err(e) => eprintln!("essg-actor {id}: refused a weights message: {e}"),
-            }
-        };
-        let blk = actor.collect_with(net, cache, spec.rollout as usize, stage, &mut between).map_err(anyhow::Error::msg)?;
-        if let Some(e) = swap_err {
-            bail!(e);
-        }
-        version = swapped;
-        let rate = (blk.t * blk.b) as f32 / t0.elapsed().as_secs_f32().max(1e-6);
-        let header = ChunkHeader { run: &a.run_id, actor: &id, seq, learner_instance: j.instance, policy_version: v };
-        let chunk = blk.to_chunk(&header, j.spec.encoding, &j.cache, j.actor.needs(), rate).map_err(anyhow::Error::msg)?;
-        let bytes = wire::encode(MsgKind::Chunk, &chunk, true);
-        if bytes.len() as u64 > limit {
-            bail!("a chunk of {} bytes exceeds the message limit of {limit} bytes: use fewer --envs", bytes.len());
-        }
-        publisher.put(bytes).wait().map_err(zerr("publishing a chunk"))?;
-        seq += 1;
-        published += 1;
-        last_chunk_version = Some(v);
-        tracing::info!(target: "essg_actor", "chunk {seq} of policy {v}: {} transitions, {rate:.0} steps/s", blk.t * blk.b);
-        if a.max_chunks > 0 && published >= a.max_chunks {
+        if l.stop {
             break;
         }
+        let sleep = l.timers()?;
+        l.apply_weights()?;
+        if let Some(v) = l.chunk_due() {
+            l.make_chunk(v, &rx, &mut deferred, &publisher)?;
+            if a.max_chunks > 0 && l.published >= a.max_chunks {
+                break;
+            }
+            continue;
+        }
+        match rx.recv_timeout(sleep) {
+            Ok(ev) => l.handle(ev)?,
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => bail!("the actor's event channel closed"),
+        }
     }
-    eprintln!("essg-actor {id}: stopping after {published} chunks");
+    eprintln!("essg-actor {id}: stopping after {} chunks", l.published);
     drop(publisher);
     session.close().wait().map_err(zerr("closing the session"))?;
     Ok(())

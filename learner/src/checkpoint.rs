@@ -33,6 +33,10 @@ pub struct TrainerState {
     /// Remote actors: chunks dropped so far, by reason.
     #[serde(default)]
     pub dropped_chunks: BTreeMap<String, u64>,
+    /// Env steps of the run's first block: the unit of a block budget when the budget
+    /// counts env steps (synchronous remote actors with `below_min_actors = "continue"`).
+    #[serde(default)]
+    pub full_block_steps: Option<u64>,
 }
 
 const KEEP: usize = 2;
@@ -205,12 +209,13 @@ mod tests {
             curriculum: serde_json::json!({"stage": 2}),
             imitation: None,
             dropped_chunks: BTreeMap::from([("stale".to_string(), 3)]),
+            full_block_steps: Some(120),
         };
         let text = serde_json::to_string(&s).unwrap();
         assert_eq!(serde_json::from_str::<TrainerState>(&text).unwrap(), s);
         // The state of an earlier version (no block time, no drop counts) still loads.
         let old: TrainerState = serde_json::from_str(r#"{"block": 1, "env_steps": 2, "adam_step": 3, "curriculum": {}}"#).unwrap();
-        assert_eq!((old.seconds, old.dropped_chunks.len()), (0.0, 0));
+        assert_eq!((old.seconds, old.dropped_chunks.len(), old.full_block_steps), (0.0, 0, None));
         let e = serde_json::from_str::<TrainerState>(r#"{"block": 1, "adam_step": 3, "curriculum": {}}"#).unwrap_err();
         assert!(e.to_string().contains("env_steps"), "{e}");
     }

@@ -227,7 +227,7 @@ pub enum ActorsMode {
 pub struct DistConfig {
     pub actors: ActorsMode,
     /// Run id: the key prefix `essg/<run_id>/` and a field of every message.
-    pub run_id: String,
+    pub run_id: essg_proto::keys::RunId,
     /// `true`: the paper's synchronous blocks (one policy version per block, every live
     /// actor's chunk); `false`: asynchronous (actors keep stepping during updates).
     pub synchronous: bool,
@@ -270,7 +270,7 @@ impl Default for DistConfig {
     fn default() -> Self {
         DistConfig {
             actors: ActorsMode::Local,
-            run_id: "essg".into(),
+            run_id: essg_proto::keys::RunId::new("essg").expect("a valid id"),
             synchronous: true,
             max_policy_lag: 2,
             encoding: essg_proto::wire::Encoding::Compact,
@@ -398,7 +398,6 @@ impl RunConfig {
             return Err(inv("curriculum.enabled", "the curriculum stages apply to sh504 and mh, not sh16"));
         }
         let d = &self.distributed;
-        essg_proto::keys::check_id("run id", &d.run_id).map_err(|r| inv("distributed.run_id", &r))?;
         d.transport.validate("distributed.transport").map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
         if d.min_actors == 0 || d.min_actors > 1024 {
             return Err(inv("distributed.min_actors", "must be between 1 and 1024"));

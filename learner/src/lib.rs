@@ -90,7 +90,7 @@ pub struct LearnerArgs {
     pub transport: essg_proto::transport::ConnectArgs,
     /// Override `distributed.run_id`.
     #[arg(long)]
-    pub run_id: Option<String>,
+    pub run_id: Option<essg_proto::keys::RunId>,
     /// Override `distributed.synchronous`: `sync` or `async`.
     #[arg(long)]
     pub sync_mode: Option<String>,
@@ -217,6 +217,8 @@ pub struct Trainer {
     pub block: u64,
     pub env_steps: u64,
     pub seconds: f64,
+    /// Env steps of the first block (see `budget_counts_steps`).
+    pub full_block_steps: Option<u64>,
     /// Summary of the imitation pretraining once done (kept in checkpoints).
     pub imitation: Option<serde_json::Value>,
 }
@@ -277,7 +279,7 @@ impl Trainer {
                 remote = Some(remote::Remote::start(&cfg, &cache, netcfg.core_layers, netcfg.core_hidden, dir, device, &stop)?);
             }
         }
-        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, remote, stop, collected: false, eval_pool, block: 0, env_steps: 0, seconds: 0.0, imitation: None })
+        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, remote, stop, collected: false, eval_pool, block: 0, env_steps: 0, seconds: 0.0, full_block_steps: None, imitation: None })
     }
 
     /// Restores the latest intact checkpoint of `run`.
@@ -305,9 +307,11 @@ impl Trainer {
         self.block = s.block + 1;
         self.env_steps = s.env_steps;
         self.seconds = s.seconds;
+        // A checkpoint of an earlier version has no first-block size: the mean block so far.
+        self.full_block_steps = s.full_block_steps.or((self.block > 0).then(|| s.env_steps / self.block));
         self.imitation = s.imitation.clone().filter(|v| !v.is_null());
         if let Some(r) = &self.remote {
-            r.restore_dropped(&s.dropped_chunks);
+            r.restore_dropped(&s.dropped_chunks)?;
         }
         Ok(())
     }
@@ -323,6 +327,7 @@ impl Trainer {
             curriculum: self.curriculum.to_json(),
             imitation: self.imitation.clone(),
             dropped_chunks: self.remote.as_ref().map(|r| r.dropped()).unwrap_or_default(),
+            full_block_steps: self.full_block_steps,
         };
         checkpoint::save(run, block, &state, &|p| self.vs.save(p).map_err(|e| e.to_string()), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::msg)
     }
@@ -388,6 +393,7 @@ impl Trainer {
         let eps: Vec<EpisodeStats> = blk.episodes.into_iter().map(|(_, e)| e).collect();
         let steps = (blk.t * blk.b) as u64;
         self.env_steps += steps;
+        self.full_block_steps.get_or_insert(steps);
         if let Some(p) = self.curriculum.end_block(self.block, block_stats(&eps)) {
             eprintln!("curriculum: block {} promotes stage {} -> {} ({:?})", p.block, p.from, p.to, p.reason);
         }
@@ -436,9 +442,24 @@ impl Trainer {
     }
 }
 
+/// Whether a block budget counts env steps instead of blocks: with synchronous remote
+/// actors and `below_min_actors = "continue"` a block is one chunk of every live actor, so
+/// it shrinks when actors are lost; `train.blocks = N` then means N full blocks of env
+/// steps (the first block's size, which holds `min_actors`), and the run goes on for as
+/// many smaller blocks as that takes. Local actors and asynchronous blocks have a fixed size.
+pub fn budget_counts_steps(cfg: &RunConfig) -> bool {
+    let d = &cfg.distributed;
+    d.actors == ActorsMode::Remote && d.synchronous && d.below_min_actors == config::BelowMinActors::Continue
+}
+
 fn budget_left(cfg: &RunConfig, t: &Trainer) -> bool {
     let c = &cfg.train;
-    !((c.blocks > 0 && t.block >= c.blocks) || (c.env_steps > 0 && t.env_steps >= c.env_steps) || (c.seconds > 0 && t.seconds >= c.seconds as f64))
+    let blocks_done = match (budget_counts_steps(cfg), t.full_block_steps) {
+        (true, Some(full)) => t.env_steps >= c.blocks.saturating_mul(full),
+        (true, None) => false,
+        (false, _) => t.block >= c.blocks,
+    };
+    !((c.blocks > 0 && blocks_done) || (c.env_steps > 0 && t.env_steps >= c.env_steps) || (c.seconds > 0 && t.seconds >= c.seconds as f64))
 }
 
 fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
@@ -465,7 +486,7 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
             tc.connect = vec!["tcp/127.0.0.1:7447".into()];
         }
         tc.validate("--connect").map_err(|(k, r)| anyhow::anyhow!("{k}: {r}"))?;
-        let run = a.run_id.clone().unwrap_or_else(|| "essg".into());
+        let run = a.run_id.clone().unwrap_or_else(|| config::DistConfig::default().run_id);
         println!("{}", remote::query_status(&tc, &run, std::time::Duration::from_secs(10))?);
         return Ok(());
     }
@@ -531,6 +552,14 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     if let Some(r) = &t.remote {
         let n = r.publish_weights(&t.vs, t.block, t.curriculum.stage(), t.block, t.env_steps)?;
         eprintln!("essg-learner: run {} ({}), weights of {:.1} MiB published as version {}", cfg.distributed.run_id, essg_proto::transport::describe(&cfg.distributed.transport), n as f64 / 1048576.0, t.block);
+    }
+    if budget_counts_steps(&cfg) && cfg.train.blocks > 0 {
+        eprintln!(
+            "essg-learner: the budget of {} blocks counts env steps (synchronous blocks, below_min_actors = \"continue\"): {} x the first block's env steps{}",
+            cfg.train.blocks,
+            cfg.train.blocks,
+            t.full_block_steps.map(|f| format!(" ({f}) = {}", cfg.train.blocks.saturating_mul(f))).unwrap_or_default()
+        );
     }
     let stopped = |t: &Trainer| t.stop.load(std::sync::atomic::Ordering::SeqCst);
     while budget_left(&cfg, &t) && !stopped(&t) {
@@ -598,7 +627,7 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     println!("held-out evaluation after {} blocks ({} env steps):", t.block, t.env_steps);
     print!("{}", format_table(std::slice::from_ref(&row)));
     if let Some(r) = t.remote.take() {
-        let s = r.status();
+        let s = r.status()?;
         std::fs::write(run.join("distributed.json"), serde_json::to_vec_pretty(&s)?).context("writing distributed.json")?;
         eprintln!("essg-learner: {} chunks accepted, dropped {:?}", s.chunks_accepted, s.dropped);
         r.shutdown()?;

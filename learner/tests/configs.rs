@@ -80,7 +80,7 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("[train]\nlearning_rate = 1.0\n", "learning_rate"),
         ("[data]\neval_scenes = \"9-1\"\n", "data.eval_scenes"),
         ("[env.reward]\nrho = nan\n", "reward.rho"),
-        ("[distributed]\nrun_id = \"a/b\"\n", "distributed.run_id"),
+        ("[distributed]\nrun_id = \"a/b\"\n", "run id \"a/b\": use 1-64 characters"),
         ("[distributed]\nmin_actors = 0\n", "distributed.min_actors"),
         ("[distributed]\nencoding = \"jpeg\"\n", "encoding"),
         ("[distributed.transport]\nmode = \"router\"\n", "distributed.transport.mode"),

@@ -79,7 +79,7 @@ pub struct Block {
 /// Identity of a chunk on the wire.
 pub struct ChunkHeader<'a> {
     pub run: &'a str,
-    pub actor: &'a str,
+    pub actor: &'a essg_proto::keys::ActorId,
     pub seq: u64,
     pub learner_instance: u64,
     pub policy_version: u64,
@@ -123,7 +123,7 @@ impl Block {
         }
         Ok(Chunk {
             run: h.run.to_string(),
-            actor: h.actor.to_string(),
+            actor: h.actor.clone(),
             seq: h.seq,
             learner_instance: h.learner_instance,
             policy_version: h.policy_version,

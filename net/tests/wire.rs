@@ -48,7 +48,8 @@ fn fx() -> &'static Fixture {
 }
 
 fn header(seq: u64) -> ChunkHeader<'static> {
-    ChunkHeader { run: "r1", actor: "a1", seq, learner_instance: 9, policy_version: 4 }
+    static A1: std::sync::LazyLock<essg_proto::keys::ActorId> = std::sync::LazyLock::new(|| "a1".parse().unwrap());
+    ChunkHeader { run: "r1", actor: &A1, seq, learner_instance: 9, policy_version: 4 }
 }
 
 fn chunk(enc: Encoding) -> Chunk {
@@ -120,7 +121,7 @@ fn chunks_of_two_actors_sit_side_by_side_in_one_block() {
     let f = fx();
     let a = chunk(Encoding::Compact);
     let mut b = a.clone();
-    b.actor = "a2".into();
+    b.actor = "a2".parse().unwrap();
     b.rewards.iter_mut().for_each(|r| *r += 1.0);
     let blk = Block::from_chunks(&[a.clone(), b.clone()], 32, Device::Cpu).unwrap();
     let n = a.b as usize;

@@ -12,6 +12,7 @@ use essg_sim::env::EpisodeStats;
 use essg_sim::obs::{PoseImages, StepObs};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use crate::keys::ActorId;
 
 /// Version of the messages of this module; a peer speaking another one is refused.
 pub const PROTOCOL_VERSION: u16 = 1;
@@ -165,8 +166,10 @@ pub enum Encoding {
 /// An actor asks to join a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct JoinRequest {
+    /// Compared with the receiver's run (a foreign message is counted as foreign, so it is
+    /// not parsed as a `RunId`).
     pub run: String,
-    pub actor: String,
+    pub actor: ActorId,
     pub host: String,
     pub envs: u32,
     pub cache_hash: String,
@@ -209,7 +212,7 @@ pub mod flag {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Chunk {
     pub run: String,
-    pub actor: String,
+    pub actor: ActorId,
     pub seq: u64,
     pub learner_instance: u64,
     pub policy_version: u64,
@@ -276,9 +279,6 @@ impl Chunk {
         let bad = |m: String| Err(WireError::Invalid(m));
         if self.run != lim.run {
             return Err(WireError::ForeignRun { found: self.run.clone(), expected: lim.run.to_string() });
-        }
-        if self.actor.is_empty() || self.actor.len() > 128 {
-            return bad("empty or overlong actor id".into());
         }
         if self.t != lim.t {
             return bad(format!("{} steps per chunk, the run uses {}", self.t, lim.t));

@@ -14,7 +14,7 @@
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::{build_cache, Cache, CacheParams};
 use essg_sim::env::{EnvConfig, World};
-use essg_proto::keys::Keys;
+use essg_proto::keys::{ActorId, Keys};
 use essg_net::{visual_needs, params, NetConfig, PolicyNet};
 use essg_net::rollout::{Actor, ChunkHeader};
 use essg_proto::transport::TransportConfig;
@@ -69,7 +69,8 @@ fn real_chunk(cache: &Cache, enc: Encoding) -> Chunk {
     let pool: Vec<usize> = (0..cache.scenes.len()).collect();
     let mut actor = Actor::new(&world, pool, 16, 1, &net, needs);
     let blk = actor.collect(&net, cache, 60, 4).unwrap();
-    let h = ChunkHeader { run: RUN, actor: "x", seq: 0, learner_instance: 0, policy_version: 0 };
+    let x: ActorId = "x".parse().unwrap();
+    let h = ChunkHeader { run: RUN, actor: &x, seq: 0, learner_instance: 0, policy_version: 0 };
     blk.to_chunk(&h, enc, cache, needs, 0.0).unwrap()
 }
 
@@ -80,12 +81,13 @@ fn client(ep: &str) -> zenoh::Session {
 
 /// Child: joins, then publishes `n` copies of the chunk in `file` with its own id and seq.
 fn flood_child(ep: &str, id: &str, file: &Path, n: u64) {
+    let id: ActorId = id.parse().unwrap();
     let template: Chunk = wire::decode(MsgKind::Chunk, &std::fs::read(file).unwrap(), 1 << 30).unwrap();
     let cache = cache32();
     let s = client(ep);
-    let keys = Keys::new(RUN).unwrap();
-    let _tok = s.liveliness().declare_token(keys.actor_alive(id)).wait().unwrap();
-    let req = JoinRequest { run: RUN.into(), actor: id.into(), host: "bench".into(), envs: template.b, cache_hash: cache.meta.content_hash.clone() };
+    let keys = Keys::new(&RUN.parse::<essg_proto::keys::RunId>().unwrap());
+    let _tok = s.liveliness().declare_token(keys.actor_alive(&id)).wait().unwrap();
+    let req = JoinRequest { run: RUN.into(), actor: id.clone(), host: "bench".into(), envs: template.b, cache_hash: cache.meta.content_hash.clone() };
     let instance = loop {
         let r = s.get(keys.join()).payload(wire::encode(MsgKind::JoinRequest, &req, false)).timeout(Duration::from_secs(2)).wait().unwrap();
         if let Ok(reply) = r.recv() {
@@ -96,11 +98,11 @@ fn flood_child(ep: &str, id: &str, file: &Path, n: u64) {
     };
     let msgs: Vec<Vec<u8>> = (0..n)
         .map(|seq| {
-            let c = Chunk { actor: id.into(), seq, learner_instance: instance, ..template.clone() };
+            let c = Chunk { actor: id.clone(), seq, learner_instance: instance, ..template.clone() };
             wire::encode(MsgKind::Chunk, &c, true)
         })
         .collect();
-    let p = s.declare_publisher(keys.rollout(id)).congestion_control(zenoh::qos::CongestionControl::Block).wait().unwrap();
+    let p = s.declare_publisher(keys.rollout(&id)).congestion_control(zenoh::qos::CongestionControl::Block).wait().unwrap();
     for m in msgs {
         p.put(m).wait().unwrap();
     }
@@ -110,7 +112,7 @@ fn flood_child(ep: &str, id: &str, file: &Path, n: u64) {
 /// Child: receives weights, loads them into its own network, acknowledges the version.
 fn weights_child(ep: &str, preset: &str) {
     let s = client(ep);
-    let keys = Keys::new(RUN).unwrap();
+    let keys = Keys::new(&RUN.parse::<essg_proto::keys::RunId>().unwrap());
     let cfg = NetConfig::preset(preset).unwrap();
     let vs = nn::VarStore::new(Device::Cpu);
     let _net = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
@@ -142,7 +144,7 @@ fn remote_config(cache: &Path, port: u16, preset: &str, space: ActionSpace) -> R
     cfg.env.action_space = space;
     cfg.train.rollout = 60;
     cfg.distributed.actors = ActorsMode::Remote;
-    cfg.distributed.run_id = RUN.into();
+    cfg.distributed.run_id = RUN.parse().unwrap();
     cfg.distributed.synchronous = false;
     cfg.distributed.max_policy_lag = u64::MAX;
     cfg.distributed.transport.listen = vec![format!("tcp/127.0.0.1:{port}")];

@@ -286,8 +286,16 @@ fn faults_on_separate_hosts_kill_cut_and_learner_restart() {
     }
     let (h, rows) = metrics(&run);
     assert_eq!(h, hdr);
+    // The budget counts env steps (synchronous, below_min_actors = "continue"): the blocks
+    // with one actor were half blocks, so the run takes more blocks than --blocks to reach
+    // (done_before + 3) full blocks of env steps, and stops at the first block that does.
     let blocks: Vec<f64> = rows.iter().map(|r| r[col(&h, "block")]).collect();
-    assert_eq!(*blocks.last().unwrap() as usize + 1, done_before + 3, "the resumed run ends at its budget: {blocks:?}");
+    let steps: Vec<u64> = rows.iter().map(|r| r[col(&h, "env_steps")] as u64).collect();
+    let budget = (done_before as u64 + 3) * steps[0];
+    let n = steps.len();
+    assert!(steps[n - 1] >= budget && steps[n - 2] < budget, "the resumed run ends at its budget of {budget} env steps: {steps:?}");
+    assert!(*blocks.last().unwrap() as usize + 1 > done_before + 3, "short blocks made the run longer than --blocks: {blocks:?}");
+    assert!(l2.output().contains("counts env steps"), "the learner did not say how its budget counts:\n{}", l2.output());
     // After the restart both actors feed the blocks again.
     assert_eq!(rows.last().unwrap()[col(&h, "Dist/actors")], 2.0);
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("distributed.json")).unwrap()).unwrap();

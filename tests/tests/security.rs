@@ -121,7 +121,7 @@ fn put_until_received(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub, wha
     let publisher = s.declare_publisher(k.to_string()).congestion_control(zenoh::qos::CongestionControl::Block).wait().expect("declare_publisher");
     let t0 = Instant::now();
     let mut seen = Vec::new();
-    while t0.elapsed() < Duration::from_secs(15) {
+    while t0.elapsed() < Duration::from_secs(30) {
         publisher.put(payload.to_string()).wait().expect("put");
         while let Some(x) = sub.recv_timeout(Duration::from_millis(200)).expect("subscriber") {
             seen.push(text(&x));
@@ -175,7 +175,7 @@ fn get(s: &zenoh::Session, k: &str) -> Vec<String> {
 fn get_until(s: &zenoh::Session, k: &str, want: &str, what: &str) -> Vec<String> {
     let t0 = Instant::now();
     let mut all = Vec::new();
-    while t0.elapsed() < Duration::from_secs(15) {
+    while t0.elapsed() < Duration::from_secs(30) {
         let r = get(s, k);
         let hit = r.iter().any(|t| t == want);
         all.extend(r);
@@ -390,15 +390,24 @@ fn an_actor_identity_cannot_publish_as_another_actor() {
     assert!(!got.iter().any(|t| t == "a1-as-a2"), "a1 published as a2: {got:?}");
     let got = put_until_received(&a2, &key("rollout/a2"), "a2-own", &rollouts, "a2's rollout under its own id");
     assert!(!got.iter().any(|t| t == "a1-as-a2"), "a1 published as a2: {got:?}");
-    // Liveliness: the learner sees a1's own token, not the one it declares for a2.
-    let alive = learner.liveliness().declare_subscriber(key("alive/actor/*")).wait().expect("liveliness subscriber");
+    // Liveliness: the learner sees a1's own token, not the one it declares for a2. The
+    // subscriber asks for history, as the learner's own does: without it a token that
+    // reaches the router before the subscriber's interest is never delivered (a race
+    // that a loaded CI machine lost). Wait for the positive control (up to 60 s), then
+    // listen 3 s more for the forged one.
+    let alive = learner.liveliness().declare_subscriber(key("alive/actor/*")).history(true).wait().expect("liveliness subscriber");
     let _own = a1.liveliness().declare_token(key("alive/actor/a1")).wait().expect("token");
     let _forged = a1.liveliness().declare_token(key("alive/actor/a2")).wait().expect("token");
+    let own = key("alive/actor/a1");
     let t0 = Instant::now();
-    let mut seen = Vec::new();
-    while t0.elapsed() < Duration::from_secs(5) {
+    let mut seen: Vec<String> = Vec::new();
+    let mut seen_own_at: Option<Instant> = None;
+    while t0.elapsed() < Duration::from_secs(60) && seen_own_at.is_none_or(|t| t.elapsed() < Duration::from_secs(3)) {
         while let Some(s) = alive.recv_timeout(Duration::from_millis(200)).expect("liveliness") {
             seen.push(s.key_expr().as_str().to_string());
+        }
+        if seen_own_at.is_none() && seen.contains(&own) {
+            seen_own_at = Some(Instant::now());
         }
     }
     assert!(seen.contains(&key("alive/actor/a1")), "positive control: a1's own token never arrived ({seen:?})");
