@@ -405,7 +405,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
     }
     let mut tcfg = TransportConfig::default();
     a.transport.apply(&mut tcfg);
-    tcfg.validate("--connect").map_err(|(k, r)| anyhow::anyhow!("{k}: {r}"))?;
+    tcfg.validate("--connect")?;
     let limit = tcfg.max_message_bytes();
     let stop = stop_flag();
     eprintln!("essg-actor {id}: connecting to {:?} (run {})", tcfg.connect, a.run_id);

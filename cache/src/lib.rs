@@ -193,7 +193,7 @@ pub fn params_from(preset: &str, resolution: Option<f32>, image_size: Option<u32
     if let Some(v) = vis {
         p.view.visibility_distance = v;
     }
-    p.validate().map_err(|(k, r)| anyhow::anyhow!("parameter {k}: {r}"))?;
+    p.validate()?;
     Ok(p)
 }
 
@@ -210,7 +210,7 @@ fn build(a: BuildArgs) -> Result<()> {
             if let Some(v) = a.visibility_distance {
                 p.view.visibility_distance = v;
             }
-            p.validate().map_err(|(k, r)| anyhow::anyhow!("parameter {k}: {r}"))?;
+            p.validate()?;
             p
         }
         None => params_from(&a.preset, a.resolution, a.image_size, a.visibility_distance)?,

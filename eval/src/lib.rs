@@ -30,7 +30,7 @@ pub struct EvalArgs {
     pub command: Option<EvalCommand>,
     #[command(flatten)]
     pub world: WorldArgs,
-    /// Policies to evaluate: `random`, `oracle` (comma separated).
+    /// Policies to evaluate: `random`, `oracle`, `explorer` (comma separated).
     #[arg(long, default_value = "random,oracle")]
     pub policy: String,
     /// Episodes per held-out scene.
@@ -145,6 +145,11 @@ impl WorldArgs {
     }
 }
 
+/// The explorer's frontier weight: `ESSG_EXPLORER_FRONTIER` or the planner's default.
+fn explorer_frontier() -> f32 {
+    std::env::var("ESSG_EXPLORER_FRONTIER").ok().and_then(|v| v.parse().ok()).unwrap_or(essg_sim::policy::EXPLORER_FRONTIER)
+}
+
 /// Runs `episodes` episodes per scene of `scenes` with a policy, returning their stats.
 pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<EpisodeStats>> {
     let space = world.cfg.action_space;
@@ -154,14 +159,17 @@ pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, e
         let mut env = Env::new(Arc::clone(world), vec![si], env_seed(seed, k));
         env.set_stage(stage);
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(env_seed(seed ^ 0x5eed, k));
-        let mut oracle = Oracle::new(space, stage);
+        let mut oracle = match policy {
+            "explorer" => Oracle::explorer(Arc::new(essg_sim::coverage::ReachTables::new(space, stage)), explorer_frontier()),
+            _ => Oracle::new(space, stage),
+        };
         for _ in 0..episodes {
             env.reset();
             loop {
                 let a = match policy {
                     "random" => random_action(space, &motions, &mut rng),
-                    "oracle" => oracle.act(&env),
-                    other => bail!("unknown policy {other:?} (use random or oracle)"),
+                    "oracle" | "explorer" => oracle.act(&env),
+                    other => bail!("unknown policy {other:?} (use random, oracle or explorer)"),
                 };
                 if env.step(a).map_err(anyhow::Error::msg)?.done {
                     break;

@@ -8,7 +8,7 @@
 //!   reference policy row.
 //! - `trajectories`: top-down map of a scene (free space, object boxes coloured by what the
 //!   episodes saw, start poses, paths with headings) for episodes of a reference policy, or
-//!   of a learned checkpoint (`--run RUN_DIR`: the run's config and latest checkpoint).
+//!   of a learned checkpoint (`--run RUN_DIR`: the run's latest checkpoint, read as a stored policy).
 //! - `trials`: a hyperparameter study's objective J per trial (`essg-learner tune`'s
 //!   `trials.csv`), complete and pruned trials apart, with the best complete J so far.
 
@@ -216,38 +216,35 @@ pub fn run(c: PlotCommand) -> Result<()> {
     Ok(())
 }
 
-/// `plot trajectories --run RUN_DIR`: the run's config and latest checkpoint (weights and
-/// curriculum stage), episodes of its policy on the scene, the map labelled with the run's
-/// name and the checkpoint's block.
+/// `plot trajectories --run RUN_DIR`: the run's latest intact checkpoint as a stored policy
+/// (its card, weights and curriculum stage; `essg_net::stored`, no learner involved),
+/// episodes of it on the scene, the map labelled with the run's name and the checkpoint's
+/// block. Drawing never builds a cache: the run's must be there.
 fn learned_trajectories(a: &TrajArgs) -> Result<()> {
     let dir = a.run.as_deref().expect("--run given");
     if let Some(p) = &a.policy {
         bail!("--policy {p} and --run are exclusive: --run draws the run's own policy");
     }
-    let cfg_path = dir.join("config.toml");
-    let cfg = essg_learner::config::RunConfig::load(&cfg_path).with_context(|| format!("{}: not a run folder", dir.display()))?;
-    // Drawing never builds a cache (Trainer::new would): the run's must be there.
-    if !cfg.data.cache.exists() {
-        bail!("{}: the run's cache {} does not exist (a relative data.cache is read from the current folder)", cfg_path.display(), cfg.data.cache.display());
+    if !dir.join("checkpoints").is_dir() {
+        bail!("{}: not a run folder (no checkpoints/)", dir.display());
     }
-    let mut t = essg_learner::Trainer::new(cfg, tch::Device::Cpu, None).with_context(|| format!("preparing the run of {}", cfg_path.display()))?;
-    t.resume(dir).with_context(|| format!("loading the latest checkpoint of {}", dir.display()))?;
+    let p = essg_net::stored::StoredPolicy::load_latest(dir, tch::Device::Cpu, &mut |w| eprintln!("essg-eval: warning: {w}")).with_context(|| format!("loading the latest checkpoint of {}", dir.display()))?;
     let scene = match &a.scene {
-        Some(n) => t.world.scene_index(n).with_context(|| format!("scene {n} is not in the run's cache {}", t.cache.path.display()))?,
-        None => *t.eval_pool.first().context("the run has no held-out scene (data.eval_scenes)")?,
+        Some(n) => p.world.scene_index(n).with_context(|| format!("scene {n} is not in the run's cache {}", p.cache.path.display()))?,
+        None => *p.eval_scenes()?.first().context("the run has no held-out scene (data.eval_scenes)")?,
     };
-    let needs = essg_sim::obs::visual_needs(&t.net.cfg, &t.cache);
-    let stage = t.curriculum.stage();
-    let trajs = crate::traj::learned(&t.world, &t.cache, &t.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy)?;
+    let needs = essg_sim::obs::visual_needs(&p.net.cfg, &p.cache);
+    let stage = p.card.stage;
+    let trajs = crate::traj::learned(&p.world, &p.cache, &p.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy)?;
     let name = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf()).file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
-    let block = t.block.saturating_sub(1);
     let title = format!(
-        "{} — {name} block {block} ({}, stage {stage}, {})",
-        t.world.scenes[scene].name,
-        t.world.cfg.action_space.name(),
+        "{} — {name} block {} ({}, stage {stage}, {})",
+        p.world.scenes[scene].name,
+        p.card.block,
+        p.world.cfg.action_space.name(),
         if a.greedy { "greedy" } else { "sampled" }
     );
-    trajectories_svg(&t.cache, &t.world, scene, &trajs, &title, &a.out)
+    trajectories_svg(&p.cache, &p.world, scene, &trajs, &title, &a.out)
 }
 
 /// Pairs `--runs` groups with `--label`s and loads the run folders.

@@ -1,6 +1,7 @@
 //! Adam with global-norm gradient clipping, written out so that its state (moments and step
 //! count) goes into checkpoints by parameter name and a resumed run continues exactly.
 
+use crate::error::TrainError;
 use std::collections::BTreeMap;
 use tch::{nn::VarStore, Kind, Tensor};
 
@@ -77,7 +78,7 @@ impl Adam {
     }
 
     /// Restores moments saved by [`Adam::state`]; every moment must be present.
-    pub fn restore(&mut self, named: &[(String, Tensor)], step: i64) -> Result<(), String> {
+    pub fn restore(&mut self, named: &[(String, Tensor)], step: i64) -> Result<(), TrainError> {
         let find = |k: &str| named.iter().find(|(n, _)| n == k).map(|(_, t)| t.shallow_clone());
         for (k, t) in self.m.iter_mut() {
             *t = find(&format!("m.{k}")).ok_or_else(|| format!("optimiser moment m.{k} missing"))?;

@@ -122,10 +122,13 @@ impl Default for ReinforceConfig {
 /// policy visits, and the PPO loss adds `coef` times the negative log-probability of that
 /// action (over the heads it uses): DAgger with the learner's own states, mixed into PPO.
 /// The coefficient falls linearly from `coef` to `final_coef` over `decay_blocks` blocks.
+/// `kind = "explorer"` labels with the explorer instead (`Oracle::explorer`: the same
+/// planner on what the agent has observed itself, with a frontier term of `frontier` per
+/// unseen floor cell in view), a teacher whose choices follow from the student's inputs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TeacherConfig {
-    /// `none` or `oracle`.
+    /// `none`, `oracle` or `explorer`.
     pub kind: String,
     pub coef: f64,
     pub final_coef: f64,
@@ -133,17 +136,24 @@ pub struct TeacherConfig {
     /// Soft targets: the oracle's motion scores through a softmax of this temperature (in
     /// units of visibility gain); 0: the one-hot of its action.
     pub temperature: f64,
+    /// `kind = "explorer"`: the value of one unseen floor cell in view.
+    pub frontier: f64,
 }
 
 impl Default for TeacherConfig {
     fn default() -> Self {
-        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0 }
+        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64 }
     }
 }
 
 impl TeacherConfig {
     pub fn enabled(&self) -> bool {
-        self.kind == "oracle"
+        self.kind == "oracle" || self.kind == "explorer"
+    }
+
+    /// The explorer's frontier weight, `None` for the oracle.
+    pub fn frontier(&self) -> Option<f32> {
+        (self.kind == "explorer").then_some(self.frontier as f32)
     }
 
     /// The imitation coefficient of block `block` (0 when off).
@@ -156,8 +166,11 @@ impl TeacherConfig {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.kind != "none" && self.kind != "oracle" {
-            return Err(ConfigError::invalid("teacher.kind", format!("{:?}: use none or oracle", self.kind)));
+        if !matches!(self.kind.as_str(), "none" | "oracle" | "explorer") {
+            return Err(ConfigError::invalid("teacher.kind", format!("{:?}: use none, oracle or explorer", self.kind)));
+        }
+        if !(self.frontier >= 0.0 && self.frontier <= 1.0) {
+            return Err(ConfigError::invalid("teacher.frontier", "must be between 0 and 1"));
         }
         if !(self.coef >= 0.0 && self.coef <= 100.0) || !(self.final_coef >= 0.0 && self.final_coef <= 100.0) {
             return Err(ConfigError::invalid("teacher.coef", "coef and final_coef must be between 0 and 100"));
@@ -345,9 +358,9 @@ impl RunConfig {
         if self.net.is_none() && NetConfig::preset(&self.preset).is_none() {
             return Err(inv("preset", &format!("unknown network preset {:?} (paper or small)", self.preset)));
         }
-        self.net().validate().map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
+        self.net().validate()?;
         self.env.validate()?;
-        self.curriculum.validate().map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
+        self.curriculum.validate()?;
         let t = &self.train;
         if t.envs == 0 || t.envs > MAX_ENVS {
             return Err(inv("train.envs", &format!("must be between 1 and {MAX_ENVS}")));
@@ -398,7 +411,7 @@ impl RunConfig {
             return Err(inv("curriculum.enabled", "the curriculum stages apply to sh504 and mh, not sh16"));
         }
         let d = &self.distributed;
-        d.transport.validate("distributed.transport").map_err(|(k, r)| ConfigError::Invalid { key: k, reason: r })?;
+        d.transport.validate("distributed.transport")?;
         if d.min_actors == 0 || d.min_actors > 1024 {
             return Err(inv("distributed.min_actors", "must be between 1 and 1024"));
         }

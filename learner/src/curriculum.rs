@@ -18,6 +18,8 @@
 //! and for all three metrics `|mean(last R) - mean(preceding W-R)| / max(|earlier|, 1e-8)`
 //! is below the threshold. The whole state serialises, so a checkpoint restores it exactly.
 
+use crate::error::TrainError;
+use essg_sim::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
 /// Curriculum hyperparameters; `Default` is the paper's table (with the curriculum off).
@@ -57,8 +59,8 @@ impl Default for CurriculumConfig {
 }
 
 impl CurriculumConfig {
-    /// Checks every value; on failure returns `(key, reason)`, the key like `curriculum.window`.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    /// Checks every value; the error's key is like `curriculum.window`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let unit = |x: f64, lo: f64| x.is_finite() && x >= lo;
         let checks = [
             ("window", self.window >= 1, "must be >= 1"),
@@ -71,7 +73,7 @@ impl CurriculumConfig {
             ("stages", (1..=4).contains(&self.stages), "must be in 1..=4"),
         ];
         match checks.iter().find(|c| !c.1) {
-            Some((k, _, why)) => Err((format!("curriculum.{k}"), why.to_string())),
+            Some((k, _, why)) => Err(ConfigError::invalid(format!("curriculum.{k}"), why.to_string())),
             None => Ok(()),
         }
     }
@@ -269,11 +271,11 @@ impl Curriculum {
     }
 
     /// Restores a state written by [`Curriculum::to_json`], checking its config and stage.
-    pub fn from_json(v: &serde_json::Value) -> Result<Self, String> {
+    pub fn from_json(v: &serde_json::Value) -> Result<Self, TrainError> {
         let c: Curriculum = serde_json::from_value(v.clone()).map_err(|e| format!("curriculum state: {e}"))?;
-        c.cfg.validate().map_err(|(k, why)| format!("curriculum state: {k} {why}"))?;
+        c.cfg.validate().map_err(|e| format!("curriculum state: {e}"))?;
         if !(1..=c.cfg.last_stage()).contains(&c.stage) {
-            return Err(format!("curriculum state: stage {} outside 1..={}", c.stage, c.cfg.stages));
+            return Err(TrainError::mismatch(format!("curriculum state: stage {} outside 1..={}", c.stage, c.cfg.stages)));
         }
         Ok(c)
     }
@@ -308,7 +310,7 @@ mod tests {
         assert!(!d.enabled);
         assert_eq!((d.min_stage_blocks, d.window, d.recent, d.backstop_blocks, d.boost_blocks, d.stages), (50, 50, 10, 250, 20, 4));
         assert_eq!((d.threshold, d.entropy_boost, d.ema_alpha), (0.02, 2.0, 0.2));
-        assert_eq!(d.validate(), Ok(()));
+        assert!(d.validate().is_ok());
         type Edit = fn(&mut CurriculumConfig);
         let bad: [(Edit, &str); 12] = [
             (|c| c.recent = 50, "recent"), (|c| c.recent = 0, "recent"), (|c| c.window = 0, "window"),
@@ -320,9 +322,9 @@ mod tests {
         for (f, key) in bad {
             let mut c = on();
             f(&mut c);
-            assert_eq!(c.validate().unwrap_err().0, format!("curriculum.{key}"));
+            assert_eq!(c.validate().unwrap_err().key(), format!("curriculum.{key}"));
         }
-        assert_eq!(CurriculumConfig { ema_alpha: 1.0, ..on() }.validate(), Ok(()));
+        assert!(CurriculumConfig { ema_alpha: 1.0, ..on() }.validate().is_ok());
     }
 
     #[test]

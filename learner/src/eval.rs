@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 /// Runs one episode in each of `episodes` envs per scene and returns all episodes.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate(net: &PolicyNet, world: &Arc<World>, cache: &Cache, needs: VisualNeeds, scenes: &[usize], episodes: usize, stage: u8, seed: u64, greedy: bool) -> Result<Vec<EpisodeStats>, String> {
+pub fn evaluate(net: &PolicyNet, world: &Arc<World>, cache: &Cache, needs: VisualNeeds, scenes: &[usize], episodes: usize, stage: u8, seed: u64, greedy: bool) -> Result<Vec<EpisodeStats>, essg_net::NetError> {
     let mut out = Vec::new();
     let steps = world.cfg.max_steps as usize;
     for (k, &s) in scenes.iter().enumerate() {

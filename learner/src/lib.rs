@@ -11,6 +11,7 @@ pub mod block_metrics;
 pub mod checkpoint;
 pub mod config;
 pub mod curriculum;
+pub mod error;
 pub mod eval;
 pub mod imitation;
 pub mod metrics;
@@ -270,7 +271,7 @@ impl Trainer {
             (Some(_), ActorsMode::Local) => {
                 let mut a = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
                 if cfg.teacher.enabled() {
-                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, curriculum.stage(), cfg.train.envs, cfg.teacher.temperature as f32));
+                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, curriculum.stage(), cfg.train.envs, cfg.teacher.temperature as f32, cfg.teacher.frontier()));
                 }
                 actor = Some(a);
             }
@@ -329,7 +330,15 @@ impl Trainer {
             dropped_chunks: self.remote.as_ref().map(|r| r.dropped()).unwrap_or_default(),
             full_block_steps: self.full_block_steps,
         };
-        checkpoint::save(run, block, &state, &|p| self.vs.save(p).map_err(|e| e.to_string()), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::msg)
+        let card = essg_net::stored::PolicyCard {
+            env: self.cfg.env.clone(),
+            net: self.net.cfg.clone(),
+            stage: self.curriculum.stage(),
+            block,
+            cache: self.cfg.data.cache.clone(),
+            eval_scenes: self.cfg.data.eval_scenes.clone(),
+        };
+        checkpoint::save(run, block, &state, &card, &|p| Ok(self.vs.save(p)?), &optim, &actor_t, &actor_bytes).map_err(anyhow::Error::from)
     }
 
     /// Indices of the training scenes (`data.train_scenes`) in the cache.
@@ -485,7 +494,7 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
         if tc.connect.is_empty() {
             tc.connect = vec!["tcp/127.0.0.1:7447".into()];
         }
-        tc.validate("--connect").map_err(|(k, r)| anyhow::anyhow!("{k}: {r}"))?;
+        tc.validate("--connect")?;
         let run = a.run_id.clone().unwrap_or_else(|| config::DistConfig::default().run_id);
         println!("{}", remote::query_status(&tc, &run, std::time::Duration::from_secs(10))?);
         return Ok(());

@@ -11,6 +11,7 @@
 //! On an MH Stop step only the Stop head acted: the rotation and length heads' log-probs and
 //! entropies enter neither the PPO ratio, nor REINFORCE's gradient, nor the entropy bonus.
 
+use crate::error::TrainError;
 use crate::adam::Adam;
 use crate::config::{PpoConfig, ReinforceConfig};
 use essg_net::rollout::{action_indices, head_masks, Block};
@@ -106,17 +107,17 @@ struct Replay {
 }
 
 impl Replay {
-    fn new(blk: &Block, envs: &[usize], cache: &dyn VisualSource, needs: VisualNeeds, device: tch::Device) -> Result<Replay, String> {
+    fn new(blk: &Block, envs: &[usize], cache: &dyn VisualSource, needs: VisualNeeds, device: tch::Device) -> Result<Replay, TrainError> {
         let rows: Vec<usize> = (0..blk.t).flat_map(|s| envs.iter().map(move |&e| s * blk.b + e)).collect();
         let refs: Vec<&StepObs> = rows.iter().map(|&k| &blk.obs[k]).collect();
-        let obs = ObsTensors::build(&refs, cache, needs, device).map_err(|e| e.to_string())?;
+        let obs = ObsTensors::build(&refs, cache, needs, device)?;
         let starts = Tensor::from_slice(&rows.iter().map(|&k| blk.starts[k] as i64).collect::<Vec<_>>()).to_device(device);
         let idx = Tensor::from_slice(&envs.iter().map(|&e| e as i64).collect::<Vec<_>>()).to_device(device);
         let h0 = (blk.h0.0.index_select(1, &idx), blk.h0.1.index_select(1, &idx));
         Ok(Replay { rows, obs, starts, h0, t: blk.t as i64, b: envs.len() as i64 })
     }
 
-    fn forward(&self, net: &PolicyNet) -> Result<Outputs, String> {
+    fn forward(&self, net: &PolicyNet) -> Result<Outputs, TrainError> {
         let enc = net.encode(&self.obs)?;
         Ok(net.core(&enc, &self.obs.stagnation, &self.starts, self.t, self.b, &self.h0).0)
     }
@@ -179,7 +180,7 @@ fn collision_terms(out: &Outputs, translation: &Tensor, collided: &Tensor) -> (T
 }
 
 /// The stage masks, the whole block as one replay, and the taken actions as head indices.
-fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds) -> Result<(Vec<Tensor>, Replay, Tensor), String> {
+fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds) -> Result<(Vec<Tensor>, Replay, Tensor), TrainError> {
     let dev = net.device;
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
@@ -191,21 +192,21 @@ fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds)
 /// One PPO phase over the block; with teacher labels in the block and `teacher_coef` > 0
 /// the loss adds `teacher_coef` times their negative log-probability.
 #[allow(clippy::too_many_arguments)]
-pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64, teacher_coef: f64) -> Result<UpdateStats, String> {
+pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64, teacher_coef: f64) -> Result<UpdateStats, TrainError> {
     let dev = net.device;
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
     let (masks, full, acts_all) = block_inputs(net, blk, cache, needs)?;
     // Old log-probs and values under the current weights, before the first epoch. With
     // `behaviour_logp` (asynchronous mode) the ratio is taken against the behaviour policy.
-    let (old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), String> {
+    let (old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), TrainError> {
         let out = full.forward(net)?;
-        let values = Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())?;
+        let values = Vec::try_from(&out.value)?;
         if blk.behaviour_logp {
             return Ok((blk.logp.clone(), values));
         }
         let (lp, _) = logp_entropy(&out, &acts_all, &masks);
-        Ok((Vec::try_from(&lp).map_err(|e: tch::TchError| e.to_string())?, values))
+        Ok((Vec::try_from(&lp)?, values))
     })?;
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
     let mut stats = UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, ..UpdateStats::default() };
@@ -301,7 +302,7 @@ fn same_action(a: essg_sim::actions::Action, b: essg_sim::actions::Action) -> bo
 }
 
 /// One REINFORCE step over the block.
-pub fn reinforce_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &ReinforceConfig, entropy_coef: f64) -> Result<UpdateStats, String> {
+pub fn reinforce_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &ReinforceConfig, entropy_coef: f64) -> Result<UpdateStats, TrainError> {
     let dev = net.device;
     let (masks, rp, acts) = block_inputs(net, blk, cache, needs)?;
     let out = rp.forward(net)?;

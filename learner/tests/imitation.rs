@@ -210,13 +210,13 @@ fn the_stored_dataset_round_trips_and_is_loaded_instead_of_regenerated() {
     let mut other = t.cfg.clone();
     other.imitation.trajectories_per_scene = 3;
     other.imitation.beam_width = 2;
-    let e = imitation::obtain_dataset(&other, &t.cache, &pool, Some(&path), &mut |_| {}).err().expect("refused");
+    let e = imitation::obtain_dataset(&other, &t.cache, &pool, Some(&path), &mut |_| {}).err().expect("refused").to_string();
     assert!(e.contains(&path.display().to_string()) && e.contains("imitation.trajectories_per_scene: file 2, run 3") && e.contains("imitation.beam_width: file 4, run 2"), "{e}");
     let mut other = t.cfg.clone();
     other.train.seed += 1;
-    let e = imitation::load_dataset(&path, &t.cache, &other, &pool, imitation::dataset_seed(&other)).err().expect("refused");
+    let e = imitation::load_dataset(&path, &t.cache, &other, &pool, imitation::dataset_seed(&other)).err().expect("refused").to_string();
     assert!(e.contains("seed (from train.seed)"), "{e}");
-    let e = imitation::load_dataset(&path, &t.cache, &t.cfg, &pool[..1], imitation::dataset_seed(&t.cfg)).err().expect("refused");
+    let e = imitation::load_dataset(&path, &t.cache, &t.cfg, &pool[..1], imitation::dataset_seed(&t.cfg)).err().expect("refused").to_string();
     assert!(e.contains("scenes (data.train_scenes)"), "{e}");
     // `[imitation] dataset` overrides the run folder's file.
     let mut cfg = t.cfg.imitation.clone();
@@ -237,7 +237,7 @@ fn the_loader_refuses_truncated_corrupted_foreign_and_mismatched_files() {
     let bad = dir.path().join("bad.bin");
     let refuse = |t: &essg_learner::Trainer, bytes: &[u8], reason: &str| {
         std::fs::write(&bad, bytes).unwrap();
-        let e = imitation::load_dataset(&bad, &t.cache, &t.cfg, &pool, seed).err().unwrap_or_else(|| panic!("accepted a file that should fail with {reason:?}"));
+        let e = imitation::load_dataset(&bad, &t.cache, &t.cfg, &pool, seed).err().unwrap_or_else(|| panic!("accepted a file that should fail with {reason:?}")).to_string();
         assert!(e.contains(&bad.display().to_string()) && e.contains(reason), "expected {reason:?}: {e}");
         eprintln!("refused: {e}");
     };
@@ -269,7 +269,7 @@ fn the_loader_refuses_truncated_corrupted_foreign_and_mismatched_files() {
     refuse(&t, &good, "generated on another env cache");
     t.cache.meta.content_hash = real;
     // A missing file names it too; the intact bytes load.
-    let e = imitation::load_dataset(&dir.path().join("absent.bin"), &t.cache, &t.cfg, &pool, seed).err().expect("refused");
+    let e = imitation::load_dataset(&dir.path().join("absent.bin"), &t.cache, &t.cfg, &pool, seed).err().expect("refused").to_string();
     assert!(e.contains("absent.bin") && e.contains("cannot read"), "{e}");
     std::fs::write(&bad, &good).unwrap();
     let back = imitation::load_dataset(&bad, &t.cache, &t.cfg, &pool, seed).unwrap();

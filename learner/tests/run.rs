@@ -169,7 +169,7 @@ fn a_damaged_checkpoint_falls_back_to_the_newest_intact_one() {
     assert!(err.contains(&format!("at block {}", block + 1)), "{err}");
     // Whatever rotation kept, the newest checkpoint verifies.
     let newest = std::fs::read_to_string(ck.join("LATEST")).unwrap().trim().to_string();
-    essg_learner::checkpoint::verify(&ck.join(&newest)).unwrap();
+    essg_net::stored::verify(&ck.join(&newest)).unwrap();
 }
 
 /// `essg-learner sweep` on two tiny scenarios x two seeds: every run gets its final

@@ -13,6 +13,7 @@
 use essg_sim::netconfig::{CoreKind, NetConfig};
 use crate::graph::GraphEncoder;
 use crate::obs::ObsTensors;
+use crate::error::NetError;
 use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
 use tch::{nn, nn::Module, nn::RNN, Device, Kind, Tensor};
 
@@ -180,17 +181,18 @@ impl PolicyNet {
     }
 
     /// Encodes every input except the stagnation signal.
-    pub fn encode(&self, o: &ObsTensors) -> Result<Encoded, String> {
+    pub fn encode(&self, o: &ObsTensors) -> Result<Encoded, NetError> {
+        let bad = |m: &str| Err(NetError::Inputs(m.to_string()));
         let rgb = match (&self.rgb, &o.rgb_features, &o.rgb_images) {
             (None, ..) => None,
             (Some(RgbEncoder::Features(l)), Some(f), _) => Some(l.forward(f).relu()),
             (Some(RgbEncoder::Cnn(convs, out)), _, Some(img)) => Some(out.forward(&run_convs(convs, img)).relu()),
-            (Some(RgbEncoder::Features(_)), ..) => return Err("the network reads cached backbone features; the cache has none".into()),
-            (Some(RgbEncoder::Cnn(..)), ..) => return Err("the network reads RGB images; the cache stores none".into()),
+            (Some(RgbEncoder::Features(_)), ..) => return bad("the network reads cached backbone features; the cache has none"),
+            (Some(RgbEncoder::Cnn(..)), ..) => return bad("the network reads RGB images; the cache stores none"),
         };
         let depth_feat = match (&self.depth, &o.depth) {
             (Some((convs, out)), Some(d)) => Some(out.forward(&run_convs_columns(convs, &(d.clamp(0.0, 10.0) / 10.0), self.cfg.depth_columns)).relu()),
-            (Some(_), None) => return Err("the network reads depth images; the cache stores none".into()),
+            (Some(_), None) => return bad("the network reads depth images; the cache stores none"),
             (None, _) => None,
         };
         let act = match self.space {
@@ -199,9 +201,9 @@ impl PolicyNet {
         };
         let ego = match (&self.ego, &o.ego) {
             (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => Some(l.forward(e).relu()),
-            (Some(_), Some(e)) => return Err(format!("the network reads {} egocentric inputs, the observations carry {}", self.cfg.ego_inputs, e.size()[1])),
-            (Some(_), None) => return Err("the network reads egocentric inputs ([env.ego]); the observations carry none".into()),
-            (None, Some(_)) => return Err("the observations carry egocentric inputs the network does not read".into()),
+            (Some(_), Some(e)) => return Err(NetError::Inputs(format!("the network reads {} egocentric inputs, the observations carry {}", self.cfg.ego_inputs, e.size()[1]))),
+            (Some(_), None) => return bad("the network reads egocentric inputs ([env.ego]); the observations carry none"),
+            (None, Some(_)) => return bad("the observations carry egocentric inputs the network does not read"),
             (None, None) => None,
         };
         let mut parts: Vec<Tensor> = rgb.into_iter().collect();
@@ -216,7 +218,7 @@ impl PolicyNet {
                 gssg
             }
             (None, Some(e)) => e.shallow_clone(),
-            (None, None) => return Err("a network without graph encoders needs the egocentric inputs".into()),
+            (None, None) => return bad("a network without graph encoders needs the egocentric inputs"),
         };
         parts.extend(ego);
         Ok(Encoded { partial: Tensor::cat(&parts, 1), depth_feat, gssg: summary })

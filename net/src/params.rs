@@ -2,6 +2,7 @@
 //! order, and loading them back into a `VarStore` with every name and shape checked.
 
 use essg_proto::wire::NamedTensor;
+use crate::error::NetError;
 use tch::{nn::VarStore, Device, Kind, Tensor};
 
 /// Every variable of `vs`, sorted by name.
@@ -20,19 +21,19 @@ pub fn export(vs: &VarStore) -> Vec<NamedTensor> {
 }
 
 /// Copies `tensors` into the variables of `vs`; refuses a missing, extra or misshapen one.
-pub fn import(vs: &VarStore, tensors: &[NamedTensor]) -> Result<(), String> {
+pub fn import(vs: &VarStore, tensors: &[NamedTensor]) -> Result<(), NetError> {
     let vars = vs.variables();
     if vars.len() != tensors.len() {
-        return Err(format!("the weights hold {} tensors, this network has {}", tensors.len(), vars.len()));
+        return Err(NetError::Weights(format!("the weights hold {} tensors, this network has {}", tensors.len(), vars.len())));
     }
     let mut staged = Vec::with_capacity(tensors.len());
     for t in tensors {
-        let var = vars.get(&t.name).ok_or_else(|| format!("the weights hold tensor {:?}, which this network does not have", t.name))?;
+        let var = vars.get(&t.name).ok_or_else(|| NetError::Weights(format!("the weights hold tensor {:?}, which this network does not have", t.name)))?;
         if var.size() != t.shape {
-            return Err(format!("tensor {:?} of shape {:?}, this network's is {:?}", t.name, t.shape, var.size()));
+            return Err(NetError::Weights(format!("tensor {:?} of shape {:?}, this network's is {:?}", t.name, t.shape, var.size())));
         }
         if t.data.len() != var.numel() * 4 {
-            return Err(format!("tensor {:?}: {} bytes for {} values", t.name, t.data.len(), var.numel()));
+            return Err(NetError::Weights(format!("tensor {:?}: {} bytes for {} values", t.name, t.data.len(), var.numel())));
         }
         staged.push((var, Tensor::from_data_size(&t.data, &t.shape, Kind::Float)));
     }

@@ -9,7 +9,7 @@
 use essg_sim::actions::{Action, ActionSpace, StageMask};
 use essg_sim::cache::Cache;
 use essg_sim::env::{env_seed, Env, EpisodeStats, World};
-use crate::{ObsTensors, PolicyNet};
+use crate::{NetError, ObsTensors, PolicyNet};
 use essg_sim::obs::{self, CarriedImages, PoseImages, StepObs, VisualNeeds, VisualSource};
 use essg_proto::wire::{flag, Chunk, Encoding};
 use essg_sim::stagnation::{Stagnation, StagnationParams};
@@ -85,8 +85,8 @@ pub struct ChunkHeader<'a> {
     pub policy_version: u64,
 }
 
-fn tensor_f32(t: &Tensor) -> Result<Vec<f32>, String> {
-    Vec::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())
+fn tensor_f32(t: &Tensor) -> Result<Vec<f32>, NetError> {
+    Ok(Vec::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?)
 }
 
 impl Block {
@@ -100,7 +100,7 @@ impl Block {
 
     /// The block as a rollout chunk; `Full` copies the stored inputs of every visited pose
     /// out of `cache`.
-    pub fn to_chunk(&self, h: &ChunkHeader<'_>, encoding: Encoding, cache: &Cache, needs: VisualNeeds, steps_per_s: f32) -> Result<Chunk, String> {
+    pub fn to_chunk(&self, h: &ChunkHeader<'_>, encoding: Encoding, cache: &Cache, needs: VisualNeeds, steps_per_s: f32) -> Result<Chunk, NetError> {
         let n = self.t * self.b;
         let flags = (0..n)
             .map(|k| {
@@ -117,7 +117,7 @@ impl Block {
             let mut seen = std::collections::HashSet::new();
             for o in &self.obs {
                 if seen.insert((o.scene, o.pose)) {
-                    images.push(PoseImages::read(cache, o.scene as usize, o.pose, needs).map_err(|e| e.to_string())?);
+                    images.push(PoseImages::read(cache, o.scene as usize, o.pose, needs)?);
                 }
             }
         }
@@ -149,11 +149,11 @@ impl Block {
 
     /// One block out of validated chunks of the same length, their envs side by side in
     /// the order given. The block's stage is the highest of the chunks'.
-    pub fn from_chunks(chunks: &[Chunk], image_size: usize, device: Device) -> Result<Block, String> {
-        let first = chunks.first().ok_or("no chunks")?;
+    pub fn from_chunks(chunks: &[Chunk], image_size: usize, device: Device) -> Result<Block, NetError> {
+        let first = chunks.first().ok_or_else(|| NetError::Chunks("no chunks".into()))?;
         let t = first.t as usize;
         if chunks.iter().any(|c| c.t as usize != t) {
-            return Err("chunks of different lengths".into());
+            return Err(NetError::Chunks("chunks of different lengths".into()));
         }
         let b: usize = chunks.iter().map(|c| c.b as usize).sum();
         let n = t * b;
@@ -212,7 +212,7 @@ impl Block {
             let mut carried = CarriedImages { image_size, poses: Default::default() };
             for c in chunks {
                 if c.encoding != Encoding::Full {
-                    return Err("a block cannot mix compact and full chunks".into());
+                    return Err(NetError::Chunks("a block cannot mix compact and full chunks".into()));
                 }
                 for p in &c.images {
                     carried.poses.insert((p.scene, p.pose), p.clone());
@@ -260,19 +260,25 @@ pub struct Teacher {
     tables: Arc<ReachTables>,
     oracles: Vec<Oracle>,
     pub temperature: f32,
+    /// The explorer's frontier weight (`Oracle::explorer`), `None` for the oracle.
+    pub frontier: Option<f32>,
 }
 
 impl Teacher {
-    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32) -> Teacher {
+    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>) -> Teacher {
         let tables = Arc::new(ReachTables::new(space, stage));
-        Teacher { oracles: (0..envs).map(|_| Oracle::with_tables(Arc::clone(&tables))).collect(), tables, temperature }
+        let make = |t: Arc<ReachTables>| match frontier {
+            Some(w) => Oracle::explorer(t, w),
+            None => Oracle::with_tables(t),
+        };
+        Teacher { oracles: (0..envs).map(|_| make(Arc::clone(&tables))).collect(), tables, temperature, frontier }
     }
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
     /// distributions (`head_sizes` summed per env).
     pub fn label(&mut self, envs: &[Env], stage: u8) -> (Vec<Action>, Vec<f32>) {
         if self.tables.stage != stage || self.oracles.len() != envs.len() {
-            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature);
+            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature, self.frontier);
         }
         let space = self.tables.space;
         let temp = self.temperature;
@@ -352,13 +358,13 @@ impl Actor {
 
     /// Observations of `rows` with their stagnation inputs, and the encoded batch.
     /// `commit` updates the trackers and the stored GSSG embeddings (false for look-ahead).
-    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, ObsTensors, crate::Encoded), String> {
+    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, ObsTensors, crate::Encoded), NetError> {
         let mut o: Vec<StepObs> = rows.iter().map(|&e| obs::observe(&self.envs[e])).collect();
         let refs: Vec<&StepObs> = o.iter().collect();
-        let mut ot = ObsTensors::build(&refs, cache, self.needs, self.device).map_err(|e| e.to_string())?;
+        let mut ot = ObsTensors::build(&refs, cache, self.needs, self.device)?;
         let enc = net.encode(&ot)?;
         let dim = enc.gssg.size()[1] as usize;
-        let cur: Vec<f32> = Vec::try_from(enc.gssg.flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())?;
+        let cur: Vec<f32> = Vec::try_from(enc.gssg.flatten(0, -1))?;
         if commit && self.prev_gssg.len() != self.envs.len() * dim {
             self.prev_gssg = vec![0.0; self.envs.len() * dim];
         }
@@ -377,7 +383,7 @@ impl Actor {
         Ok((o, ot, enc))
     }
 
-    fn sample(&mut self, space: ActionSpace, logits: &[Tensor], masks: &[Tensor]) -> Result<(Vec<Action>, Vec<f32>), String> {
+    fn sample(&mut self, space: ActionSpace, logits: &[Tensor], masks: &[Tensor]) -> Result<(Vec<Action>, Vec<f32>), NetError> {
         let n = logits[0].size()[0] as usize;
         let mut idx = vec![vec![0usize; logits.len()]; n];
         let mut logp = vec![0f32; n];
@@ -385,7 +391,7 @@ impl Actor {
         for (h, (l, m)) in logits.iter().zip(masks).enumerate() {
             let lp = crate::masked_log_softmax(l, &m.expand_as(l));
             let k = lp.size()[1] as usize;
-            let v: Vec<f32> = Vec::try_from(lp.flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())?;
+            let v: Vec<f32> = Vec::try_from(lp.flatten(0, -1))?;
             for r in 0..n {
                 let row = &v[r * k..(r + 1) * k];
                 let mut pick = row.iter().rposition(|x| x.is_finite()).unwrap_or(0);
@@ -429,17 +435,17 @@ impl Actor {
     }
 
     /// Collects `t` steps from every env with `net` at curriculum `stage`.
-    pub fn collect(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8) -> Result<Block, String> {
+    pub fn collect(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8) -> Result<Block, NetError> {
         tch::no_grad(|| self.collect_inner(net, cache, t, stage, &mut || {}))
     }
 
     /// As [`Actor::collect`], calling `between_steps` after every step but the last: a
     /// remote actor swaps newer weights into `net`'s variables there (asynchronous mode).
-    pub fn collect_with(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, String> {
+    pub fn collect_with(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, NetError> {
         tch::no_grad(|| self.collect_inner(net, cache, t, stage, between_steps))
     }
 
-    fn collect_inner(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, String> {
+    fn collect_inner(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, NetError> {
         let b = self.envs.len();
         let space = net.space;
         let masks = head_masks(space, stage, self.device);
@@ -473,7 +479,7 @@ impl Actor {
             let st = Tensor::from_slice(&starts).to_device(self.device);
             let (out, state) = net.core(&enc, &ot.stagnation, &st, 1, b as i64, &self.state);
             let (actions, logp) = self.sample(space, &out.logits, &masks)?;
-            let values: Vec<f32> = Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())?;
+            let values: Vec<f32> = Vec::try_from(&out.value)?;
             blk.starts.extend(self.fresh.iter().copied());
             self.state = state;
             if let Some(teacher) = &mut self.teacher {
@@ -537,39 +543,40 @@ impl Actor {
     }
 
     /// Restores a snapshot taken by [`Actor::snapshot`] over the same world and network.
-    pub fn restore(&mut self, world: &Arc<World>, bytes: &[u8], tensors: &[(String, Tensor)]) -> Result<(), String> {
-        let snap: ActorSnapshot = rmp_serde::from_slice(bytes).map_err(|e| format!("actor state: {e}"))?;
+    pub fn restore(&mut self, world: &Arc<World>, bytes: &[u8], tensors: &[(String, Tensor)]) -> Result<(), NetError> {
+        let snap: ActorSnapshot = rmp_serde::from_slice(bytes).map_err(|e| NetError::ActorState(format!("actor state: {e}")))?;
         if snap.envs.len() != self.envs.len() {
-            return Err(format!("checkpoint has {} envs, this run has {}", snap.envs.len(), self.envs.len()));
+            return Err(NetError::ActorState(format!("checkpoint has {} envs, this run has {}", snap.envs.len(), self.envs.len())));
         }
         self.envs = snap.envs.into_iter().map(|s| Env::restore(Arc::clone(world), s)).collect::<Result<_, _>>()?;
         self.trackers = snap.trackers;
         self.fresh = snap.fresh;
         self.rng = snap.rng;
         let find = |k: &str| tensors.iter().find(|(n, _)| n == k).map(|(_, t)| t.to_device(self.device));
-        let (h, c) = (find("h").ok_or("checkpoint lacks the recurrent state h")?, find("c").ok_or("checkpoint lacks the recurrent state c")?);
+        let lacks = |k: &str| NetError::ActorState(format!("checkpoint lacks the recurrent state {k}"));
+        let (h, c) = (find("h").ok_or_else(|| lacks("h"))?, find("c").ok_or_else(|| lacks("c"))?);
         if h.size() != self.state.0.size() {
-            return Err(format!("recurrent state of shape {:?}, the network needs {:?}", h.size(), self.state.0.size()));
+            return Err(NetError::ActorState(format!("recurrent state of shape {:?}, the network needs {:?}", h.size(), self.state.0.size())));
         }
         self.state = (h, c);
         self.prev_gssg = match find("prev_gssg") {
-            Some(p) => Vec::try_from(p.flatten(0, -1)).map_err(|e| format!("checkpoint prev_gssg: {e}"))?,
+            Some(p) => Vec::try_from(p.flatten(0, -1)).map_err(|e| NetError::ActorState(format!("checkpoint prev_gssg: {e}")))?,
             None => Vec::new(),
         };
         if self.trackers.len() != self.envs.len() || self.fresh.len() != self.envs.len() {
-            return Err("actor state sizes disagree".into());
+            return Err(NetError::ActorState("actor state sizes disagree".into()));
         }
         Ok(())
     }
 
     /// Values of the current observations of `rows` from their current recurrent state,
     /// without changing any actor state.
-    fn values_of(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize]) -> Result<Vec<f32>, String> {
+    fn values_of(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize]) -> Result<Vec<f32>, NetError> {
         let (_, ot, enc) = self.observe_rows(net, cache, rows, false)?;
         let idx = Tensor::from_slice(&rows.iter().map(|&r| r as i64).collect::<Vec<_>>()).to_device(self.device);
         let st = (self.state.0.index_select(1, &idx), self.state.1.index_select(1, &idx));
         let zeros = Tensor::zeros([rows.len() as i64], (Kind::Int64, self.device));
         let (out, _) = net.core(&enc, &ot.stagnation, &zeros, 1, rows.len() as i64, &st);
-        Vec::try_from(&out.value).map_err(|e: tch::TchError| e.to_string())
+        Ok(Vec::try_from(&out.value)?)
     }
 }

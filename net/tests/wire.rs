@@ -156,6 +156,8 @@ fn weights_round_trip_into_another_network() {
     let vs3 = nn::VarStore::new(Device::Cpu);
     let _net3 = PolicyNet::new(&vs3.root(), &f.net.cfg, ActionSpace::Mh, 0);
     let e = params::import(&vs3, &back.tensors).unwrap_err();
+    assert!(matches!(e, essg_net::NetError::Weights(_)), "{e:?}");
+    let e = e.to_string();
     assert!(e.contains("tensor") || e.contains("tensors"), "{e}");
 }
 

@@ -6,6 +6,7 @@
 //! `ConnectArgs` is the one set of connection flags of every essg binary (as in Zenoh's own
 //! examples), applied on top of a config's `[transport]`.
 
+use essg_sim::error::ConfigError;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -72,20 +73,20 @@ impl Default for TransportConfig {
 }
 
 impl TransportConfig {
-    pub fn validate(&self, key: &str) -> Result<(), (String, String)> {
+    pub fn validate(&self, key: &str) -> Result<(), ConfigError> {
         if self.mode != "peer" && self.mode != "client" {
-            return Err((format!("{key}.mode"), format!("{:?}: use peer or client", self.mode)));
+            return Err(ConfigError::invalid(format!("{key}.mode"), format!("{:?}: use peer or client", self.mode)));
         }
         if self.mode == "client" && self.connect.is_empty() {
-            return Err((format!("{key}.connect"), "client mode needs an endpoint to connect to".into()));
+            return Err(ConfigError::invalid(format!("{key}.connect"), "client mode needs an endpoint to connect to"));
         }
         for e in self.connect.iter().chain(&self.listen) {
             if e.parse::<zenoh::config::EndPoint>().is_err() {
-                return Err((format!("{key}"), format!("{e:?} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")));
+                return Err(ConfigError::invalid(format!("{key}"), format!("{e:?} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")));
             }
         }
         if !(1..=4096).contains(&self.max_message_mib) {
-            return Err((format!("{key}.max_message_mib"), format!("{} is not in 1..=4096", self.max_message_mib)));
+            return Err(ConfigError::invalid(format!("{key}.max_message_mib"), format!("{} is not in 1..=4096", self.max_message_mib)));
         }
         Ok(())
     }

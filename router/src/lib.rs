@@ -39,7 +39,7 @@ impl RouterArgs {
         if t.mode != "peer" && t.mode != "router" {
             anyhow::bail!("--mode {:?}: a router runs in mode router", t.mode);
         }
-        t.validate("router").map_err(|(k, r)| anyhow::anyhow!("{k}: {r}"))?;
+        t.validate("router")?;
         t.mode = "router".into();
         if t.listen.is_empty() && t.zenoh_config.is_empty() {
             t.listen = vec![DEFAULT_LISTEN.into()];

@@ -19,6 +19,7 @@
 //! inside its 90-degree field of view (the visibility rule's frustum, without occlusion:
 //! the map is the agent's memory of where it looked, not a depth reconstruction).
 
+use crate::error::ConfigError;
 use crate::freespace::FreeSpace;
 use crate::geom::heading_xz;
 use serde::{Deserialize, Serialize};
@@ -55,21 +56,21 @@ impl Default for EgoConfig {
 }
 
 impl EgoConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if self.map_cells % 2 == 0 || !(3..=63).contains(&self.map_cells) {
-            return Err(("ego.map_cells".into(), format!("{}: use an odd number from 3 to 63", self.map_cells)));
+            return Err(ConfigError::invalid("ego.map_cells", format!("{}: use an odd number from 3 to 63", self.map_cells)));
         }
         if !(self.cell >= 0.05 && self.cell <= 2.0) {
-            return Err(("ego.cell".into(), format!("{} m: use 0.05 to 2 m", self.cell)));
+            return Err(ConfigError::invalid("ego.cell", format!("{} m: use 0.05 to 2 m", self.cell)));
         }
         if !(self.view_distance > 0.0 && self.view_distance <= 10.0) {
-            return Err(("ego.view_distance".into(), format!("{} m: use (0, 10] m", self.view_distance)));
+            return Err(ConfigError::invalid("ego.view_distance", format!("{} m: use (0, 10] m", self.view_distance)));
         }
         if self.coarse_cells != 0 && (self.coarse_cells % 2 == 0 || !(3..=63).contains(&self.coarse_cells)) {
-            return Err(("ego.coarse_cells".into(), format!("{}: use 0 (none) or an odd number from 3 to 63", self.coarse_cells)));
+            return Err(ConfigError::invalid("ego.coarse_cells", format!("{}: use 0 (none) or an odd number from 3 to 63", self.coarse_cells)));
         }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
-            return Err(("ego.coarse_cell".into(), format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));
+            return Err(ConfigError::invalid("ego.coarse_cell", format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));
         }
         Ok(())
     }

@@ -53,7 +53,7 @@ impl Default for EnvConfig {
 
 impl EnvConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let wrap = |(k, r): (String, String)| ConfigError::Invalid { key: format!("env.{k}"), reason: r };
+        let wrap = |e: ConfigError| e.under("env");
         if self.max_steps == 0 || self.max_steps > 10_000 {
             return Err(ConfigError::invalid("env.max_steps", "must be between 1 and 10000"));
         }

@@ -49,13 +49,39 @@ pub enum ConfigError {
     Io { file: PathBuf, message: String },
     #[error("{file}: {message}")]
     Parse { file: PathBuf, message: String },
-    #[error("config key `{key}`: {reason}")]
+    /// A value that is out of range or inconsistent: `key` is the dotted config key
+    /// (`ppo.clip`, `env.graph.tau`) or a command-line flag (`--connect`).
+    #[error("{}", invalid_text(.key, .reason))]
     Invalid { key: String, reason: String },
 }
 
+fn invalid_text(key: &str, reason: &str) -> String {
+    if key.starts_with('-') {
+        format!("{key}: {reason}")
+    } else {
+        format!("config key `{key}`: {reason}")
+    }
+}
+
 impl ConfigError {
-    pub fn invalid(key: &str, reason: impl Into<String>) -> Self {
-        ConfigError::Invalid { key: key.to_string(), reason: reason.into() }
+    pub fn invalid(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        ConfigError::Invalid { key: key.into(), reason: reason.into() }
+    }
+
+    /// The key an `Invalid` error is about ("" for the others).
+    pub fn key(&self) -> &str {
+        match self {
+            ConfigError::Invalid { key, .. } => key,
+            _ => "",
+        }
+    }
+
+    /// The same error with its key under `prefix` (`graph.tau` under `env`: `env.graph.tau`).
+    pub fn under(self, prefix: &str) -> Self {
+        match self {
+            ConfigError::Invalid { key, reason } => ConfigError::Invalid { key: format!("{prefix}.{key}"), reason },
+            other => other,
+        }
     }
 }
 

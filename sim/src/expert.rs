@@ -25,6 +25,7 @@
 //!    coverage, the stagnating tail after the last discovery is cut and Stop appended.
 //!    Trajectories that reach neither are rejected (the dataset draws another start).
 
+use crate::error::ConfigError;
 use crate::actions::{Action, ActionSpace};
 use crate::env::{Env, EnvScene, World};
 use crate::freespace::NO_POSITION;
@@ -339,15 +340,15 @@ fn reverse_motion_graph(world: &World, scene: usize, residue: u16) -> (Vec<u32>,
 }
 
 impl Expert {
-    pub fn new(world: Arc<World>, cfg: ExpertConfig) -> Result<Expert, String> {
+    pub fn new(world: Arc<World>, cfg: ExpertConfig) -> Result<Expert, ConfigError> {
         if world.cfg.action_space != ActionSpace::Sh16 {
-            return Err(format!("the expert plans SH16 actions, the world has {}", world.cfg.action_space.name()));
+            return Err(ConfigError::invalid("env.action_space", format!("the expert plans SH16 actions, the world has {}", world.cfg.action_space.name())));
         }
         if world.cfg.max_steps < cfg.max_steps {
-            return Err(format!("the world's step budget {} is below the expert's {}", world.cfg.max_steps, cfg.max_steps));
+            return Err(ConfigError::invalid("imitation.max_steps", format!("the world's step budget {} is below the expert's {}", world.cfg.max_steps, cfg.max_steps)));
         }
         if cfg.beam_width == 0 || cfg.horizon == 0 || cfg.horizon > 3 {
-            return Err("beam_width must be >= 1 and horizon in 1..=3".into());
+            return Err(ConfigError::invalid("imitation.beam_width", "beam_width must be >= 1 and horizon in 1..=3"));
         }
         Ok(Expert { world, cfg, covers: HashMap::new(), geo: HashMap::new(), graphs: HashMap::new(), dists: HashMap::new() })
     }

@@ -10,6 +10,7 @@
 //! that grid points that are multiples of the resolution are lattice points) keeps the
 //! lattice points that fall in free space.
 
+use crate::error::ConfigError;
 use crate::geom::Aabb;
 use crate::scene::Scene;
 use serde::{Deserialize, Serialize};
@@ -38,8 +39,8 @@ impl Default for LatticeParams {
 }
 
 impl LatticeParams {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |k: &str, r: &str| Err(ConfigError::invalid(k, r));
         if !(self.resolution >= 0.02 && self.resolution <= 1.0) {
             return bad("lattice.resolution", "must be between 0.02 and 1.0 metres");
         }

@@ -7,6 +7,7 @@
 //! and an object's update is skipped when it was already observed from the same lattice
 //! position (rotations in place add nothing). A node is discovered once `g >= tau`.
 
+use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -31,8 +32,8 @@ impl Default for GraphParams {
 }
 
 impl GraphParams {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |k: &str, r: &str| Err((format!("graph.{k}"), r.to_string()));
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |k: &str, r: &str| Err(ConfigError::invalid(format!("graph.{k}"), r));
         if !(self.omega > 0.0 && self.omega.is_finite()) {
             return bad("omega", "must be a positive number");
         }

@@ -1,6 +1,7 @@
 //! Sizes of the policy network, from config: the `paper` preset is the paper's dimension
 //! table (state 1888 with depth, LSTM 1024, 224 px images), `small` is sized for CPU runs.
 
+use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
 /// The default MH Stop prior (the paper is silent): one Stop per 40-step budget.
@@ -151,7 +152,7 @@ impl NetConfig {
         on(self.use_rgb, self.rgb_dim) + on(self.use_depth, self.depth_dim) + self.action_dim + self.stagnation_dim + on(self.use_graphs, 2 * self.graph_dim) + on(self.ego_inputs > 0, self.ego_dim)
     }
 
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let pos = [
             ("rgb_dim", self.rgb_dim),
             ("depth_dim", self.depth_dim),
@@ -173,27 +174,27 @@ impl NetConfig {
         ];
         for (k, v) in pos {
             if !(1..=65536).contains(&v) {
-                return Err((format!("net.{k}"), "must be between 1 and 65536".into()));
+                return Err(ConfigError::invalid(format!("net.{k}"), "must be between 1 and 65536"));
             }
         }
         if !(0..=1 << 20).contains(&self.ego_inputs) {
-            return Err(("net.ego_inputs".into(), "must be between 0 and 2^20".into()));
+            return Err(ConfigError::invalid("net.ego_inputs", "must be between 0 and 2^20"));
         }
         if !self.use_graphs && self.ego_inputs == 0 {
-            return Err(("net.use_graphs".into(), "false needs the egocentric inputs ([env.ego] enabled): the stagnation signal compares the GSSG embedding or the egocentric one".into()));
+            return Err(ConfigError::invalid("net.use_graphs", "false needs the egocentric inputs ([env.ego] enabled): the stagnation signal compares the GSSG embedding or the egocentric one"));
         }
         if !(self.stop_prior > 0.0 && self.stop_prior < 1.0) {
-            return Err(("net.stop_prior".into(), "must be a probability in (0, 1)".into()));
+            return Err(ConfigError::invalid("net.stop_prior", "must be a probability in (0, 1)"));
         }
         if self.graph_hidden % self.graph_heads != 0 {
-            return Err(("net.graph_hidden".into(), format!("must be a multiple of graph_heads ({})", self.graph_heads)));
+            return Err(ConfigError::invalid("net.graph_hidden", format!("must be a multiple of graph_heads ({})", self.graph_heads)));
         }
         if self.graph_dim % 2 != 0 {
-            return Err(("net.graph_dim".into(), "must be even (node pool and edge pool, half each)".into()));
+            return Err(ConfigError::invalid("net.graph_dim", "must be even (node pool and edge pool, half each)"));
         }
         for (k, convs) in [("rgb_convs", &self.rgb_convs), ("depth_convs", &self.depth_convs)] {
             if convs.is_empty() || convs.iter().any(|c| c.iter().any(|&x| x < 1)) {
-                return Err((format!("net.{k}"), "needs at least one layer of positive (channels, kernel, stride)".into()));
+                return Err(ConfigError::invalid(format!("net.{k}"), "needs at least one layer of positive (channels, kernel, stride)"));
             }
         }
         Ok(())
@@ -220,9 +221,9 @@ mod tests {
         p.validate().unwrap();
         NetConfig::small().validate().unwrap();
         let bad = NetConfig { graph_hidden: 30, ..NetConfig::small() };
-        assert_eq!(bad.validate().unwrap_err().0, "net.graph_hidden");
+        assert_eq!(bad.validate().unwrap_err().key(), "net.graph_hidden");
         let lean = NetConfig { use_rgb: false, use_graphs: false, core: CoreKind::Mlp, ..NetConfig::small() };
-        assert_eq!(lean.validate().unwrap_err().0, "net.use_graphs", "without graphs the stagnation signal needs the ego inputs");
+        assert_eq!(lean.validate().unwrap_err().key(), "net.use_graphs", "without graphs the stagnation signal needs the ego inputs");
         let lean = NetConfig { ego_inputs: 487, ..lean };
         lean.validate().unwrap();
         assert_eq!(lean.state_dim(), 64 + 16 + 16 + 128);

@@ -11,6 +11,15 @@
 //! that leaves the pose unchanged, and it stops when every coverable node is complete or no
 //! reachable pose adds anything.
 //!
+//! The explorer (`Oracle::explorer`) is the same planner restricted to what the agent has
+//! observed itself, so that a student seeing its own observations can imitate it: visibility
+//! gains count only for objects already in the GSSG (their boxes are known once seen), it
+//! never reads the ground truth (not which objects exist, not which are coverable, not
+//! whether the graph is complete), and it adds a frontier term: `frontier` per floor cell
+//! of 0.25 m that a pose's 90-degree, 1.5 m view covers and no earlier view of the episode
+//! did (the egocentric map's rule, `ego`). It walks to the best known gain or unseen
+//! territory per distance, and stops when no reachable pose adds either.
+//!
 //! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
 //! to the target, so where no move along the target's heading shortened the lattice
 //! distance the idle motion (rotation 0, length 0, first in order) won the tie and was taken
@@ -19,10 +28,16 @@
 
 use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
+use crate::ego::to_agent;
 use crate::env::{Env, EnvScene};
 use crate::kinematics;
 use rand::Rng;
 use std::sync::Arc;
+
+/// The explorer's default value of one unseen floor cell in view: a tie-breaker beside the
+/// visibility gains of known nodes (weights 0.001-0.1 gave held-out Node Recall 0.85-0.88
+/// on the `small` cache, 0.001 the best).
+pub const EXPLORER_FRONTIER: f32 = 0.001;
 
 /// Uniform random action among the admissible ones (Stop included once).
 pub fn random_action<R: Rng>(space: ActionSpace, motions: &[Action], rng: &mut R) -> Action {
@@ -53,6 +68,92 @@ pub struct Oracle {
     /// (empty when it walked to a target or stopped), with whether each collides: a
     /// teacher's soft targets.
     pub last_scores: Vec<(Action, f32, bool)>,
+    /// The explorer's view memory and frontier weight (`None`: the oracle).
+    explore: Option<Frontier>,
+}
+
+/// Floor cells an episode has looked at (the egocentric map's rule), as a dense grid over
+/// the scene, and the value of a cell not seen yet.
+struct Frontier {
+    weight: f32,
+    cell: f32,
+    view: f32,
+    /// Per heading of the scene: the cell offsets a view from a cell's centre covers.
+    cones: Vec<Vec<(i32, i32)>>,
+    /// Grid origin (cell indices) and size, and the seen flags.
+    origin: (i32, i32),
+    size: (i32, i32),
+    seen: Vec<bool>,
+}
+
+impl Frontier {
+    fn new(weight: f32) -> Frontier {
+        Frontier { weight, cell: 0.25, view: 1.5, cones: Vec::new(), origin: (0, 0), size: (0, 0), seen: Vec::new() }
+    }
+
+    fn key(&self, x: f32, z: f32) -> (i32, i32) {
+        ((x / self.cell).round() as i32, (z / self.cell).round() as i32)
+    }
+
+    /// Clears the memory for an episode in scene `s`: the grid covers every lattice
+    /// position plus the view distance.
+    fn reset(&mut self, s: &EnvScene) {
+        let r = (self.view / self.cell).ceil() as i32;
+        let (mut lo, mut hi) = ((i32::MAX, i32::MAX), (i32::MIN, i32::MIN));
+        for p in 0..s.space.num_positions() as u32 {
+            let (x, z) = s.space.position_xz(p);
+            let (i, j) = self.key(x, z);
+            lo = (lo.0.min(i - r), lo.1.min(j - r));
+            hi = (hi.0.max(i + r), hi.1.max(j + r));
+        }
+        self.origin = lo;
+        self.size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
+        self.seen = vec![false; (self.size.0 * self.size.1) as usize];
+        let hs = s.space.headings;
+        if self.cones.len() != hs as usize {
+            self.cones = (0..hs)
+                .map(|h| {
+                    let deg = s.space.heading_deg(h);
+                    let mut v = Vec::new();
+                    for di in -r..=r {
+                        for dj in -r..=r {
+                            let (dx, dz) = (di as f32 * self.cell, dj as f32 * self.cell);
+                            let (f, side) = to_agent(deg, dx, dz);
+                            let d2 = dx * dx + dz * dz;
+                            if d2 <= self.view * self.view && (d2 < 1e-6 || side.abs() <= f) {
+                                v.push((di, dj));
+                            }
+                        }
+                    }
+                    v
+                })
+                .collect();
+        }
+    }
+
+    fn index(&self, (i, j): (i32, i32)) -> Option<usize> {
+        let (a, b) = (i - self.origin.0, j - self.origin.1);
+        (a >= 0 && b >= 0 && a < self.size.0 && b < self.size.1).then(|| (a * self.size.1 + b) as usize)
+    }
+
+    /// The cells of the view from `(pos, h)` not seen yet.
+    fn unseen(&self, s: &EnvScene, pos: u32, h: u16) -> u32 {
+        let (x, z) = s.space.position_xz(pos);
+        let (i, j) = self.key(x, z);
+        self.cones[h as usize].iter().filter(|&&(di, dj)| self.index((i + di, j + dj)).is_some_and(|k| !self.seen[k])).count() as u32
+    }
+
+    /// Records the view from `(pos, h)`.
+    fn look(&mut self, s: &EnvScene, pos: u32, h: u16) {
+        let (x, z) = s.space.position_xz(pos);
+        let (i, j) = self.key(x, z);
+        for k in 0..self.cones[h as usize].len() {
+            let (di, dj) = self.cones[h as usize][k];
+            if let Some(k) = self.index((i + di, j + dj)) {
+                self.seen[k] = true;
+            }
+        }
+    }
 }
 
 impl Oracle {
@@ -73,7 +174,18 @@ impl Oracle {
                 None => false,
             })
             .collect();
-        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new() }
+        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None }
+    }
+
+    /// The explorer: the planner on what the agent has observed, `frontier` per unseen
+    /// floor cell a view covers (see the module's header).
+    pub fn explorer(tables: Arc<ReachTables>, frontier: f32) -> Oracle {
+        Oracle { explore: Some(Frontier::new(frontier)), ..Oracle::with_tables(tables) }
+    }
+
+    /// The frontier term of the view from `(pos, h)` (0 for the oracle).
+    fn frontier(&self, s: &EnvScene, pos: u32, h: u16) -> f32 {
+        self.explore.as_ref().map_or(0.0, |f| f.weight * f.unseen(s, pos, h) as f32)
     }
 
     /// The kinematic table of a scene for this oracle's action set (built once per scene).
@@ -85,12 +197,18 @@ impl Oracle {
     fn begin_episode(&mut self, env: &Env) {
         let start = (env.scene(), env.position(), env.heading());
         if env.steps() == 0 || self.episode.map_or(true, |e| e.0 != env.scene()) {
-            let reach = self.reach(env, env.scene());
-            let cov = Coverage::of_start(env.world(), &reach, env.position(), env.heading());
             let s = &env.world().scenes[env.scene()];
-            self.useful = vec![false; s.n_objects];
-            for &o in &s.gt_nodes {
-                self.useful[o as usize] = cov.coverable(o);
+            if let Some(f) = &mut self.explore {
+                // Any object it has seen may still need views: no ground truth is read.
+                self.useful = vec![true; s.n_objects];
+                f.reset(s);
+            } else {
+                let reach = self.reach(env, env.scene());
+                let cov = Coverage::of_start(env.world(), &reach, env.position(), env.heading());
+                self.useful = vec![false; s.n_objects];
+                for &o in &s.gt_nodes {
+                    self.useful[o as usize] = cov.coverable(o);
+                }
             }
             self.episode = Some(start);
             self.target = None;
@@ -106,6 +224,7 @@ impl Oracle {
         self.scratch.clear();
         let mut gain = 0.0;
         for (k, &(pos, h)) in poses.iter().enumerate() {
+            gain += self.frontier(s, pos, h);
             for &(o, l) in s.local(s.pose(pos, h)) {
                 let earlier = || poses[..k].iter().any(|&(p, hh)| p == pos && s.local(s.pose(p, hh)).iter().any(|x| x.0 == o));
                 let Some((new, add)) = self.sighting(env, o as u32, l, pos, earlier) else { continue };
@@ -124,7 +243,9 @@ impl Oracle {
     /// scored again, and the sum runs in the same order, so the value is the same.
     fn gain_after(&self, env: &Env, s: &EnvScene, g1: f32, first: (u32, u16), second: (u32, u16)) -> f32 {
         let (pos, h) = second;
-        let mut gain = g1;
+        // The frontier term counts the second view on its own (overlap with the first is
+        // counted twice; a look-ahead's estimate).
+        let mut gain = g1 + self.frontier(s, pos, h);
         for &(o, l) in s.local(s.pose(pos, h)) {
             let earlier = || first.0 == pos && s.local(s.pose(first.0, first.1)).iter().any(|x| x.0 == o);
             if let Some((_, add)) = self.sighting(env, o as u32, l, pos, earlier) {
@@ -143,6 +264,10 @@ impl Oracle {
         let g = env.graph();
         // Only ground-truth nodes this episode can complete count towards Node Recall.
         if !self.useful.get(o as usize).copied().unwrap_or(false) {
+            return None;
+        }
+        // The explorer knows (and can aim at) only the objects it has seen.
+        if self.explore.is_some() && !g.is_seen(o) {
             return None;
         }
         if cfg.redundancy_control && (g.was_observed(o, pos) || earlier()) {
@@ -183,12 +308,15 @@ impl Oracle {
         self.begin_episode(env);
         self.last_scores.clear();
         let g = env.graph();
-        if g.n_discovered >= g.n_gt_nodes {
-            return space.stop();
-        }
         let world = Arc::clone(env.world());
         let s = &world.scenes[env.scene()];
         let (pos, h) = (env.position(), env.heading());
+        match &mut self.explore {
+            // The explorer cannot know that the graph is complete: it looks and goes on.
+            Some(f) => f.look(s, pos, h),
+            None if g.n_discovered >= g.n_gt_nodes => return space.stop(),
+            None => {}
+        }
         if g.diversity != self.last_change.1 {
             self.last_change = (env.steps(), g.diversity);
         }

@@ -20,6 +20,7 @@
 //! Every box coordinate is a multiple of 1/1024 m, so a scene survives
 //! `Scene::to_layout_json` then `Scene::from_json_str` bit for bit.
 
+use crate::error::ConfigError;
 use crate::geom::{Aabb, Vec3};
 use crate::scene::{AgentPose, Scene, SceneLabels, SceneObject, AGENT_Y_ABOVE_FLOOR};
 use crate::vocab::ObjectType;
@@ -92,18 +93,18 @@ impl Default for ProcgenConfig {
     }
 }
 
-fn check_range<T: PartialOrd + std::fmt::Debug>(field: &str, r: [T; 2], lo: T, hi: T) -> Result<(), String> {
+fn check_range<T: PartialOrd + std::fmt::Debug>(field: &str, r: [T; 2], lo: T, hi: T) -> Result<(), ConfigError> {
     let ok = r[0] >= lo && r[1] <= hi && r[0] <= r[1];
-    ok.then_some(()).ok_or_else(|| format!("procgen.{field} = {r:?}: needs {lo:?} <= min <= max <= {hi:?}"))
+    ok.then_some(()).ok_or_else(|| ConfigError::invalid(format!("procgen.{field}"), format!("{r:?}: needs {lo:?} <= min <= max <= {hi:?}")))
 }
 
-fn check_value(field: &str, v: f32, lo: f32, hi: f32) -> Result<(), String> {
-    (v >= lo && v <= hi).then_some(()).ok_or_else(|| format!("procgen.{field} = {v}: must lie in [{lo}, {hi}]"))
+fn check_value(field: &str, v: f32, lo: f32, hi: f32) -> Result<(), ConfigError> {
+    (v >= lo && v <= hi).then_some(()).ok_or_else(|| ConfigError::invalid(format!("procgen.{field}"), format!("{v}: must lie in [{lo}, {hi}]")))
 }
 
 impl ProcgenConfig {
     /// Checks every field; the error names the first wrong field (`procgen.<field>`) and why.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         check_range("room_x", self.room_x, 3.0, 10.0)?;
         check_range("room_z", self.room_z, 3.0, 10.0)?;
         check_range("room_height", self.room_height, 2.2, 4.0)?;
@@ -929,7 +930,7 @@ mod tests {
     #[test]
     fn validation_names_the_wrong_field() {
         let d = ProcgenConfig::default;
-        assert_eq!(d().validate(), Ok(()));
+        assert!(d().validate().is_ok());
         let cases = [
             (ProcgenConfig { room_x: [6.5, 6.0], ..d() }, "room_x"),
             (ProcgenConfig { room_z: [2.0, 5.0], ..d() }, "room_z"),
@@ -943,7 +944,7 @@ mod tests {
         ];
         for (cfg, field) in cases {
             let e = cfg.validate().unwrap_err();
-            assert!(e.contains(&format!("procgen.{field} ")), "{field}: {e}");
+            assert_eq!(e.key(), format!("procgen.{field}"), "{e}");
         }
         let cfg: ProcgenConfig = serde_json::from_str(r#"{"room_x": [4.0, 5.0]}"#).unwrap();
         assert_eq!(cfg, ProcgenConfig { room_x: [4.0, 5.0], ..d() });

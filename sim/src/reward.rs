@@ -12,6 +12,7 @@
 //! recall ten times Node Recall and its diversity term pays for every new (object,
 //! position) pair forever, so stopping never pays.
 
+use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
 /// Which reward an env pays.
@@ -84,7 +85,7 @@ impl Default for RewardParams {
 }
 
 impl RewardParams {
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let all = [
             ("lambda_node", self.lambda_node),
             ("lambda_p", self.lambda_p),
@@ -105,16 +106,16 @@ impl RewardParams {
         ];
         for (k, v) in all {
             if !v.is_finite() {
-                return Err((format!("reward.{k}"), "must be a finite number".into()));
+                return Err(ConfigError::invalid(format!("reward.{k}"), "must be a finite number"));
             }
         }
         for (k, v) in [("collision_penalty", self.collision_penalty), ("recall_collision", self.recall_collision)] {
             if v > 0.0 {
-                return Err((format!("reward.{k}"), "is a penalty and must be <= 0".into()));
+                return Err(ConfigError::invalid(format!("reward.{k}"), "is a penalty and must be <= 0"));
             }
         }
         if self.step_cost < 0.0 || self.stop_left < 0.0 {
-            return Err(("reward.step_cost".into(), "step_cost and stop_left are costs and must be >= 0".into()));
+            return Err(ConfigError::invalid("reward.step_cost", "step_cost and stop_left are costs and must be >= 0"));
         }
         Ok(())
     }

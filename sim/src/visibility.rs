@@ -21,6 +21,7 @@
 //! Its agreement with the simulator's own labels is measured by `essg-cache check-visibility`
 //! and held by a test.
 
+use crate::error::ConfigError;
 use crate::camera::Camera;
 use crate::freespace::FreeSpace;
 use crate::geom::{inverse_dir, Aabb, Vec3};
@@ -61,8 +62,8 @@ impl Default for ViewParams {
 }
 
 impl ViewParams {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |k: &str, r: &str| Err(ConfigError::invalid(k, r));
         if !(self.hfov > 10.0 && self.hfov < 170.0) {
             return bad("view.hfov", "must be between 10 and 170 degrees");
         }

@@ -200,3 +200,56 @@ fn oracle_ends_its_episodes_by_stop() {
         }
     }
 }
+
+/// The explorer reads nothing of the ground truth: with every scene's ground-truth node list
+/// emptied (which the oracle reads: it then stops at once), the explorer takes exactly the
+/// same actions from the same starts. And on its own it beats the random policy at 40 steps.
+#[test]
+fn the_explorer_acts_on_what_it_has_seen_only() {
+    use essg_sim::coverage::ReachTables;
+    let w = world(ActionSpace::Mh);
+    let mut blind = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
+    for s in &mut Arc::get_mut(&mut blind).expect("a fresh world").scenes {
+        s.gt_nodes.clear();
+    }
+    let tables = Arc::new(ReachTables::new(ActionSpace::Mh, 4));
+    let explorer = || Oracle::explorer(Arc::clone(&tables), essg_sim::policy::EXPLORER_FRONTIER);
+    let motions = ActionSpace::Mh.motions(4);
+    let (mut recall_explorer, mut recall_random) = (0.0, 0.0);
+    for scene in 2..5 {
+        let (mut a, mut b) = (Env::new(Arc::clone(&w), vec![scene], 5), Env::new(Arc::clone(&blind), vec![scene], 5));
+        let (mut ea, mut eb) = (explorer(), explorer());
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(scene as u64);
+        let mut r = Env::new(Arc::clone(&w), vec![scene], 5);
+        for _ in 0..3 {
+            a.reset();
+            b.reset();
+            let (mut acts_a, mut acts_b) = (Vec::new(), Vec::new());
+            loop {
+                let x = ea.act(&a);
+                acts_a.push(x);
+                if a.step(x).unwrap().done {
+                    break;
+                }
+            }
+            loop {
+                let x = eb.act(&b);
+                acts_b.push(x);
+                if b.step(x).unwrap().done {
+                    break;
+                }
+            }
+            assert_eq!(acts_a, acts_b, "scene {scene}: the explorer's actions changed with the ground truth");
+            assert!(acts_a.len() > 1, "the explorer went on exploring");
+            recall_explorer += a.episode_stats().node_recall;
+            r.reset();
+            while !r.step(essg_sim::policy::random_action(ActionSpace::Mh, &motions, &mut rng)).unwrap().done {}
+            recall_random += r.episode_stats().node_recall;
+        }
+        // Positive control: the oracle reads the ground truth, and stops at once without it.
+        let mut o = Oracle::new(ActionSpace::Mh, 4);
+        b.reset();
+        assert_eq!(o.act(&b), ActionSpace::Mh.stop(), "the oracle stops when the ground truth holds nothing");
+    }
+    assert!(recall_explorer > recall_random + 0.3, "explorer {:.3} against random {:.3} (sums over 9 episodes)", recall_explorer, recall_random);
+}

@@ -2,6 +2,7 @@
 //! recurrent state, class-weighted cross entropy, Adam; the stagnation inputs recomputed with
 //! the current weights; and what is kept afterwards (the encoder tensors only).
 
+use crate::error::TrainError;
 use super::Demo;
 use crate::adam::Adam;
 use crate::config::ImitationConfig;
@@ -25,7 +26,7 @@ pub fn class_weights(counts: &[usize]) -> Vec<f32> {
 
 /// Recomputes every demonstration's stagnation inputs with the network's current GSSG
 /// encoder (the rollout's rule: `Delta = 1` at the episode start).
-pub fn refresh_stagnation(net: &PolicyNet, demos: &mut [Demo], cache: &Cache, needs: VisualNeeds, p: &StagnationParams) -> Result<(), String> {
+pub fn refresh_stagnation(net: &PolicyNet, demos: &mut [Demo], cache: &Cache, needs: VisualNeeds, p: &StagnationParams) -> Result<(), TrainError> {
     tch::no_grad(|| {
         let mut i = 0;
         while i < demos.len() {
@@ -37,10 +38,10 @@ pub fn refresh_stagnation(net: &PolicyNet, demos: &mut [Demo], cache: &Cache, ne
                 j += 1;
             }
             let refs: Vec<&StepObs> = demos[i..j].iter().flat_map(|d| d.obs.iter()).collect();
-            let ot = ObsTensors::build(&refs, cache, needs, net.device).map_err(|e| e.to_string())?;
+            let ot = ObsTensors::build(&refs, cache, needs, net.device)?;
             let enc = net.encode(&ot)?;
             let dim = enc.gssg.size()[1] as usize;
-            let g: Vec<f32> = Vec::try_from(enc.gssg.to_device(Device::Cpu).flatten(0, -1)).map_err(|e: tch::TchError| e.to_string())?;
+            let g: Vec<f32> = Vec::try_from(enc.gssg.to_device(Device::Cpu).flatten(0, -1))?;
             let mut r = 0;
             for d in &mut demos[i..j] {
                 let mut tr = Stagnation::default();
@@ -87,7 +88,7 @@ fn windows(demos: &[Demo], w: usize) -> Vec<(usize, usize)> {
     demos.iter().enumerate().flat_map(|(d, demo)| (0..demo.actions.len()).step_by(w).map(move |s| (d, s))).collect()
 }
 
-fn batch(demos: &[Demo], win: &[(usize, usize)], w: usize, cache: &Cache, needs: VisualNeeds, device: Device) -> Result<Batch, String> {
+fn batch(demos: &[Demo], win: &[(usize, usize)], w: usize, cache: &Cache, needs: VisualNeeds, device: Device) -> Result<Batch, TrainError> {
     let b = win.len();
     let mut refs = Vec::with_capacity(w * b);
     let mut targets = Vec::with_capacity(w * b);
@@ -104,12 +105,12 @@ fn batch(demos: &[Demo], win: &[(usize, usize)], w: usize, cache: &Cache, needs:
             }
         }
     }
-    let obs = ObsTensors::build(&refs, cache, needs, device).map_err(|e| e.to_string())?;
+    let obs = ObsTensors::build(&refs, cache, needs, device)?;
     let starts: Vec<i64> = (0..w * b).map(|r| (r < b) as i64).collect();
     Ok(Batch { obs, starts: Tensor::from_slice(&starts).to_device(device), targets: Tensor::from_slice(&targets).to_device(device), t: w as i64, b: b as i64 })
 }
 
-fn forward(net: &PolicyNet, bt: &Batch) -> Result<Tensor, String> {
+fn forward(net: &PolicyNet, bt: &Batch) -> Result<Tensor, TrainError> {
     let enc = net.encode(&bt.obs)?;
     let (out, _) = net.core(&enc, &bt.obs.stagnation, &bt.starts, bt.t, bt.b, &net.zero_state(bt.b));
     Ok(out.logits[0].shallow_clone())
@@ -120,7 +121,7 @@ fn ce(logits: &Tensor, targets: &Tensor, weights: Option<&Tensor>) -> Tensor {
 }
 
 /// Loss and accuracies of the network on all windows (no gradient).
-pub fn evaluate(net: &PolicyNet, demos: &[Demo], cache: &Cache, needs: VisualNeeds, w: usize, bsz: usize, weights: Option<&Tensor>) -> Result<BcStats, String> {
+pub fn evaluate(net: &PolicyNet, demos: &[Demo], cache: &Cache, needs: VisualNeeds, w: usize, bsz: usize, weights: Option<&Tensor>) -> Result<BcStats, TrainError> {
     tch::no_grad(|| {
         let win = windows(demos, w);
         let mut hit = [0usize; 16];
@@ -132,8 +133,8 @@ pub fn evaluate(net: &PolicyNet, demos: &[Demo], cache: &Cache, needs: VisualNee
             let valid = bt.targets.ge(0).to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]) as usize;
             loss += ce(&logits, &bt.targets, weights).double_value(&[]) * valid as f64;
             n += valid;
-            let pred: Vec<i64> = Vec::try_from(logits.argmax(-1, false).to_device(Device::Cpu)).map_err(|e: tch::TchError| e.to_string())?;
-            let tg: Vec<i64> = Vec::try_from(bt.targets.to_device(Device::Cpu)).map_err(|e: tch::TchError| e.to_string())?;
+            let pred: Vec<i64> = Vec::try_from(logits.argmax(-1, false).to_device(Device::Cpu))?;
+            let tg: Vec<i64> = Vec::try_from(bt.targets.to_device(Device::Cpu))?;
             for (p, t) in pred.iter().zip(&tg) {
                 if *t >= 0 {
                     count[*t as usize] += 1;
@@ -164,7 +165,7 @@ pub fn behaviour_cloning(
     weights: Option<&Tensor>,
     seed: u64,
     log: &mut dyn FnMut(&EpochStats),
-) -> Result<Vec<EpochStats>, String> {
+) -> Result<Vec<EpochStats>, TrainError> {
     let mut adam = Adam::new(vs, cfg.lr);
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut out = Vec::new();
@@ -204,17 +205,17 @@ pub fn is_encoder_variable(name: &str) -> bool {
 
 /// Copies the encoder tensors of `src` into `dst` (same network config); returns the names
 /// copied. The other variables of `dst` are left as they are.
-pub fn keep_encoder(dst: &VarStore, src: &VarStore) -> Result<Vec<String>, String> {
+pub fn keep_encoder(dst: &VarStore, src: &VarStore) -> Result<Vec<String>, TrainError> {
     let from = src.variables();
     let mut names = Vec::new();
-    tch::no_grad(|| -> Result<(), String> {
+    tch::no_grad(|| -> Result<(), TrainError> {
         for (name, mut t) in dst.variables() {
             if !is_encoder_variable(&name) {
                 continue;
             }
             let s = from.get(&name).ok_or_else(|| format!("the pretrained network lacks {name}"))?;
             if s.size() != t.size() {
-                return Err(format!("{name}: pretrained shape {:?}, the network's {:?}", s.size(), t.size()));
+                return Err(TrainError::mismatch(format!("{name}: pretrained shape {:?}, the network's {:?}", s.size(), t.size())));
             }
             t.copy_(&s.to_device(t.device()));
             names.push(name);

@@ -53,6 +53,7 @@ mod dataset;
 pub use cloning::*;
 pub use dataset::*;
 
+use crate::error::TrainError;
 use crate::config::RunConfig;
 use essg_sim::cache::Cache;
 use essg_net::{PolicyNet, VisualNeeds};
@@ -106,7 +107,7 @@ pub fn dataset_seed(cfg: &RunConfig) -> u64 {
 /// The dataset of the pretraining: loaded from `path` when that file exists (it must match
 /// the cache and the generation parameters), else generated and, with a `path`, written
 /// there. Returns the dataset and whether it was loaded.
-pub fn obtain_dataset(cfg: &RunConfig, cache: &Cache, pool: &[usize], path: Option<&Path>, log: &mut dyn FnMut(&str)) -> Result<(Dataset, bool), String> {
+pub fn obtain_dataset(cfg: &RunConfig, cache: &Cache, pool: &[usize], path: Option<&Path>, log: &mut dyn FnMut(&str)) -> Result<(Dataset, bool), TrainError> {
     let seed = dataset_seed(cfg);
     if let Some(p) = path.filter(|p| p.exists()) {
         let t0 = Instant::now();
@@ -150,7 +151,7 @@ pub fn pretrain(
     needs: VisualNeeds,
     device: Device,
     log: &mut dyn FnMut(&str),
-) -> Result<(ImitationReport, VarStore), String> {
+) -> Result<(ImitationReport, VarStore), TrainError> {
     let t0 = Instant::now();
     let il = &cfg.imitation;
     let seed = dataset_seed(cfg);

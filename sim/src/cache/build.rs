@@ -110,7 +110,7 @@ pub fn build_cache_with(
     progress: &(dyn Fn(Progress) + Sync),
     stop: Option<&std::sync::atomic::AtomicBool>,
 ) -> Result<CacheMeta, CacheError> {
-    params.validate().map_err(|(k, r)| CacheError::Build(format!("parameter {k}: {r}")))?;
+    params.validate().map_err(|e| CacheError::Build(e.to_string()))?;
     if backbone.is_some() && !(params.stores_rgb() && params.image_size >= 32) {
         return Err(CacheError::Build("backbone features need RGB images of at least 32 px (image_size, rgb)".into()));
     }

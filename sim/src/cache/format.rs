@@ -9,6 +9,7 @@
 //!   [`PoseRecord`] (visible objects with distances, LSSG edge ids, depth, RGB, features),
 //!   laid out so that readers slice images straight out of the memory map.
 
+use crate::error::ConfigError;
 use crate::freespace::{FreeSpace, LatticeParams};
 use crate::relations::Edge;
 use crate::scene::Scene;
@@ -75,21 +76,20 @@ impl CacheParams {
     /// Reads parameters from a TOML file (missing keys take their defaults; unknown keys
     /// and invalid values are refused with the key and the reason).
     pub fn from_toml_file(path: &std::path::Path) -> Result<Self, crate::error::ConfigError> {
-        use crate::error::ConfigError;
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: path.to_path_buf(), message: e.to_string() })?;
         let p: CacheParams = toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.to_path_buf(), message: e.to_string() })?;
-        p.validate().map_err(|(key, reason)| ConfigError::Invalid { key, reason })?;
+        p.validate()?;
         Ok(p)
     }
 
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         self.lattice.validate()?;
         self.view.validate()?;
         if self.image_size > 1024 {
-            return Err(("image_size".into(), "must be at most 1024 pixels".into()));
+            return Err(ConfigError::invalid("image_size", "must be at most 1024 pixels"));
         }
         if self.image_size > 0 && !self.depth && !self.rgb {
-            return Err(("image_size".into(), "images are requested but neither depth nor rgb is enabled".into()));
+            return Err(ConfigError::invalid("image_size", "images are requested but neither depth nor rgb is enabled"));
         }
         Ok(())
     }

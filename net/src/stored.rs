@@ -1,0 +1,160 @@
+//! A policy stored in a run folder: the files of `RUN/checkpoints/ckpt-BLOCK/` that hold a
+//! network, and the manifest that verifies them. The learner writes the checkpoints (with
+//! its optimiser, actor and trainer state beside); anything that only runs the policy
+//! (`essg-eval plot trajectories --run`) reads it from here, without the learner.
+//!
+//! - `policy.json`, the policy's card: the env and network configs it was trained with, its
+//!   curriculum stage, block, cache and held-out scenes;
+//! - `weights.safetensors`, the network's variables;
+//! - `MANIFEST.json`, written last: the size and BLAKE3 of every other file. A folder that
+//!   does not match its manifest is damaged; the newest intact one is used instead.
+
+use crate::error::NetError;
+use crate::PolicyNet;
+use essg_sim::cache::Cache;
+use essg_sim::env::{EnvConfig, World};
+use essg_sim::netconfig::NetConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use tch::{nn, Device};
+
+pub const MANIFEST: &str = "MANIFEST.json";
+pub const CARD: &str = "policy.json";
+pub const WEIGHTS: &str = "weights.safetensors";
+
+/// What it takes to run a stored network again: the configs it was trained with and where
+/// it stood.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyCard {
+    pub env: EnvConfig,
+    pub net: NetConfig,
+    /// The curriculum stage of the checkpoint (its admissible actions).
+    pub stage: u8,
+    /// The last block the checkpoint includes.
+    pub block: u64,
+    /// The run's cache (relative paths are read from the current folder).
+    pub cache: PathBuf,
+    /// The run's held-out scenes (`data.eval_scenes`).
+    pub eval_scenes: String,
+}
+
+fn file_err(file: &Path, message: impl std::fmt::Display) -> NetError {
+    NetError::File { file: file.to_path_buf(), message: message.to_string() }
+}
+
+/// The checkpoint folders of `dir`, oldest first.
+pub fn checkpoint_names(dir: &Path) -> Result<Vec<String>, NetError> {
+    let mut all: Vec<String> = std::fs::read_dir(dir).map_err(|e| file_err(dir, e))?.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| n.starts_with("ckpt-")).collect();
+    all.sort();
+    Ok(all)
+}
+
+fn digest(p: &Path) -> Result<(u64, String), NetError> {
+    let bytes = std::fs::read(p).map_err(|e| file_err(p, e))?;
+    Ok((bytes.len() as u64, blake3::hash(&bytes).to_hex().to_string()))
+}
+
+/// Writes `MANIFEST.json` over every file of the folder `d`.
+pub fn write_manifest(d: &Path) -> Result<(), NetError> {
+    let mut files = serde_json::Map::new();
+    let mut entries: Vec<String> = std::fs::read_dir(d).map_err(|e| file_err(d, e))?.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| n != MANIFEST).collect();
+    entries.sort();
+    for n in entries {
+        let (size, hash) = digest(&d.join(&n))?;
+        files.insert(n, serde_json::json!({"size": size, "blake3": hash}));
+    }
+    let p = d.join(MANIFEST);
+    let bytes = serde_json::to_vec_pretty(&serde_json::json!({ "files": files })).map_err(|e| file_err(&p, e))?;
+    std::fs::write(&p, bytes).map_err(|e| file_err(&p, e))
+}
+
+/// Checks a folder against its manifest; the error names the file and the fault.
+pub fn verify(d: &Path) -> Result<(), NetError> {
+    let mp = d.join(MANIFEST);
+    let bytes = std::fs::read(&mp).map_err(|e| file_err(&mp, format!("no manifest ({e})")))?;
+    let m: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| file_err(&mp, format!("not a manifest ({e})")))?;
+    let files = m["files"].as_object().ok_or_else(|| file_err(&mp, "not a manifest (no files)"))?;
+    for (n, want) in files {
+        let p = d.join(n);
+        let (size, hash) = digest(&p).map_err(|e| NetError::Damaged(format!("{e} (listed in the manifest)")))?;
+        if Some(size) != want["size"].as_u64() {
+            return Err(NetError::Damaged(format!("{}: {size} bytes, the manifest says {} (truncated or replaced)", p.display(), want["size"])));
+        }
+        if Some(hash.as_str()) != want["blake3"].as_str() {
+            return Err(NetError::Damaged(format!("{}: checksum differs from the manifest (the file is corrupted)", p.display())));
+        }
+    }
+    Ok(())
+}
+
+/// The folder of the latest checkpoint of `run` that verifies: the one `LATEST` names, or,
+/// when it is damaged, the newest older one that is intact (`warn` is told which, and why).
+pub fn latest_intact(run: &Path, warn: &mut dyn FnMut(&str)) -> Result<PathBuf, NetError> {
+    let dir = run.join("checkpoints");
+    let lp = dir.join("LATEST");
+    let name = std::fs::read_to_string(&lp).map_err(|e| file_err(&lp, format!("no checkpoint to resume from ({e})")))?;
+    let name = name.trim().to_string();
+    if !name.starts_with("ckpt-") || name.contains('/') {
+        return Err(file_err(&lp, format!("names {name:?}, not a checkpoint folder")));
+    }
+    let first = match verify(&dir.join(&name)) {
+        Ok(()) => return Ok(dir.join(&name)),
+        Err(e) => e,
+    };
+    for older in checkpoint_names(&dir)?.into_iter().rev().filter(|n| *n < name) {
+        if verify(&dir.join(&older)).is_ok() {
+            warn(&format!("checkpoint {name} is damaged ({first}); resuming from {older}, the newest intact one"));
+            return Ok(dir.join(&older));
+        }
+    }
+    Err(NetError::Damaged(format!("checkpoint {name} is damaged ({first}) and no older checkpoint verifies")))
+}
+
+/// Writes the card into a checkpoint folder (before its manifest).
+pub fn write_card(d: &Path, card: &PolicyCard) -> Result<(), NetError> {
+    let p = d.join(CARD);
+    let bytes = serde_json::to_vec_pretty(card).map_err(|e| file_err(&p, e))?;
+    std::fs::write(&p, bytes).map_err(|e| file_err(&p, e))
+}
+
+/// A stored policy, ready to act: its card, the world of its cache and env config, and the
+/// network with the checkpoint's weights.
+pub struct StoredPolicy {
+    pub card: PolicyCard,
+    /// The checkpoint folder it was read from.
+    pub dir: PathBuf,
+    pub cache: Cache,
+    pub world: Arc<World>,
+    pub vs: nn::VarStore,
+    pub net: PolicyNet,
+}
+
+impl StoredPolicy {
+    /// The latest intact checkpoint of `run` (see [`latest_intact`]).
+    pub fn load_latest(run: &Path, device: Device, warn: &mut dyn FnMut(&str)) -> Result<StoredPolicy, NetError> {
+        let dir = latest_intact(run, warn)?;
+        let cp = dir.join(CARD);
+        let bytes = std::fs::read(&cp).map_err(|e| file_err(&cp, format!("{e} (a checkpoint written before policy cards: resume the run for one block to write one)")))?;
+        let card: PolicyCard = serde_json::from_slice(&bytes).map_err(|e| file_err(&cp, format!("not a policy card: {e}")))?;
+        if !card.cache.exists() {
+            return Err(file_err(&cp, format!("the run's cache {} does not exist (a relative path is read from the current folder)", card.cache.display())));
+        }
+        let cache = Cache::open(&card.cache)?;
+        let world = World::new(&cache, card.env.clone()).map_err(|e| file_err(&cp, e))?;
+        let mut vs = nn::VarStore::new(device);
+        let net = PolicyNet::new(&vs.root(), &card.net, card.env.action_space, cache.meta.feature_dim as i64);
+        let wp = dir.join(WEIGHTS);
+        vs.load(&wp).map_err(|e| file_err(&wp, e))?;
+        Ok(StoredPolicy { card, dir, cache, world, vs, net })
+    }
+
+    /// The card's held-out scenes, as indices of the world.
+    pub fn eval_scenes(&self) -> Result<Vec<usize>, NetError> {
+        let names = essg_sim::sources::parse_scene_list(&self.card.eval_scenes).map_err(NetError::Inputs)?;
+        names
+            .iter()
+            .map(|n| self.world.scene_index(n).ok_or_else(|| NetError::Inputs(format!("held-out scene {n} is not in the cache {}", self.card.cache.display()))))
+            .collect()
+    }
+}
