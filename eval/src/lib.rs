@@ -10,16 +10,15 @@ pub mod runs;
 pub use essg_sim::stats;
 pub mod traj;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::Parser;
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::Cache;
 use essg_sim::env::{env_seed, Env, EnvConfig, EpisodeStats, World};
 use essg_sim::eval::{format_table, TableRow};
 use essg_sim::kinematics::KinematicsMode;
-use essg_sim::policy::{random_action, Oracle};
+use essg_sim::policy::Reference;
 use essg_sim::sources;
-use rand::SeedableRng;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -33,6 +32,9 @@ pub struct EvalArgs {
     /// Policies to evaluate: `random`, `oracle`, `explorer` (comma separated).
     #[arg(long, default_value = "random,oracle")]
     pub policy: String,
+    /// The explorer's value of one unseen floor cell in view.
+    #[arg(long, default_value_t = essg_sim::policy::EXPLORER_FRONTIER)]
+    pub frontier: f32,
     /// Episodes per held-out scene.
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
@@ -145,36 +147,18 @@ impl WorldArgs {
     }
 }
 
-/// The explorer's frontier weight: `ESSG_EXPLORER_FRONTIER` or the planner's default.
-fn explorer_frontier() -> f32 {
-    std::env::var("ESSG_EXPLORER_FRONTIER").ok().and_then(|v| v.parse().ok()).unwrap_or(essg_sim::policy::EXPLORER_FRONTIER)
-}
-
 /// Runs `episodes` episodes per scene of `scenes` with a policy, returning their stats.
-pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<EpisodeStats>> {
+/// `frontier` is the explorer's value of an unseen floor cell in view (the others ignore it).
+pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, frontier: f32) -> Result<Vec<EpisodeStats>> {
     let space = world.cfg.action_space;
-    let motions = space.motions(stage);
     let mut out = Vec::new();
     for (k, &si) in scenes.iter().enumerate() {
         let mut env = Env::new(Arc::clone(world), vec![si], env_seed(seed, k));
         env.set_stage(stage);
-        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(env_seed(seed ^ 0x5eed, k));
-        let mut oracle = match policy {
-            "explorer" => Oracle::explorer(Arc::new(essg_sim::coverage::ReachTables::new(space, stage)), explorer_frontier()),
-            _ => Oracle::new(space, stage),
-        };
+        let mut pi = Reference::new(policy, space, stage, env_seed(seed ^ 0x5eed, k), frontier)?;
         for _ in 0..episodes {
             env.reset();
-            loop {
-                let a = match policy {
-                    "random" => random_action(space, &motions, &mut rng),
-                    "oracle" | "explorer" => oracle.act(&env),
-                    other => bail!("unknown policy {other:?} (use random, oracle or explorer)"),
-                };
-                if env.step(a).map_err(anyhow::Error::msg)?.done {
-                    break;
-                }
-            }
+            while !env.step(pi.act(&env)).map_err(anyhow::Error::msg)?.done {}
             out.push(env.episode_stats());
         }
     }
@@ -193,7 +177,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed)?;
+        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, a.frontier)?;
         rows.push(TableRow::from_episodes(&format!("{p} ({})", space.name()), &eps));
     }
     if a.json {

@@ -8,9 +8,8 @@ use essg_sim::actions::Action;
 use essg_sim::cache::Cache;
 use essg_sim::env::{env_seed, Env, EpisodeStats, World};
 use essg_net::{PolicyNet, VisualNeeds};
-use essg_sim::policy::{random_action, Oracle};
-use essg_net::rollout::Actor;
-use rand::SeedableRng;
+use essg_sim::policy::Reference;
+use essg_net::rollout::{first_episodes, Acting};
 use std::sync::Arc;
 
 /// What an episode's GSSG holds of an object at its end.
@@ -93,27 +92,18 @@ fn record(env: &mut Env, policy: &mut dyn FnMut(&Env) -> Action) -> Result<Traje
     Ok(t)
 }
 
-/// `episodes` episodes of a reference policy (`random` or `oracle`) on one scene, seeded as
-/// `essg-eval --heldout SCENE` seeds its first scene (same start poses and random actions).
+/// `episodes` episodes of a reference policy (`random`, `oracle`, `explorer`) on one scene,
+/// seeded as `essg-eval --heldout SCENE` seeds its first scene (same start poses and random
+/// actions).
 pub fn reference(world: &Arc<World>, scene: usize, policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<Trajectory>> {
-    if !matches!(policy, "random" | "oracle") {
-        bail!("unknown policy {policy:?} (use random or oracle)");
-    }
     let space = world.cfg.action_space;
-    let motions = space.motions(stage);
     let mut env = Env::new(Arc::clone(world), vec![scene], env_seed(seed, 0));
     env.set_stage(stage);
-    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(env_seed(seed ^ 0x5eed, 0));
-    let mut oracle = Oracle::new(space, stage);
+    let mut pi = Reference::new(policy, space, stage, env_seed(seed ^ 0x5eed, 0), essg_sim::policy::EXPLORER_FRONTIER)?;
     let mut out = Vec::with_capacity(episodes);
     for _ in 0..episodes {
         env.reset();
-        let t = if policy == "random" {
-            record(&mut env, &mut |_| random_action(space, &motions, &mut rng))?
-        } else {
-            record(&mut env, &mut |e| oracle.act(e))?
-        };
-        out.push(t);
+        out.push(record(&mut env, &mut |e| pi.act(e))?);
     }
     Ok(out)
 }
@@ -135,55 +125,22 @@ pub fn replay(world: &Arc<World>, scene: usize, pos: u32, heading: u16, stage: u
     Ok(t)
 }
 
-/// `episodes` episodes of a learned policy on one scene at curriculum `stage`: one env of the
-/// rollout actor per episode (seeded as the learner seeds its actors), stepped in blocks
-/// until every env has ended its first episode (Stop or truncation); each env's start pose
-/// (its first observation) and actions up to that end are then replayed for the poses and
-/// the GSSG. `greedy` takes the most probable action instead of sampling. A replay that does
-/// not end as the actor's episode did is an error (the environment must be deterministic).
+/// `episodes` episodes of a learned policy on one scene at curriculum `stage`: each env's
+/// first episode under the rollout actor (`rollout::first_episodes`, the loop the held-out
+/// evaluation uses, seeded as the learner seeds it), then its start pose and actions replayed
+/// for the poses and the GSSG. `greedy` takes the most probable action instead of sampling.
+/// A replay that does not end as the actor's episode did is an error (the environment must
+/// be deterministic).
 #[allow(clippy::too_many_arguments)]
 pub fn learned(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, stage: u8, episodes: usize, seed: u64, greedy: bool) -> Result<Vec<Trajectory>> {
-    if episodes == 0 {
-        return Ok(Vec::new());
-    }
-    const CHUNK: usize = 16;
-    let b = episodes;
-    let mut actor = Actor::new(world, vec![scene], b, seed, net, needs);
-    actor.greedy = greedy;
-    let headings = world.scenes[scene].space.headings as u32;
-    let mut starts: Vec<(u32, u16)> = Vec::new();
-    let mut actions: Vec<Vec<Action>> = vec![Vec::new(); b];
-    let mut ends: Vec<Option<EpisodeStats>> = vec![None; b];
-    let mut steps = 0usize;
-    while ends.iter().any(Option::is_none) {
-        if steps > world.cfg.max_steps as usize + CHUNK {
-            bail!("an episode ran past max_steps ({}) without ending", world.cfg.max_steps);
-        }
-        let blk = actor.collect(net, cache, CHUNK, stage).map_err(anyhow::Error::msg)?;
-        if starts.is_empty() {
-            starts = blk.obs[..b].iter().map(|o| (o.pose / headings, (o.pose % headings) as u16)).collect();
-        }
-        for e in 0..b {
-            if ends[e].is_some() {
-                continue;
-            }
-            for s in 0..blk.t {
-                actions[e].push(blk.actions[s * b + e]);
-                if blk.dones[s * b + e] {
-                    // The env's first episode ends in this block: its first finished episode here.
-                    ends[e] = blk.episodes.iter().find(|(k, _)| *k == e).map(|(_, st)| st.clone());
-                    break;
-                }
-            }
-        }
-        steps += CHUNK;
-    }
-    let mut out = Vec::with_capacity(b);
-    for e in 0..b {
-        let (pos, heading) = starts[e];
-        let t = replay(world, scene, pos, heading, stage, &actions[e])?;
-        let want = ends[e].as_ref().expect("every env ended an episode");
-        if t.actions.len() != actions[e].len() || t.stats.length != want.length || t.stats.node_recall != want.node_recall || t.stats.stopped != want.stopped {
+    let acting = Acting { greedy, ..Acting::SAMPLED };
+    let firsts = first_episodes(world, cache, net, needs, scene, episodes, stage, seed, acting).map_err(anyhow::Error::msg)?;
+    let mut out = Vec::with_capacity(firsts.len());
+    for (e, f) in firsts.iter().enumerate() {
+        let (pos, heading) = f.start;
+        let t = replay(world, scene, pos, heading, stage, &f.actions)?;
+        let want = &f.stats;
+        if t.actions.len() != f.actions.len() || t.stats.length != want.length || t.stats.node_recall != want.node_recall || t.stats.stopped != want.stopped {
             bail!(
                 "replaying episode {e} diverged from the actor's (length {} vs {}, node recall {} vs {})",
                 t.stats.length,

@@ -200,6 +200,9 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Greedy actions in evaluation instead of sampling.
     pub eval_deterministic: bool,
+    /// Sampling temperature of the held-out evaluation (beyond the paper; 1: the policy's
+    /// own distribution).
+    pub eval_temperature: f64,
     pub checkpoint_every: u64,
     /// Intra-op threads of libtorch (0: libtorch's default).
     pub threads: usize,
@@ -218,6 +221,7 @@ impl Default for TrainConfig {
             eval_every: 50,
             eval_episodes: 10,
             eval_deterministic: false,
+            eval_temperature: 1.0,
             checkpoint_every: 10,
             threads: 0,
         }
@@ -373,6 +377,9 @@ impl RunConfig {
         }
         if t.eval_episodes == 0 {
             return Err(inv("train.eval_episodes", "must be at least 1"));
+        }
+        if !(t.eval_temperature > 0.0 && t.eval_temperature <= 10.0) {
+            return Err(inv("train.eval_temperature", "must be in (0, 10]"));
         }
         let p = &self.ppo;
         for (k, v, lo, hi) in [

@@ -69,6 +69,9 @@ pub struct LearnerArgs {
     /// With --eval-only: argmax actions (`train.eval_deterministic`) instead of sampling.
     #[arg(long)]
     pub greedy: bool,
+    /// With --eval-only: the sampling temperature (`train.eval_temperature`).
+    #[arg(long)]
+    pub temperature: Option<f64>,
     /// Override the config's block budget.
     #[arg(long)]
     pub blocks: Option<u64>,
@@ -370,7 +373,7 @@ impl Trainer {
     /// Evaluates on the held-out scenes.
     pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<EpisodeStats>> {
         let needs = visual_needs(&self.net.cfg, &self.cache);
-        eval::evaluate(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, self.cfg.train.eval_deterministic).map_err(anyhow::Error::msg)
+        eval::evaluate(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, rollout::Acting { greedy: self.cfg.train.eval_deterministic, temperature: self.cfg.train.eval_temperature as f32 }).map_err(anyhow::Error::msg)
     }
 
     /// Runs one block: collect, update, curriculum. Returns its metrics (the evaluation's NaN).
@@ -529,6 +532,13 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
         }
         cfg.train.eval_deterministic = true;
     }
+    if let Some(t) = a.temperature {
+        if !a.eval_only {
+            bail!("--temperature goes with --eval-only (for training runs set train.eval_temperature)");
+        }
+        cfg.train.eval_temperature = t;
+        cfg.validate()?;
+    }
     // One training learner per run folder, taken before anything in it is touched.
     let _lock = if a.eval_only {
         None
@@ -540,7 +550,12 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     if a.eval_only {
         t.resume_from(&run, a.resume_from.as_deref())?;
         let eps = t.evaluate(a.episodes, cfg.train.seed ^ 0xe7a1)?;
-        let label = format!("block {}{}", t.block - 1, if cfg.train.eval_deterministic { " greedy" } else { "" });
+        let mode = match (cfg.train.eval_deterministic, cfg.train.eval_temperature) {
+            (true, _) => " greedy".to_string(),
+            (false, x) if x != 1.0 => format!(" T={x}"),
+            _ => String::new(),
+        };
+        let label = format!("block {}{mode}", t.block - 1);
         let row = TableRow::from_episodes(&label, &eps);
         print!("{}", format_table(std::slice::from_ref(&row)));
         println!("{}", serde_json::to_string(&row)?);

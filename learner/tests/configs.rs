@@ -72,6 +72,9 @@ fn bad_run_configs_name_the_key_and_reason() {
     let cases = [
         ("[ppo]\nclip = 3.0\n", "ppo.clip"),
         ("[train]\nenvs = 0\n", "train.envs"),
+        ("[train]\neval_temperature = 0.0\n", "train.eval_temperature"),
+        ("[teacher]\nkind = \"explorer\"\nfrontier = 2.0\n", "teacher.frontier"),
+        ("[teacher]\nkind = \"sage\"\n", "teacher.kind"),
         ("[ppo]\nepochs = 0\n", "ppo.epochs"),
         ("[env]\naction_space = \"sh16\"\n[curriculum]\nenabled = true\n", "curriculum.enabled"),
         ("[env]\naction_space = \"sh99\"\n", "action_space"),

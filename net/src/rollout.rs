@@ -245,6 +245,9 @@ pub struct Actor {
     device: Device,
     /// Take the most probable action instead of sampling (evaluation).
     pub greedy: bool,
+    /// Sampling temperature (evaluation; 1: the policy's own distribution, the log-probs
+    /// it records are the policy's at any temperature).
+    pub temperature: f32,
     /// Labels every visited state with the oracle's action (`[teacher]`).
     pub teacher: Option<Teacher>,
 }
@@ -343,6 +346,7 @@ impl Actor {
             needs,
             device: net.device,
             greedy: false,
+            temperature: 1.0,
             teacher: None,
         }
     }
@@ -397,6 +401,19 @@ impl Actor {
                 let mut pick = row.iter().rposition(|x| x.is_finite()).unwrap_or(0);
                 if self.greedy {
                     pick = (0..k).filter(|&j| row[j].is_finite()).max_by(|&a, &b| row[a].total_cmp(&row[b])).unwrap_or(pick);
+                } else if self.temperature != 1.0 {
+                    // p_j proportional to exp(log p_j / T), over the admissible classes.
+                    let top = row.iter().copied().filter(|x| x.is_finite()).fold(f32::NEG_INFINITY, f32::max);
+                    let w: Vec<f32> = row.iter().map(|&x| if x.is_finite() { ((x - top) / self.temperature).exp() } else { 0.0 }).collect();
+                    let u: f32 = self.rng.gen::<f32>() * w.iter().sum::<f32>();
+                    let mut acc = 0.0;
+                    for (j, &wj) in w.iter().enumerate() {
+                        acc += wj;
+                        if u < acc && wj > 0.0 {
+                            pick = j;
+                            break;
+                        }
+                    }
                 } else {
                     let u: f32 = self.rng.gen();
                     let mut acc = 0.0;
@@ -579,4 +596,56 @@ impl Actor {
         let (out, _) = net.core(&enc, &ot.stagnation, &zeros, 1, rows.len() as i64, &st);
         Ok(Vec::try_from(&out.value)?)
     }
+}
+
+/// One env's first episode under a learned policy: its start (position, heading), its
+/// actions up to its end, and its statistics.
+#[derive(Clone, Debug)]
+pub struct FirstEpisode {
+    pub start: (u32, u16),
+    pub actions: Vec<Action>,
+    pub stats: EpisodeStats,
+}
+
+/// How a learned policy acts in evaluation: argmax actions, or sampled at a temperature.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Acting {
+    pub greedy: bool,
+    pub temperature: f32,
+}
+
+impl Acting {
+    pub const SAMPLED: Acting = Acting { greedy: false, temperature: 1.0 };
+}
+
+/// The first episode of each of `episodes` envs on `scene` at curriculum `stage`, stepped by
+/// the rollout actor (its envs and sampling seeded with `seed`) with `net`: the one episode
+/// loop of learned policies, which the held-out evaluation and the trajectory maps share.
+/// Every env's first episode ends within `max_steps` steps (Stop or truncation).
+#[allow(clippy::too_many_arguments)]
+pub fn first_episodes(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, episodes: usize, stage: u8, seed: u64, acting: Acting) -> Result<Vec<FirstEpisode>, NetError> {
+    if episodes == 0 {
+        return Ok(Vec::new());
+    }
+    let b = episodes;
+    let mut actor = Actor::new(world, vec![scene], b, seed, net, needs);
+    actor.greedy = acting.greedy;
+    actor.temperature = acting.temperature;
+    let blk = actor.collect(net, cache, world.cfg.max_steps as usize, stage)?;
+    let headings = world.scenes[scene].space.headings as u32;
+    let mut out = Vec::with_capacity(b);
+    for e in 0..b {
+        let pose = blk.obs[e].pose;
+        let mut actions = Vec::new();
+        for s in 0..blk.t {
+            actions.push(blk.actions[s * b + e]);
+            if blk.dones[s * b + e] {
+                break;
+            }
+        }
+        // The env's first finished episode is its first entry among the block's episodes.
+        let stats = blk.episodes.iter().find(|(k, _)| *k == e).map(|(_, st)| st.clone()).ok_or_else(|| NetError::Chunks(format!("env {e} did not end an episode within max_steps ({})", world.cfg.max_steps)))?;
+        out.push(FirstEpisode { start: (pose / headings, (pose % headings) as u16), actions, stats });
+    }
+    Ok(out)
 }

@@ -132,3 +132,28 @@ fn mh_stop_head_starts_at_its_prior() {
     let worst = p_stop.iter().copied().fold(0.0f32, f32::max);
     assert!(early(worst) < 0.15 && early(essg_sim::netconfig::STOP_PRIOR as f32) > 0.6, "P(Stop before the budget) {:.3}", early(worst));
 }
+
+/// The evaluation's sampling temperature: near 0 it takes the most probable action (as
+/// greedy does); at 1 it samples the policy's own distribution, so a fresh policy over the
+/// MH heads differs from its argmax almost everywhere.
+#[test]
+fn sampling_temperature_goes_from_the_policy_to_its_argmax() {
+    use essg_net::rollout::{first_episodes, Acting};
+    tch::manual_seed(5);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 6, ..EnvConfig::default() }).unwrap();
+    let needs = obs::visual_needs(&cfg, cache());
+    let run = |acting: Acting| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 11, acting).unwrap();
+    let greedy = run(Acting { greedy: true, temperature: 1.0 });
+    let cold = run(Acting { greedy: false, temperature: 1e-4 });
+    let warm = run(Acting::SAMPLED);
+    assert_eq!(greedy.len(), 8);
+    for (g, c) in greedy.iter().zip(&cold) {
+        assert_eq!(g.start, c.start, "the same start poses");
+        assert_eq!(g.actions[0], c.actions[0], "at T -> 0 the first action is the argmax");
+    }
+    let same = greedy.iter().zip(&warm).filter(|(g, w)| g.actions[0] == w.actions[0]).count();
+    assert!(same < 4, "at T = 1 the first actions are sampled ({same} of 8 equal the argmax)");
+}

@@ -29,6 +29,7 @@
 use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
 use crate::ego::to_agent;
+use crate::error::ConfigError;
 use crate::env::{Env, EnvScene};
 use crate::kinematics;
 use rand::Rng;
@@ -38,6 +39,37 @@ use std::sync::Arc;
 /// visibility gains of known nodes (weights 0.001-0.1 gave held-out Node Recall 0.85-0.88
 /// on the `small` cache, 0.001 the best).
 pub const EXPLORER_FRONTIER: f32 = 0.001;
+
+/// The reference policies by name, as `essg-eval --policy` and the trajectory maps run
+/// them: uniform `random`, the `oracle`, the `explorer`.
+pub enum Reference {
+    Random { space: ActionSpace, motions: Vec<Action>, rng: rand_pcg::Pcg64Mcg },
+    Planner(Box<Oracle>),
+}
+
+/// The reference policies' names.
+pub const REFERENCE_POLICIES: [&str; 3] = ["random", "oracle", "explorer"];
+
+impl Reference {
+    /// Policy `name` for `space` at curriculum `stage`; `seed` seeds the random policy,
+    /// `frontier` is the explorer's value of an unseen floor cell in view.
+    pub fn new(name: &str, space: ActionSpace, stage: u8, seed: u64, frontier: f32) -> Result<Reference, ConfigError> {
+        use rand::SeedableRng;
+        Ok(match name {
+            "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
+            "oracle" => Reference::Planner(Box::new(Oracle::new(space, stage))),
+            "explorer" => Reference::Planner(Box::new(Oracle::explorer(Arc::new(ReachTables::new(space, stage)), frontier))),
+            other => return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", ")))),
+        })
+    }
+
+    pub fn act(&mut self, env: &Env) -> Action {
+        match self {
+            Reference::Random { space, motions, rng } => random_action(*space, motions, rng),
+            Reference::Planner(o) => o.act(env),
+        }
+    }
+}
 
 /// Uniform random action among the admissible ones (Stop included once).
 pub fn random_action<R: Rng>(space: ActionSpace, motions: &[Action], rng: &mut R) -> Action {
