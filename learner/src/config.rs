@@ -463,8 +463,8 @@ impl RunConfig {
         if self.data.image_size.is_some_and(|s| s > 1024) {
             return Err(inv("data.image_size", "must be at most 1024 pixels"));
         }
-        essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r))?;
-        essg_sim::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r))?;
+        essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r.0))?;
+        essg_sim::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r.0))?;
         Ok(())
     }
 }

@@ -79,7 +79,7 @@ impl essg_sim::cache::FeatureExtractor for Backbone {
     fn source(&self) -> String {
         self.source.display().to_string()
     }
-    fn features(&self, rgb: &[u8], n: usize, size: usize) -> Result<Vec<f32>, String> {
-        Backbone::features(self, rgb, n, size).map_err(|e| e.to_string())
+    fn features(&self, rgb: &[u8], n: usize, size: usize) -> Result<Vec<f32>, Box<dyn std::error::Error + Send + Sync>> {
+        Ok(Backbone::features(self, rgb, n, size)?)
     }
 }

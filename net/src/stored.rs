@@ -151,7 +151,7 @@ impl StoredPolicy {
 
     /// The card's held-out scenes, as indices of the world.
     pub fn eval_scenes(&self) -> Result<Vec<usize>, NetError> {
-        let names = essg_sim::sources::parse_scene_list(&self.card.eval_scenes).map_err(NetError::Inputs)?;
+        let names = essg_sim::sources::parse_scene_list(&self.card.eval_scenes).map_err(|e| NetError::Inputs(e.to_string()))?;
         names
             .iter()
             .map(|n| self.world.scene_index(n).ok_or_else(|| NetError::Inputs(format!("held-out scene {n} is not in the cache {}", self.card.cache.display()))))

@@ -8,6 +8,17 @@
 
 use essg_sim::error::ConfigError;
 use serde::{Deserialize, Serialize};
+
+/// A session that cannot be configured or opened.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// The Zenoh config (a `--zenoh-config` file, or a setting Zenoh refuses).
+    #[error("{0}")]
+    Config(String),
+    /// Zenoh could not open the session.
+    #[error("opening the Zenoh session ({described}): {message}")]
+    Open { described: String, message: String },
+}
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -96,14 +107,14 @@ impl TransportConfig {
     }
 
     /// The Zenoh config of a session.
-    pub fn zenoh(&self) -> Result<zenoh::Config, String> {
+    pub fn zenoh(&self) -> Result<zenoh::Config, TransportError> {
         let mut c = if self.zenoh_config.is_empty() {
             zenoh::Config::default()
         } else {
             let p = PathBuf::from(&self.zenoh_config);
-            zenoh::Config::from_file(&p).map_err(|e| format!("{}: not a usable Zenoh config: {e}", p.display()))?
+            zenoh::Config::from_file(&p).map_err(|e| TransportError::Config(format!("{}: not a usable Zenoh config: {e}", p.display())))?
         };
-        let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| format!("zenoh config {k} = {v}: {e}"));
+        let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| TransportError::Config(format!("zenoh config {k} = {v}: {e}")));
         set(&mut c, "mode", json(&self.mode[..]))?;
         if !self.connect.is_empty() || self.zenoh_config.is_empty() {
             set(&mut c, "connect/endpoints", json(&self.connect))?;
@@ -128,7 +139,7 @@ fn json<T: Serialize + ?Sized>(v: &T) -> String {
 
 /// Opens a session, waiting for the configured peers; returns `None` when `stop` is raised
 /// first (SIGTERM while the learner is not up yet).
-pub fn open_session(cfg: &TransportConfig, stop: &Arc<AtomicBool>) -> Result<Option<zenoh::Session>, String> {
+pub fn open_session(cfg: &TransportConfig, stop: &Arc<AtomicBool>) -> Result<Option<zenoh::Session>, TransportError> {
     use zenoh::Wait;
     let zc = cfg.zenoh()?;
     let (tx, rx) = std::sync::mpsc::channel();
@@ -137,13 +148,13 @@ pub fn open_session(cfg: &TransportConfig, stop: &Arc<AtomicBool>) -> Result<Opt
         .spawn(move || {
             let _ = tx.send(zenoh::open(zc).wait().map_err(|e| e.to_string()));
         })
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| TransportError::Open { described: describe(cfg), message: format!("starting its thread: {e}") })?;
     loop {
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(r) => return r.map(Some).map_err(|e| format!("opening the Zenoh session ({}): {e}", describe(cfg))),
+            Ok(r) => return r.map(Some).map_err(|message| TransportError::Open { described: describe(cfg), message }),
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) if stop.load(Ordering::SeqCst) => return Ok(None),
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-            Err(e) => return Err(e.to_string()),
+            Err(e) => return Err(TransportError::Open { described: describe(cfg), message: e.to_string() }),
         }
     }
 }

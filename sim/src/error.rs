@@ -108,3 +108,33 @@ impl From<EnvError> for String {
         e.to_string()
     }
 }
+
+/// A stored record that does not decode or is inconsistent (a pose record, a free space
+/// read back, a buffer of the wrong size); the reader adds the file as `CacheError::Corrupt`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct RecordError(pub String);
+
+impl From<String> for RecordError {
+    fn from(m: String) -> RecordError {
+        RecordError(m)
+    }
+}
+
+impl From<&str> for RecordError {
+    fn from(m: &str) -> RecordError {
+        RecordError(m.to_string())
+    }
+}
+
+/// A scene list (`data.train_scenes`, `--scenes`) that cannot be read, or names a scene the
+/// cache does not hold.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct SceneListError(pub String);
+
+impl From<String> for SceneListError {
+    fn from(m: String) -> SceneListError {
+        SceneListError(m)
+    }
+}

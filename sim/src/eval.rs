@@ -1,6 +1,7 @@
 //! Held-out evaluation and the paper's final-table columns: Node Recall (mean and std),
 //! Episodic Return, Episode Length, Move Success Rate and Path Length, over episodes.
 
+use crate::error::SceneListError;
 use crate::env::{EpisodeStats, World};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;
@@ -70,9 +71,9 @@ pub fn format_table(rows: &[TableRow]) -> String {
 }
 
 /// The held-out scenes of the paper (FloorPlan28-30) that the world holds, else `None`.
-pub fn heldout_scenes(world: &World, names: &[String]) -> Result<Vec<usize>, String> {
+pub fn heldout_scenes(world: &World, names: &[String]) -> Result<Vec<usize>, SceneListError> {
     names
         .iter()
-        .map(|n| world.scene_index(n).ok_or_else(|| format!("scene {n} is not in the cache (it holds {})", world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", "))))
+        .map(|n| world.scene_index(n).ok_or_else(|| SceneListError(format!("scene {n} is not in the cache (it holds {})", world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")))))
         .collect()
 }

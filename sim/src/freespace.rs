@@ -10,6 +10,7 @@
 //! that grid points that are multiples of the resolution are lattice points) keeps the
 //! lattice points that fall in free space.
 
+use crate::error::RecordError;
 use crate::error::ConfigError;
 use crate::geom::Aabb;
 use crate::scene::Scene;
@@ -268,9 +269,9 @@ impl FreeSpace {
     }
 
     /// Checks the internal consistency of a free space read back from a cache.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), RecordError> {
         if self.nx == 0 || self.nz == 0 || self.bits.len() != (self.nx as usize * self.nz as usize).div_ceil(64) {
-            return Err(format!("occupancy bitmap of {}x{} cells has {} words", self.nx, self.nz, self.bits.len()));
+            return Err(format!("occupancy bitmap of {}x{} cells has {} words", self.nx, self.nz, self.bits.len()).into());
         }
         if self.lat_index.len() != self.lat_dims.0 as usize * self.lat_dims.1 as usize {
             return Err("lattice index size does not match its dimensions".into());
@@ -283,7 +284,7 @@ impl FreeSpace {
         }
         for (k, &(i, j)) in self.positions.iter().enumerate() {
             if self.lattice_lookup(i, j) != k as u32 {
-                return Err(format!("lattice index does not map position {k} back to itself"));
+                return Err(format!("lattice index does not map position {k} back to itself").into());
             }
         }
         Ok(())

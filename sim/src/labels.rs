@@ -3,6 +3,7 @@
 //! the recorded interaction poses (the object was in view and within reach there; those are
 //! positives only, so they measure recall).
 
+use crate::error::LayoutError;
 use crate::freespace::{FreeSpace, LatticeParams};
 use crate::scene::{AgentPose, Scene};
 use crate::visibility::{ViewParams, VisibilityModel};
@@ -60,10 +61,11 @@ pub struct InteractionSample {
 }
 
 /// Reads `alfred_interaction_poses_kitchens.json.gz`, grouped by scene.
-pub fn read_interactions(path: &Path) -> Result<HashMap<String, Vec<InteractionSample>>, String> {
-    let f = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+pub fn read_interactions(path: &Path) -> Result<HashMap<String, Vec<InteractionSample>>, LayoutError> {
+    let io = |source: std::io::Error| LayoutError::Io { file: path.to_path_buf(), source };
+    let f = std::fs::File::open(path).map_err(io)?;
     let mut text = String::new();
-    flate2::read::GzDecoder::new(f).read_to_string(&mut text).map_err(|e| format!("{}: {e}", path.display()))?;
+    flate2::read::GzDecoder::new(f).read_to_string(&mut text).map_err(io)?;
     #[derive(Deserialize)]
     struct Raw {
         scene: String,
@@ -77,7 +79,7 @@ pub fn read_interactions(path: &Path) -> Result<HashMap<String, Vec<InteractionS
         #[serde(rename = "target_objectId_v5", default)]
         target: Option<String>,
     }
-    let raw: Vec<Raw> = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let raw: Vec<Raw> = serde_json::from_str(&text).map_err(|e| LayoutError::Malformed { file: path.to_path_buf(), message: e.to_string() })?;
     let mut out: HashMap<String, Vec<InteractionSample>> = HashMap::new();
     for r in raw {
         out.entry(r.scene.clone()).or_default().push(InteractionSample {

@@ -4,6 +4,7 @@
 //! Scene lists are written as ranges of FloorPlan numbers (`1-27`, `28-30`, `1,5,9-12`) or
 //! as explicit names (`FloorPlan28,Proc0003`).
 
+use crate::error::SceneListError;
 use crate::cache::{build_cache_with, Cache, CacheParams, Progress};
 use crate::error::{CacheError, LayoutError};
 use crate::procgen::{self, ProcgenConfig};
@@ -16,13 +17,13 @@ pub const TRAIN_SCENES: &str = "1-27";
 pub const HELDOUT_SCENES: &str = "28-30";
 
 /// Expands a scene list into names (`12` and ranges become `FloorPlanN`).
-pub fn parse_scene_list(spec: &str) -> Result<Vec<String>, String> {
+pub fn parse_scene_list(spec: &str) -> Result<Vec<String>, SceneListError> {
     let mut out = Vec::new();
     for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
         if let Some((a, b)) = part.split_once('-') {
             let (a, b): (u32, u32) = match (a.trim().parse(), b.trim().parse()) {
                 (Ok(a), Ok(b)) if a <= b => (a, b),
-                _ => return Err(format!("scene range {part:?} is not `first-last` with first <= last")),
+                _ => return Err(format!("scene range {part:?} is not `first-last` with first <= last").into()),
             };
             out.extend((a..=b).map(|i| format!("FloorPlan{i}")));
         } else if let Ok(i) = part.parse::<u32>() {
@@ -30,11 +31,11 @@ pub fn parse_scene_list(spec: &str) -> Result<Vec<String>, String> {
         } else if part.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
             out.push(part.to_string());
         } else {
-            return Err(format!("scene {part:?} is neither a number, a range nor a name"));
+            return Err(format!("scene {part:?} is neither a number, a range nor a name").into());
         }
     }
     if out.is_empty() {
-        return Err(format!("scene list {spec:?} names no scene"));
+        return Err(format!("scene list {spec:?} names no scene").into());
     }
     Ok(out)
 }
@@ -69,7 +70,7 @@ impl SceneSource {
         match self {
             SceneSource::Procedural { count } => Ok(procedural(&ProcgenConfig::default(), *count, 0)),
             SceneSource::Layouts { dir, scenes, procedural: extra } => {
-                let names = parse_scene_list(scenes).map_err(CacheError::Build)?;
+                let names = parse_scene_list(scenes).map_err(|e| CacheError::Build(e.to_string()))?;
                 let mut v = load_layouts(dir, &names).map_err(|e| CacheError::Build(format!("layouts of {scenes:?} in {}: {e}", dir.display())))?;
                 v.extend(procedural(&ProcgenConfig::default(), *extra, 0));
                 Ok(v)

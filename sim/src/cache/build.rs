@@ -26,7 +26,7 @@ pub trait FeatureExtractor {
     /// Where the weights came from, recorded in the cache's metadata.
     fn source(&self) -> String;
     /// Features of `n` RGB images (`n * size * size * 3` bytes, HWC), `n * dim()` floats.
-    fn features(&self, rgb: &[u8], n: usize, size: usize) -> Result<Vec<f32>, String>;
+    fn features(&self, rgb: &[u8], n: usize, size: usize) -> Result<Vec<f32>, Box<dyn std::error::Error + Send + Sync>>;
 }
 
 /// Progress of a build, reported to the caller's callback.

@@ -9,6 +9,7 @@
 //!   [`PoseRecord`] (visible objects with distances, LSSG edge ids, depth, RGB, features),
 //!   laid out so that readers slice images straight out of the memory map.
 
+use crate::error::RecordError;
 use crate::error::ConfigError;
 use crate::freespace::{FreeSpace, LatticeParams};
 use crate::relations::Edge;
@@ -183,13 +184,13 @@ impl<'a> PoseRecord<'a> {
     }
 
     /// The image block, depth bytes first, then RGB.
-    pub fn images(&self) -> Result<std::borrow::Cow<'a, [u8]>, String> {
+    pub fn images(&self) -> Result<std::borrow::Cow<'a, [u8]>, RecordError> {
         if !self.compressed {
             return Ok(std::borrow::Cow::Borrowed(self.images));
         }
         let raw = lz4_flex::block::decompress_size_prepended(self.images).map_err(|e| format!("image block does not decompress: {e}"))?;
         if raw.len() != self.image_bytes() {
-            return Err(format!("image block decompresses to {} bytes, expected {}", raw.len(), self.image_bytes()));
+            return Err(format!("image block decompresses to {} bytes, expected {}", raw.len(), self.image_bytes()).into());
         }
         Ok(std::borrow::Cow::Owned(raw))
     }
@@ -210,9 +211,9 @@ impl<'a> PoseRecord<'a> {
 
 /// Depth in metres out of the stored u16 little-endian millimetres (the one decoding of
 /// depth, shared by the cache reader and pixels carried by rollout chunks).
-pub fn depth_from_mm(stored: &[u8], out: &mut [f32]) -> Result<(), String> {
+pub fn depth_from_mm(stored: &[u8], out: &mut [f32]) -> Result<(), RecordError> {
     if out.len() * 2 != stored.len() {
-        return Err(format!("depth buffer of {} values for a {}-value image", out.len(), stored.len() / 2));
+        return Err(format!("depth buffer of {} values for a {}-value image", out.len(), stored.len() / 2).into());
     }
     for (o, c) in out.iter_mut().zip(stored.chunks_exact(2)) {
         *o = u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0;
@@ -221,9 +222,9 @@ pub fn depth_from_mm(stored: &[u8], out: &mut [f32]) -> Result<(), String> {
 }
 
 /// Features out of their stored little-endian f32 bytes.
-pub fn features_from_le(stored: &[u8], out: &mut [f32]) -> Result<(), String> {
+pub fn features_from_le(stored: &[u8], out: &mut [f32]) -> Result<(), RecordError> {
     if out.len() * 4 != stored.len() {
-        return Err(format!("feature buffer of {} values for {} features", out.len(), stored.len() / 4));
+        return Err(format!("feature buffer of {} values for {} features", out.len(), stored.len() / 4).into());
     }
     for (o, c) in out.iter_mut().zip(stored.chunks_exact(4)) {
         *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
@@ -286,25 +287,25 @@ pub fn encode_pose(
 
 /// Decodes a pose record, checking every length against the header (compressed images
 /// are checked when they are decompressed).
-pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, String> {
+pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, RecordError> {
     if b.len() < HEADER {
-        return Err(format!("pose record of {} bytes is shorter than its {HEADER}-byte header", b.len()));
+        return Err(format!("pose record of {} bytes is shorter than its {HEADER}-byte header", b.len()).into());
     }
     let u16at = |o: usize| u16::from_le_bytes([b[o], b[o + 1]]);
     let (nv, ne, w, h, nf, flags) = (u16at(0) as usize, u16at(2) as usize, u16at(4), u16at(6), u16at(8) as usize, b[10]);
     if flags & !(FLAG_DEPTH | FLAG_RGB | FLAG_LZ4) != 0 || b[11] != 0 {
-        return Err(format!("pose record has unknown flags {flags:#x}/{:#x}", b[11]));
+        return Err(format!("pose record has unknown flags {flags:#x}/{:#x}", b[11]).into());
     }
     let px = w as usize * h as usize;
     let has_depth = flags & FLAG_DEPTH != 0;
     let has_rgb = flags & FLAG_RGB != 0;
     let compressed = flags & FLAG_LZ4 != 0;
     if (has_depth || has_rgb) != (px > 0) || (compressed && px == 0) {
-        return Err(format!("pose record flags {flags:#x} disagree with its {w}x{h} image size"));
+        return Err(format!("pose record flags {flags:#x} disagree with its {w}x{h} image size").into());
     }
     let fixed = HEADER + nv * 6 + ne * 4;
     if b.len() < fixed + if compressed { 4 } else { 0 } {
-        return Err(format!("pose record is {} bytes, its header implies at least {fixed}", b.len()));
+        return Err(format!("pose record is {} bytes, its header implies at least {fixed}", b.len()).into());
     }
     let block_len = if compressed {
         u32::from_le_bytes([b[fixed], b[fixed + 1], b[fixed + 2], b[fixed + 3]]) as usize
@@ -314,7 +315,7 @@ pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, String> {
     let block_at = fixed + if compressed { 4 } else { 0 };
     let need = block_at.checked_add(block_len).and_then(|n| n.checked_add(nf * 4)).unwrap_or(usize::MAX);
     if b.len() != need {
-        return Err(format!("pose record is {} bytes, its header implies {need}", b.len()));
+        return Err(format!("pose record is {} bytes, its header implies {need}", b.len()).into());
     }
     let mut o = HEADER;
     let mut sightings = Vec::with_capacity(nv);
@@ -322,7 +323,7 @@ pub fn decode_pose(b: &[u8]) -> Result<PoseRecord<'_>, String> {
         let object = u16at(o) as u32;
         let distance = f32::from_le_bytes([b[o + 2], b[o + 3], b[o + 4], b[o + 5]]);
         if !(distance.is_finite() && distance >= 0.0) {
-            return Err(format!("pose record has a non-finite or negative distance {distance}"));
+            return Err(format!("pose record has a non-finite or negative distance {distance}").into());
         }
         sightings.push(Sighting { object, distance });
         o += 6;

@@ -1,6 +1,7 @@
 //! Reading a cache: open and validate it, hold the per-pose visibility and edges of every
 //! scene in compact arrays for the environment, and serve images from the memory map.
 
+use crate::error::RecordError;
 use super::format::*;
 use super::lmdb::{self, Db};
 use crate::error::CacheError;
@@ -128,13 +129,13 @@ impl Cache {
     }
 
     /// Runs `f` on the decoded record of a pose, read from the memory map.
-    fn with_record<T>(&self, scene: usize, pose: u32, f: impl FnOnce(&PoseRecord<'_>) -> Result<T, String>) -> Result<T, CacheError> {
+    fn with_record<T>(&self, scene: usize, pose: u32, f: impl FnOnce(&PoseRecord<'_>) -> Result<T, RecordError>) -> Result<T, CacheError> {
         let corrupt = |problem: String| CacheError::Corrupt { file: self.path.clone(), problem: format!("pose {scene}/{pose}: {problem}") };
         let lm = |e: heed::Error| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() };
         let r = self.env.read_txn().map_err(lm)?;
         let v = self.poses.get(&r, &pose_key(scene as u16, pose)).map_err(lm)?.ok_or_else(|| corrupt("the record is missing".into()))?;
-        let rec = decode_pose(v).map_err(corrupt)?;
-        f(&rec).map_err(corrupt)
+        let rec = decode_pose(v).map_err(|e| corrupt(e.0))?;
+        f(&rec).map_err(|e| corrupt(e.0))
     }
 
     /// Copies the images of a pose out of the memory map: depth in metres (row-major) and
@@ -148,7 +149,7 @@ impl Cache {
             if let Some(out) = rgb {
                 let c = rec.rgb_of(&block).ok_or("the cache stores no RGB images")?;
                 if out.len() != c.len() {
-                    return Err(format!("RGB buffer of {} bytes for a {}-byte image", out.len(), c.len()));
+                    return Err(format!("RGB buffer of {} bytes for a {}-byte image", out.len(), c.len()).into());
                 }
                 out.copy_from_slice(c);
             }
