@@ -22,7 +22,6 @@ use essg_proto::transport::{open_session, ConnectArgs, TransportConfig};
 use essg_proto::wire::{self, ActorSpec, JoinReply, JoinRequest, MsgKind, Weights};
 use std::path::PathBuf;
 use std::collections::VecDeque;
-use std::sync::atomic::Ordering;
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 use tch::{nn, Device};
@@ -464,7 +463,8 @@ pub fn run(a: ActorArgs) -> Result<()> {
         published: 0,
         waiting_since: now,
         logged_wait: None,
-        stop: stop.load(Ordering::SeqCst),
+        // A signal that came already reaches the loop as `Stop` too (`on_stop` calls at once).
+        stop: false,
     };
     let mut deferred: VecDeque<Event> = VecDeque::new();
     while !l.stop {

@@ -111,7 +111,7 @@ pub fn load_latest(run: &Path, warn: &mut dyn FnMut(&str)) -> Result<Checkpoint,
 
 /// Reads the checkpoint `name` (a folder of `RUN/checkpoints/`), which must verify.
 pub fn load_named(run: &Path, name: &str) -> Result<Checkpoint, TrainError> {
-    if !name.starts_with("ckpt-") || name.contains('/') {
+    if !stored::is_checkpoint_name(name) {
         return Err(TrainError::mismatch(format!("--resume-from {name:?}: name a checkpoint folder such as ckpt-000010")));
     }
     let d = run.join("checkpoints").join(name);

@@ -385,7 +385,7 @@ impl Trainer {
                 let blk = a.collect(&self.net, &self.cache, self.cfg.train.rollout, stage).map_err(anyhow::Error::msg)?;
                 (blk, remote::BlockInfo { actors: 1, ..Default::default() })
             }
-            (None, Some(r)) => r.next_block(self.cfg.train.envs, !std::mem::replace(&mut self.collected, true), &self.stop)?,
+            (None, Some(r)) => r.next_block(self.cfg.train.envs, !std::mem::replace(&mut self.collected, true))?,
             (None, None) => bail!("this trainer has no actors (evaluation only)"),
         };
         let collect_secs = t0.elapsed().as_secs_f64();

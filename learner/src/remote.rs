@@ -293,7 +293,6 @@ impl Remote {
             spec,
             my_hash: cache.meta.content_hash.clone(),
             queued,
-            stop: stop.clone(),
             stopped: false,
             request: None,
         };
@@ -377,11 +376,9 @@ impl Remote {
         Ok(n)
     }
 
-    /// The next block of experience, `want_envs` envs in asynchronous mode.
-    pub fn next_block(&self, want_envs: usize, first: bool, stop: &AtomicBool) -> Result<(Block, BlockInfo)> {
-        if stop.load(Ordering::SeqCst) {
-            bail!("stopped while waiting for rollout chunks");
-        }
+    /// The next block of experience, `want_envs` envs in asynchronous mode; fails once a
+    /// stop signal has come (the loop's `Stop` event).
+    pub fn next_block(&self, want_envs: usize, first: bool) -> Result<(Block, BlockInfo)> {
         let (tx, rx) = mpsc::channel();
         let now = Instant::now();
         self.send(Event::NextBlock(BlockRequest { want_envs, first, reply: tx, since: now, logged: now }))?;
@@ -509,7 +506,7 @@ struct Loop {
     spec: ActorSpec,
     my_hash: String,
     queued: Arc<AtomicUsize>,
-    stop: Arc<AtomicBool>,
+    /// A `Stop` event came (SIGTERM or SIGINT): every block request fails from now on.
     stopped: bool,
     request: Option<BlockRequest>,
 }
@@ -526,7 +523,6 @@ impl Loop {
                 Ok(ev) => self.handle(ev),
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
             }
-            self.stopped |= self.stop.load(Ordering::SeqCst);
             self.try_assemble();
         }
     }

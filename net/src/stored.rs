@@ -43,9 +43,14 @@ fn file_err(file: &Path, message: impl std::fmt::Display) -> NetError {
     NetError::File { file: file.to_path_buf(), message: message.to_string() }
 }
 
+/// Whether `name` is a checkpoint folder's name (`ckpt-BLOCK`, no path).
+pub fn is_checkpoint_name(name: &str) -> bool {
+    name.starts_with("ckpt-") && !name.contains('/')
+}
+
 /// The checkpoint folders of `dir`, oldest first.
 pub fn checkpoint_names(dir: &Path) -> Result<Vec<String>, NetError> {
-    let mut all: Vec<String> = std::fs::read_dir(dir).map_err(|e| file_err(dir, e))?.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| n.starts_with("ckpt-")).collect();
+    let mut all: Vec<String> = std::fs::read_dir(dir).map_err(|e| file_err(dir, e))?.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| is_checkpoint_name(n)).collect();
     all.sort();
     Ok(all)
 }
@@ -95,7 +100,7 @@ pub fn latest_intact(run: &Path, warn: &mut dyn FnMut(&str)) -> Result<PathBuf, 
     let lp = dir.join("LATEST");
     let name = std::fs::read_to_string(&lp).map_err(|e| file_err(&lp, format!("no checkpoint to resume from ({e})")))?;
     let name = name.trim().to_string();
-    if !name.starts_with("ckpt-") || name.contains('/') {
+    if !is_checkpoint_name(&name) {
         return Err(file_err(&lp, format!("names {name:?}, not a checkpoint folder")));
     }
     let first = match verify(&dir.join(&name)) {

@@ -94,8 +94,17 @@ pub struct EgoMemory {
     pub travelled: f32,
 }
 
-fn key(cell: f32, x: f32, z: f32) -> (i32, i32) {
+/// The world cell of `cell` metres that holds `(x, z)`.
+pub fn cell_key(cell: f32, x: f32, z: f32) -> (i32, i32) {
     ((x / cell).round() as i32, (z / cell).round() as i32)
+}
+
+/// Whether a look at `heading_deg` covers the world offset `(dx, dz)`: within
+/// `view_distance` and inside the 90-degree field of view (|side| <= forward), no occlusion.
+pub fn in_view(heading_deg: f32, dx: f32, dz: f32, view_distance: f32) -> bool {
+    let (f, s) = to_agent(heading_deg, dx, dz);
+    let d2 = dx * dx + dz * dz;
+    d2 <= view_distance * view_distance && (d2 < 1e-6 || s.abs() <= f)
 }
 
 /// The agent's frame: forward and right unit vectors of a heading in degrees.
@@ -120,16 +129,12 @@ impl EgoMemory {
 
     /// Records a view from `(x, z)` at `heading_deg`.
     pub fn look(&mut self, cfg: &EgoConfig, x: f32, z: f32, heading_deg: f32) {
-        self.visited.insert(key(cfg.cell, x, z));
+        self.visited.insert(cell_key(cfg.cell, x, z));
         let r = (cfg.view_distance / cfg.cell).ceil() as i32;
-        let (c0, c1) = key(cfg.cell, x, z);
+        let (c0, c1) = cell_key(cfg.cell, x, z);
         for i in c0 - r..=c0 + r {
             for j in c1 - r..=c1 + r {
-                let (dx, dz) = (i as f32 * cfg.cell - x, j as f32 * cfg.cell - z);
-                let (f, s) = to_agent(heading_deg, dx, dz);
-                let d2 = dx * dx + dz * dz;
-                // Inside the view distance and the 90-degree field of view (|side| <= forward).
-                if d2 <= cfg.view_distance * cfg.view_distance && (d2 < 1e-6 || s.abs() <= f) {
+                if in_view(heading_deg, i as f32 * cfg.cell - x, j as f32 * cfg.cell - z, cfg.view_distance) {
                     self.seen.insert((i, j));
                 }
             }
@@ -178,7 +183,7 @@ impl EgoMemory {
                         let fwd = (c - a as f32 - da) * size;
                         let side = (b as f32 - c + db) * size;
                         let (wx, wz) = (x + fwd * fx + side * rx, z + fwd * fz + side * rz);
-                        let k = key(cfg.cell, wx, wz);
+                        let k = cell_key(cfg.cell, wx, wz);
                         if self.seen.contains(&k) {
                             let ch = if space.is_free(wx, wz) { 0 } else { 1 };
                             out[plane(ch, a, b)] += w;

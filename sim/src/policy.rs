@@ -28,7 +28,7 @@
 
 use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
-use crate::ego::to_agent;
+use crate::ego::{cell_key, in_view, EgoConfig};
 use crate::error::ConfigError;
 use crate::env::{Env, EnvScene};
 use crate::kinematics;
@@ -120,11 +120,13 @@ struct Frontier {
 
 impl Frontier {
     fn new(weight: f32) -> Frontier {
-        Frontier { weight, cell: 0.25, view: 1.5, cones: Vec::new(), origin: (0, 0), size: (0, 0), seen: Vec::new() }
+        // The egocentric map's cells and view distance.
+        let ego = EgoConfig::default();
+        Frontier { weight, cell: ego.cell, view: ego.view_distance, cones: Vec::new(), origin: (0, 0), size: (0, 0), seen: Vec::new() }
     }
 
     fn key(&self, x: f32, z: f32) -> (i32, i32) {
-        ((x / self.cell).round() as i32, (z / self.cell).round() as i32)
+        cell_key(self.cell, x, z)
     }
 
     /// Clears the memory for an episode in scene `s`: the grid covers every lattice
@@ -149,10 +151,7 @@ impl Frontier {
                     let mut v = Vec::new();
                     for di in -r..=r {
                         for dj in -r..=r {
-                            let (dx, dz) = (di as f32 * self.cell, dj as f32 * self.cell);
-                            let (f, side) = to_agent(deg, dx, dz);
-                            let d2 = dx * dx + dz * dz;
-                            if d2 <= self.view * self.view && (d2 < 1e-6 || side.abs() <= f) {
+                            if in_view(deg, di as f32 * self.cell, dj as f32 * self.cell, self.view) {
                                 v.push((di, dj));
                             }
                         }
