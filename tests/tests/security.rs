@@ -149,6 +149,17 @@ fn put_for_a_while(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub) -> Vec
     seen
 }
 
+/// `put_for_a_while` as a positive control beside a negative one: `payload` must arrive,
+/// and when a loaded machine delivered none of the ten, the puts go on until one does
+/// (`put_until_received`, which fails the test after 30 s).
+fn put_for_a_while_received(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub, what: &str) -> Vec<String> {
+    let mut got = put_for_a_while(s, k, payload, sub);
+    if !got.iter().any(|t| t == payload) {
+        got.extend(put_until_received(s, k, payload, sub, what));
+    }
+    got
+}
+
 /// What `sub` holds now.
 fn drain(sub: &Sub) -> Vec<String> {
     let mut out = Vec::new();
@@ -292,7 +303,7 @@ fn only_authenticated_users_get_through_the_secured_router() {
     assert!(!got.iter().any(|t| t == "forged-chunk"), "an unauthenticated session reached the learner: {got:?}");
     let stranger_weights = subscribe(&stranger, &key("weights"));
     // The learner's broadcast reaches the actor (control) but not the stranger.
-    let got = put_for_a_while(&learner, &key("weights"), "weights-v2", &weights_of_actor);
+    let got = put_for_a_while_received(&learner, &key("weights"), "weights-v2", &weights_of_actor, "the actor lost weights");
     assert!(got.iter().any(|t| t == "weights-v2"), "the actor lost weights: {got:?}");
     let leaked = drain(&stranger_weights);
     assert!(leaked.is_empty(), "an unauthenticated session received the weights: {leaked:?}");
@@ -345,7 +356,7 @@ fn access_control_keeps_each_user_to_its_role() {
     let spy = subscribe(&other_actor, &key("rollout/*"));
     put_until_received(&actor, &key("rollout/a1"), "chunk-1", &learner_rollouts, "an actor's rollout");
     // Seconds more of rollouts, so that the spy's subscription had time to reach the router.
-    let got = put_for_a_while(&actor, &key("rollout/a1"), "chunk-2", &learner_rollouts);
+    let got = put_for_a_while_received(&actor, &key("rollout/a1"), "chunk-2", &learner_rollouts, "the learner lost rollouts");
     assert!(got.iter().any(|t| t == "chunk-2"), "the learner lost rollouts: {got:?}");
     let leaked = drain(&spy);
     assert!(leaked.is_empty(), "an actor read another actor's rollouts: {leaked:?}");
@@ -358,7 +369,7 @@ fn access_control_keeps_each_user_to_its_role() {
     let got = put_for_a_while(&monitor, &key("rollout/m"), "monitor-chunk", &learner_rollouts);
     assert!(!got.iter().any(|t| t == "monitor-chunk"), "the monitor published a rollout: {got:?}");
     let monitor_weights = subscribe(&monitor, &key("weights"));
-    let got = put_for_a_while(&learner, &key("weights"), "genuine-v3", &weights);
+    let got = put_for_a_while_received(&learner, &key("weights"), "genuine-v3", &weights, "the actor lost weights");
     assert!(got.iter().any(|t| t == "genuine-v3"), "the actor lost weights: {got:?}");
     let leaked = drain(&monitor_weights);
     assert!(leaked.is_empty(), "the monitor received the weights: {leaked:?}");
