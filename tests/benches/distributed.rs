@@ -171,7 +171,7 @@ fn ingest(chunk_file: &Path, chunk: &Chunk, procs: usize) -> f64 {
     let mut t0 = None;
     let deadline = Instant::now() + Duration::from_secs(300);
     loop {
-        let st = r.status();
+        let st = r.status().unwrap();
         if t0.is_none() && st.chunks_accepted > 0 {
             t0 = Some((Instant::now(), st.chunks_accepted));
         }
@@ -183,7 +183,7 @@ fn ingest(chunk_file: &Path, chunk: &Chunk, procs: usize) -> f64 {
     }
     let (start, first) = t0.unwrap();
     let secs = start.elapsed().as_secs_f64();
-    let st = r.status();
+    let st = r.status().unwrap();
     assert!(st.dropped.is_empty(), "chunks dropped: {:?}", st.dropped);
     drop(kids);
     r.shutdown().unwrap();
