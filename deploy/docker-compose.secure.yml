@@ -1,6 +1,6 @@
 # The secured variant of deploy/docker-compose.yml, as an override file: the router speaks
-# only TLS, admits only the users of credentials.txt and applies the access control of
-# deploy/zenoh/secure/router.json5; the learner and the actors connect to tls/router:7447
+# only QUIC (TLS 1.3), admits only the users of credentials.txt and applies the access control of
+# deploy/zenoh/secure/router.json5; the learner and the actors connect to quic/router:7447
 # with their rendered client configs (user/password, the throwaway CA).
 #
 #   bash scripts/make-certs.sh runs/compose/certs --mount /certs
@@ -16,7 +16,7 @@
 
 services:
   router:
-    command: ["essg-router", "--config", "/certs/router.json5", "--listen", "tls/0.0.0.0:7447"]
+    command: ["essg-router", "--config", "/certs/router.json5", "--listen", "quic/0.0.0.0:7447"]
     volumes:
       - ${ESSG_COMPOSE_CERTS:?set ESSG_COMPOSE_CERTS to the folder of scripts/make-certs.sh DIR --mount /certs}:/certs:ro
 
@@ -31,7 +31,7 @@ services:
       - --mode
       - client
       - --connect
-      - tls/router:7447
+      - quic/router:7447
       - --zenoh-config
       - /certs/learner.json5
     volumes:
@@ -43,7 +43,7 @@ services:
       - --mode
       - client
       - --connect
-      - tls/router:7447
+      - quic/router:7447
       - --zenoh-config
       - /certs/actor.json5
       - --run-id

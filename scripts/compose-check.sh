@@ -14,9 +14,9 @@
 #      finished run at its last block and exits 0 without new rows;
 #   6. prints a summary of `name: value unit` lines.
 # ESSG_COMPOSE_SECURE=1 runs the secured variant instead (deploy/docker-compose.secure.yml
-# over the plain file: certificates and configs from scripts/make-certs.sh, TLS, users and
+# over the plain file: certificates and configs from scripts/make-certs.sh, QUIC (TLS 1.3), users and
 # access control at the router) and also checks that the learner went through
-# tls/router:7447.
+# quic/router:7447.
 # Works with either `docker compose` (v2 plugin) or `docker-compose` (Debian's v1 package,
 # installed with apt-get when neither exists). Exits non-zero with a message on any failure.
 set -euo pipefail
@@ -178,7 +178,7 @@ add compose_resume_seconds $(( $(date +%s) - t )) s
 
 if [ "$SECURE" = 1 ]; then
     out=$(dc logs --no-color learner 2>&1)
-    grep -q 'tls/router:7447' <<<"$out" || die "the learner's log does not show the TLS endpoint"
+    grep -q 'quic/router:7447' <<<"$out" || die "the learner's log does not show the QUIC endpoint"
     summary=("${summary[@]/#compose_/compose_secure_}")
 fi
 log "all checks passed (run folder $RUN)"

@@ -22,6 +22,11 @@ pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port()
 }
 
+/// A loopback UDP port free a moment ago (for `quic/` listeners).
+pub fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port()
+}
+
 /// A child process whose stdout and stderr go to `log`; SIGKILLed when dropped.
 pub struct Proc {
     pub name: String,

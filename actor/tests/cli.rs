@@ -15,6 +15,7 @@ fn bad_arguments_are_refused_by_name() {
     for (args, needle) in [
         (vec!["--connect", "tcp/127.0.0.1:1", "--envs", "0"], "--envs"),
         (vec!["--connect", "not-an-endpoint"], "not a Zenoh endpoint"),
+        (vec!["--connect", "tls/127.0.0.1:1"], "eclipse-zenoh/zenoh issue 2557"),
         (vec!["--connect", "tcp/127.0.0.1:1", "--run-id", "a/b"], "run id"),
         (vec!["--connect", "tcp/127.0.0.1:1", "--id", "x*y"], "actor id"),
         (vec!["--connect", "tcp/127.0.0.1:1", "--mode", "router"], "mode"),

@@ -5,6 +5,13 @@
 //! none in containers), explicit endpoints, and connecting that waits for the peer.
 //! `ConnectArgs` is the one set of connection flags of every essg binary (as in Zenoh's own
 //! examples), applied on top of a config's `[transport]`.
+//!
+//! Encrypted links are `quic/` (TLS 1.3 inside QUIC, the same `transport/link/tls` keys and
+//! certificates). `tls/` endpoints are refused: zenoh-link-tls 1.10.2 reads and writes one
+//! rustls connection from two tasks at once through an `UnsafeCell` (eclipse-zenoh/zenoh
+//! issue 2557), a data race that corrupted the learner's memory in our CI ("memory
+//! allocation of 140065594538088 bytes failed" inside `rustls::Error::clone`). The QUIC
+//! link keeps its send and receive streams apart, so no state is shared between the tasks.
 
 use essg_sim::error::ConfigError;
 use serde::{Deserialize, Serialize};
@@ -30,11 +37,11 @@ use std::time::Duration;
 pub struct TransportConfig {
     /// Zenoh mode: `peer` (direct links) or `client` (through a router).
     pub mode: String,
-    /// Endpoints to connect to, e.g. `tcp/learner:7447` or `tls/router:7447`.
+    /// Endpoints to connect to, e.g. `tcp/learner:7447` or `quic/router:7447`.
     pub connect: Vec<String>,
     /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`; empty for actors.
     pub listen: Vec<String>,
-    /// A Zenoh JSON5 config applied first (TLS, user/password, access control); the keys
+    /// A Zenoh JSON5 config applied first (certificates, user/password, access control); the keys
     /// above and the safety settings are set on top of it. Empty for none.
     pub zenoh_config: String,
     /// Largest message accepted, MiB (weights of the paper preset are about 100 MiB).
@@ -48,13 +55,13 @@ pub struct ConnectArgs {
     /// Zenoh mode: peer (direct links) or client (through a router).
     #[arg(long)]
     pub mode: Option<String>,
-    /// Endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447 or tls/router:7447.
+    /// Endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447 or quic/router:7447.
     #[arg(short = 'e', long)]
     pub connect: Vec<String>,
     /// Endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
     #[arg(short = 'l', long)]
     pub listen: Vec<String>,
-    /// A Zenoh JSON5 config applied first (TLS, user/password authentication, access control).
+    /// A Zenoh JSON5 config applied first (certificates, user/password authentication, access control).
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
 }
@@ -95,6 +102,9 @@ impl TransportConfig {
             if e.parse::<zenoh::config::EndPoint>().is_err() {
                 return Err(ConfigError::invalid(format!("{key}"), format!("{e:?} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")));
             }
+            if is_tls(e) {
+                return Err(ConfigError::invalid(format!("{key}"), format!("{e:?}: {TLS_REFUSED}")));
+            }
         }
         if !(1..=4096).contains(&self.max_message_mib) {
             return Err(ConfigError::invalid(format!("{key}.max_message_mib"), format!("{} is not in 1..=4096", self.max_message_mib)));
@@ -114,6 +124,14 @@ impl TransportConfig {
             let p = PathBuf::from(&self.zenoh_config);
             zenoh::Config::from_file(&p).map_err(|e| TransportError::Config(format!("{}: not a usable Zenoh config: {e}", p.display())))?
         };
+        if !self.zenoh_config.is_empty() {
+            for k in ["connect/endpoints", "listen/endpoints"] {
+                let v = c.get_json(k).unwrap_or_default();
+                if v.contains("\"tls/") {
+                    return Err(TransportError::Config(format!("{}: {k} {v}: {TLS_REFUSED}", self.zenoh_config)));
+                }
+            }
+        }
         let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| TransportError::Config(format!("zenoh config {k} = {v}: {e}")));
         set(&mut c, "mode", json(&self.mode[..]))?;
         if !self.connect.is_empty() || self.zenoh_config.is_empty() {
@@ -131,6 +149,13 @@ impl TransportConfig {
         set(&mut c, "transport/link/tx/queue/congestion_control/block/wait_before_close", "60000000".into())?;
         Ok(c)
     }
+}
+
+/// Why a `tls/` endpoint is refused (see the header).
+pub const TLS_REFUSED: &str = "tls/ links are refused (zenoh-link-tls 1.10.2 shares one rustls connection between its reading and writing tasks, eclipse-zenoh/zenoh issue 2557, and corrupted memory here); use quic/ with the same certificates and transport/link/tls settings";
+
+fn is_tls(endpoint: &str) -> bool {
+    endpoint.trim_start().to_ascii_lowercase().starts_with("tls/")
 }
 
 fn json<T: Serialize + ?Sized>(v: &T) -> String {
@@ -162,4 +187,33 @@ pub fn open_session(cfg: &TransportConfig, stop: &Arc<AtomicBool>) -> Result<Opt
 /// `connect [..] listen [..]` for messages.
 pub fn describe(cfg: &TransportConfig) -> String {
     format!("mode {}, connect {:?}, listen {:?}", cfg.mode, cfg.connect, cfg.listen)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tls_endpoints_are_refused_with_the_reason_and_quic_is_accepted() {
+        let mut t = TransportConfig { mode: "client".into(), connect: vec!["quic/127.0.0.1:7447".into()], ..TransportConfig::default() };
+        t.validate("distributed.transport").expect("quic/ is accepted");
+        t.connect = vec!["TLS/127.0.0.1:7447".into()];
+        let e = t.validate("distributed.transport").expect_err("tls/ is refused").to_string();
+        assert!(e.contains("distributed.transport") && e.contains("issue 2557") && e.contains("quic/"), "{e}");
+        t.connect.clear();
+        t.listen = vec!["tls/0.0.0.0:7447".into()];
+        assert!(t.validate("router").is_err(), "a tls/ listener is refused too");
+    }
+
+    #[test]
+    fn a_zenoh_config_file_with_a_tls_endpoint_is_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let p = dir.path().join("z.json5");
+        std::fs::write(&p, r#"{ mode: "client", connect: { endpoints: ["tls/router:7447"] } }"#).expect("write");
+        let t = TransportConfig { zenoh_config: p.display().to_string(), ..TransportConfig::default() };
+        let e = t.zenoh().expect_err("refused").to_string();
+        assert!(e.contains("z.json5") && e.contains("connect/endpoints") && e.contains("quic/"), "{e}");
+        std::fs::write(&p, r#"{ mode: "client", connect: { endpoints: ["quic/router:7447"] } }"#).expect("write");
+        t.zenoh().expect("a quic/ endpoint is kept");
+    }
 }

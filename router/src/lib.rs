@@ -1,6 +1,6 @@
 //! essg-router: a Zenoh router for deployments where actors and the learner reach each other
 //! through one well-known endpoint (containers, several hosts behind one address). It takes
-//! the shared connection flags of every essg binary (`--zenoh-config` for TLS, user/password
+//! the shared connection flags of every essg binary (`--zenoh-config` for QUIC certificates, user/password
 //! authentication and access control, see deploy/zenoh/; `--listen`), gets the same transport
 //! safety settings as the actors and the learner, and runs until SIGTERM or SIGINT.
 

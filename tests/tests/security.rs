@@ -1,11 +1,11 @@
-//! The secured deployment (deploy/zenoh/secure/, scripts/make-certs.sh): the router's TLS
+//! The secured deployment (deploy/zenoh/secure/, scripts/make-certs.sh): the router's QUIC (TLS 1.3)
 //! endpoint, user/password authentication and access control, checked with Zenoh sessions
 //! opened by the test itself, then a learner and an actor training through it.
 //!
 //! Every refusal is checked on a setup where the allowed path was seen working first (or
 //! right after), so a check cannot pass because nothing worked at all. Loopback only.
 
-use essg_tests::{bin, build_small_cache, free_port, small_config, Proc};
+use essg_tests::{bin, build_small_cache, free_udp_port, small_config, Proc};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -39,7 +39,7 @@ fn password(certs: &Path, user: &str) -> String {
 }
 
 /// A secured router on a free loopback port: certificates made into a temporary folder,
-/// `essg-router --config <certs>/router.json5 --listen tls/127.0.0.1:PORT`.
+/// `essg-router --config <certs>/router.json5 --listen quic/127.0.0.1:PORT`.
 struct Secured {
     // Dropped first: the router is killed before its folder goes.
     router: Proc,
@@ -58,16 +58,16 @@ impl Secured {
         let dir = tempfile::tempdir().expect("tempdir");
         let certs = dir.path().join("certs");
         make_certs_with(&certs, args);
-        let port = free_port();
+        let port = free_udp_port();
         let mut c = Command::new(bin("essg-router"));
-        c.arg("--config").arg(certs.join("router.json5")).args(["--listen", &format!("tls/127.0.0.1:{port}")]);
+        c.arg("--config").arg(certs.join("router.json5")).args(["--listen", &format!("quic/127.0.0.1:{port}")]);
         let mut router = Proc::spawn("router", c, dir.path());
         router.wait_for("essg-router: up", Duration::from_secs(30));
         Secured { router, certs, port, dir }
     }
 
     fn endpoint(&self) -> String {
-        format!("tls/127.0.0.1:{}", self.port)
+        format!("quic/127.0.0.1:{}", self.port)
     }
 
     /// The rendered client config of `user` (learner, actor, monitor) with the router's
@@ -247,7 +247,7 @@ fn deploy_configs_load_and_make_certs_is_idempotent() {
 }
 
 /// (a) an authenticated actor reaches the learner's subscriber; (b) without credentials, with
-/// a wrong password, without the CA or without TLS no session opens, and a session that
+/// a wrong password, without the CA or without encryption no session opens, and a session that
 /// never got through (peer mode, retrying in the background) neither reaches the learner
 /// nor reads the weights.
 #[test]
@@ -280,7 +280,7 @@ fn only_authenticated_users_get_through_the_secured_router() {
     refused("unknown user", r.config("actor", &[("transport/auth/usrpwd/user", "\"mallory\"")]));
     refused("a CA that is not the router's", r.config("actor", &[("transport/link/tls/root_ca_certificate", "null")]));
     let tcp = format!("[\"tcp/127.0.0.1:{}\"]", r.port);
-    refused("plain TCP to the TLS port", r.config("actor", &[("connect/endpoints", tcp.as_str())]));
+    refused("plain TCP to the QUIC port", r.config("actor", &[("connect/endpoints", tcp.as_str())]));
 
     // A stranger that keeps trying in the background: its session exists locally but
     // nothing crosses the router.
