@@ -1,7 +1,7 @@
 //! `essg-eval ceiling`: what any policy could reach on the held-out scenes, with no step
 //! limit, beside what the oracle reaches in 20 and 40 steps.
 //!
-//! The episode starts are the evaluation's own (same seeds, same resets). Per start,
+//! The episode starts are the evaluation's own (`essg_sim::eval::start_poses`). Per start,
 //! `essg_sim::coverage` gives the coverable ground-truth nodes: those whose global
 //! visibility can reach tau from the positions the kinematics reach from the start, one
 //! sighting per (object, position) under redundancy control. The ceiling is their fraction of
@@ -13,12 +13,11 @@
 use crate::WorldArgs;
 use anyhow::{bail, Result};
 use essg_sim::coverage::{Coverage, Reach, Uncoverable};
-use essg_sim::env::{env_seed, Env, EnvConfig, World};
+use essg_sim::env::{EnvConfig, World};
 use essg_sim::vocab::ObjectType;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
-use std::sync::Arc;
 
 #[derive(clap::Args, Debug)]
 pub struct CeilingArgs {
@@ -81,18 +80,6 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { f64::NAN } else { s / n as f64 }
 }
 
-/// The starts of the evaluation (`crate::evaluate`): scene `k` of `scenes`, `episodes` resets.
-fn starts(world: &Arc<World>, si: usize, k: usize, episodes: usize, seed: u64, stage: u8) -> Vec<(u32, u16)> {
-    let mut env = Env::new(Arc::clone(world), vec![si], env_seed(seed, k));
-    env.set_stage(stage);
-    (0..episodes)
-        .map(|_| {
-            env.reset();
-            (env.position(), env.heading())
-        })
-        .collect()
-}
-
 /// Measures the ceiling and the oracle on the held-out scenes.
 pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
     let budgets: Vec<u32> = a.budgets.split(',').map(str::trim).filter(|b| !b.is_empty()).map(|b| b.parse::<u32>().map_err(|_| anyhow::anyhow!("--budgets: {b:?} is not a step count"))).collect::<Result<_>>()?;
@@ -107,7 +94,7 @@ pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
     for (k, &si) in scenes.iter().enumerate() {
         let s = &world.scenes[si];
         let reach = Reach::build(&world, si, world.cfg.action_space, stage);
-        let covs: Vec<Coverage> = starts(&world, si, k, a.episodes, seed, stage).into_iter().map(|(p, h)| Coverage::of_start(&world, &reach, p, h)).collect();
+        let covs: Vec<Coverage> = essg_sim::eval::start_poses(&world, si, a.episodes, stage, essg_sim::eval::scene_seed(seed, k)).into_iter().map(|(p, h)| Coverage::of_start(&world, &reach, p, h)).collect();
         let mut missing: BTreeMap<u32, MissingNode> = BTreeMap::new();
         for c in &covs {
             for (o, why) in c.uncoverable() {

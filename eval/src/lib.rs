@@ -14,10 +14,9 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::Cache;
-use essg_sim::env::{env_seed, Env, EnvConfig, EpisodeStats, World};
-use essg_sim::eval::{format_table, TableRow};
+use essg_sim::env::{EnvConfig, EpisodeStats, World};
+use essg_sim::eval::{first_episodes, format_table, scene_seed, ReferenceBatch, TableRow};
 use essg_sim::kinematics::KinematicsMode;
-use essg_sim::policy::Reference;
 use essg_sim::sources;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -147,20 +146,15 @@ impl WorldArgs {
     }
 }
 
-/// Runs `episodes` episodes per scene of `scenes` with a policy, returning their stats.
+/// Runs `episodes` episodes per scene of `scenes` with a reference policy, returning their
+/// stats: the first episode of each of `episodes` envs per scene, in the one evaluation
+/// loop and from the same start poses as a learned policy evaluated with the same seed.
 /// `frontier` is the explorer's value of an unseen floor cell in view (the others ignore it).
 pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, frontier: f32) -> Result<Vec<EpisodeStats>> {
-    let space = world.cfg.action_space;
     let mut out = Vec::new();
     for (k, &si) in scenes.iter().enumerate() {
-        let mut env = Env::new(Arc::clone(world), vec![si], env_seed(seed, k));
-        env.set_stage(stage);
-        let mut pi = Reference::new(policy, space, stage, env_seed(seed ^ 0x5eed, k), frontier)?;
-        for _ in 0..episodes {
-            env.reset();
-            while !env.step(pi.act(&env)).map_err(anyhow::Error::msg)?.done {}
-            out.push(env.episode_stats());
-        }
+        let mut batch = ReferenceBatch::new(world, si, episodes, stage, scene_seed(seed, k), policy, frontier)?;
+        out.extend(first_episodes(&mut batch)?.into_iter().map(|f| f.stats));
     }
     Ok(out)
 }

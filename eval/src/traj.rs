@@ -1,14 +1,14 @@
 //! Episode trajectories for the top-down maps: the pose after every step of an episode of a
-//! reference policy, of a learned policy (stepped by the rollout actor, then replayed from
-//! its start pose and actions), or of any replayed action sequence, and what the episode saw
-//! of each object.
+//! reference or a learned policy (run in the one evaluation loop,
+//! `essg_sim::eval::first_episodes`, then replayed from its start pose and actions), or of
+//! any replayed action sequence, and what the episode saw of each object.
 
 use anyhow::{bail, Result};
 use essg_sim::actions::Action;
 use essg_sim::cache::Cache;
-use essg_sim::env::{env_seed, Env, EpisodeStats, World};
+use essg_sim::env::{Env, EpisodeStats, World};
+use essg_sim::eval::{FirstEpisode, ReferenceBatch};
 use essg_net::{PolicyNet, VisualNeeds};
-use essg_sim::policy::Reference;
 use essg_net::rollout::{first_episodes, Acting};
 use std::sync::Arc;
 
@@ -94,18 +94,11 @@ fn record(env: &mut Env, policy: &mut dyn FnMut(&Env) -> Action) -> Result<Traje
 
 /// `episodes` episodes of a reference policy (`random`, `oracle`, `explorer`) on one scene,
 /// seeded as `essg-eval --heldout SCENE` seeds its first scene (same start poses and random
-/// actions).
+/// actions), and as a learned policy's maps are: the same start poses.
 pub fn reference(world: &Arc<World>, scene: usize, policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<Trajectory>> {
-    let space = world.cfg.action_space;
-    let mut env = Env::new(Arc::clone(world), vec![scene], env_seed(seed, 0));
-    env.set_stage(stage);
-    let mut pi = Reference::new(policy, space, stage, env_seed(seed ^ 0x5eed, 0), essg_sim::policy::EXPLORER_FRONTIER)?;
-    let mut out = Vec::with_capacity(episodes);
-    for _ in 0..episodes {
-        env.reset();
-        out.push(record(&mut env, &mut |e| pi.act(e))?);
-    }
-    Ok(out)
+    let mut batch = ReferenceBatch::new(world, scene, episodes, stage, seed, policy, essg_sim::policy::EXPLORER_FRONTIER)?;
+    let firsts = essg_sim::eval::first_episodes(&mut batch)?;
+    replayed(world, scene, stage, &firsts)
 }
 
 /// Replays an action sequence from a start (position index, heading index) of a scene: the
@@ -135,6 +128,12 @@ pub fn replay(world: &Arc<World>, scene: usize, pos: u32, heading: u16, stage: u
 pub fn learned(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, stage: u8, episodes: usize, seed: u64, greedy: bool) -> Result<Vec<Trajectory>> {
     let acting = Acting { greedy, ..Acting::SAMPLED };
     let firsts = first_episodes(world, cache, net, needs, scene, episodes, stage, seed, acting).map_err(anyhow::Error::msg)?;
+    replayed(world, scene, stage, &firsts)
+}
+
+/// The trajectories of episodes run in the evaluation loop, replayed from their start poses
+/// and actions; a replay that does not end as the episode did is an error.
+fn replayed(world: &Arc<World>, scene: usize, stage: u8, firsts: &[FirstEpisode]) -> Result<Vec<Trajectory>> {
     let mut out = Vec::with_capacity(firsts.len());
     for (e, f) in firsts.iter().enumerate() {
         let (pos, heading) = f.start;
@@ -142,7 +141,7 @@ pub fn learned(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: Visual
         let want = &f.stats;
         if t.actions.len() != f.actions.len() || t.stats.length != want.length || t.stats.node_recall != want.node_recall || t.stats.stopped != want.stopped {
             bail!(
-                "replaying episode {e} diverged from the actor's (length {} vs {}, node recall {} vs {})",
+                "replaying episode {e} diverged from the evaluation loop's (length {} vs {}, node recall {} vs {})",
                 t.stats.length,
                 want.length,
                 t.stats.node_recall,

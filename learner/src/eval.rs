@@ -9,12 +9,13 @@ use essg_net::{PolicyNet, VisualNeeds};
 use std::sync::Arc;
 
 /// Runs one episode in each of `episodes` envs per scene and returns all episodes
-/// (`rollout::first_episodes`, seeded per scene).
+/// (`rollout::first_episodes`, seeded per scene as `essg-eval` seeds the reference
+/// policies: the same start poses).
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(net: &PolicyNet, world: &Arc<World>, cache: &Cache, needs: VisualNeeds, scenes: &[usize], episodes: usize, stage: u8, seed: u64, acting: Acting) -> Result<Vec<EpisodeStats>, essg_net::NetError> {
     let mut out = Vec::new();
     for (k, &s) in scenes.iter().enumerate() {
-        let eps = first_episodes(world, cache, net, needs, s, episodes, stage, seed.wrapping_add(k as u64 * 7919), acting)?;
+        let eps = first_episodes(world, cache, net, needs, s, episodes, stage, essg_sim::eval::scene_seed(seed, k), acting)?;
         out.extend(eps.into_iter().map(|e| e.stats));
     }
     Ok(out)

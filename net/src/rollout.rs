@@ -332,6 +332,16 @@ pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, 
     out
 }
 
+/// What the actor decided for every env at one step.
+struct Decision {
+    obs: Vec<StepObs>,
+    /// Which envs began an episode with this observation.
+    starts: Vec<bool>,
+    actions: Vec<Action>,
+    logp: Vec<f32>,
+    values: Vec<f32>,
+}
+
 impl Actor {
     pub fn new(world: &Arc<World>, pool: Vec<usize>, n: usize, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
         let envs = (0..n).map(|i| Env::new(Arc::clone(world), pool.clone(), env_seed(seed, i))).collect();
@@ -451,6 +461,23 @@ impl Actor {
         Ok((actions, logp))
     }
 
+    /// One step's decision for every env: observations, the recurrent core (whose state
+    /// it advances), the sampled actions. Every env's next observation continues its
+    /// episode (the caller marks an env it resets as fresh).
+    fn decide(&mut self, net: &PolicyNet, cache: &Cache, masks: &[Tensor]) -> Result<Decision, NetError> {
+        let b = self.envs.len();
+        let all: Vec<usize> = (0..b).collect();
+        let (obs, ot, enc) = self.observe_rows(net, cache, &all, true)?;
+        let fresh: Vec<i64> = self.fresh.iter().map(|&f| f as i64).collect();
+        let st = Tensor::from_slice(&fresh).to_device(self.device);
+        let (out, state) = net.core(&enc, &ot.stagnation, &st, 1, b as i64, &self.state);
+        let (actions, logp) = self.sample(net.space, &out.logits, masks)?;
+        let values: Vec<f32> = Vec::try_from(&out.value)?;
+        self.state = state;
+        let starts = std::mem::replace(&mut self.fresh, vec![false; b]);
+        Ok(Decision { obs, starts, actions, logp, values })
+    }
+
     /// Collects `t` steps from every env with `net` at curriculum `stage`.
     pub fn collect(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8) -> Result<Block, NetError> {
         tch::no_grad(|| self.collect_inner(net, cache, t, stage, &mut || {}))
@@ -489,16 +516,9 @@ impl Actor {
             teacher: Vec::new(),
             teacher_targets: Vec::new(),
         };
-        let all: Vec<usize> = (0..b).collect();
         for step in 0..t {
-            let (o, ot, enc) = self.observe_rows(net, cache, &all, true)?;
-            let starts: Vec<i64> = self.fresh.iter().map(|&f| f as i64).collect();
-            let st = Tensor::from_slice(&starts).to_device(self.device);
-            let (out, state) = net.core(&enc, &ot.stagnation, &st, 1, b as i64, &self.state);
-            let (actions, logp) = self.sample(space, &out.logits, &masks)?;
-            let values: Vec<f32> = Vec::try_from(&out.value)?;
-            blk.starts.extend(self.fresh.iter().copied());
-            self.state = state;
+            let Decision { obs: o, starts, actions, logp, values } = self.decide(net, cache, &masks)?;
+            blk.starts.extend(starts);
             if let Some(teacher) = &mut self.teacher {
                 let (acts, targets) = teacher.label(&self.envs, stage);
                 blk.teacher.extend(acts);
@@ -511,7 +531,6 @@ impl Actor {
                 blk.truncated.push(info.truncated);
                 blk.translation.push(info.translation);
                 blk.collided.push(info.collided);
-                self.fresh[e] = false;
             }
             for e in 0..b {
                 if blk.dones[step * b + e] {
@@ -598,14 +617,7 @@ impl Actor {
     }
 }
 
-/// One env's first episode under a learned policy: its start (position, heading), its
-/// actions up to its end, and its statistics.
-#[derive(Clone, Debug)]
-pub struct FirstEpisode {
-    pub start: (u32, u16),
-    pub actions: Vec<Action>,
-    pub stats: EpisodeStats,
-}
+pub use essg_sim::eval::FirstEpisode;
 
 /// How a learned policy acts in evaluation: argmax actions, or sampled at a temperature.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -618,34 +630,47 @@ impl Acting {
     pub const SAMPLED: Acting = Acting { greedy: false, temperature: 1.0 };
 }
 
-/// The first episode of each of `episodes` envs on `scene` at curriculum `stage`, stepped by
-/// the rollout actor (its envs and sampling seeded with `seed`) with `net`: the one episode
-/// loop of learned policies, which the held-out evaluation and the trajectory maps share.
-/// Every env's first episode ends within `max_steps` steps (Stop or truncation).
+/// A learned policy in the evaluation loop (`essg_sim::eval::first_episodes`): the rollout
+/// actor's envs, observations, recurrent state and sampling, without recording a block.
+pub struct LearnedBatch<'a> {
+    actor: Actor,
+    net: &'a PolicyNet,
+    cache: &'a Cache,
+    masks: Vec<Tensor>,
+}
+
+impl<'a> LearnedBatch<'a> {
+    /// `n` envs on `scene` at curriculum `stage`, seeded with `seed` as every evaluated
+    /// policy's envs are (`essg_sim::eval::ReferenceBatch`), sampling seeded from it too.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(world: &Arc<World>, cache: &'a Cache, net: &'a PolicyNet, needs: VisualNeeds, scene: usize, n: usize, stage: u8, seed: u64, acting: Acting) -> LearnedBatch<'a> {
+        let mut actor = Actor::new(world, vec![scene], n, seed, net, needs);
+        actor.greedy = acting.greedy;
+        actor.temperature = acting.temperature;
+        actor.set_stage(stage);
+        LearnedBatch { actor, net, cache, masks: head_masks(net.space, stage, net.device) }
+    }
+}
+
+impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
+    type Error = NetError;
+
+    fn envs(&mut self) -> &mut [Env] {
+        &mut self.actor.envs
+    }
+
+    /// Acts for every row, finished envs included, so that the sampling of an env does
+    /// not depend on when the others end.
+    fn act(&mut self, _live: &[bool]) -> Result<Vec<Action>, NetError> {
+        let (net, cache, masks) = (self.net, self.cache, &self.masks);
+        tch::no_grad(|| self.actor.decide(net, cache, masks)).map(|d| d.actions)
+    }
+}
+
+/// The first episode of each of `episodes` envs on `scene` at curriculum `stage` under
+/// `net` (`LearnedBatch` in the one evaluation loop), as the held-out evaluation and the
+/// trajectory maps run it.
 #[allow(clippy::too_many_arguments)]
 pub fn first_episodes(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, episodes: usize, stage: u8, seed: u64, acting: Acting) -> Result<Vec<FirstEpisode>, NetError> {
-    if episodes == 0 {
-        return Ok(Vec::new());
-    }
-    let b = episodes;
-    let mut actor = Actor::new(world, vec![scene], b, seed, net, needs);
-    actor.greedy = acting.greedy;
-    actor.temperature = acting.temperature;
-    let blk = actor.collect(net, cache, world.cfg.max_steps as usize, stage)?;
-    let headings = world.scenes[scene].space.headings as u32;
-    let mut out = Vec::with_capacity(b);
-    for e in 0..b {
-        let pose = blk.obs[e].pose;
-        let mut actions = Vec::new();
-        for s in 0..blk.t {
-            actions.push(blk.actions[s * b + e]);
-            if blk.dones[s * b + e] {
-                break;
-            }
-        }
-        // The env's first finished episode is its first entry among the block's episodes.
-        let stats = blk.episodes.iter().find(|(k, _)| *k == e).map(|(_, st)| st.clone()).ok_or_else(|| NetError::Chunks(format!("env {e} did not end an episode within max_steps ({})", world.cfg.max_steps)))?;
-        out.push(FirstEpisode { start: (pose / headings, (pose % headings) as u16), actions, stats });
-    }
-    Ok(out)
+    essg_sim::eval::first_episodes(&mut LearnedBatch::new(world, cache, net, needs, scene, episodes, stage, seed, acting))
 }

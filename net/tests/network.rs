@@ -157,3 +157,24 @@ fn sampling_temperature_goes_from_the_policy_to_its_argmax() {
     let same = greedy.iter().zip(&warm).filter(|(g, w)| g.actions[0] == w.actions[0]).count();
     assert!(same < 4, "at T = 1 the first actions are sampled ({same} of 8 equal the argmax)");
 }
+
+/// A learned policy runs in the same evaluation loop as the reference policies: with the
+/// same seed its envs start where theirs do, and each env's first episode ends there.
+#[test]
+fn a_learned_policy_is_evaluated_from_the_reference_policies_start_poses() {
+    use essg_net::rollout::{first_episodes, Acting};
+    use essg_sim::eval::ReferenceBatch;
+    tch::manual_seed(6);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 8, ..EnvConfig::default() }).unwrap();
+    let needs = obs::visual_needs(&cfg, cache());
+    let learned = first_episodes(&world, cache(), &netw, needs, 0, 5, 4, 21, Acting::SAMPLED).unwrap();
+    let random = essg_sim::eval::first_episodes(&mut ReferenceBatch::new(&world, 0, 5, 4, 21, "random", 0.0).unwrap()).unwrap();
+    assert_eq!(learned.iter().map(|f| f.start).collect::<Vec<_>>(), random.iter().map(|f| f.start).collect::<Vec<_>>());
+    for f in &learned {
+        assert_eq!(f.actions.len() as u32, f.stats.length);
+        assert!(f.stats.stopped || f.stats.length == 8, "{:?}", f.stats);
+    }
+}

@@ -1,8 +1,17 @@
 //! Held-out evaluation and the paper's final-table columns: Node Recall (mean and std),
 //! Episodic Return, Episode Length, Move Success Rate and Path Length, over episodes.
+//!
+//! The one episode loop of every evaluated policy, reference or learned
+//! (`first_episodes` over a `BatchPolicy`): `n` envs on one scene, env `i` seeded
+//! `env_seed(scene_seed(seed, k), i)` for the `k`-th evaluated scene, each run to the end
+//! of its first episode. Every policy evaluated with the same seed starts from the same
+//! poses, so the rows of a table are paired.
 
-use crate::error::SceneListError;
-use crate::env::{EpisodeStats, World};
+use crate::actions::Action;
+use crate::error::{ConfigError, EnvError, SceneListError};
+use crate::env::{env_seed, Env, EpisodeStats, World};
+use crate::policy::Reference;
+use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;
 
@@ -76,4 +85,128 @@ pub fn heldout_scenes(world: &World, names: &[String]) -> Result<Vec<usize>, Sce
         .iter()
         .map(|n| world.scene_index(n).ok_or_else(|| SceneListError(format!("scene {n} is not in the cache (it holds {})", world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")))))
         .collect()
+}
+
+/// The seed of the `k`-th scene of an evaluation seeded with `seed`.
+pub fn scene_seed(seed: u64, k: usize) -> u64 {
+    seed.wrapping_add(k as u64 * 7919)
+}
+
+/// The envs of an evaluation batch: env `i` on `scene` seeded `env_seed(seed, i)`, at
+/// curriculum `stage` (the rollout actor seeds its envs the same way).
+pub fn batch_envs(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64) -> Vec<Env> {
+    (0..n)
+        .map(|i| {
+            let mut env = Env::new(Arc::clone(world), vec![scene], env_seed(seed, i));
+            env.set_stage(stage);
+            env
+        })
+        .collect()
+}
+
+/// The start poses (position, heading) of an evaluation batch (`batch_envs`).
+pub fn start_poses(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64) -> Vec<(u32, u16)> {
+    batch_envs(world, scene, n, stage, seed).iter().map(|e| (e.position(), e.heading())).collect()
+}
+
+/// A policy that acts for a batch of envs it holds, one call per step of the batch.
+pub trait BatchPolicy {
+    type Error: From<EnvError>;
+    /// The envs, each at its current state.
+    fn envs(&mut self) -> &mut [Env];
+    /// The next action of every env. `live[e]` is false once env `e`'s first episode has
+    /// ended: its action is not taken (a policy may skip it; a batched network acts for
+    /// every row, so its sampling does not depend on which envs are done).
+    fn act(&mut self, live: &[bool]) -> Result<Vec<Action>, Self::Error>;
+}
+
+/// One env's first episode: its start (position, heading), its actions up to its end, and
+/// its statistics.
+#[derive(Clone, Debug)]
+pub struct FirstEpisode {
+    pub start: (u32, u16),
+    pub actions: Vec<Action>,
+    pub stats: EpisodeStats,
+}
+
+/// Steps every env of `p` until its first episode ends (Stop or truncation at the world's
+/// `max_steps`); an env that would step past `max_steps` is an error.
+pub fn first_episodes<P: BatchPolicy + ?Sized>(p: &mut P) -> Result<Vec<FirstEpisode>, P::Error> {
+    let envs = p.envs();
+    let n = envs.len();
+    let Some(max_steps) = envs.first().map(|e| e.world().cfg.max_steps) else {
+        return Ok(Vec::new());
+    };
+    let starts: Vec<(u32, u16)> = envs.iter().map(|e| (e.position(), e.heading())).collect();
+    let mut actions: Vec<Vec<Action>> = vec![Vec::new(); n];
+    let mut stats: Vec<Option<EpisodeStats>> = vec![None; n];
+    let mut live = vec![true; n];
+    for _ in 0..max_steps {
+        if !live.contains(&true) {
+            break;
+        }
+        let acts = p.act(&live)?;
+        if acts.len() != n {
+            return Err(EnvError::BatchSize { actions: acts.len(), envs: n }.into());
+        }
+        let envs = p.envs();
+        let stepping: Vec<usize> = (0..n).filter(|&e| live[e]).collect();
+        for e in stepping {
+            let info = envs[e].step(acts[e]).map_err(|source| EnvError::InBatch { index: e, source: Box::new(source) })?;
+            actions[e].push(acts[e]);
+            if info.done {
+                stats[e] = Some(envs[e].episode_stats());
+                live[e] = false;
+            }
+        }
+    }
+    starts
+        .into_iter()
+        .zip(actions)
+        .zip(stats)
+        .enumerate()
+        .map(|(index, ((start, actions), stats))| match stats {
+            Some(stats) => Ok(FirstEpisode { start, actions, stats }),
+            None => Err(EnvError::Unended { index, max_steps }.into()),
+        })
+        .collect()
+}
+
+/// A reference policy (`random`, `oracle`, `explorer`) over `n` envs of one scene: one
+/// policy per env (the explorer remembers what its episode has seen), env `i` and its
+/// policy seeded from `seed` as every evaluated policy's envs are.
+pub struct ReferenceBatch {
+    envs: Vec<Env>,
+    policies: Vec<Reference>,
+}
+
+impl ReferenceBatch {
+    /// `frontier` is the explorer's value of an unseen floor cell in view (the others
+    /// ignore it).
+    pub fn new(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64, policy: &str, frontier: f32) -> Result<ReferenceBatch, ConfigError> {
+        if scene >= world.scenes.len() {
+            return Err(ConfigError::invalid("scene", format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len())));
+        }
+        let space = world.cfg.action_space;
+        let policies = (0..n).map(|i| Reference::new(policy, space, stage, env_seed(seed ^ 0x5eed, i), frontier)).collect::<Result<_, _>>()?;
+        Ok(ReferenceBatch { envs: batch_envs(world, scene, n, stage, seed), policies })
+    }
+}
+
+impl BatchPolicy for ReferenceBatch {
+    type Error = EnvError;
+
+    fn envs(&mut self) -> &mut [Env] {
+        &mut self.envs
+    }
+
+    fn act(&mut self, live: &[bool]) -> Result<Vec<Action>, EnvError> {
+        Ok(self
+            .envs
+            .iter()
+            .zip(&mut self.policies)
+            .zip(live)
+            .map(|((env, pi), &l)| if l { pi.act(env) } else { env.world().cfg.action_space.stop() })
+            .collect())
+    }
 }

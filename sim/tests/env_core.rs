@@ -253,3 +253,31 @@ fn the_explorer_acts_on_what_it_has_seen_only() {
     }
     assert!(recall_explorer > recall_random + 0.3, "explorer {:.3} against random {:.3} (sums over 9 episodes)", recall_explorer, recall_random);
 }
+
+/// The one evaluation loop: every env of a batch runs to the end of its first episode (Stop
+/// or the step budget), its recorded actions replay to the same statistics, and policies
+/// evaluated with the same seed start from the same poses (paired rows).
+#[test]
+fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared_starts() {
+    use essg_sim::eval::{first_episodes, ReferenceBatch};
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 12, ..EnvConfig::default() }).unwrap();
+    let run = |policy: &str, seed: u64| first_episodes(&mut ReferenceBatch::new(&w, 1, 6, 4, seed, policy, essg_sim::policy::EXPLORER_FRONTIER).unwrap()).unwrap();
+    let (random, oracle) = (run("random", 3), run("oracle", 3));
+    assert_eq!(random.len(), 6);
+    let starts = |v: &[essg_sim::eval::FirstEpisode]| v.iter().map(|f| f.start).collect::<Vec<_>>();
+    assert_eq!(starts(&random), starts(&oracle), "the same seed gives every policy the same start poses");
+    assert_ne!(starts(&random), starts(&run("random", 4)), "another seed, other starts");
+    assert!(starts(&random).windows(2).any(|p| p[0] != p[1]), "the envs of a batch start apart");
+    for f in random.iter().chain(&oracle) {
+        assert_eq!(f.actions.len() as u32, f.stats.length, "one action per step");
+        assert!(f.stats.stopped || (f.stats.truncated && f.stats.length == 12), "an episode ends by Stop or at the budget: {:?}", f.stats);
+        let mut e = Env::new(Arc::clone(&w), vec![1], 0);
+        e.set_stage(4);
+        e.reset_to(1, f.start.0, f.start.1);
+        for &a in &f.actions {
+            e.step(a).unwrap();
+        }
+        assert_eq!(e.episode_stats().node_recall, f.stats.node_recall, "the actions replay to the same recall");
+    }
+    assert!(oracle.iter().map(|f| f.stats.node_recall).sum::<f32>() > random.iter().map(|f| f.stats.node_recall).sum::<f32>(), "the oracle beats random on the same starts");
+}
