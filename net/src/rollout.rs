@@ -270,11 +270,7 @@ pub struct Teacher {
 impl Teacher {
     pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>) -> Teacher {
         let tables = Arc::new(ReachTables::new(space, stage));
-        let make = |t: Arc<ReachTables>| match frontier {
-            Some(w) => Oracle::explorer(t, w),
-            None => Oracle::with_tables(t),
-        };
-        Teacher { oracles: (0..envs).map(|_| make(Arc::clone(&tables))).collect(), tables, temperature, frontier }
+        Teacher { oracles: (0..envs).map(|_| Oracle::planner(Arc::clone(&tables), frontier)).collect(), tables, temperature, frontier }
     }
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
@@ -345,6 +341,13 @@ struct Decision {
 impl Actor {
     pub fn new(world: &Arc<World>, pool: Vec<usize>, n: usize, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
         let envs = (0..n).map(|i| Env::new(Arc::clone(world), pool.clone(), env_seed(seed, i))).collect();
+        Actor::with_envs(world, envs, seed, net, needs)
+    }
+
+    /// An actor over given envs (env `i` seeded `env_seed(seed, i)` by the caller, as
+    /// `new` does), its sampling seeded from `seed`.
+    pub fn with_envs(world: &Arc<World>, envs: Vec<Env>, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
+        let n = envs.len();
         Actor {
             envs,
             trackers: vec![Stagnation::default(); n],
@@ -464,10 +467,10 @@ impl Actor {
     /// One step's decision for every env: observations, the recurrent core (whose state
     /// it advances), the sampled actions. Every env's next observation continues its
     /// episode (the caller marks an env it resets as fresh).
-    fn decide(&mut self, net: &PolicyNet, cache: &Cache, masks: &[Tensor]) -> Result<Decision, NetError> {
+    /// `all` is `0..envs`.
+    fn decide(&mut self, net: &PolicyNet, cache: &Cache, masks: &[Tensor], all: &[usize]) -> Result<Decision, NetError> {
         let b = self.envs.len();
-        let all: Vec<usize> = (0..b).collect();
-        let (obs, ot, enc) = self.observe_rows(net, cache, &all, true)?;
+        let (obs, ot, enc) = self.observe_rows(net, cache, all, true)?;
         let fresh: Vec<i64> = self.fresh.iter().map(|&f| f as i64).collect();
         let st = Tensor::from_slice(&fresh).to_device(self.device);
         let (out, state) = net.core(&enc, &ot.stagnation, &st, 1, b as i64, &self.state);
@@ -516,8 +519,9 @@ impl Actor {
             teacher: Vec::new(),
             teacher_targets: Vec::new(),
         };
+        let all: Vec<usize> = (0..b).collect();
         for step in 0..t {
-            let Decision { obs: o, starts, actions, logp, values } = self.decide(net, cache, &masks)?;
+            let Decision { obs: o, starts, actions, logp, values } = self.decide(net, cache, &masks, &all)?;
             blk.starts.extend(starts);
             if let Some(teacher) = &mut self.teacher {
                 let (acts, targets) = teacher.label(&self.envs, stage);
@@ -637,6 +641,7 @@ pub struct LearnedBatch<'a> {
     net: &'a PolicyNet,
     cache: &'a Cache,
     masks: Vec<Tensor>,
+    all: Vec<usize>,
 }
 
 impl<'a> LearnedBatch<'a> {
@@ -644,11 +649,10 @@ impl<'a> LearnedBatch<'a> {
     /// policy's envs are (`essg_sim::eval::ReferenceBatch`), sampling seeded from it too.
     #[allow(clippy::too_many_arguments)]
     pub fn new(world: &Arc<World>, cache: &'a Cache, net: &'a PolicyNet, needs: VisualNeeds, scene: usize, n: usize, stage: u8, seed: u64, acting: Acting) -> LearnedBatch<'a> {
-        let mut actor = Actor::new(world, vec![scene], n, seed, net, needs);
+        let mut actor = Actor::with_envs(world, essg_sim::eval::batch_envs(world, scene, n, stage, seed), seed, net, needs);
         actor.greedy = acting.greedy;
         actor.temperature = acting.temperature;
-        actor.set_stage(stage);
-        LearnedBatch { actor, net, cache, masks: head_masks(net.space, stage, net.device) }
+        LearnedBatch { actor, net, cache, masks: head_masks(net.space, stage, net.device), all: (0..n).collect() }
     }
 }
 
@@ -662,8 +666,8 @@ impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
     /// Acts for every row, finished envs included, so that the sampling of an env does
     /// not depend on when the others end.
     fn act(&mut self, _live: &[bool]) -> Result<Vec<Action>, NetError> {
-        let (net, cache, masks) = (self.net, self.cache, &self.masks);
-        tch::no_grad(|| self.actor.decide(net, cache, masks)).map(|d| d.actions)
+        let (net, cache, masks, all) = (self.net, self.cache, &self.masks, &self.all);
+        tch::no_grad(|| self.actor.decide(net, cache, masks, all)).map(|d| d.actions)
     }
 }
 

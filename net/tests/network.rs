@@ -139,12 +139,7 @@ fn mh_stop_head_starts_at_its_prior() {
 #[test]
 fn sampling_temperature_goes_from_the_policy_to_its_argmax() {
     use essg_net::rollout::{first_episodes, Acting};
-    tch::manual_seed(5);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = NetConfig::small();
-    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
-    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 6, ..EnvConfig::default() }).unwrap();
-    let needs = obs::visual_needs(&cfg, cache());
+    let (_vs, netw, world, needs) = fresh_mh_policy(5, 6);
     let run = |acting: Acting| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 11, acting).unwrap();
     let greedy = run(Acting { greedy: true, temperature: 1.0 });
     let cold = run(Acting { greedy: false, temperature: 1e-4 });
@@ -164,12 +159,7 @@ fn sampling_temperature_goes_from_the_policy_to_its_argmax() {
 fn a_learned_policy_is_evaluated_from_the_reference_policies_start_poses() {
     use essg_net::rollout::{first_episodes, Acting};
     use essg_sim::eval::ReferenceBatch;
-    tch::manual_seed(6);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = NetConfig::small();
-    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
-    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 8, ..EnvConfig::default() }).unwrap();
-    let needs = obs::visual_needs(&cfg, cache());
+    let (_vs, netw, world, needs) = fresh_mh_policy(6, 8);
     let learned = first_episodes(&world, cache(), &netw, needs, 0, 5, 4, 21, Acting::SAMPLED).unwrap();
     let random = essg_sim::eval::first_episodes(&mut ReferenceBatch::new(&world, 0, 5, 4, 21, "random", 0.0).unwrap()).unwrap();
     assert_eq!(learned.iter().map(|f| f.start).collect::<Vec<_>>(), random.iter().map(|f| f.start).collect::<Vec<_>>());
@@ -177,4 +167,16 @@ fn a_learned_policy_is_evaluated_from_the_reference_policies_start_poses() {
         assert_eq!(f.actions.len() as u32, f.stats.length);
         assert!(f.stats.stopped || f.stats.length == 8, "{:?}", f.stats);
     }
+}
+
+/// A freshly initialised `small` MH policy (torch seeded with `seed`) and an MH world of
+/// `max_steps` steps over the test cache.
+fn fresh_mh_policy(seed: i64, max_steps: u32) -> (nn::VarStore, PolicyNet, std::sync::Arc<World>, essg_sim::obs::VisualNeeds) {
+    tch::manual_seed(seed);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps, ..EnvConfig::default() }).unwrap();
+    let needs = obs::visual_needs(&cfg, cache());
+    (vs, netw, world, needs)
 }

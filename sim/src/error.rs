@@ -105,13 +105,6 @@ pub enum EnvError {
     Unended { index: usize, max_steps: u32 },
 }
 
-/// The callers that still report errors as text (the rollout, the learner's updates).
-impl From<EnvError> for String {
-    fn from(e: EnvError) -> String {
-        e.to_string()
-    }
-}
-
 /// A stored record that does not decode or is inconsistent (a pose record, a free space
 /// read back, a buffer of the wrong size); the reader adds the file as `CacheError::Corrupt`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -10,6 +10,7 @@
 use crate::actions::Action;
 use crate::error::{ConfigError, EnvError, SceneListError};
 use crate::env::{env_seed, Env, EpisodeStats, World};
+use crate::coverage::ReachTables;
 use crate::policy::Reference;
 use std::sync::Arc;
 use serde::{Deserialize, Serialize};
@@ -93,7 +94,8 @@ pub fn scene_seed(seed: u64, k: usize) -> u64 {
 }
 
 /// The envs of an evaluation batch: env `i` on `scene` seeded `env_seed(seed, i)`, at
-/// curriculum `stage` (the rollout actor seeds its envs the same way).
+/// curriculum `stage` (`ReferenceBatch` and the learned `rollout::LearnedBatch` both step
+/// these).
 pub fn batch_envs(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64) -> Vec<Env> {
     (0..n)
         .map(|i| {
@@ -187,8 +189,8 @@ impl ReferenceBatch {
         if scene >= world.scenes.len() {
             return Err(ConfigError::invalid("scene", format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len())));
         }
-        let space = world.cfg.action_space;
-        let policies = (0..n).map(|i| Reference::new(policy, space, stage, env_seed(seed ^ 0x5eed, i), frontier)).collect::<Result<_, _>>()?;
+        let tables = Arc::new(ReachTables::new(world.cfg.action_space, stage));
+        let policies = (0..n).map(|i| Reference::new(policy, &tables, env_seed(seed ^ 0x5eed, i), frontier)).collect::<Result<_, _>>()?;
         Ok(ReferenceBatch { envs: batch_envs(world, scene, n, stage, seed), policies })
     }
 }

@@ -51,14 +51,16 @@ pub enum Reference {
 pub const REFERENCE_POLICIES: [&str; 3] = ["random", "oracle", "explorer"];
 
 impl Reference {
-    /// Policy `name` for `space` at curriculum `stage`; `seed` seeds the random policy,
+    /// Policy `name` for the action set of `tables` (shared by every planner made from
+    /// them, so each scene's kinematic table is built once); `seed` seeds the random policy,
     /// `frontier` is the explorer's value of an unseen floor cell in view.
-    pub fn new(name: &str, space: ActionSpace, stage: u8, seed: u64, frontier: f32) -> Result<Reference, ConfigError> {
+    pub fn new(name: &str, tables: &Arc<ReachTables>, seed: u64, frontier: f32) -> Result<Reference, ConfigError> {
         use rand::SeedableRng;
+        let (space, stage) = (tables.space, tables.stage);
         Ok(match name {
             "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
-            "oracle" => Reference::Planner(Box::new(Oracle::new(space, stage))),
-            "explorer" => Reference::Planner(Box::new(Oracle::explorer(Arc::new(ReachTables::new(space, stage)), frontier))),
+            "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None))),
+            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(frontier)))),
             other => return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", ")))),
         })
     }
@@ -212,6 +214,14 @@ impl Oracle {
     /// floor cell a view covers (see the module's header).
     pub fn explorer(tables: Arc<ReachTables>, frontier: f32) -> Oracle {
         Oracle { explore: Some(Frontier::new(frontier)), ..Oracle::with_tables(tables) }
+    }
+
+    /// The explorer with `Some(frontier)`, the oracle with `None`, on shared tables.
+    pub fn planner(tables: Arc<ReachTables>, frontier: Option<f32>) -> Oracle {
+        match frontier {
+            Some(w) => Oracle::explorer(tables, w),
+            None => Oracle::with_tables(tables),
+        }
     }
 
     /// The frontier term of the view from `(pos, h)` (0 for the oracle).
