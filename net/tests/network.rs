@@ -100,12 +100,16 @@ fn one_update_changes_every_trainable_part() {
     let mut unchanged = Vec::new();
     for (k, v0) in &before {
         let v1 = &after[k];
-        if v1.requires_grad() && (v1 - v0).abs().max().double_value(&[]) == 0.0 {
+        // The attention pools' score biases are added to every item of a graph before the
+        // per-graph softmax, which cancels them: their gradient is zero in exact arithmetic
+        // and only rounding ever moved them (this check failed in CI when it did not).
+        let softmax_invariant = k.ends_with("node_score.bias") || k.ends_with("edge_score.bias");
+        if v1.requires_grad() && !softmax_invariant && (v1 - v0).abs().max().double_value(&[]) == 0.0 {
             unchanged.push(k.clone());
         }
     }
     // Embedding rows of types, relations and actions absent from this batch do not move,
-    // but every weight tensor must.
+    // but every other weight tensor must.
     assert!(unchanged.is_empty(), "parameters without gradient: {unchanged:?}");
     assert!(before.iter().any(|(k, _)| k.starts_with("gssg.hgt0")) && before.iter().any(|(k, _)| k.starts_with("lssg.hgt1")));
 }
