@@ -4,7 +4,10 @@
 //! recipe's 200 procedural kitchens change the scene pool, not the cost of a step), built
 //! into a temporary folder. Prints `name: value unit` lines:
 //! - `recipe_env_steps_per_s_end_to_end`: median over the timed blocks;
-//! - `recipe_collect_share`: the fraction of block time spent collecting.
+//! - `recipe_collect_share`: the fraction of block time spent collecting;
+//! - the same two for `configs/recipe-motions.toml` (`recipe_motions_...`, the per-motion
+//!   inputs and the per-rotation length head), and `recipe_motions_speed_ratio`, its speed
+//!   over the recipe's measured in the same run.
 //!
 //! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12).
 
@@ -18,11 +21,10 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn main() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let blocks: usize = std::env::var("ESSG_BENCH_BLOCKS").ok().and_then(|t| t.parse().ok()).unwrap_or(12);
+/// Median env steps per second and collect share of `blocks` timed blocks of `config`.
+fn measure(root: &Path, config: &str, blocks: usize) -> (f64, f64) {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = RunConfig::load(&root.join("configs/recipe.toml")).unwrap();
+    let mut cfg = RunConfig::load(&root.join(config)).unwrap();
     cfg.data.cache = dir.path().join("bench.lmdb");
     cfg.data.kitchens = root.join("../shared/data/ithor-kitchens/kitchens");
     cfg.data.train_procgen = 0;
@@ -41,6 +43,17 @@ fn main() {
         rates.push(m.steps_per_s);
         shares.push(m.collect_seconds / m.seconds);
     }
-    println!("recipe_env_steps_per_s_end_to_end: {:.0} steps/s", median(rates));
-    println!("recipe_collect_share: {:.2} fraction", median(shares));
+    (median(rates), median(shares))
+}
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let blocks: usize = std::env::var("ESSG_BENCH_BLOCKS").ok().and_then(|t| t.parse().ok()).unwrap_or(12);
+    let (rate, share) = measure(&root, "configs/recipe.toml", blocks);
+    println!("recipe_env_steps_per_s_end_to_end: {rate:.0} steps/s");
+    println!("recipe_collect_share: {share:.2} fraction");
+    let (m_rate, m_share) = measure(&root, "configs/recipe-motions.toml", blocks);
+    println!("recipe_motions_env_steps_per_s_end_to_end: {m_rate:.0} steps/s");
+    println!("recipe_motions_collect_share: {m_share:.2} fraction");
+    println!("recipe_motions_speed_ratio: {:.2} ratio", m_rate / rate);
 }

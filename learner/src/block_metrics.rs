@@ -62,6 +62,8 @@ block_metrics! {
     /// Negative log-probability of the teacher's actions (`[teacher]`).
     imitation_loss => "Loss/imitation",
     teacher_agreement => "policy/teacher_agreement",
+    /// Mean entropy of the teacher's target distributions: the imitation loss's floor.
+    teacher_entropy => "policy/teacher_entropy",
     collect_seconds => "Block/collect_seconds",
     update_seconds => "Block/update_seconds",
     eval_node_recall => "Eval/node_recall",

@@ -354,6 +354,7 @@ impl RunConfig {
     pub fn net(&self) -> NetConfig {
         let mut n = self.net.clone().unwrap_or_else(|| NetConfig::preset(&self.preset).unwrap_or_else(NetConfig::small));
         n.ego_inputs = self.env.ego.len() as i64;
+        n.motion_inputs = self.env.ego.motion_len() as i64;
         n
     }
 

@@ -274,7 +274,7 @@ impl Trainer {
             (Some(_), ActorsMode::Local) => {
                 let mut a = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
                 if cfg.teacher.enabled() {
-                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, curriculum.stage(), cfg.train.envs, cfg.teacher.temperature as f32, cfg.teacher.frontier()));
+                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, curriculum.stage(), cfg.train.envs, cfg.teacher.temperature as f32, cfg.teacher.frontier(), net.per_rotation()));
                 }
                 actor = Some(a);
             }
@@ -446,6 +446,7 @@ impl Trainer {
             dropped_chunks: info.dropped as f64,
             imitation_loss: stats.imitation_loss,
             teacher_agreement: stats.teacher_agreement,
+            teacher_entropy: stats.teacher_entropy,
             collect_seconds: collect_secs,
             update_seconds: update_secs,
             ..BlockMetrics::default()
@@ -620,7 +621,7 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
             t.env_steps, m.steps_per_s, m.score, m.episode_return, m.episode_length, m.move_success, m.policy_loss, m.value_loss, m.entropy, m.approx_kl, m.stage
         );
         if m.teacher_agreement.is_finite() {
-            println!("            | imitation {:.3} | teacher agreement {:.3} | collect {:.2} s update {:.2} s", m.imitation_loss, m.teacher_agreement, m.collect_seconds, m.update_seconds);
+            println!("            | imitation {:.3} (floor {:.3}) | teacher agreement {:.3} | collect {:.2} s update {:.2} s", m.imitation_loss, m.teacher_entropy, m.teacher_agreement, m.collect_seconds, m.update_seconds);
         }
         if t.remote.is_some() {
             println!("            | actors {} | policy lag {}/{:.2}/{} | dropped chunks {}", m.actors, m.policy_lag_min, m.policy_lag_mean, m.policy_lag_max, m.dropped_chunks);

@@ -37,6 +37,9 @@ pub struct UpdateStats {
     pub imitation_loss: f64,
     /// Fraction of the block's actions equal to the teacher's (NaN without one).
     pub teacher_agreement: f64,
+    /// Mean entropy of the teacher's targets over the heads that acted: the least the
+    /// imitation loss can be (NaN without a teacher).
+    pub teacher_entropy: f64,
 }
 
 /// Generalised advantage estimation per env sequence. `values` are V(s_t); the next value
@@ -143,14 +146,18 @@ pub fn acting_heads(actions: &Tensor, heads: usize) -> Vec<Option<Tensor>> {
 }
 
 /// Log-prob of the taken actions and entropy over the admissible actions, summed over the
-/// heads that acted.
+/// heads that acted (a per-rotation length head's given the taken rotation: its entropy
+/// term is then a one-sample estimate of the conditional entropy).
 fn logp_entropy(out: &Outputs, actions: &Tensor, masks: &[Tensor]) -> (Tensor, Tensor) {
     let mut logp = Tensor::zeros([actions.size()[0]], (Kind::Float, actions.device()));
     let mut ent = Tensor::zeros([actions.size()[0]], (Kind::Float, actions.device()));
     let acted = acting_heads(actions, out.logits.len());
-    for (h, (l, m)) in out.logits.iter().zip(masks).enumerate() {
-        let m = m.expand_as(l);
-        let lp = masked_log_softmax(l, &m);
+    let rotation = actions.select(1, 0);
+    for (h, m) in masks.iter().enumerate().take(out.logits.len()) {
+        // A per-rotation length head: its distribution given the taken rotation.
+        let l = out.head_logits(h, &rotation);
+        let m = m.expand_as(&l);
+        let lp = masked_log_softmax(&l, &m);
         let mut lp_a = lp.gather(1, &actions.select(1, h as i64).unsqueeze(1), false).squeeze_dim(1);
         let mut e = masked_entropy(&lp, &m);
         if let Some(w) = &acted[h] {
@@ -209,11 +216,12 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
         Ok((Vec::try_from(&lp)?, values))
     })?;
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
-    let mut stats = UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, ..UpdateStats::default() };
-    let width: usize = net.space.head_sizes().iter().sum();
+    let mut stats = UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, teacher_entropy: f64::NAN, ..UpdateStats::default() };
+    let width: usize = net.cfg.head_widths(net.space).iter().sum();
     let taught = blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
     if taught {
         stats.teacher_agreement = blk.actions.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
+        stats.teacher_entropy = target_entropy(&blk.teacher, &blk.teacher_targets, &net.cfg.head_widths(net.space), net.per_rotation());
     }
     let groups: Vec<Vec<usize>> = (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();
     let replays: Vec<Replay> = if cfg.minibatches == 1 { vec![full] } else { groups.iter().map(|g| Replay::new(blk, g, blk.visual_source(cache), needs, dev)).collect::<Result<_, _>>()? };
@@ -246,7 +254,6 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
             let mut loss: Tensor = &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef;
             if taught && teacher_coef > 0.0 {
                 let t_acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.teacher[k]).collect::<Vec<_>>())).view([-1, heads]).to_device(dev);
-                let width: usize = net.space.head_sizes().iter().sum();
                 let targets: Vec<f32> = rp.rows.iter().flat_map(|&k| blk.teacher_targets[k * width..(k + 1) * width].iter().copied()).collect();
                 let targets = Tensor::from_slice(&targets).view([-1, width as i64]).to_device(dev);
                 let imitation = soft_cross_entropy(&out, &t_acts, &targets, &masks).mean(Kind::Float);
@@ -272,17 +279,25 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
 }
 
 /// Per row: the cross entropy of the heads that acted in the teacher's action with the
-/// teacher's per-head target distributions (`targets`: the heads' classes side by side).
+/// teacher's per-head target distributions (`targets`: the heads' classes side by side,
+/// `NetConfig::head_widths`). A per-rotation length head's target is the joint over
+/// (rotation, length): `-sum q(r, l) log p(l | r)`, which with the rotation head's
+/// `-sum q(r) log p(r)` is the cross entropy of the joint.
 fn soft_cross_entropy(out: &Outputs, teacher_actions: &Tensor, targets: &Tensor, masks: &[Tensor]) -> Tensor {
     let acted = acting_heads(teacher_actions, out.logits.len());
     let mut ce = Tensor::zeros([teacher_actions.size()[0]], (Kind::Float, teacher_actions.device()));
     let mut off = 0i64;
     for (h, (l, m)) in out.logits.iter().zip(masks).enumerate() {
         let n = l.size()[1];
-        let m = m.expand_as(l);
-        let lp = masked_log_softmax(l, &m).masked_fill(&m.logical_not(), 0.0);
         let q = targets.narrow(1, off, n);
-        let mut c = -(q * lp).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+        let mut c = if h == 1 && out.per_rotation {
+            let lp = out.length_log_probs_per_rotation(m).flatten(1, -1);
+            -(q * lp).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
+        } else {
+            let m = m.expand_as(l);
+            let lp = masked_log_softmax(l, &m).masked_fill(&m.logical_not(), 0.0);
+            -(q * lp).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
+        };
         if let Some(w) = &acted[h] {
             c = c * w;
         }
@@ -290,6 +305,26 @@ fn soft_cross_entropy(out: &Outputs, teacher_actions: &Tensor, targets: &Tensor,
         off += n;
     }
     ce
+}
+
+/// Mean over rows of the entropy of the teacher's targets over the heads that acted in its
+/// action (`widths`: the blocks of each row; with `per_rotation` the length block is the
+/// joint over (rotation, length), whose conditional entropy is `H(r, l) - H(r)`).
+fn target_entropy(actions: &[essg_sim::actions::Action], targets: &[f32], widths: &[usize], per_rotation: bool) -> f64 {
+    let h = |q: &[f32]| -> f64 { q.iter().filter(|&&x| x > 0.0).map(|&x| -(x as f64) * (x as f64).ln()).sum() };
+    let width: usize = widths.iter().sum();
+    let mut total = 0.0;
+    for (a, row) in actions.iter().zip(targets.chunks(width)) {
+        let mut off = 0;
+        let blocks: Vec<f64> = widths.iter().map(|&w| { let v = h(&row[off..off + w]); off += w; v }).collect();
+        let stop = matches!(a, essg_sim::actions::Action::Multi { stop: true, .. });
+        total += match blocks.len() {
+            3 if stop => blocks[2],
+            3 if per_rotation => blocks[1] + blocks[2],
+            _ => blocks.iter().sum(),
+        };
+    }
+    total / actions.len().max(1) as f64
 }
 
 /// Whether two actions are the same decision (for MH, any two Stops are).
@@ -328,6 +363,7 @@ pub fn reinforce_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &B
         explained_variance: f64::NAN,
         imitation_loss: f64::NAN,
         teacher_agreement: f64::NAN,
+        teacher_entropy: f64::NAN,
     })
 }
 
@@ -356,7 +392,7 @@ mod tests {
         // MH heads: rotation (24), length (21), stop (2); rows: a Stop, then a move.
         let dev = Device::Cpu;
         let logits: Vec<Tensor> = ActionSpace::Mh.head_sizes().iter().map(|&n| Tensor::randn([2, n as i64], (Kind::Float, dev))).collect();
-        let out = Outputs { logits, value: Tensor::zeros([2], (Kind::Float, dev)), collision: None };
+        let out = Outputs { logits, value: Tensor::zeros([2], (Kind::Float, dev)), collision: None, per_rotation: false };
         let masks: Vec<Tensor> = ActionSpace::Mh.head_sizes().iter().map(|&n| Tensor::ones([1, n as i64], (Kind::Bool, dev))).collect();
         let acts = Tensor::from_slice(&[3i64, 5, 1, 7, 2, 0]).view([2, 3]);
         let (logp, ent) = logp_entropy(&out, &acts, &masks);
@@ -369,5 +405,60 @@ mod tests {
         let (h0, h1, h2) = (h(&lp[0]), h(&lp[1]), h(&lp[2]));
         assert!((ent.double_value(&[0]) - h2.double_value(&[0])).abs() < 1e-5);
         assert!((ent.double_value(&[1]) - (h0.double_value(&[1]) + h1.double_value(&[1]) + h2.double_value(&[1]))).abs() < 1e-4);
+    }
+
+    /// MH outputs of `m` rows with a length head per rotation (`[m, 24 * 21]`).
+    fn per_rotation_outputs(m: i64) -> Outputs {
+        let dev = Device::Cpu;
+        let logits = vec![Tensor::randn([m, 24], (Kind::Float, dev)), Tensor::randn([m, 24 * 21], (Kind::Float, dev)) * 2.0, Tensor::randn([m, 2], (Kind::Float, dev))];
+        Outputs { logits, value: Tensor::zeros([m], (Kind::Float, dev)), collision: None, per_rotation: true }
+    }
+
+    fn all_admissible() -> Vec<Tensor> {
+        ActionSpace::Mh.head_sizes().iter().map(|&n| Tensor::ones([1, n as i64], (Kind::Bool, Device::Cpu))).collect()
+    }
+
+    #[test]
+    fn a_per_rotation_length_head_is_read_given_the_taken_rotation() {
+        tch::manual_seed(3);
+        let out = per_rotation_outputs(2);
+        // Two moves with the same length and different rotations.
+        let acts = Tensor::from_slice(&[4i64, 9, 0, 17, 9, 0]).view([2, 3]);
+        let (logp, ent) = logp_entropy(&out, &acts, &all_admissible());
+        let rows = out.logits[1].view([2, 24, 21]).log_softmax(-1, Kind::Float);
+        let lp0 = out.logits[0].log_softmax(-1, Kind::Float);
+        let lp2 = out.logits[2].log_softmax(-1, Kind::Float);
+        for (row, r) in [(0i64, 4i64), (1, 17)] {
+            let want = lp0.double_value(&[row, r]) + rows.double_value(&[row, r, 9]) + lp2.double_value(&[row, 0]);
+            assert!((logp.double_value(&[row]) - want).abs() < 1e-5, "row {row}: log p(r) + log p(l | r) + log p(no stop)");
+            let cond = rows.get(row).get(r);
+            let h_len = -(cond.exp() * &cond).sum(Kind::Float).double_value(&[]);
+            let h_rot = -(lp0.get(row).exp() * lp0.get(row)).sum(Kind::Float).double_value(&[]);
+            let h_stop = -(lp2.get(row).exp() * lp2.get(row)).sum(Kind::Float).double_value(&[]);
+            assert!((ent.double_value(&[row]) - (h_rot + h_len + h_stop)).abs() < 1e-4, "row {row}: the length entropy given the taken rotation");
+        }
+        // The same length under two rotations has two probabilities: the heads are not independent.
+        assert!((rows.double_value(&[0, 4, 9]) - rows.double_value(&[0, 17, 9])).abs() > 1e-6);
+    }
+
+    #[test]
+    fn the_per_rotation_cross_entropy_is_the_joints() {
+        tch::manual_seed(4);
+        let m = 3;
+        let out = per_rotation_outputs(m);
+        // A random joint target over (rotation, length) and its rotation marginal; no Stop.
+        let q = Tensor::rand([m, 24 * 21], (Kind::Float, Device::Cpu)).pow_tensor_scalar(4);
+        let q = &q / q.sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+        let q_rot = q.view([m, 24, 21]).sum_dim_intlist([2i64].as_slice(), false, Kind::Float);
+        let q_stop = Tensor::from_slice(&[1.0f32, 0.0]).view([1, 2]).expand([m, 2], false);
+        let targets = Tensor::cat(&[q_rot, q.shallow_clone(), q_stop], 1);
+        let teacher = Tensor::from_slice(&[0i64, 0, 0]).view([1, 3]).expand([m, 3], false).contiguous();
+        let ce = soft_cross_entropy(&out, &teacher, &targets, &all_admissible());
+        // Directly: -sum q(r, l) log(p(r) p(l | r)) - log p(no stop).
+        let joint = out.logits[0].log_softmax(-1, Kind::Float).unsqueeze(2) + out.logits[1].view([m, 24, 21]).log_softmax(-1, Kind::Float);
+        let want = -(q.view([m, 24, 21]) * joint).sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) - out.logits[2].log_softmax(-1, Kind::Float).select(1, 0);
+        for k in 0..m {
+            assert!((ce.double_value(&[k]) - want.double_value(&[k])).abs() < 1e-4, "row {k}: {} against {}", ce.double_value(&[k]), want.double_value(&[k]));
+        }
     }
 }

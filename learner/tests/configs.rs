@@ -18,6 +18,7 @@ fn every_run_config_parses_and_validates() {
                 // The paper's inputs, reward and core: no option beyond the paper is on.
                 let n = c.net();
                 assert!(n.use_rgb && n.use_graphs && n.core == essg_sim::netconfig::CoreKind::Lstm, "{name}: the paper's network");
+                assert_eq!(n.length_head, essg_sim::netconfig::LengthHead::Independent, "{name}: the paper's independent MH heads");
                 assert_eq!(c.env.reward.kind, essg_sim::reward::RewardKind::Paper, "{name}: the paper's reward");
                 assert!(!c.env.ego.enabled && !c.teacher.enabled(), "{name}: no egocentric inputs, no teacher");
                 // The paper's sizes: state 1888 with depth, 1632 without; LSTM 1024.

@@ -31,13 +31,20 @@ fn random_node_recall(t: &Trainer, space: ActionSpace) -> f64 {
     sum / n as f64
 }
 
+/// The run config `configs/NAME` with its cache in `dir` and the real kitchens of
+/// `../shared`.
+fn config_in(name: &str, dir: &Path) -> RunConfig {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut cfg = RunConfig::load(&root.join("../configs").join(name)).unwrap();
+    cfg.data.cache = dir.join("ithor-small.lmdb");
+    cfg.data.kitchens = root.join("../../shared/data/ithor-kitchens/kitchens");
+    cfg
+}
+
 #[test]
 fn ppo_beats_random_on_heldout_kitchens() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sh16-small.toml");
-    let mut cfg = RunConfig::load(&cfg_path).unwrap();
-    cfg.data.cache = dir.path().join("ithor-small.lmdb");
-    cfg.data.kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens");
+    let mut cfg = config_in("sh16-small.toml", dir.path());
     cfg.train.blocks = 25;
     let mut t = Trainer::new(cfg.clone(), tch::Device::Cpu, Some(dir.path())).unwrap();
     while t.block < cfg.train.blocks {
@@ -60,10 +67,7 @@ fn ppo_beats_random_on_heldout_kitchens() {
 #[test]
 fn recipe_beats_random_mh_on_heldout_kitchens() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/recipe.toml");
-    let mut cfg = RunConfig::load(&cfg_path).unwrap();
-    cfg.data.cache = dir.path().join("ithor-small.lmdb");
-    cfg.data.kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens");
+    let mut cfg = config_in("recipe.toml", dir.path());
     // Fewer extra procedural kitchens than the recipe's 200: a faster cache build here.
     cfg.data.train_procgen = 40;
     let blocks = 60;
@@ -79,4 +83,27 @@ fn recipe_beats_random_mh_on_heldout_kitchens() {
     let random = random_node_recall(&t, ActionSpace::Mh);
     eprintln!("held-out node recall after {blocks} recipe blocks ({secs:.0} s): recipe {learned:.3}, random MH {random:.3}");
     assert!(learned > random + 0.05, "recipe {learned:.3} is not clearly above random MH {random:.3}");
+}
+
+/// configs/recipe-motions.toml: with the per-motion inputs (the terms the explorer scores
+/// motions by) the student follows the explorer teacher within a few blocks. Without them
+/// the recipe's students took their teacher's motion in 1.4-2.8 % of their states (README,
+/// "The recipe"); a uniform policy would in 1 of 505.
+#[test]
+fn the_per_motion_student_follows_the_explorer() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config_in("recipe-motions.toml", dir.path());
+    cfg.data.train_procgen = 0;
+    cfg.train.eval_every = 0;
+    let mut t = Trainer::new(cfg, tch::Device::Cpu, Some(dir.path())).unwrap();
+    let mut agreement = Vec::new();
+    while t.block < 16 {
+        let (m, _) = t.train_block().unwrap();
+        agreement.push(m.teacher_agreement);
+        t.block += 1;
+    }
+    let late = agreement[12..].iter().sum::<f64>() / 4.0;
+    eprintln!("teacher agreement per block: {agreement:.3?}");
+    assert!(agreement[0] < 0.05, "a fresh student does not know the explorer's choice: {:.3}", agreement[0]);
+    assert!(late > 0.08, "after 12 blocks the student should take the explorer's motion in more than 8 % of its states: {late:.3}");
 }

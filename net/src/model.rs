@@ -4,17 +4,20 @@
 //! collision head on the depth features (bypassing the core).
 //!
 //! Options beyond the paper (its configs leave them off): the egocentric inputs' embedding,
-//! a feed-forward core (`net.core = "mlp"`), and a state vector without the RGB embedding
+//! a feed-forward core (`net.core = "mlp"`), an MH length head per rotation
+//! (`net.length_head = "per_rotation"`: `p(rotation) p(length | rotation)`), a score of each
+//! motion from its own inputs (`net.motion_inputs`), and a state vector without the RGB embedding
 //! or the graph encoders (`net.use_rgb`, `net.use_graphs`).
 //!
 //! Parameters live under stable names (`rgb`, `depth`, `lssg`, `gssg`, `core`, `heads`, ...)
 //! so actor and learner load the same checkpoints.
 
-use essg_sim::netconfig::{CoreKind, NetConfig};
+use essg_sim::netconfig::{CoreKind, LengthHead, NetConfig};
 use crate::graph::GraphEncoder;
 use crate::obs::ObsTensors;
 use crate::error::NetError;
 use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
+use essg_sim::affordance::MOTION_FEATURES;
 use tch::{nn, nn::Module, nn::RNN, Device, Kind, Tensor};
 
 enum RgbEncoder {
@@ -76,6 +79,17 @@ pub struct Encoded {
     /// The stagnation signal's input: the GSSG embedding `[M, graph_dim]` (the paper's), or
     /// the egocentric embedding `[M, ego_dim]` without `net.use_graphs`.
     pub gssg: Tensor,
+    /// The per-motion inputs `[M, 504, MOTION_FEATURES]` (`net.motion_inputs`).
+    pub motions: Option<Tensor>,
+}
+
+/// The score of each MH motion from its own inputs (`net.motion_inputs`): a small MLP of
+/// the inputs plus a state-dependent weighting of them, and the Stop head's term from the
+/// best value of each input over the motions (what is left to gain anywhere).
+struct MotionScorer {
+    mlp: Mlp2,
+    weights: nn::Linear,
+    stop: nn::Linear,
 }
 
 /// The core: the paper's LSTM, or feed-forward ReLU layers.
@@ -86,10 +100,38 @@ enum Core {
 
 /// Outputs of the heads for a batch of steps.
 pub struct Outputs {
-    /// Raw logits per head (`[M, n]`), masks not applied.
+    /// Raw logits per head (`[M, n]`, `n` from `NetConfig::head_widths`), masks not applied.
     pub logits: Vec<Tensor>,
     pub value: Tensor,
     pub collision: Option<Tensor>,
+    /// The MH length head holds one row of lengths per rotation (`net.length_head =
+    /// "per_rotation"`): `logits[1]` is `[M, 24 * 21]`, rotation-major.
+    pub per_rotation: bool,
+}
+
+impl Outputs {
+    /// The logits of head `h` over its classes (`[M, classes]`): a `per_rotation` length
+    /// head's row of the given `rotation` of each step (`[M]` indices); every other head's
+    /// own logits.
+    pub fn head_logits(&self, h: usize, rotation: &Tensor) -> Tensor {
+        let l = &self.logits[h];
+        if h != 1 || !self.per_rotation {
+            return l.shallow_clone();
+        }
+        let (m, n) = (l.size()[0], MH_LENGTHS as i64);
+        let rows = rotation.to_kind(Kind::Int64).view([m, 1, 1]).expand([m, 1, n], false);
+        l.view([m, MH_ROTATIONS as i64, n]).gather(1, &rows, false).squeeze_dim(1)
+    }
+
+    /// A `per_rotation` length head's log-probabilities over the admissible lengths (`mask`,
+    /// `[1, 21]`) for every rotation: `[M, 24, 21]`, inadmissible lengths 0.
+    pub fn length_log_probs_per_rotation(&self, mask: &Tensor) -> Tensor {
+        let l = &self.logits[1];
+        let (m, n) = (l.size()[0], MH_LENGTHS as i64);
+        let l = l.view([m, MH_ROTATIONS as i64, n]);
+        let keep = mask.view([1, 1, n]).expand_as(&l);
+        masked_log_softmax(&l, &keep).masked_fill(&keep.logical_not(), 0.0)
+    }
 }
 
 pub struct PolicyNet {
@@ -101,6 +143,7 @@ pub struct PolicyNet {
     collision: Option<Mlp2>,
     act_emb: Vec<nn::Embedding>,
     ego: Option<nn::Linear>,
+    motion: Option<MotionScorer>,
     stag: Mlp2,
     graphs: Option<(GraphEncoder, GraphEncoder)>,
     core: Core,
@@ -135,7 +178,7 @@ impl PolicyNet {
             ],
             _ => vec![nn::embedding(p / "action" / "single", space.head_sizes()[0] as i64 + 1, c.action_dim, Default::default())],
         };
-        let heads: Vec<Mlp2> = space.head_sizes().iter().enumerate().map(|(i, &n)| Mlp2::new(&(p / "heads" / format!("h{i}")), c.core_hidden, c.head_hidden, n as i64)).collect();
+        let heads: Vec<Mlp2> = c.head_widths(space).iter().enumerate().map(|(i, &n)| Mlp2::new(&(p / "heads" / format!("h{i}")), c.core_hidden, c.head_hidden, n as i64)).collect();
         if space == ActionSpace::Mh {
             // Stop head prior: logits (0, ln(p / (1 - p))) with a near-zero output layer.
             let out = &heads[2].1;
@@ -163,7 +206,20 @@ impl PolicyNet {
             depth,
             collision,
             act_emb,
-            ego: (c.ego_inputs > 0).then(|| nn::linear(p / "ego", c.ego_inputs, c.ego_dim, Default::default())),
+            ego: (c.ego_inputs > 0).then(|| nn::linear(p / "ego", c.ego_inputs - c.motion_inputs, c.ego_dim, Default::default())),
+            motion: (c.motion_inputs > 0).then(|| {
+                let q = p / "motion";
+                let k = MOTION_FEATURES as i64;
+                let stop = nn::linear(&q / "stop", k, 2, Default::default());
+                // Near zero at first: the Stop prior holds.
+                tch::no_grad(|| {
+                    let _ = stop.ws.shallow_clone().f_mul_scalar_(0.01).expect("scale");
+                    if let Some(b) = &stop.bs {
+                        let _ = b.shallow_clone().zero_();
+                    }
+                });
+                MotionScorer { mlp: Mlp2::new(&(&q / "mlp"), k, 32, 1), weights: nn::linear(&q / "weights", c.core_hidden, k, Default::default()), stop }
+            }),
             stag: Mlp2::new(&(p / "stagnation"), 3, c.stagnation_hidden, c.stagnation_dim),
             graphs: c.use_graphs.then(|| (GraphEncoder::new(&(p / "lssg"), c), GraphEncoder::new(&(p / "gssg"), c))),
             core,
@@ -172,6 +228,11 @@ impl PolicyNet {
             heads,
             value: Mlp2::new(&(p / "value"), c.core_hidden, c.head_hidden, 1),
         }
+    }
+
+    /// Whether the MH length head is drawn given the rotation (`net.length_head`).
+    pub fn per_rotation(&self) -> bool {
+        self.space == ActionSpace::Mh && self.cfg.length_head == LengthHead::PerRotation
     }
 
     /// Zero recurrent state for `b` envs: `(h, c)`, each `[layers, b, core_hidden]`.
@@ -199,8 +260,15 @@ impl PolicyNet {
             ActionSpace::Mh => self.act_emb[0].forward(&o.prev_action.select(1, 0)) + self.act_emb[1].forward(&o.prev_action.select(1, 1)),
             _ => self.act_emb[0].forward(&o.prev_action.select(1, 0)),
         };
+        let mut motions = None;
         let ego = match (&self.ego, &o.ego) {
-            (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => Some(l.forward(e).relu()),
+            (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => {
+                let (m, k) = (self.cfg.motion_inputs, self.cfg.ego_inputs - self.cfg.motion_inputs);
+                if m > 0 {
+                    motions = Some(e.narrow(1, k, m).view([e.size()[0], (MH_ROTATIONS * MH_LENGTHS) as i64, MOTION_FEATURES as i64]));
+                }
+                Some(l.forward(&e.narrow(1, 0, k)).relu())
+            }
             (Some(_), Some(e)) => return Err(NetError::Inputs(format!("the network reads {} egocentric inputs, the observations carry {}", self.cfg.ego_inputs, e.size()[1]))),
             (Some(_), None) => return bad("the network reads egocentric inputs ([env.ego]); the observations carry none"),
             (None, Some(_)) => return bad("the observations carry egocentric inputs the network does not read"),
@@ -221,7 +289,7 @@ impl PolicyNet {
             (None, None) => return bad("a network without graph encoders needs the egocentric inputs"),
         };
         parts.extend(ego);
-        Ok(Encoded { partial: Tensor::cat(&parts, 1), depth_feat, gssg: summary })
+        Ok(Encoded { partial: Tensor::cat(&parts, 1), depth_feat, gssg: summary, motions })
     }
 
     /// Runs the core over `t` steps of `b` envs (inputs time-major: row `k * b + e` is step
@@ -258,13 +326,23 @@ impl PolicyNet {
     /// The heads on the core's output `y` (`[M, core_hidden]`).
     fn heads_out(&self, y: &Tensor, enc: &Encoded) -> Outputs {
         let z = self.post_norm.forward(&self.post.forward(y)).relu();
-        let logits = self.heads.iter().map(|hd| hd.forward(&z)).collect();
+        let mut logits: Vec<Tensor> = self.heads.iter().map(|hd| hd.forward(&z)).collect();
+        if let (Some(ms), Some(f)) = (&self.motion, &enc.motions) {
+            // Joint logits J[r, l] = length head + motion score; the rotation head adds the
+            // log-sum over lengths, so p(r) p(l | r) is softmax(rotation head + J) jointly.
+            let score = ms.mlp.forward(f).squeeze_dim(-1) + (f * ms.weights.forward(&z).unsqueeze(1)).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+            let joint = &logits[1] + score;
+            let m = joint.size()[0];
+            logits[0] = &logits[0] + joint.view([m, MH_ROTATIONS as i64, MH_LENGTHS as i64]).logsumexp([-1i64].as_slice(), false);
+            logits[1] = joint;
+            logits[2] = &logits[2] + ms.stop.forward(&f.amax([1i64].as_slice(), false));
+        }
         let value = self.value.forward(&z).squeeze_dim(1);
         let collision = match (&self.collision, &enc.depth_feat) {
             (Some(m), Some(d)) => Some(m.forward(d).squeeze_dim(1)),
             _ => None,
         };
-        Outputs { logits, value, collision }
+        Outputs { logits, value, collision, per_rotation: self.per_rotation() }
     }
 }
 

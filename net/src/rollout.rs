@@ -6,10 +6,10 @@
 //! rollout chunk of the wire (`Block::to_chunk`); the learner puts the chunks of several
 //! actors side by side into one block (`Block::from_chunks`).
 
-use essg_sim::actions::{Action, ActionSpace, StageMask};
+use essg_sim::actions::{Action, ActionSpace, StageMask, MH_LENGTHS, MH_ROTATIONS};
 use essg_sim::cache::Cache;
 use essg_sim::env::{env_seed, Env, EpisodeStats, World};
-use crate::{NetError, ObsTensors, PolicyNet};
+use crate::{NetError, ObsTensors, Outputs, PolicyNet};
 use essg_sim::obs::{self, CarriedImages, PoseImages, StepObs, VisualNeeds, VisualSource};
 use essg_proto::wire::{flag, Chunk, Encoding};
 use essg_sim::stagnation::{Stagnation, StagnationParams};
@@ -255,38 +255,41 @@ pub struct Actor {
 /// The oracle planner as a teacher: one oracle per env (their kinematic tables shared),
 /// labelling the states the policy visits, in parallel over the envs. Its targets are
 /// per-head distributions: where the oracle chose greedily among scored motions, the
-/// marginals over each head of `softmax(score / temperature)` over the motions (the
-/// student's heads are independent, so the cross entropy with the joint soft target is the
-/// sum of the heads' cross entropies with these marginals); elsewhere (walking to a target,
-/// Stop) and with temperature 0, the one-hot of its action.
+/// marginals over each head of `softmax(score / temperature)` over the motions (with
+/// independent heads, the cross entropy with the joint soft target is the sum of the
+/// heads' cross entropies with these marginals; a `per_rotation` length head gets the
+/// joint over (rotation, length) instead of the length marginal, see [`soft_targets`]);
+/// elsewhere (walking to a target, Stop) and with temperature 0, the one-hot of its action.
 pub struct Teacher {
     tables: Arc<ReachTables>,
     oracles: Vec<Oracle>,
     pub temperature: f32,
     /// The explorer's frontier weight (`Oracle::explorer`), `None` for the oracle.
     pub frontier: Option<f32>,
+    /// The student's MH length head is per rotation (`net.length_head`).
+    pub per_rotation: bool,
 }
 
 impl Teacher {
-    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>) -> Teacher {
+    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>, per_rotation: bool) -> Teacher {
         let tables = Arc::new(ReachTables::new(space, stage));
-        Teacher { oracles: (0..envs).map(|_| Oracle::planner(Arc::clone(&tables), frontier)).collect(), tables, temperature, frontier }
+        Teacher { oracles: (0..envs).map(|_| Oracle::planner(Arc::clone(&tables), frontier)).collect(), tables, temperature, frontier, per_rotation }
     }
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
     /// distributions (`head_sizes` summed per env).
     pub fn label(&mut self, envs: &[Env], stage: u8) -> (Vec<Action>, Vec<f32>) {
         if self.tables.stage != stage || self.oracles.len() != envs.len() {
-            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature, self.frontier);
+            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature, self.frontier, self.per_rotation);
         }
         let space = self.tables.space;
-        let temp = self.temperature;
+        let (temp, per_rotation) = (self.temperature, self.per_rotation);
         let rows: Vec<(Action, Vec<f32>)> = envs
             .par_iter()
             .zip(self.oracles.par_iter_mut())
             .map(|(e, o)| {
                 let a = o.act(e);
-                (a, soft_targets(space, a, &o.last_scores, temp))
+                (a, soft_targets(space, a, &o.last_scores, temp, per_rotation))
             })
             .collect();
         let mut acts = Vec::with_capacity(rows.len());
@@ -300,13 +303,21 @@ impl Teacher {
 }
 
 /// Per-head target distributions of a teacher's action (see [`Teacher`]); colliding motions
-/// get no weight when a motion that does not collide was scored.
-pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, bool)], temperature: f32) -> Vec<f32> {
-    let sizes = space.head_sizes();
+/// get no weight when a motion that does not collide was scored. With `per_rotation` (MH)
+/// the length head's block is the joint over (rotation, length), rotation-major (`24 x
+/// 21`), so its cross entropy with `p(length | rotation)` completes the joint's.
+pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, bool)], temperature: f32, per_rotation: bool) -> Vec<f32> {
+    let joint = per_rotation && space == ActionSpace::Mh;
+    let mut sizes = space.head_sizes();
+    if joint {
+        sizes[1] = MH_ROTATIONS * MH_LENGTHS;
+    }
     let offsets: Vec<usize> = sizes.iter().scan(0, |o, &n| { let v = *o; *o += n; Some(v) }).collect();
     let mut out = vec![0f32; sizes.iter().sum()];
     let one_hot = |out: &mut [f32], a: Action, w: f32| {
-        for (h, &i) in action_indices(&[a]).iter().enumerate() {
+        let idx = action_indices(&[a]);
+        for (h, &i) in idx.iter().enumerate() {
+            let i = if joint && h == 1 { idx[0] * MH_LENGTHS as i64 + i } else { i };
             out[offsets[h] + i as usize] += w;
         }
     };
@@ -376,7 +387,10 @@ impl Actor {
     /// Observations of `rows` with their stagnation inputs, and the encoded batch.
     /// `commit` updates the trackers and the stored GSSG embeddings (false for look-ahead).
     fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, ObsTensors, crate::Encoded), NetError> {
-        let mut o: Vec<StepObs> = rows.iter().map(|&e| obs::observe(&self.envs[e])).collect();
+        // In parallel over the envs: the per-motion inputs (`[env.ego] motions`) cost a
+        // few hundred view cones per env.
+        let envs = &self.envs;
+        let mut o: Vec<StepObs> = rows.par_iter().map(|&e| obs::observe(&envs[e])).collect();
         let refs: Vec<&StepObs> = o.iter().collect();
         let mut ot = ObsTensors::build(&refs, cache, self.needs, self.device)?;
         let enc = net.encode(&ot)?;
@@ -400,13 +414,21 @@ impl Actor {
         Ok((o, ot, enc))
     }
 
-    fn sample(&mut self, space: ActionSpace, logits: &[Tensor], masks: &[Tensor]) -> Result<(Vec<Action>, Vec<f32>), NetError> {
-        let n = logits[0].size()[0] as usize;
-        let mut idx = vec![vec![0usize; logits.len()]; n];
+    /// Draws each env's action head by head (a `per_rotation` length head given the drawn
+    /// rotation), with the log-probability of the heads that acted.
+    fn sample(&mut self, space: ActionSpace, out: &Outputs, masks: &[Tensor]) -> Result<(Vec<Action>, Vec<f32>), NetError> {
+        let n = out.logits[0].size()[0] as usize;
+        let mut idx = vec![vec![0usize; out.logits.len()]; n];
         let mut logp = vec![0f32; n];
         let mut stop_logp = vec![0f32; n];
-        for (h, (l, m)) in logits.iter().zip(masks).enumerate() {
-            let lp = crate::masked_log_softmax(l, &m.expand_as(l));
+        for (h, m) in masks.iter().enumerate().take(out.logits.len()) {
+            let l = if h == 1 && out.per_rotation {
+                let rotation = Tensor::from_slice(&idx.iter().map(|i| i[0] as i64).collect::<Vec<_>>()).to_device(out.logits[0].device());
+                out.head_logits(h, &rotation)
+            } else {
+                out.logits[h].shallow_clone()
+            };
+            let lp = crate::masked_log_softmax(&l, &m.expand_as(&l));
             let k = lp.size()[1] as usize;
             let v: Vec<f32> = Vec::try_from(lp.flatten(0, -1))?;
             for r in 0..n {
@@ -474,7 +496,7 @@ impl Actor {
         let fresh: Vec<i64> = self.fresh.iter().map(|&f| f as i64).collect();
         let st = Tensor::from_slice(&fresh).to_device(self.device);
         let (out, state) = net.core(&enc, &ot.stagnation, &st, 1, b as i64, &self.state);
-        let (actions, logp) = self.sample(net.space, &out.logits, masks)?;
+        let (actions, logp) = self.sample(net.space, &out, masks)?;
         let values: Vec<f32> = Vec::try_from(&out.value)?;
         self.state = state;
         let starts = std::mem::replace(&mut self.fresh, vec![false; b]);
@@ -677,4 +699,40 @@ impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
 #[allow(clippy::too_many_arguments)]
 pub fn first_episodes(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, episodes: usize, stage: u8, seed: u64, acting: Acting) -> Result<Vec<FirstEpisode>, NetError> {
     essg_sim::eval::first_episodes(&mut LearnedBatch::new(world, cache, net, needs, scene, episodes, stage, seed, acting))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn per_rotation_targets_hold_the_joint_whose_marginals_are_the_independent_targets() {
+        let mv = |rotation: u8, length: u8| Action::Multi { rotation, length, stop: false };
+        // Scored motions: two free ones sharing a length, one free sharing a rotation, one
+        // colliding (no weight while a free one was scored).
+        let scores = [(mv(3, 5), 1.0f32, false), (mv(7, 5), 0.9, false), (mv(3, 2), 0.8, false), (mv(9, 20), 5.0, true)];
+        let indep = soft_targets(ActionSpace::Mh, mv(3, 5), &scores, 0.1, false);
+        let joint = soft_targets(ActionSpace::Mh, mv(3, 5), &scores, 0.1, true);
+        assert_eq!(indep.len(), 24 + 21 + 2);
+        assert_eq!(joint.len(), 24 + 24 * 21 + 2);
+        assert_eq!(indep[..24], joint[..24], "the same rotation marginal");
+        let block = &joint[24..24 + 24 * 21];
+        assert!((block.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        for l in 0..21 {
+            let marginal: f32 = (0..24).map(|r| block[r * 21 + l]).sum();
+            assert!((marginal - indep[24 + l]).abs() < 1e-6, "length {l}: the joint's marginal is the independent target");
+        }
+        for r in 0..24 {
+            let marginal: f32 = block[r * 21..(r + 1) * 21].iter().sum();
+            assert!((marginal - joint[r]).abs() < 1e-6, "rotation {r}");
+        }
+        // Only scored free pairs carry weight: (3, 5) most, never (7, 2), never the collision.
+        assert!(block[3 * 21 + 5] > block[7 * 21 + 5] && block[7 * 21 + 5] > 0.0 && block[3 * 21 + 2] > 0.0);
+        assert_eq!(block[7 * 21 + 2], 0.0);
+        assert_eq!(block[9 * 21 + 20], 0.0);
+        // Temperature 0: the one-hot of the action, in the joint block too.
+        let hard = soft_targets(ActionSpace::Mh, mv(7, 5), &scores, 0.0, true);
+        assert_eq!(hard[24 + 7 * 21 + 5], 1.0);
+        assert_eq!(hard.iter().sum::<f32>(), 3.0);
+    }
 }

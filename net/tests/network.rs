@@ -173,6 +173,43 @@ fn a_learned_policy_is_evaluated_from_the_reference_policies_start_poses() {
     }
 }
 
+/// `net.length_head = "per_rotation"`: the length head holds a row of lengths per rotation,
+/// and the actor draws the length given the rotation it drew.
+#[test]
+fn a_per_rotation_length_head_draws_the_length_given_the_rotation() {
+    use essg_net::rollout::{first_episodes, Acting};
+    use essg_sim::netconfig::LengthHead;
+    tch::manual_seed(7);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig { length_head: LengthHead::PerRotation, ..NetConfig::small() };
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    assert!(netw.per_rotation());
+    let st = steps(ActionSpace::Mh, 2, 2);
+    let refs: Vec<&net::StepObs> = st.iter().collect();
+    let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
+    let out = netw.core(&netw.encode(&o).unwrap(), &o.stagnation, &Tensor::zeros([4], (Kind::Int64, Device::Cpu)), 2, 2, &netw.zero_state(2)).0;
+    assert_eq!(out.logits[1].size(), [4, 24 * 21]);
+    assert_eq!(cfg.head_widths(ActionSpace::Mh), vec![24, 24 * 21, 2]);
+    // Each rotation's row all but forces one length, (rotation * 5) mod 21.
+    let pick = |r: u8| (r as usize * 5) % 21;
+    let vars = vs.variables();
+    tch::no_grad(|| {
+        let _ = vars["heads.h1.l2.weight"].shallow_clone().zero_();
+        let bias: Vec<f32> = (0..24 * 21).map(|k| if k % 21 == pick((k / 21) as u8) { 0.0 } else { -40.0 }).collect();
+        vars["heads.h1.l2.bias"].shallow_clone().copy_(&Tensor::from_slice(&bias));
+    });
+    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 6, ..EnvConfig::default() }).unwrap();
+    let eps = first_episodes(&world, cache(), &netw, obs::visual_needs(&cfg, cache()), 0, 8, 4, 13, Acting::SAMPLED).unwrap();
+    let moves: Vec<(u8, u8)> = eps.iter().flat_map(|f| f.actions.iter()).filter_map(|a| match *a {
+        essg_sim::actions::Action::Multi { rotation, length, stop: false } => Some((rotation, length)),
+        _ => None,
+    }).collect();
+    assert!(moves.len() >= 20, "{} moves", moves.len());
+    assert!(moves.iter().all(|&(r, l)| l as usize == pick(r)), "every length is its rotation's: {moves:?}");
+    let rotations: std::collections::BTreeSet<u8> = moves.iter().map(|m| m.0).collect();
+    assert!(rotations.len() >= 5, "the rotations are still drawn: {rotations:?}");
+}
+
 /// A freshly initialised `small` MH policy (torch seeded with `seed`) and an MH world of
 /// `max_steps` steps over the test cache.
 fn fresh_mh_policy(seed: i64, max_steps: u32) -> (nn::VarStore, PolicyNet, std::sync::Arc<World>, essg_sim::obs::VisualNeeds) {

@@ -13,7 +13,8 @@
 //!   its heading, with the same four channels as fractions of each cell (sampled on the
 //!   fine cells' spacing): the memory of the rest of the room, beyond the fine map's reach;
 //! - `t / T`, whether the last step collided, and the distance it really travelled (in
-//!   units of the longest move, 2 m).
+//!   units of the longest move, 2 m);
+//! - optionally (`motions = true`, MH) the per-motion inputs of `affordance`.
 //!
 //! A cell counts as seen once its centre lay within `view_distance` of a visited pose and
 //! inside its 90-degree field of view (the visibility rule's frustum, without occlusion:
@@ -47,11 +48,13 @@ pub struct EgoConfig {
     pub coarse_cells: usize,
     /// Coarse cell size, metres (sampled at about `cell` spacing).
     pub coarse_cell: f32,
+    /// Append the per-motion inputs (`affordance`, MH only) after the scalars.
+    pub motions: bool,
 }
 
 impl Default for EgoConfig {
     fn default() -> Self {
-        EgoConfig { enabled: false, map_cells: 11, cell: 0.25, view_distance: 1.5, coarse_cells: 0, coarse_cell: 1.0 }
+        EgoConfig { enabled: false, map_cells: 11, cell: 0.25, view_distance: 1.5, coarse_cells: 0, coarse_cell: 1.0, motions: false }
     }
 }
 
@@ -77,7 +80,12 @@ impl EgoConfig {
 
     /// Length of the egocentric vector of a step (0 when off).
     pub fn len(&self) -> usize {
-        if self.enabled { (self.map_cells * self.map_cells + self.coarse_cells * self.coarse_cells) * MAP_CHANNELS + SCALARS } else { 0 }
+        if self.enabled { (self.map_cells * self.map_cells + self.coarse_cells * self.coarse_cells) * MAP_CHANNELS + SCALARS + self.motion_len() } else { 0 }
+    }
+
+    /// Length of the per-motion block at the end of the egocentric vector (0 when off).
+    pub fn motion_len(&self) -> usize {
+        if self.enabled && self.motions { crate::affordance::MOTION_INPUTS } else { 0 }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -127,6 +135,11 @@ impl EgoMemory {
         self.travelled = 0.0;
     }
 
+    /// Whether the episode has seen cell `k` (`cell_key`).
+    pub fn is_seen(&self, k: (i32, i32)) -> bool {
+        self.seen.contains(&k)
+    }
+
     /// Records a view from `(x, z)` at `heading_deg`.
     pub fn look(&mut self, cfg: &EgoConfig, x: f32, z: f32, heading_deg: f32) {
         self.visited.insert(cell_key(cfg.cell, x, z));
@@ -141,11 +154,13 @@ impl EgoMemory {
         }
     }
 
-    /// The map around `(x, z)` at `heading_deg` and the scalars: `nodes` are the GSSG's
+    /// The map around `(x, z)` at `heading_deg` and the scalars (`len() - motion_len()`
+    /// values): `nodes` are the GSSG's
     /// (box centre x, z, remaining deficit) of nodes below tau.
     #[allow(clippy::too_many_arguments)]
     pub fn features(&self, cfg: &EgoConfig, space: &FreeSpace, x: f32, z: f32, heading_deg: f32, nodes: &[(f32, f32, f32)], t_frac: f32) -> Vec<f32> {
-        let mut out = vec![0f32; cfg.len()];
+        // The per-motion block (`motions`) is appended by the caller.
+        let mut out = vec![0f32; cfg.len() - cfg.motion_len()];
         let fine = cfg.map_cells * cfg.map_cells * MAP_CHANNELS;
         self.map_into(&mut out[..fine], cfg, space, (x, z, heading_deg), nodes, cfg.map_cells, cfg.cell, 1);
         if cfg.coarse_cells > 0 {

@@ -62,6 +62,9 @@ impl EnvConfig {
         }
         self.graph.validate().map_err(wrap)?;
         self.ego.validate().map_err(wrap)?;
+        if self.ego.enabled && self.ego.motions && self.action_space != ActionSpace::Mh {
+            return Err(ConfigError::invalid("env.ego.motions", format!("the per-motion inputs are the MH motions; the action space is {}", self.action_space.name())));
+        }
         self.reward.validate().map_err(wrap)
     }
 
@@ -139,6 +142,9 @@ impl EnvScene {
 pub struct World {
     pub cfg: EnvConfig,
     pub scenes: Vec<EnvScene>,
+    /// The MH move tables the per-motion inputs read (`[env.ego] motions`), built per
+    /// scene on first use.
+    pub motion_reach: crate::coverage::ReachTables,
 }
 
 impl World {
@@ -146,7 +152,8 @@ impl World {
         cfg.validate()?;
         cfg.check_cache(cache)?;
         let scenes = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
-        Ok(Arc::new(World { cfg, scenes }))
+        let motion_reach = crate::coverage::ReachTables::new(ActionSpace::Mh, crate::actions::NUM_STAGES);
+        Ok(Arc::new(World { cfg, scenes, motion_reach }))
     }
 
     pub fn scene_index(&self, name: &str) -> Option<usize> {
@@ -346,7 +353,7 @@ impl Env {
         let potential = self.current_potential();
         let events = match cfg.reward.kind {
             RewardKind::Paper => ev.reward(&cfg.reward),
-            RewardKind::Recall => cfg.reward.recall_events(info.collided, info.stopped, self.graph_ref().node_recall()),
+            RewardKind::Recall => cfg.reward.recall_events(info.collided, info.stopped, !info.stopped && self.t >= cfg.max_steps, self.graph_ref().node_recall()),
         };
         info.reward = potential - self.potential + events;
         self.potential = potential;

@@ -3,13 +3,15 @@
 //! Scenes (`scene`, `procgen`, `sources`) become cached environments (`freespace`,
 //! `visibility`, `relations`, `render`, `cache`); the environment (`kinematics`, `actions`,
 //! `graph`, `reward`, `stagnation`, `env`) steps batches of them; `obs` is what a step
-//! contributes to the policy's input as plain data and `netconfig` the network's sizes (both
+//! contributes to the policy's input as plain data (with the options `ego`, the egocentric
+//! maps, and `affordance`, the per-motion inputs) and `netconfig` the network's sizes (both
 //! carried by the wire); `policy` holds the reference policies, `expert` the imitation
 //! expert's tours and `eval` the paper's metrics. No libtorch and no Zenoh: the frozen
 //! ResNet backbone of `essg-cache build --backbone` lives in `essg-net` and reaches the
 //! cache builder through the `cache::FeatureExtractor` trait.
 
 pub mod actions;
+pub mod affordance;
 pub mod cache;
 pub mod camera;
 pub mod env;

@@ -1,6 +1,7 @@
 //! Sizes of the policy network, from config: the `paper` preset is the paper's dimension
 //! table (state 1888 with depth, LSTM 1024, 224 px images), `small` is sized for CPU runs.
 
+use crate::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
 use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
@@ -16,6 +17,21 @@ pub enum CoreKind {
     /// `core_layers` ReLU layers without memory (an option: the egocentric map carries the
     /// episode's memory). Every row of a block runs in one batch.
     Mlp,
+}
+
+/// How the MH length head depends on the rotation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LengthHead {
+    /// The paper's (action branching): rotation and length are independent heads, the
+    /// policy the product of their marginals.
+    #[default]
+    Independent,
+    /// An option: the length head gives one distribution over the lengths per rotation
+    /// (`24 x 21` logits), and the length is drawn given the drawn rotation, so the policy
+    /// is `p(rotation) p(length | rotation)` and can say "far this way, short that way",
+    /// which the free space in each direction asks for.
+    PerRotation,
 }
 
 /// The uniform random policy's chance of Stop among the 505 joint MH actions: the recipe's
@@ -58,6 +74,12 @@ pub struct NetConfig {
     pub ego_inputs: i64,
     /// Embedding of the egocentric inputs (a ReLU layer into the state vector).
     pub ego_dim: i64,
+    /// How many of the egocentric inputs, at their end, are the per-motion block
+    /// (`[env.ego] motions`: `affordance::MOTION_INPUTS`; 0: none). The run config derives
+    /// it. The network scores each MH motion from its inputs and adds the score to the
+    /// per-rotation length head (which it needs), the rotation head (the sum over lengths)
+    /// and, from the best motion's inputs, to the Stop head.
+    pub motion_inputs: i64,
     /// Columns the depth CNN's output keeps (1: global average pooling, the paper's; more:
     /// average over rows only, per column band, so "blocked straight ahead" is representable).
     pub depth_columns: i64,
@@ -69,6 +91,8 @@ pub struct NetConfig {
     /// Whether the state vector holds the LSSG and GSSG graph encoders (the paper's). Off,
     /// the stagnation signal compares the egocentric embedding instead of the GSSG's.
     pub use_graphs: bool,
+    /// The MH length head (`independent`, the paper's, or `per_rotation`).
+    pub length_head: LengthHead,
 }
 
 impl Default for NetConfig {
@@ -101,10 +125,12 @@ impl NetConfig {
             stop_prior: STOP_PRIOR,
             ego_inputs: 0,
             ego_dim: 128,
+            motion_inputs: 0,
             depth_columns: 1,
             core: CoreKind::Lstm,
             use_rgb: true,
             use_graphs: true,
+            length_head: LengthHead::Independent,
         }
     }
 
@@ -131,10 +157,12 @@ impl NetConfig {
             stop_prior: STOP_PRIOR,
             ego_inputs: 0,
             ego_dim: 128,
+            motion_inputs: 0,
             depth_columns: 1,
             core: CoreKind::Lstm,
             use_rgb: true,
             use_graphs: true,
+            length_head: LengthHead::Independent,
         }
     }
 
@@ -144,6 +172,16 @@ impl NetConfig {
             "small" => Some(Self::small()),
             _ => None,
         }
+    }
+
+    /// Width of each head's logits in `space`: the classes of each head, except a
+    /// `per_rotation` MH length head, which holds one row of lengths per rotation.
+    pub fn head_widths(&self, space: ActionSpace) -> Vec<usize> {
+        let mut w = space.head_sizes();
+        if space == ActionSpace::Mh && self.length_head == LengthHead::PerRotation {
+            w[1] = MH_ROTATIONS * MH_LENGTHS;
+        }
+        w
     }
 
     /// Width of the concatenated state vector fed to the core.
@@ -179,6 +217,14 @@ impl NetConfig {
         }
         if !(0..=1 << 20).contains(&self.ego_inputs) {
             return Err(ConfigError::invalid("net.ego_inputs", "must be between 0 and 2^20"));
+        }
+        if self.motion_inputs != 0 {
+            if self.motion_inputs != crate::affordance::MOTION_INPUTS as i64 || self.ego_inputs <= self.motion_inputs {
+                return Err(ConfigError::invalid("net.motion_inputs", format!("{}: the per-motion block has {} inputs, within the egocentric ones ({})", self.motion_inputs, crate::affordance::MOTION_INPUTS, self.ego_inputs)));
+            }
+            if self.length_head != LengthHead::PerRotation {
+                return Err(ConfigError::invalid("net.length_head", "the per-motion inputs ([env.ego] motions) score (rotation, length) pairs: use \"per_rotation\""));
+            }
         }
         if !self.use_graphs && self.ego_inputs == 0 {
             return Err(ConfigError::invalid("net.use_graphs", "false needs the egocentric inputs ([env.ego] enabled): the stagnation signal compares the GSSG embedding or the egocentric one"));
@@ -226,6 +272,14 @@ mod tests {
         assert_eq!(lean.validate().unwrap_err().key(), "net.use_graphs", "without graphs the stagnation signal needs the ego inputs");
         let lean = NetConfig { ego_inputs: 487, ..lean };
         lean.validate().unwrap();
+        // The per-motion inputs score (rotation, length) pairs: the length head per rotation.
+        let n = crate::affordance::MOTION_INPUTS as i64;
+        let motions = NetConfig { ego_inputs: 487 + n, motion_inputs: n, ..lean.clone() };
+        assert_eq!(motions.validate().unwrap_err().key(), "net.length_head");
+        NetConfig { length_head: LengthHead::PerRotation, ..motions.clone() }.validate().unwrap();
+        let short = NetConfig { length_head: LengthHead::PerRotation, motion_inputs: n - 4, ..motions };
+        assert_eq!(short.validate().unwrap_err().key(), "net.motion_inputs");
+        assert_eq!(NetConfig::small().head_widths(ActionSpace::Mh), vec![24, 21, 2]);
         assert_eq!(lean.state_dim(), 64 + 16 + 16 + 128);
     }
 }

@@ -28,7 +28,7 @@
 
 use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
-use crate::ego::{cell_key, in_view, EgoConfig};
+use crate::ego::{cell_key, EgoConfig};
 use crate::error::ConfigError;
 use crate::env::{Env, EnvScene};
 use crate::kinematics;
@@ -147,20 +147,7 @@ impl Frontier {
         self.seen = vec![false; (self.size.0 * self.size.1) as usize];
         let hs = s.space.headings;
         if self.cones.len() != hs as usize {
-            self.cones = (0..hs)
-                .map(|h| {
-                    let deg = s.space.heading_deg(h);
-                    let mut v = Vec::new();
-                    for di in -r..=r {
-                        for dj in -r..=r {
-                            if in_view(deg, di as f32 * self.cell, dj as f32 * self.cell, self.view) {
-                                v.push((di, dj));
-                            }
-                        }
-                    }
-                    v
-                })
-                .collect();
+            self.cones = crate::affordance::view_cones(s, self.cell, self.view);
         }
     }
 

@@ -8,7 +8,8 @@
 //! where `P` is the mean over ground-truth nodes of `min(g, tau) / tau` (per-object progress
 //! toward the discovery threshold); each step costs `step_cost`; a collision costs
 //! `recall_collision` (with no movement bonus for the partial move); and Stop is paid by
-//! what is left to find, `-stop_left * (1 - R_node)`. The paper's potential weighs edge
+//! what is left to find, `-stop_left * (1 - R_node)` (with `budget_left`, so is the end of
+//! the step budget, and a Stop then costs nothing against running out the clock). The paper's potential weighs edge
 //! recall ten times Node Recall and its diversity term pays for every new (object,
 //! position) pair forever, so stopping never pays.
 
@@ -57,6 +58,10 @@ pub struct RewardParams {
     pub recall_collision: f32,
     /// `recall`: a Stop pays `-stop_left * (1 - Node Recall)`.
     pub stop_left: f32,
+    /// `recall`: the end of the step budget pays what is left to find as a Stop does (off:
+    /// only a Stop pays it, so running out the budget is never worse than stopping by more
+    /// than the step costs it saves, and the policy learns not to stop).
+    pub budget_left: bool,
 }
 
 impl Default for RewardParams {
@@ -80,6 +85,7 @@ impl Default for RewardParams {
             step_cost: 0.01,
             recall_collision: -0.05,
             stop_left: 1.0,
+            budget_left: false,
         }
     }
 }
@@ -134,14 +140,14 @@ impl RewardParams {
         self.recall_progress * progress + self.recall_node * node_recall
     }
 
-    /// The `recall` event terms of one step: the step cost, a collision, and a Stop with
-    /// `node_recall` reached.
-    pub fn recall_events(&self, collided: bool, stopped: bool, node_recall: f32) -> f32 {
+    /// The `recall` event terms of one step: the step cost, a collision, and a Stop (or,
+    /// with `budget_left`, the budget's last step) with `node_recall` reached.
+    pub fn recall_events(&self, collided: bool, stopped: bool, at_budget: bool, node_recall: f32) -> f32 {
         let mut r = -self.step_cost;
         if collided {
             r += self.recall_collision;
         }
-        if stopped {
+        if stopped || (at_budget && self.budget_left) {
             r -= self.stop_left * (1.0 - node_recall);
         }
         r

@@ -117,6 +117,26 @@ fn the_recall_reward_pays_progress_and_charges_time_collisions_and_what_stop_lea
     let stop = e.step(ActionSpace::Mh.stop()).unwrap();
     let expect = -reward.step_cost - reward.stop_left * (1.0 - nr);
     assert!(stop.stopped && (stop.reward - expect).abs() < 1e-5, "stop reward {} expected {expect}", stop.reward);
+    // The budget's end pays nothing more than its step cost, unless `budget_left`: then it
+    // is charged what is left as a Stop is, so stopping saves the step costs it skips.
+    for budget_left in [false, true] {
+        let r = RewardParams { budget_left, ..reward.clone() };
+        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 3, reward: r.clone(), ..EnvConfig::default() }).unwrap();
+        let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+        let idle = Action::Multi { rotation: 1, length: 0, stop: false };
+        let mut last = None;
+        for _ in 0..3 {
+            let before = potential(&e);
+            let i = e.step(idle).unwrap();
+            last = Some((i, potential(&e) - before));
+        }
+        let (i, gain) = last.unwrap();
+        assert!(i.truncated && !i.stopped);
+        let left = if budget_left { r.stop_left * (1.0 - e.graph().node_recall()) } else { 0.0 };
+        assert!(e.graph().node_recall() < 1.0);
+        let expect = gain - r.step_cost - left;
+        assert!((i.reward - expect).abs() < 1e-5, "budget_left {budget_left}: last reward {} expected {expect}", i.reward);
+    }
     // The paper's configs keep the paper's reward.
     assert_eq!(EnvConfig::default().reward.kind, RewardKind::Paper);
     assert!(RewardParams { recall_collision: 0.1, ..reward.clone() }.validate().is_err());
@@ -280,4 +300,60 @@ fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared
         assert_eq!(e.episode_stats().node_recall, f.stats.node_recall, "the actions replay to the same recall");
     }
     assert!(oracle.iter().map(|f| f.stats.node_recall).sum::<f32>() > random.iter().map(|f| f.stats.node_recall).sum::<f32>(), "the oracle beats random on the same starts");
+}
+
+/// `[env.ego] motions`: each motion's inputs say what taking it does, as stepping the env
+/// with it shows: whether it collides, how far it goes, and the gain toward tau of the nodes
+/// already seen; the view's unseen fraction falls once the agent has looked.
+#[test]
+fn the_per_motion_inputs_foretell_each_motion() {
+    use essg_sim::affordance::{motion_features, MOTION_FEATURES, MOTION_INPUTS};
+    use essg_sim::ego::EgoConfig;
+    let ego = EgoConfig { enabled: true, motions: true, ..EgoConfig::default() };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
+    assert!(World::new(cache(), EnvConfig { action_space: ActionSpace::Sh16, ego, ..EnvConfig::default() }).is_err(), "MH motions only");
+    // Walk at random until some motion would add to a node seen below tau.
+    let mut e = Env::new(Arc::clone(&w), vec![0, 1, 2, 3, 4], 4);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
+    let motions = ActionSpace::Mh.motions(4);
+    let mut f = motion_features(&e, &w.motion_reach.get(&w, e.scene()));
+    for _ in 0..2000 {
+        if e.steps() > 0 && f.chunks(MOTION_FEATURES).any(|x| x[2] > 0.0) {
+            break;
+        }
+        let a = motions[rand::Rng::gen_range(&mut rng, 0..motions.len())];
+        if e.step(a).unwrap().done {
+            e.reset();
+        }
+        f = motion_features(&e, &w.motion_reach.get(&w, e.scene()));
+    }
+    let tau = w.cfg.graph.tau;
+    assert_eq!(f.len(), MOTION_INPUTS);
+    let o = essg_sim::obs::observe(&e);
+    assert_eq!(o.ego.len(), w.cfg.ego.len());
+    assert_eq!(o.ego[o.ego.len() - MOTION_INPUTS..], f[..], "the observation ends with them");
+    let seen: Vec<u32> = e.graph().nodes().map(|(o, _)| o).filter(|&o| e.graph().is_gt_node(o)).collect();
+    let held = |e: &Env| seen.iter().map(|&o| e.graph().g[o as usize].min(tau)).sum::<f32>();
+    let (mut collisions, mut gains) = (0, 0);
+    for r in 0..24u8 {
+        for l in 0..21u8 {
+            let x = &f[(r as usize * 21 + l as usize) * MOTION_FEATURES..][..MOTION_FEATURES];
+            let mut c = Env::restore(Arc::clone(&w), e.snapshot()).unwrap();
+            let (x0, z0) = c.world().scenes[c.scene()].space.position_xz(c.position());
+            let before = held(&c);
+            let i = c.step(Action::Multi { rotation: r, length: l, stop: false }).unwrap();
+            let (x1, z1) = c.world().scenes[c.scene()].space.position_xz(c.position());
+            assert_eq!(x[0] == 1.0, i.collided, "({r}, {l}) collides");
+            assert!((x[1] - ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / 2.0).abs() < 1e-5, "({r}, {l}) covers");
+            assert!((x[2] - (held(&c) - before)).abs() < 1e-5, "({r}, {l}) gains {} for the seen nodes, not {}", held(&c) - before, x[2]);
+            assert!((0.0..=1.0).contains(&x[3]));
+            collisions += i.collided as u32;
+            gains += (x[2] > 0.0) as u32;
+            if (r, l) == (0, 0) {
+                assert!(x[3] < 0.5, "the current view is mostly seen: {}", x[3]);
+            }
+        }
+    }
+    assert!(collisions > 0 && collisions < 504, "{collisions} of 504 motions collide");
+    assert!(gains > 0, "some motion adds to a seen node");
 }
