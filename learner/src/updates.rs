@@ -217,11 +217,12 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
     })?;
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
     let mut stats = UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, teacher_entropy: f64::NAN, ..UpdateStats::default() };
-    let width: usize = net.cfg.head_widths(net.space).iter().sum();
+    let widths = net.cfg.head_widths(net.space);
+    let width: usize = widths.iter().sum();
     let taught = blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
     if taught {
         stats.teacher_agreement = blk.actions.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
-        stats.teacher_entropy = target_entropy(&blk.teacher, &blk.teacher_targets, &net.cfg.head_widths(net.space), net.per_rotation());
+        stats.teacher_entropy = target_entropy(&blk.teacher, &blk.teacher_targets, &widths, net.per_rotation());
     }
     let groups: Vec<Vec<usize>> = (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();
     let replays: Vec<Replay> = if cfg.minibatches == 1 { vec![full] } else { groups.iter().map(|g| Replay::new(blk, g, blk.visual_source(cache), needs, dev)).collect::<Result<_, _>>()? };

@@ -6,7 +6,8 @@
 //! rollout chunk of the wire (`Block::to_chunk`); the learner puts the chunks of several
 //! actors side by side into one block (`Block::from_chunks`).
 
-use essg_sim::actions::{Action, ActionSpace, StageMask, MH_LENGTHS, MH_ROTATIONS};
+use essg_sim::actions::{Action, ActionSpace, StageMask, MH_LENGTHS};
+use essg_sim::netconfig::LengthHead;
 use essg_sim::cache::Cache;
 use essg_sim::env::{env_seed, Env, EpisodeStats, World};
 use crate::{NetError, ObsTensors, Outputs, PolicyNet};
@@ -266,30 +267,30 @@ pub struct Teacher {
     pub temperature: f32,
     /// The explorer's frontier weight (`Oracle::explorer`), `None` for the oracle.
     pub frontier: Option<f32>,
-    /// The student's MH length head is per rotation (`net.length_head`).
-    pub per_rotation: bool,
+    /// The student's MH length head (`net.length_head`): the shape of the targets.
+    pub length_head: LengthHead,
 }
 
 impl Teacher {
-    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>, per_rotation: bool) -> Teacher {
+    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>, length_head: LengthHead) -> Teacher {
         let tables = Arc::new(ReachTables::new(space, stage));
-        Teacher { oracles: (0..envs).map(|_| Oracle::planner(Arc::clone(&tables), frontier)).collect(), tables, temperature, frontier, per_rotation }
+        Teacher { oracles: (0..envs).map(|_| Oracle::planner(Arc::clone(&tables), frontier)).collect(), tables, temperature, frontier, length_head }
     }
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
     /// distributions (`head_sizes` summed per env).
     pub fn label(&mut self, envs: &[Env], stage: u8) -> (Vec<Action>, Vec<f32>) {
         if self.tables.stage != stage || self.oracles.len() != envs.len() {
-            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature, self.frontier, self.per_rotation);
+            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature, self.frontier, self.length_head);
         }
         let space = self.tables.space;
-        let (temp, per_rotation) = (self.temperature, self.per_rotation);
+        let (temp, length_head) = (self.temperature, self.length_head);
         let rows: Vec<(Action, Vec<f32>)> = envs
             .par_iter()
             .zip(self.oracles.par_iter_mut())
             .map(|(e, o)| {
                 let a = o.act(e);
-                (a, soft_targets(space, a, &o.last_scores, temp, per_rotation))
+                (a, soft_targets(space, a, &o.last_scores, temp, length_head))
             })
             .collect();
         let mut acts = Vec::with_capacity(rows.len());
@@ -303,15 +304,13 @@ impl Teacher {
 }
 
 /// Per-head target distributions of a teacher's action (see [`Teacher`]); colliding motions
-/// get no weight when a motion that does not collide was scored. With `per_rotation` (MH)
-/// the length head's block is the joint over (rotation, length), rotation-major (`24 x
-/// 21`), so its cross entropy with `p(length | rotation)` completes the joint's.
-pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, bool)], temperature: f32, per_rotation: bool) -> Vec<f32> {
-    let joint = per_rotation && space == ActionSpace::Mh;
-    let mut sizes = space.head_sizes();
-    if joint {
-        sizes[1] = MH_ROTATIONS * MH_LENGTHS;
-    }
+/// get no weight when a motion that does not collide was scored. The blocks have the
+/// heads' widths (`LengthHead::head_widths`): with a `per_rotation` MH length head its block
+/// is the joint over (rotation, length), rotation-major (`24 x 21`), so its cross entropy
+/// with `p(length | rotation)` completes the joint's.
+pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, bool)], temperature: f32, length_head: LengthHead) -> Vec<f32> {
+    let sizes = length_head.head_widths(space);
+    let joint = sizes != space.head_sizes();
     let offsets: Vec<usize> = sizes.iter().scan(0, |o, &n| { let v = *o; *o += n; Some(v) }).collect();
     let mut out = vec![0f32; sizes.iter().sum()];
     let one_hot = |out: &mut [f32], a: Action, w: f32| {
@@ -711,8 +710,8 @@ mod tests {
         // Scored motions: two free ones sharing a length, one free sharing a rotation, one
         // colliding (no weight while a free one was scored).
         let scores = [(mv(3, 5), 1.0f32, false), (mv(7, 5), 0.9, false), (mv(3, 2), 0.8, false), (mv(9, 20), 5.0, true)];
-        let indep = soft_targets(ActionSpace::Mh, mv(3, 5), &scores, 0.1, false);
-        let joint = soft_targets(ActionSpace::Mh, mv(3, 5), &scores, 0.1, true);
+        let indep = soft_targets(ActionSpace::Mh, mv(3, 5), &scores, 0.1, LengthHead::Independent);
+        let joint = soft_targets(ActionSpace::Mh, mv(3, 5), &scores, 0.1, LengthHead::PerRotation);
         assert_eq!(indep.len(), 24 + 21 + 2);
         assert_eq!(joint.len(), 24 + 24 * 21 + 2);
         assert_eq!(indep[..24], joint[..24], "the same rotation marginal");
@@ -731,7 +730,7 @@ mod tests {
         assert_eq!(block[7 * 21 + 2], 0.0);
         assert_eq!(block[9 * 21 + 20], 0.0);
         // Temperature 0: the one-hot of the action, in the joint block too.
-        let hard = soft_targets(ActionSpace::Mh, mv(7, 5), &scores, 0.0, true);
+        let hard = soft_targets(ActionSpace::Mh, mv(7, 5), &scores, 0.0, LengthHead::PerRotation);
         assert_eq!(hard[24 + 7 * 21 + 5], 1.0);
         assert_eq!(hard.iter().sum::<f32>(), 3.0);
     }

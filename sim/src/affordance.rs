@@ -14,10 +14,11 @@
 //! to the network per motion, so that its length head can weigh them (`net.motion_inputs`)
 //! instead of having to compute ray casts and view cones out of a flattened map.
 
-use crate::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
+use crate::actions::{Action, MH_LENGTHS, MH_ROTATIONS};
 use crate::coverage::Reach;
 use crate::ego::{cell_key, in_view};
 use crate::env::{Env, EnvScene};
+use crate::policy::Oracle;
 use std::collections::HashMap;
 
 /// Inputs per motion.
@@ -31,34 +32,17 @@ const LONGEST_MOVE: f32 = 2.0;
 /// scene's move table for the MH motions.
 pub fn motion_features(env: &Env, reach: &Reach) -> Vec<f32> {
     let world = env.world();
-    let cfg = &world.cfg;
     let s = &world.scenes[env.scene()];
     let (pos, h) = (env.position(), env.heading());
     let (x0, z0) = s.space.position_xz(pos);
-    let cones = view_cones(s, cfg.ego.cell, cfg.ego.view_distance);
+    let cones = view_cones(s, world.cfg.ego.cell, world.cfg.ego.view_distance);
     let mut out = Vec::with_capacity(MOTION_INPUTS);
     // Many motions end at the same pose (blocked ones, for one): each pose once.
     let mut ends: HashMap<(u32, u16), (f32, f32)> = HashMap::new();
-    let space = ActionSpace::Mh;
     for r in 0..MH_ROTATIONS as u8 {
         for l in 0..MH_LENGTHS as u8 {
-            let c = space.decode(essg_action(r, l)).expect("an MH motion decodes");
-            let turn = c.rotation_deg / (360 / s.space.headings);
-            let h1 = (h + turn) % s.space.headings;
-            let (p1, collided) = if c.length > 0.0 {
-                match reach.length_index(c.length) {
-                    Some(li) => {
-                        let (p1, dist, blocked) = reach.translation(s, pos, h, li);
-                        (p1, blocked || dist < c.length - cfg.reward.collision_tolerance)
-                    }
-                    None => {
-                        let m = crate::kinematics::apply(&s.space, cfg.kinematics, cfg.substep, pos, h, c.length, turn);
-                        (m.pos, m.blocked || m.actual_dist < c.length - cfg.reward.collision_tolerance)
-                    }
-                }
-            } else {
-                (pos, false)
-            };
+            let a = Action::Multi { rotation: r, length: l, stop: false };
+            let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
             let (x1, z1) = s.space.position_xz(p1);
             let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
             let (gain, unseen) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), unseen_fraction(env, s, &cones, p1, h1)));
@@ -66,10 +50,6 @@ pub fn motion_features(env: &Env, reach: &Reach) -> Vec<f32> {
         }
     }
     out
-}
-
-fn essg_action(rotation: u8, length: u8) -> crate::actions::Action {
-    crate::actions::Action::Multi { rotation, length, stop: false }
 }
 
 /// Visibility gain toward tau of a view from `(p, h)`, over the objects already seen.

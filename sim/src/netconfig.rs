@@ -34,6 +34,19 @@ pub enum LengthHead {
     PerRotation,
 }
 
+impl LengthHead {
+    /// Width of each head's logits (and of each block of a teacher's targets) in `space`:
+    /// the classes of each head, except a `per_rotation` MH length head, which holds one
+    /// row of lengths per rotation.
+    pub fn head_widths(self, space: ActionSpace) -> Vec<usize> {
+        let mut w = space.head_sizes();
+        if space == ActionSpace::Mh && self == LengthHead::PerRotation {
+            w[1] = MH_ROTATIONS * MH_LENGTHS;
+        }
+        w
+    }
+}
+
 /// The uniform random policy's chance of Stop among the 505 joint MH actions: the recipe's
 /// `net.stop_prior` (an option; 1/40 ends 64 % of a fresh policy's episodes before step 40).
 pub const UNIFORM_STOP_PRIOR: f64 = 1.0 / 505.0;
@@ -177,11 +190,7 @@ impl NetConfig {
     /// Width of each head's logits in `space`: the classes of each head, except a
     /// `per_rotation` MH length head, which holds one row of lengths per rotation.
     pub fn head_widths(&self, space: ActionSpace) -> Vec<usize> {
-        let mut w = space.head_sizes();
-        if space == ActionSpace::Mh && self.length_head == LengthHead::PerRotation {
-            w[1] = MH_ROTATIONS * MH_LENGTHS;
-        }
-        w
+        self.length_head.head_widths(space)
     }
 
     /// Width of the concatenated state vector fed to the core.

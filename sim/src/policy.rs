@@ -311,7 +311,7 @@ impl Oracle {
 
     /// Where motion `a` from `(pos, h)` ends, and whether it collides: the scene's move table
     /// (the kinematics walked once per pose and length), else the kinematics themselves.
-    fn motion(env: &Env, s: &EnvScene, reach: &Reach, pos: u32, h: u16, a: Action) -> Option<(u32, u16, bool)> {
+    pub(crate) fn motion(env: &Env, s: &EnvScene, reach: &Reach, pos: u32, h: u16, a: Action) -> Option<(u32, u16, bool)> {
         let cfg = &env.world().cfg;
         let c = cfg.action_space.decode(a)?;
         if c.stop {
