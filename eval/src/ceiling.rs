@@ -120,7 +120,7 @@ pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
         let cfg = EnvConfig { max_steps: steps, ..world.cfg.clone() };
         cfg.validate()?;
         let w = World::new(&cache, cfg)?;
-        let eps = crate::evaluate(&w, &scenes, "oracle", stage, a.episodes, seed, essg_sim::policy::EXPLORER_FRONTIER)?;
+        let eps = crate::evaluate(&w, &scenes, "oracle", stage, a.episodes, seed, Default::default())?;
         for (k, sc) in out.iter_mut().enumerate() {
             let mine = &eps[k * a.episodes..(k + 1) * a.episodes];
             let rows: Vec<(f64, f64, f64, bool)> = mine

@@ -31,9 +31,13 @@ pub struct EvalArgs {
     /// Policies to evaluate: `random`, `oracle`, `explorer` (comma separated).
     #[arg(long, default_value = "random,oracle")]
     pub policy: String,
-    /// The explorer's value of one unseen floor cell in view.
+    /// The explorer's weight of the frontier: of one unseen floor or edge cell in view (`sim/src/frontier.rs`).
     #[arg(long, default_value_t = essg_sim::policy::EXPLORER_FRONTIER)]
     pub frontier: f32,
+    /// The oracle and the explorer score each motion by its own gain only, without the best
+    /// second step after it (the planners' default look-ahead).
+    #[arg(long)]
+    pub no_lookahead: bool,
     /// Episodes per held-out scene.
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
@@ -149,11 +153,11 @@ impl WorldArgs {
 /// Runs `episodes` episodes per scene of `scenes` with a reference policy, returning their
 /// stats: the first episode of each of `episodes` envs per scene, in the one evaluation
 /// loop and from the same start poses as a learned policy evaluated with the same seed.
-/// `frontier` is the explorer's value of an unseen floor cell in view (the others ignore it).
-pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, frontier: f32) -> Result<Vec<EpisodeStats>> {
+/// `opts` say how the oracle and the explorer plan (the random policy ignores them).
+pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, opts: essg_sim::policy::PlannerOpts) -> Result<Vec<EpisodeStats>> {
     let mut out = Vec::new();
     for (k, &si) in scenes.iter().enumerate() {
-        let mut batch = ReferenceBatch::new(world, si, episodes, stage, scene_seed(seed, k), policy, frontier)?;
+        let mut batch = ReferenceBatch::new(world, si, episodes, stage, scene_seed(seed, k), policy, opts)?;
         out.extend(first_episodes(&mut batch)?.into_iter().map(|f| f.stats));
     }
     Ok(out)
@@ -171,7 +175,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, a.frontier)?;
+        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead })?;
         rows.push(TableRow::from_episodes(&format!("{p} ({})", space.name()), &eps));
     }
     if a.json {

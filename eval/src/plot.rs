@@ -189,7 +189,7 @@ pub fn run(c: PlotCommand) -> Result<()> {
             if let Some(pols) = &a.reference {
                 let (world, _cache, scenes) = a.world.open()?;
                 for p in pols.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-                    let eps = crate::evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::EXPLORER_FRONTIER)?;
+                    let eps = crate::evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, Default::default())?;
                     let row = TableRow::from_episodes(&format!("{p} ({})", world.cfg.action_space.name()), &eps);
                     points.push(ScatterPoint { group: row.label.clone(), text: row.label.clone(), row });
                 }

@@ -96,7 +96,7 @@ fn record(env: &mut Env, policy: &mut dyn FnMut(&Env) -> Action) -> Result<Traje
 /// seeded as `essg-eval --heldout SCENE` seeds its first scene (same start poses and random
 /// actions), and as a learned policy's maps are: the same start poses.
 pub fn reference(world: &Arc<World>, scene: usize, policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<Trajectory>> {
-    let mut batch = ReferenceBatch::new(world, scene, episodes, stage, seed, policy, essg_sim::policy::EXPLORER_FRONTIER)?;
+    let mut batch = ReferenceBatch::new(world, scene, episodes, stage, seed, policy, Default::default())?;
     let firsts = essg_sim::eval::first_episodes(&mut batch)?;
     replayed(world, scene, stage, &firsts)
 }

@@ -124,7 +124,7 @@ impl Default for ReinforceConfig {
 /// The coefficient falls linearly from `coef` to `final_coef` over `decay_blocks` blocks.
 /// `kind = "explorer"` labels with the explorer instead (`Oracle::explorer`: the same
 /// planner on what the agent has observed itself, with a frontier term of `frontier` per
-/// unseen floor cell in view), a teacher whose choices follow from the student's inputs.
+/// unseen floor or edge cell in view, `essg_sim::frontier`), a teacher whose choices follow from the student's inputs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TeacherConfig {
@@ -136,13 +136,17 @@ pub struct TeacherConfig {
     /// Soft targets: the oracle's motion scores through a softmax of this temperature (in
     /// units of visibility gain); 0: the one-hot of its action.
     pub temperature: f64,
-    /// `kind = "explorer"`: the value of one unseen floor cell in view.
+    /// `kind = "explorer"`: the weight of one unseen floor or edge cell in view.
     pub frontier: f64,
+    /// Whether the teacher scores each motion with the best second step after it (the
+    /// planners' default); `false`: by the motion's own gain, a choice that the per-motion
+    /// inputs (`[env.ego] motions`) hold all the terms of.
+    pub lookahead: bool,
 }
 
 impl Default for TeacherConfig {
     fn default() -> Self {
-        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64 }
+        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true }
     }
 }
 

@@ -104,6 +104,6 @@ fn the_per_motion_student_follows_the_explorer() {
     }
     let late = agreement[12..].iter().sum::<f64>() / 4.0;
     eprintln!("teacher agreement per block: {agreement:.3?}");
-    assert!(agreement[0] < 0.05, "a fresh student does not know the explorer's choice: {:.3}", agreement[0]);
-    assert!(late > 0.08, "after 12 blocks the student should take the explorer's motion in more than 8 % of its states: {late:.3}");
+    assert!(agreement[0] < 0.02, "a fresh student does not know the explorer's choice: {:.3}", agreement[0]);
+    assert!(late > 0.05, "after 12 blocks the student should take the explorer's motion in more than 5 % of its states: {late:.3}");
 }

@@ -267,21 +267,35 @@ pub struct Teacher {
     pub temperature: f32,
     /// The explorer's frontier weight (`Oracle::explorer`), `None` for the oracle.
     pub frontier: Option<f32>,
+    /// Whether the planner looks a second step ahead (`Oracle::with_lookahead`).
+    pub lookahead: bool,
     /// The student's MH length head (`net.length_head`): the shape of the targets.
     pub length_head: LengthHead,
 }
 
 impl Teacher {
-    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>, length_head: LengthHead) -> Teacher {
+    /// `frontier`: the explorer's weight (`None`: the oracle); `lookahead`: whether it
+    /// looks a second step ahead.
+    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>, lookahead: bool, length_head: LengthHead) -> Teacher {
         let tables = Arc::new(ReachTables::new(space, stage));
-        Teacher { oracles: (0..envs).map(|_| Oracle::planner(Arc::clone(&tables), frontier)).collect(), tables, temperature, frontier, length_head }
+        let mut t = Teacher { oracles: Vec::new(), tables, temperature, frontier, lookahead, length_head };
+        t.oracles = (0..envs).map(|_| t.planner()).collect();
+        t
+    }
+
+    /// One planner of this teacher's kind, on its tables.
+    fn planner(&self) -> Oracle {
+        Oracle::planner(Arc::clone(&self.tables), self.frontier).with_lookahead(self.lookahead)
     }
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
-    /// distributions (`head_sizes` summed per env).
+    /// distributions (`head_sizes` summed per env). The oracles read the world's kinematic
+    /// tables (`World::reach_tables`), shared with the per-motion inputs.
     pub fn label(&mut self, envs: &[Env], stage: u8) -> (Vec<Action>, Vec<f32>) {
-        if self.tables.stage != stage || self.oracles.len() != envs.len() {
-            *self = Teacher::new(self.tables.space, stage, envs.len(), self.temperature, self.frontier, self.length_head);
+        let shared = envs.first().map(|e| e.world().reach_tables(self.tables.space, stage));
+        if let Some(tables) = shared.filter(|t| !Arc::ptr_eq(t, &self.tables) || self.oracles.len() != envs.len()) {
+            self.tables = tables;
+            self.oracles = (0..envs.len()).map(|_| self.planner()).collect();
         }
         let space = self.tables.space;
         let (temp, length_head) = (self.temperature, self.length_head);

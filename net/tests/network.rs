@@ -165,7 +165,7 @@ fn a_learned_policy_is_evaluated_from_the_reference_policies_start_poses() {
     use essg_sim::eval::ReferenceBatch;
     let (_vs, netw, world, needs) = fresh_mh_policy(6, 8);
     let learned = first_episodes(&world, cache(), &netw, needs, 0, 5, 4, 21, Acting::SAMPLED).unwrap();
-    let random = essg_sim::eval::first_episodes(&mut ReferenceBatch::new(&world, 0, 5, 4, 21, "random", 0.0).unwrap()).unwrap();
+    let random = essg_sim::eval::first_episodes(&mut ReferenceBatch::new(&world, 0, 5, 4, 21, "random", Default::default()).unwrap()).unwrap();
     assert_eq!(learned.iter().map(|f| f.start).collect::<Vec<_>>(), random.iter().map(|f| f.start).collect::<Vec<_>>());
     for f in &learned {
         assert_eq!(f.actions.len() as u32, f.stats.length);

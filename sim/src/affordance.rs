@@ -7,8 +7,9 @@
 //!    seen (the explorer's gain: no object it has not seen counts, and a position an object
 //!    was already observed from adds nothing under redundancy control; the nodes are those
 //!    the map's deficit channel shows);
-//! 3. the fraction of the end pose's view (the egocentric map's 90-degree cone of
-//!    `view_distance`) not yet seen: the frontier.
+//! 3. the frontier: the worth of what the end pose's view would show that no view of the
+//!    episode has shown (`frontier::SceneView`: floor and the room's edges seen from in front
+//!    count 1 per cell, deeper cells 0.1), over the number of cells of a view's cone.
 //!
 //! These are the terms the explorer (`policy::Oracle::explorer`) scores motions by, given
 //! to the network per motion, so that its length head can weigh them (`net.motion_inputs`)
@@ -16,8 +17,8 @@
 
 use crate::actions::{Action, MH_LENGTHS, MH_ROTATIONS};
 use crate::coverage::Reach;
-use crate::ego::{cell_key, in_view};
 use crate::env::{Env, EnvScene};
+use crate::frontier::SceneView;
 use crate::policy::Oracle;
 use std::collections::HashMap;
 
@@ -35,7 +36,7 @@ pub fn motion_features(env: &Env, reach: &Reach) -> Vec<f32> {
     let s = &world.scenes[env.scene()];
     let (pos, h) = (env.position(), env.heading());
     let (x0, z0) = s.space.position_xz(pos);
-    let cones = view_cones(s, world.cfg.ego.cell, world.cfg.ego.view_distance);
+    let view = &world.views[env.scene()];
     let mut out = Vec::with_capacity(MOTION_INPUTS);
     // Many motions end at the same pose (blocked ones, for one): each pose once.
     let mut ends: HashMap<(u32, u16), (f32, f32)> = HashMap::new();
@@ -45,7 +46,7 @@ pub fn motion_features(env: &Env, reach: &Reach) -> Vec<f32> {
             let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
             let (x1, z1) = s.space.position_xz(p1);
             let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
-            let (gain, unseen) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), unseen_fraction(env, s, &cones, p1, h1)));
+            let (gain, unseen) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), unseen_worth(env, s, view, p1, h1)));
             out.extend([collided as u8 as f32, covered, gain, unseen]);
         }
     }
@@ -63,39 +64,16 @@ fn seen_gain(env: &Env, s: &EnvScene, p: u32, h: u16) -> f32 {
             continue;
         }
         let cur = g.g[o as usize];
-        let new = 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l);
+        let new = cfg.aggregate(cur, l);
         gain += new.min(cfg.tau) - cur.min(cfg.tau);
     }
     gain
 }
 
-/// Per heading of the scene: the cell offsets a view from a cell's centre covers (the
-/// explorer's frontier uses the same cones).
-pub(crate) fn view_cones(s: &EnvScene, cell: f32, view: f32) -> Vec<Vec<(i32, i32)>> {
-    let r = (view / cell).ceil() as i32;
-    (0..s.space.headings)
-        .map(|h| {
-            let deg = s.space.heading_deg(h);
-            let mut v = Vec::new();
-            for di in -r..=r {
-                for dj in -r..=r {
-                    if in_view(deg, di as f32 * cell, dj as f32 * cell, view) {
-                        v.push((di, dj));
-                    }
-                }
-            }
-            v
-        })
-        .collect()
-}
-
-/// The fraction of the view from `(p, h)` the episode has not seen yet.
-fn unseen_fraction(env: &Env, s: &EnvScene, cones: &[Vec<(i32, i32)>], p: u32, h: u16) -> f32 {
-    let cell = env.world().cfg.ego.cell;
-    let (x, z) = s.space.position_xz(p);
-    let (i, j) = cell_key(cell, x, z);
-    let cone = &cones[h as usize];
+/// The worth of what the view from `(p, h)` shows that the episode has not been shown, over
+/// the size of the view's cone (at most 1).
+fn unseen_worth(env: &Env, s: &EnvScene, view: &SceneView, p: u32, h: u16) -> f32 {
     let mem = env.ego_memory();
-    let unseen = cone.iter().filter(|&&(di, dj)| !mem.is_seen((i + di, j + dj))).count();
-    unseen as f32 / cone.len().max(1) as f32
+    let worth: f32 = view.shown(s, p, h).filter(|&k| !mem.is_shown(k)).map(|k| view.value(k)).sum();
+    worth / view.cone_len(h).max(1) as f32
 }

@@ -229,7 +229,7 @@ impl Coverage {
                     return 1.0; // repeated views from one position accumulate towards 1
                 }
                 v.sort_by(|a, b| b.total_cmp(a));
-                v[1..].iter().fold(v[0], |acc, &l| 1.0 - (1.0 - acc) * (1.0 - g.alpha * l))
+                v[1..].iter().fold(v[0], |acc, &l| g.aggregate(acc, l))
             })
             .collect();
         Coverage {

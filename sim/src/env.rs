@@ -142,18 +142,34 @@ impl EnvScene {
 pub struct World {
     pub cfg: EnvConfig,
     pub scenes: Vec<EnvScene>,
-    /// The MH move tables the per-motion inputs read (`[env.ego] motions`), built per
-    /// scene on first use.
-    pub motion_reach: crate::coverage::ReachTables,
+    /// The kinematic tables per (action space, curriculum stage), each built per scene on
+    /// first use: one copy for the per-motion inputs, the teachers and the reference
+    /// policies (`World::reach_tables`).
+    reach: std::sync::Mutex<std::collections::HashMap<(ActionSpace, u8), Arc<crate::coverage::ReachTables>>>,
+    /// Per scene: its frontier grid (the explorer's and the per-motion inputs' cells), for
+    /// the egocentric map's cell and view distance.
+    pub views: Vec<crate::frontier::SceneView>,
 }
 
 impl World {
     pub fn new(cache: &Cache, cfg: EnvConfig) -> Result<Arc<World>, ConfigError> {
         cfg.validate()?;
         cfg.check_cache(cache)?;
-        let scenes = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
-        let motion_reach = crate::coverage::ReachTables::new(ActionSpace::Mh, crate::actions::NUM_STAGES);
-        Ok(Arc::new(World { cfg, scenes, motion_reach }))
+        let scenes: Vec<EnvScene> = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
+        let reach = Default::default();
+        let views = scenes.iter().map(|s| crate::frontier::SceneView::new(s, cfg.ego.cell, cfg.ego.view_distance)).collect();
+        Ok(Arc::new(World { cfg, scenes, reach, views }))
+    }
+
+    /// The kinematic tables of `space` at curriculum `stage`, shared by everyone who asks.
+    pub fn reach_tables(&self, space: ActionSpace, stage: u8) -> Arc<crate::coverage::ReachTables> {
+        let mut map = self.reach.lock().expect("reach tables lock");
+        Arc::clone(map.entry((space, stage)).or_insert_with(|| Arc::new(crate::coverage::ReachTables::new(space, stage))))
+    }
+
+    /// The MH move tables of the full action set (the per-motion inputs').
+    pub fn motion_reach(&self) -> Arc<crate::coverage::ReachTables> {
+        self.reach_tables(ActionSpace::Mh, crate::actions::NUM_STAGES)
     }
 
     pub fn scene_index(&self, name: &str) -> Option<usize> {
@@ -273,6 +289,9 @@ impl Env {
             self.ego.clear();
             let (x, z) = s.space.position_xz(pos);
             self.ego.look(&world.cfg.ego, x, z, s.space.heading_deg(heading));
+            if world.cfg.ego.motions {
+                self.ego.show(&world.views[scene], s, pos, heading);
+            }
         }
     }
 
@@ -344,6 +363,9 @@ impl Env {
             if cfg.ego.enabled {
                 let (x, z) = s.space.position_xz(self.pos);
                 self.ego.look(&cfg.ego, x, z, s.space.heading_deg(self.heading));
+                if cfg.ego.motions {
+                    self.ego.show(&world.views[self.scene], s, self.pos, self.heading);
+                }
             }
         }
         if cfg.ego.enabled {

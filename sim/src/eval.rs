@@ -10,7 +10,6 @@
 use crate::actions::Action;
 use crate::error::{ConfigError, EnvError, SceneListError};
 use crate::env::{env_seed, Env, EpisodeStats, World};
-use crate::coverage::ReachTables;
 use crate::policy::Reference;
 use std::sync::Arc;
 use serde::{Deserialize, Serialize};
@@ -183,14 +182,13 @@ pub struct ReferenceBatch {
 }
 
 impl ReferenceBatch {
-    /// `frontier` is the explorer's value of an unseen floor cell in view (the others
-    /// ignore it).
-    pub fn new(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64, policy: &str, frontier: f32) -> Result<ReferenceBatch, ConfigError> {
+    /// `opts` say how the oracle and the explorer plan (the random policy ignores them).
+    pub fn new(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64, policy: &str, opts: crate::policy::PlannerOpts) -> Result<ReferenceBatch, ConfigError> {
         if scene >= world.scenes.len() {
             return Err(ConfigError::invalid("scene", format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len())));
         }
-        let tables = Arc::new(ReachTables::new(world.cfg.action_space, stage));
-        let policies = (0..n).map(|i| Reference::new(policy, &tables, env_seed(seed ^ 0x5eed, i), frontier)).collect::<Result<_, _>>()?;
+        let tables = world.reach_tables(world.cfg.action_space, stage);
+        let policies = (0..n).map(|i| Reference::new(policy, &tables, env_seed(seed ^ 0x5eed, i), opts)).collect::<Result<_, _>>()?;
         Ok(ReferenceBatch { envs: batch_envs(world, scene, n, stage, seed), policies })
     }
 }

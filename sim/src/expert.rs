@@ -188,7 +188,7 @@ pub fn viewpoint_cover(world: &World, scene: usize, residue: u16, max_viewpoints
                 continue;
             }
             let cur = g[o as usize];
-            let new = if seen[o as usize] { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
+            let new = if seen[o as usize] { cfg.aggregate(cur, l) } else { l };
             gain += new.min(cfg.tau) - cur.min(cfg.tau);
         }
         gain
@@ -210,7 +210,7 @@ pub fn viewpoint_cover(world: &World, scene: usize, residue: u16, max_viewpoints
             }
             used.insert((o, p));
             let cur = g[o as usize];
-            g[o as usize] = if seen[o as usize] { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
+            g[o as usize] = if seen[o as usize] { cfg.aggregate(cur, l) } else { l };
             seen[o as usize] = true;
         }
         picked.push((p, h));
@@ -432,7 +432,7 @@ impl Expert {
                 continue;
             }
             let cur = g.g[o as usize];
-            let new = if g.is_seen(o as u32) { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
+            let new = if g.is_seen(o as u32) { cfg.aggregate(cur, l) } else { l };
             gain += new.min(cfg.tau) - cur.min(cfg.tau);
         }
         gain

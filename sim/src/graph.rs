@@ -32,6 +32,13 @@ impl Default for GraphParams {
 }
 
 impl GraphParams {
+    /// An object's global visibility after one more sighting of local visibility `l`, `g`
+    /// its value before (the paper's aggregation `1 - (1 - g)(1 - alpha l)`; a first
+    /// sighting sets `g = l` instead, which the callers decide).
+    pub fn aggregate(&self, g: f32, l: f32) -> f32 {
+        1.0 - (1.0 - g) * (1.0 - self.alpha * l)
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |k: &str, r: &str| Err(ConfigError::invalid(format!("graph.{k}"), r));
         if !(self.omega > 0.0 && self.omega.is_finite()) {
@@ -169,7 +176,7 @@ impl GlobalGraph {
                 out.new_objects += 1;
                 l
             } else {
-                1.0 - (1.0 - old) * (1.0 - params.alpha * l)
+                params.aggregate(old, l)
             };
             self.g[o] = new;
             self.sum_g += (new - old) as f64;

@@ -20,6 +20,7 @@ pub mod ego;
 pub mod eval;
 pub mod expert;
 pub mod freespace;
+pub mod frontier;
 pub mod geom;
 pub mod graph;
 pub mod kinematics;

@@ -15,10 +15,11 @@
 //! observed itself, so that a student seeing its own observations can imitate it: visibility
 //! gains count only for objects already in the GSSG (their boxes are known once seen), it
 //! never reads the ground truth (not which objects exist, not which are coverable, not
-//! whether the graph is complete), and it adds a frontier term: `frontier` per floor cell
-//! of 0.25 m that a pose's 90-degree, 1.5 m view covers and no earlier view of the episode
-//! did (the egocentric map's rule, `ego`). It walks to the best known gain or unseen
-//! territory per distance, and stops when no reachable pose adds either.
+//! whether the graph is complete), and it adds a frontier term: `frontier` times the worth of
+//! what a pose's 90-degree, 1.5 m view shows that no earlier view of the episode did
+//! (`frontier::SceneView`: floor cells of 0.25 m, and the room's edges seen from in front,
+//! worth 1 each, deeper cells 0.1). It walks to the best known gain or unseen territory per
+//! distance, and stops when no reachable pose adds either.
 //!
 //! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
 //! to the target, so where no move along the target's heading shortened the lattice
@@ -28,17 +29,32 @@
 
 use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
-use crate::ego::{cell_key, EgoConfig};
 use crate::error::ConfigError;
+use crate::frontier::SceneView;
 use crate::env::{Env, EnvScene};
 use crate::kinematics;
 use rand::Rng;
 use std::sync::Arc;
 
-/// The explorer's default value of one unseen floor cell in view: a tie-breaker beside the
-/// visibility gains of known nodes (weights 0.001-0.1 gave held-out Node Recall 0.85-0.88
-/// on the `small` cache, 0.001 the best).
+/// The explorer's default weight of the frontier's worth (one unseen floor or edge cell in
+/// view is worth 1): a tie-breaker beside the visibility gains of known nodes (on the
+/// training kitchens of the `small` cache 0.0003, 0.001 and 0.003 gave Node Recall 0.934,
+/// 0.928 and 0.925; above 0.001 unseen territory outbids completing the objects seen).
 pub const EXPLORER_FRONTIER: f32 = 0.001;
+
+/// How the reference planners plan: the explorer's frontier weight, and whether the oracle
+/// and the explorer look a second step ahead (the default) or choose greedily by the first.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannerOpts {
+    pub frontier: f32,
+    pub lookahead: bool,
+}
+
+impl Default for PlannerOpts {
+    fn default() -> Self {
+        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true }
+    }
+}
 
 /// The reference policies by name, as `essg-eval --policy` and the trajectory maps run
 /// them: uniform `random`, the `oracle`, the `explorer`.
@@ -53,14 +69,14 @@ pub const REFERENCE_POLICIES: [&str; 3] = ["random", "oracle", "explorer"];
 impl Reference {
     /// Policy `name` for the action set of `tables` (shared by every planner made from
     /// them, so each scene's kinematic table is built once); `seed` seeds the random policy,
-    /// `frontier` is the explorer's value of an unseen floor cell in view.
-    pub fn new(name: &str, tables: &Arc<ReachTables>, seed: u64, frontier: f32) -> Result<Reference, ConfigError> {
+    /// `opts` say how the oracle and the explorer plan.
+    pub fn new(name: &str, tables: &Arc<ReachTables>, seed: u64, opts: PlannerOpts) -> Result<Reference, ConfigError> {
         use rand::SeedableRng;
         let (space, stage) = (tables.space, tables.stage);
         Ok(match name {
             "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
-            "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None))),
-            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(frontier)))),
+            "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None).with_lookahead(opts.lookahead))),
+            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead))),
             other => return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", ")))),
         })
     }
@@ -104,74 +120,36 @@ pub struct Oracle {
     pub last_scores: Vec<(Action, f32, bool)>,
     /// The explorer's view memory and frontier weight (`None`: the oracle).
     explore: Option<Frontier>,
+    /// Whether a motion is scored with the best second step after it (else by its own gain).
+    lookahead: bool,
 }
 
-/// Floor cells an episode has looked at (the egocentric map's rule), as a dense grid over
-/// the scene, and the value of a cell not seen yet.
+/// The cells of the scene's frontier grid (`frontier::SceneView`) an episode has been
+/// shown, and the weight of a cell's worth beside the visibility gains.
 struct Frontier {
     weight: f32,
-    cell: f32,
-    view: f32,
-    /// Per heading of the scene: the cell offsets a view from a cell's centre covers.
-    cones: Vec<Vec<(i32, i32)>>,
-    /// Grid origin (cell indices) and size, and the seen flags.
-    origin: (i32, i32),
-    size: (i32, i32),
     seen: Vec<bool>,
 }
 
 impl Frontier {
     fn new(weight: f32) -> Frontier {
-        // The egocentric map's cells and view distance.
-        let ego = EgoConfig::default();
-        Frontier { weight, cell: ego.cell, view: ego.view_distance, cones: Vec::new(), origin: (0, 0), size: (0, 0), seen: Vec::new() }
+        Frontier { weight, seen: Vec::new() }
     }
 
-    fn key(&self, x: f32, z: f32) -> (i32, i32) {
-        cell_key(self.cell, x, z)
+    /// Clears the memory for an episode on the grid `view`.
+    fn reset(&mut self, view: &SceneView) {
+        self.seen = vec![false; view.len()];
     }
 
-    /// Clears the memory for an episode in scene `s`: the grid covers every lattice
-    /// position plus the view distance.
-    fn reset(&mut self, s: &EnvScene) {
-        let r = (self.view / self.cell).ceil() as i32;
-        let (mut lo, mut hi) = ((i32::MAX, i32::MAX), (i32::MIN, i32::MIN));
-        for p in 0..s.space.num_positions() as u32 {
-            let (x, z) = s.space.position_xz(p);
-            let (i, j) = self.key(x, z);
-            lo = (lo.0.min(i - r), lo.1.min(j - r));
-            hi = (hi.0.max(i + r), hi.1.max(j + r));
-        }
-        self.origin = lo;
-        self.size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        self.seen = vec![false; (self.size.0 * self.size.1) as usize];
-        let hs = s.space.headings;
-        if self.cones.len() != hs as usize {
-            self.cones = crate::affordance::view_cones(s, self.cell, self.view);
-        }
-    }
-
-    fn index(&self, (i, j): (i32, i32)) -> Option<usize> {
-        let (a, b) = (i - self.origin.0, j - self.origin.1);
-        (a >= 0 && b >= 0 && a < self.size.0 && b < self.size.1).then(|| (a * self.size.1 + b) as usize)
-    }
-
-    /// The cells of the view from `(pos, h)` not seen yet.
-    fn unseen(&self, s: &EnvScene, pos: u32, h: u16) -> u32 {
-        let (x, z) = s.space.position_xz(pos);
-        let (i, j) = self.key(x, z);
-        self.cones[h as usize].iter().filter(|&&(di, dj)| self.index((i + di, j + dj)).is_some_and(|k| !self.seen[k])).count() as u32
+    /// The worth of what the view from `(pos, h)` shows that no earlier view did.
+    fn unseen(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
+        view.shown(s, pos, h).filter(|&k| !self.seen[k]).map(|k| view.value(k)).sum()
     }
 
     /// Records the view from `(pos, h)`.
-    fn look(&mut self, s: &EnvScene, pos: u32, h: u16) {
-        let (x, z) = s.space.position_xz(pos);
-        let (i, j) = self.key(x, z);
-        for k in 0..self.cones[h as usize].len() {
-            let (di, dj) = self.cones[h as usize][k];
-            if let Some(k) = self.index((i + di, j + dj)) {
-                self.seen[k] = true;
-            }
+    fn look(&mut self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) {
+        for k in view.shown(s, pos, h) {
+            self.seen[k] = true;
         }
     }
 }
@@ -194,11 +172,11 @@ impl Oracle {
                 None => false,
             })
             .collect();
-        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None }
+        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true }
     }
 
     /// The explorer: the planner on what the agent has observed, `frontier` per unseen
-    /// floor cell a view covers (see the module's header).
+    /// cell's worth in view (see the module's header).
     pub fn explorer(tables: Arc<ReachTables>, frontier: f32) -> Oracle {
         Oracle { explore: Some(Frontier::new(frontier)), ..Oracle::with_tables(tables) }
     }
@@ -211,9 +189,16 @@ impl Oracle {
         }
     }
 
+    /// The same planner, scoring each motion with (`true`, the default) or without the best
+    /// second step after it.
+    pub fn with_lookahead(mut self, on: bool) -> Oracle {
+        self.lookahead = on;
+        self
+    }
+
     /// The frontier term of the view from `(pos, h)` (0 for the oracle).
-    fn frontier(&self, s: &EnvScene, pos: u32, h: u16) -> f32 {
-        self.explore.as_ref().map_or(0.0, |f| f.weight * f.unseen(s, pos, h) as f32)
+    fn frontier(&self, env: &Env, s: &EnvScene, pos: u32, h: u16) -> f32 {
+        self.explore.as_ref().map_or(0.0, |f| f.weight * f.unseen(&env.world().views[env.scene()], s, pos, h))
     }
 
     /// The kinematic table of a scene for this oracle's action set (built once per scene).
@@ -229,7 +214,7 @@ impl Oracle {
             if let Some(f) = &mut self.explore {
                 // Any object it has seen may still need views: no ground truth is read.
                 self.useful = vec![true; s.n_objects];
-                f.reset(s);
+                f.reset(&env.world().views[env.scene()]);
             } else {
                 let reach = self.reach(env, env.scene());
                 let cov = Coverage::of_start(env.world(), &reach, env.position(), env.heading());
@@ -252,7 +237,7 @@ impl Oracle {
         self.scratch.clear();
         let mut gain = 0.0;
         for (k, &(pos, h)) in poses.iter().enumerate() {
-            gain += self.frontier(s, pos, h);
+            gain += self.frontier(env, s, pos, h);
             for &(o, l) in s.local(s.pose(pos, h)) {
                 let earlier = || poses[..k].iter().any(|&(p, hh)| p == pos && s.local(s.pose(p, hh)).iter().any(|x| x.0 == o));
                 let Some((new, add)) = self.sighting(env, o as u32, l, pos, earlier) else { continue };
@@ -273,7 +258,7 @@ impl Oracle {
         let (pos, h) = second;
         // The frontier term counts the second view on its own (overlap with the first is
         // counted twice; a look-ahead's estimate).
-        let mut gain = g1 + self.frontier(s, pos, h);
+        let mut gain = g1 + self.frontier(env, s, pos, h);
         for &(o, l) in s.local(s.pose(pos, h)) {
             let earlier = || first.0 == pos && s.local(s.pose(first.0, first.1)).iter().any(|x| x.0 == o);
             if let Some((_, add)) = self.sighting(env, o as u32, l, pos, earlier) {
@@ -305,7 +290,7 @@ impl Oracle {
             Some(x) => (x.1, true),
             None => (g.g[o as usize], g.is_seen(o)),
         };
-        let new = if seen { 1.0 - (1.0 - cur) * (1.0 - cfg.alpha * l) } else { l };
+        let new = if seen { cfg.aggregate(cur, l) } else { l };
         Some((new, new.min(cfg.tau) - cur.min(cfg.tau)))
     }
 
@@ -341,7 +326,7 @@ impl Oracle {
         let (pos, h) = (env.position(), env.heading());
         match &mut self.explore {
             // The explorer cannot know that the graph is complete: it looks and goes on.
-            Some(f) => f.look(s, pos, h),
+            Some(f) => f.look(&world.views[env.scene()], s, pos, h),
             None if g.n_discovered >= g.n_gt_nodes => return space.stop(),
             None => {}
         }
@@ -371,7 +356,7 @@ impl Oracle {
                 None => {
                     let g1 = self.gain(env, s, &[(p1, h1)]);
                     let mut g2 = g1;
-                    if left > 1 {
+                    if left > 1 && self.lookahead {
                         for &b in &look {
                             if let Some((p2, h2, col2)) = Self::motion(env, s, &reach, p1, h1, b) {
                                 // The second move pays its collision too, as it will when it

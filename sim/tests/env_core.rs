@@ -226,13 +226,15 @@ fn oracle_ends_its_episodes_by_stop() {
 /// same actions from the same starts. And on its own it beats the random policy at 40 steps.
 #[test]
 fn the_explorer_acts_on_what_it_has_seen_only() {
-    use essg_sim::coverage::ReachTables;
     let w = world(ActionSpace::Mh);
     let mut blind = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
     for s in &mut Arc::get_mut(&mut blind).expect("a fresh world").scenes {
         s.gt_nodes.clear();
     }
-    let tables = Arc::new(ReachTables::new(ActionSpace::Mh, 4));
+    // One copy of each (space, stage)'s tables per world, for every planner that asks.
+    let tables = w.reach_tables(ActionSpace::Mh, 4);
+    assert!(Arc::ptr_eq(&tables, &w.reach_tables(ActionSpace::Mh, 4)) && Arc::ptr_eq(&tables, &w.motion_reach()));
+    assert!(!Arc::ptr_eq(&tables, &w.reach_tables(ActionSpace::Mh, 3)) && !Arc::ptr_eq(&tables, &w.reach_tables(ActionSpace::Sh504, 4)));
     let explorer = || Oracle::explorer(Arc::clone(&tables), essg_sim::policy::EXPLORER_FRONTIER);
     let motions = ActionSpace::Mh.motions(4);
     let (mut recall_explorer, mut recall_random) = (0.0, 0.0);
@@ -281,7 +283,7 @@ fn the_explorer_acts_on_what_it_has_seen_only() {
 fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared_starts() {
     use essg_sim::eval::{first_episodes, ReferenceBatch};
     let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 12, ..EnvConfig::default() }).unwrap();
-    let run = |policy: &str, seed: u64| first_episodes(&mut ReferenceBatch::new(&w, 1, 6, 4, seed, policy, essg_sim::policy::EXPLORER_FRONTIER).unwrap()).unwrap();
+    let run = |policy: &str, seed: u64| first_episodes(&mut ReferenceBatch::new(&w, 1, 6, 4, seed, policy, Default::default()).unwrap()).unwrap();
     let (random, oracle) = (run("random", 3), run("oracle", 3));
     assert_eq!(random.len(), 6);
     let starts = |v: &[essg_sim::eval::FirstEpisode]| v.iter().map(|f| f.start).collect::<Vec<_>>();
@@ -316,7 +318,7 @@ fn the_per_motion_inputs_foretell_each_motion() {
     let mut e = Env::new(Arc::clone(&w), vec![0, 1, 2, 3, 4], 4);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
     let motions = ActionSpace::Mh.motions(4);
-    let mut f = motion_features(&e, &w.motion_reach.get(&w, e.scene()));
+    let mut f = motion_features(&e, &w.motion_reach().get(&w, e.scene()));
     for _ in 0..2000 {
         if e.steps() > 0 && f.chunks(MOTION_FEATURES).any(|x| x[2] > 0.0) {
             break;
@@ -325,7 +327,7 @@ fn the_per_motion_inputs_foretell_each_motion() {
         if e.step(a).unwrap().done {
             e.reset();
         }
-        f = motion_features(&e, &w.motion_reach.get(&w, e.scene()));
+        f = motion_features(&e, &w.motion_reach().get(&w, e.scene()));
     }
     let tau = w.cfg.graph.tau;
     assert_eq!(f.len(), MOTION_INPUTS);
@@ -347,13 +349,141 @@ fn the_per_motion_inputs_foretell_each_motion() {
             assert!((x[1] - ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / 2.0).abs() < 1e-5, "({r}, {l}) covers");
             assert!((x[2] - (held(&c) - before)).abs() < 1e-5, "({r}, {l}) gains {} for the seen nodes, not {}", held(&c) - before, x[2]);
             assert!((0.0..=1.0).contains(&x[3]));
+            // The frontier: the worth of the cells the step's view newly shows.
+            let view = &w.views[c.scene()];
+            let shown_before: Vec<bool> = (0..view.len()).map(|k| e.ego_memory().is_shown(k)).collect();
+            let new: f32 = (0..view.len()).filter(|&k| c.ego_memory().is_shown(k) && !shown_before[k]).map(|k| view.value(k)).sum();
+            let cone = view.cone_len(c.heading()) as f32;
+            assert!((x[3] * cone - new).abs() < 1e-3, "({r}, {l}) shows {new} of unseen worth, not {}", x[3] * cone);
             collisions += i.collided as u32;
             gains += (x[2] > 0.0) as u32;
             if (r, l) == (0, 0) {
-                assert!(x[3] < 0.5, "the current view is mostly seen: {}", x[3]);
+                assert_eq!(x[3], 0.0, "the current view has been shown");
             }
         }
     }
     assert!(collisions > 0 && collisions < 504, "{collisions} of 504 motions collide");
     assert!(gains > 0, "some motion adds to a seen node");
+}
+
+/// The frontier grid (`frontier::SceneView`) of a real kitchen: an edge cell of a straight
+/// counter is shown to a viewer 1 m in front of it facing it, and not to one beside the
+/// counter looking along it, though the cell lies in that view's cone; floor cells are shown
+/// from any side; deep cells are worth `DEEP_VALUE`, the others 1.
+#[test]
+fn the_room_s_edges_are_shown_from_in_front_only() {
+    use essg_sim::ego::{cell_key, in_view};
+    use essg_sim::frontier::{DEEP_VALUE, EDGE_CELLS};
+    let w = world(ActionSpace::Mh);
+    let cell = w.cfg.ego.cell;
+    let (mut front, mut side) = (0, 0);
+    for (si, s) in w.scenes.iter().enumerate() {
+        let view = &w.views[si];
+        // Lattice positions by world cell.
+        let at: std::collections::HashMap<(i32, i32), u32> = (0..s.space.num_positions() as u32)
+            .map(|p| {
+                let (x, z) = s.space.position_xz(p);
+                (cell_key(cell, x, z), p)
+            })
+            .collect();
+        // The heading that looks most nearly along (dx, dz).
+        let facing = |dx: f32, dz: f32| {
+            (0..s.space.headings)
+                .max_by(|&a, &b| {
+                    let d = |h: u16| essg_sim::geom::heading_xz(s.space.heading_deg(h)).0 * dx + essg_sim::geom::heading_xz(s.space.heading_deg(h)).1 * dz;
+                    d(a).total_cmp(&d(b))
+                })
+                .unwrap()
+        };
+        for k in 0..view.len() {
+            let (i, j) = view.cell_of(k);
+            let floor = at.contains_key(&(i, j));
+            let near_floor = (-EDGE_CELLS..=EDGE_CELLS).any(|a| (-EDGE_CELLS..=EDGE_CELLS).any(|b| at.contains_key(&(i + a, j + b))));
+            let expected = if floor || near_floor { 1.0 } else { DEEP_VALUE };
+            assert_eq!(view.value(k), expected, "{}: worth of cell {:?}", s.name, (i, j));
+            if floor {
+                assert_eq!(view.normal(k), None, "floor cells have no face");
+            }
+            // A straight counter: the normal along a grid axis.
+            let Some((nx, nz)) = view.normal(k) else { continue };
+            let (ax, az) = (nx.round() as i32, nz.round() as i32);
+            if (nx.abs().max(nz.abs())) < 0.99 {
+                continue;
+            }
+            // 1 m (4 cells) in front.
+            if let Some(&p) = at.get(&(i + 4 * ax, j + 4 * az)) {
+                let h = facing(-ax as f32, -az as f32);
+                assert!(view.shown(s, p, h).any(|x| x == k), "{}: edge cell {:?} not shown from 1 m in front", s.name, (i, j));
+                front += 1;
+            }
+            // Beside it along the counter, 1 m away and 0.25 m out, looking back along it:
+            // in the cone, yet not shown.
+            let (tx, tz) = (-az, ax);
+            if let Some(&p) = at.get(&(i + 4 * tx + ax, j + 4 * tz + az)) {
+                let (px, pz) = s.space.position_xz(p);
+                let (dx, dz) = (i as f32 * cell - px, j as f32 * cell - pz);
+                let h = facing(dx, dz);
+                if in_view(s.space.heading_deg(h), dx, dz, w.cfg.ego.view_distance) {
+                    assert!(!view.shown(s, p, h).any(|x| x == k), "{}: edge cell {:?} shown from its side", s.name, (i, j));
+                    side += 1;
+                }
+            }
+        }
+        // Floor cells from any heading that covers them: the viewer's own cell, every heading.
+        let p = 0;
+        let (x, z) = s.space.position_xz(p);
+        let own = view.index(cell_key(cell, x, z)).unwrap();
+        for h in 0..s.space.headings {
+            assert!(view.shown(s, p, h).any(|x| x == own), "{}: a view shows the viewer's own floor cell", s.name);
+        }
+    }
+    assert!(front > 20 && side > 20, "the kitchens hold straight counters seen from in front ({front}) and from the side ({side})");
+}
+
+/// The per-motion inputs hold every term of the one-step explorer's choice: along its own
+/// episodes on real kitchens, each motion it scores has the score `gain + frontier * worth -
+/// 0.01 * collided` read from that motion's inputs (worth = the frontier input times the
+/// view's cone), and the motion it takes is one that the inputs rank first.
+#[test]
+fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
+    use essg_sim::affordance::{motion_features, MOTION_FEATURES};
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::policy::EXPLORER_FRONTIER;
+    let ego = EgoConfig { enabled: true, motions: true, ..EgoConfig::default() };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let (mut scored, mut greedy) = (0, 0);
+    for scene in [0, 2, 4] {
+        let mut e = Env::new(Arc::clone(&w), vec![scene], 11);
+        let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(false);
+        e.reset();
+        loop {
+            let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()));
+            let a = x.act(&e);
+            let view = &w.views[e.scene()];
+            let score = |r: usize, l: usize, h1: u16| {
+                let m = &f[(r * 21 + l) * MOTION_FEATURES..][..MOTION_FEATURES];
+                m[2] + EXPLORER_FRONTIER * m[3] * view.cone_len(h1) as f32 - if m[0] == 1.0 { 0.01 } else { 0.0 }
+            };
+            let heading_after = |r: usize| ((e.heading() as usize + r) % 24) as u16;
+            if !x.last_scores.is_empty() {
+                greedy += 1;
+                let mut best = f32::MIN;
+                for &(b, s, _) in &x.last_scores {
+                    let Action::Multi { rotation, length, .. } = b else { panic!("an MH motion") };
+                    let (r, l) = (rotation as usize, length as usize);
+                    let from_inputs = score(r, l, heading_after(r));
+                    assert!((s - from_inputs).abs() < 1e-4, "({r}, {l}): the explorer scores {s}, the inputs {from_inputs}");
+                    best = best.max(from_inputs);
+                    scored += 1;
+                }
+                let Action::Multi { rotation, length, .. } = a else { panic!("a motion") };
+                let taken = score(rotation as usize, length as usize, heading_after(rotation as usize));
+                assert!(taken >= best - 1e-4, "the explorer took a motion the inputs rank {taken}, below their best {best}");
+            }
+            if e.step(a).unwrap().done {
+                break;
+            }
+        }
+    }
+    assert!(greedy > 30 && scored > 10_000, "{greedy} greedy choices, {scored} motions scored");
 }

@@ -1,0 +1,187 @@
+//! What a view of a scene can show and what each part of it is worth to an explorer: the
+//! explorer's frontier (`policy::Oracle::explorer`) and the per-motion inputs' unseen view
+//! (`affordance`) both read it, so that a student given the latter can follow the former.
+//!
+//! The scene is a grid of `cell`-metre cells (the egocentric map's) over its reachable
+//! positions plus the view distance. A view from a pose covers the cells of its 90-degree
+//! cone of `view_distance` (`ego::in_view`, no occlusion). Cells fall in three classes, read
+//! from the reachable lattice alone (no object is looked at):
+//! - floor: a cell that holds a reachable position; shown by any view that covers it;
+//! - edge: a cell without one, but within `EDGE_CELLS` cells of one: the counters, cabinets
+//!   and furniture fronts that line the floor, where a kitchen's objects are. Its outward
+//!   normal points toward the nearby floor, and a view shows it only from in front: when the
+//!   direction from the cell to the viewer lies within 60 degrees of that normal
+//!   (`FACE_COS`). Drawers and stove knobs are visible only from in front of their face, and
+//!   low drawers only from afar: a side view of a counter shows none of them;
+//! - deep: farther from the floor (walls, the inside of large furniture, outside the room),
+//!   shown by any view, worth `DEEP_VALUE` of a floor or edge cell.
+//!
+//! Before, every cell of the grid was shown by any view that covered it and was worth the
+//! same. On the training kitchens FloorPlan1-27 (10 episodes each, `essg-eval --heldout
+//! 1-27 --policy explorer`) that explorer reached Node Recall 0.908 in 40 steps, this one
+//! 0.928 (on the held-out FloorPlan28-30, 30 episodes each: 0.882 and 0.913). The constants
+//! were chosen on the training kitchens with a prototype that also held the deep cells next
+//! to the edges to the facing rule (0.931 there): edges of 1 / 2 / 3 cells gave 0.915 /
+//! 0.931 / 0.934, without the facing rule 0.915, deep cells worth 0.05 / 0.2 0.925 / 0.929,
+//! deep cells worth nothing 0.868 (and the explorer stopped after 31 steps). Of the
+//! ground-truth nodes the earlier explorer missed on the held-out kitchens after 40 steps, all
+//! but one of 749 had never been seen, most of them drawers that 3-26 of a scene's poses see.
+
+use crate::ego::{cell_key, in_view};
+use crate::env::EnvScene;
+
+/// How far (in cells, Chebyshev) a non-floor cell may lie from the floor to be an edge.
+pub const EDGE_CELLS: i32 = 2;
+/// The worth of a deep cell, against 1 for floor and edge cells.
+pub const DEEP_VALUE: f32 = 0.1;
+/// The least cosine between an edge cell's outward normal and the direction to a viewer
+/// that shows it (60 degrees).
+pub const FACE_COS: f32 = 0.5;
+/// The radius (cells) over which the floor cells around an edge cell give its normal.
+const NORMAL_CELLS: i32 = 3;
+
+/// One scene's cells, their classes, and the cones of its headings.
+#[derive(Clone, Debug)]
+pub struct SceneView {
+    cell: f32,
+    /// Per heading: the cell offsets a view from a cell's centre covers.
+    cones: Vec<Vec<(i32, i32)>>,
+    /// Grid origin (cell indices) and size.
+    origin: (i32, i32),
+    size: (i32, i32),
+    /// Per cell: its worth while unseen.
+    value: Vec<f32>,
+    /// Per cell: the outward normal of an edge cell, `None` for floor and deep cells.
+    normal: Vec<Option<(f32, f32)>>,
+}
+
+impl SceneView {
+    /// The grid of scene `s` for cells of `cell` metres and views of `view` metres.
+    pub fn new(s: &EnvScene, cell: f32, view: f32) -> SceneView {
+        let r = (view / cell).ceil() as i32;
+        let keys: Vec<(i32, i32)> = (0..s.space.num_positions() as u32)
+            .map(|p| {
+                let (x, z) = s.space.position_xz(p);
+                cell_key(cell, x, z)
+            })
+            .collect();
+        let (mut lo, mut hi) = ((i32::MAX, i32::MAX), (i32::MIN, i32::MIN));
+        for &(i, j) in &keys {
+            lo = (lo.0.min(i - r), lo.1.min(j - r));
+            hi = (hi.0.max(i + r), hi.1.max(j + r));
+        }
+        let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view), origin: lo, size, value: Vec::new(), normal: Vec::new() };
+        let n = (size.0 * size.1) as usize;
+        let mut floor = vec![false; n];
+        for &k in &keys {
+            if let Some(k) = v.index(k) {
+                floor[k] = true;
+            }
+        }
+        let is_floor = |a: i32, b: i32| a >= 0 && b >= 0 && a < size.0 && b < size.1 && floor[(a * size.1 + b) as usize];
+        v.value = vec![DEEP_VALUE; n];
+        v.normal = vec![None; n];
+        for a in 0..size.0 {
+            for b in 0..size.1 {
+                let k = (a * size.1 + b) as usize;
+                if floor[k] {
+                    v.value[k] = 1.0;
+                    continue;
+                }
+                let near = (-EDGE_CELLS..=EDGE_CELLS).any(|da| (-EDGE_CELLS..=EDGE_CELLS).any(|db| is_floor(a + da, b + db)));
+                if !near {
+                    continue;
+                }
+                // Toward the floor around it, nearer cells weighing more (1 / d).
+                let (mut nx, mut nz) = (0.0f32, 0.0f32);
+                for da in -NORMAL_CELLS..=NORMAL_CELLS {
+                    for db in -NORMAL_CELLS..=NORMAL_CELLS {
+                        if is_floor(a + da, b + db) {
+                            let d2 = (da * da + db * db) as f32;
+                            nx += da as f32 / d2;
+                            nz += db as f32 / d2;
+                        }
+                    }
+                }
+                let len = (nx * nx + nz * nz).sqrt();
+                v.value[k] = 1.0;
+                // Floor all around (a pillar's cell): shown from any side.
+                v.normal[k] = (len > 1e-6).then(|| (nx / len, nz / len));
+            }
+        }
+        v
+    }
+
+    /// The grid index of world cell `(i, j)`, if it lies on the grid.
+    pub fn index(&self, (i, j): (i32, i32)) -> Option<usize> {
+        let (a, b) = (i - self.origin.0, j - self.origin.1);
+        (a >= 0 && b >= 0 && a < self.size.0 && b < self.size.1).then(|| (a * self.size.1 + b) as usize)
+    }
+
+    /// The number of grid cells.
+    pub fn len(&self) -> usize {
+        self.value.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.value.is_empty()
+    }
+
+    /// The world cell (`ego::cell_key`) of grid cell `k`.
+    pub fn cell_of(&self, k: usize) -> (i32, i32) {
+        let k = k as i32;
+        (self.origin.0 + k / self.size.1, self.origin.1 + k % self.size.1)
+    }
+
+    /// The outward normal of edge cell `k` (unit, toward the floor), `None` for floor and
+    /// deep cells (and an edge cell with floor all around).
+    pub fn normal(&self, k: usize) -> Option<(f32, f32)> {
+        self.normal[k]
+    }
+
+    /// The worth of cell `k` while unseen.
+    pub fn value(&self, k: usize) -> f32 {
+        self.value[k]
+    }
+
+    /// The size of the cone of heading `h` (its cells, on the grid or not).
+    pub fn cone_len(&self, h: u16) -> usize {
+        self.cones[h as usize].len()
+    }
+
+    /// The grid cells the view from `(pos, h)` shows.
+    pub fn shown<'a>(&'a self, s: &EnvScene, pos: u32, h: u16) -> impl Iterator<Item = usize> + 'a {
+        let (x, z) = s.space.position_xz(pos);
+        let (i, j) = cell_key(self.cell, x, z);
+        self.cones[h as usize].iter().filter_map(move |&(di, dj)| {
+            let k = self.index((i + di, j + dj))?;
+            match self.normal[k] {
+                None => Some(k),
+                Some((nx, nz)) => {
+                    let d = ((di * di + dj * dj) as f32).sqrt();
+                    (d > 0.0 && (-(di as f32) * nx - dj as f32 * nz) / d >= FACE_COS).then_some(k)
+                }
+            }
+        })
+    }
+}
+
+/// Per heading of the scene: the cell offsets a view from a cell's centre covers.
+fn view_cones(s: &EnvScene, cell: f32, view: f32) -> Vec<Vec<(i32, i32)>> {
+    let r = (view / cell).ceil() as i32;
+    (0..s.space.headings)
+        .map(|h| {
+            let deg = s.space.heading_deg(h);
+            let mut v = Vec::new();
+            for di in -r..=r {
+                for dj in -r..=r {
+                    if in_view(deg, di as f32 * cell, dj as f32 * cell, view) {
+                        v.push((di, dj));
+                    }
+                }
+            }
+            v
+        })
+        .collect()
+}
