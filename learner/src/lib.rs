@@ -274,7 +274,7 @@ impl Trainer {
             (Some(_), ActorsMode::Local) => {
                 let mut a = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
                 if cfg.teacher.enabled() {
-                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, curriculum.stage(), cfg.train.envs, cfg.teacher.temperature as f32, cfg.teacher.frontier(), cfg.teacher.lookahead, net.cfg.length_head));
+                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, cfg.teacher.temperature as f32, cfg.teacher.frontier(), cfg.teacher.lookahead, net.cfg.length_head));
                 }
                 actor = Some(a);
             }

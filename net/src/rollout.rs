@@ -262,7 +262,10 @@ pub struct Actor {
 /// joint over (rotation, length) instead of the length marginal, see [`soft_targets`]);
 /// elsewhere (walking to a target, Stop) and with temperature 0, the one-hot of its action.
 pub struct Teacher {
-    tables: Arc<ReachTables>,
+    space: ActionSpace,
+    /// The world's kinematic tables the oracles read (`World::reach_tables`), taken at the
+    /// first `label` and again when the stage changes.
+    tables: Option<Arc<ReachTables>>,
     oracles: Vec<Oracle>,
     pub temperature: f32,
     /// The explorer's frontier weight (`Oracle::explorer`), `None` for the oracle.
@@ -276,28 +279,20 @@ pub struct Teacher {
 impl Teacher {
     /// `frontier`: the explorer's weight (`None`: the oracle); `lookahead`: whether it
     /// looks a second step ahead.
-    pub fn new(space: ActionSpace, stage: u8, envs: usize, temperature: f32, frontier: Option<f32>, lookahead: bool, length_head: LengthHead) -> Teacher {
-        let tables = Arc::new(ReachTables::new(space, stage));
-        let mut t = Teacher { oracles: Vec::new(), tables, temperature, frontier, lookahead, length_head };
-        t.oracles = (0..envs).map(|_| t.planner()).collect();
-        t
-    }
-
-    /// One planner of this teacher's kind, on its tables.
-    fn planner(&self) -> Oracle {
-        Oracle::planner(Arc::clone(&self.tables), self.frontier).with_lookahead(self.lookahead)
+    pub fn new(space: ActionSpace, temperature: f32, frontier: Option<f32>, lookahead: bool, length_head: LengthHead) -> Teacher {
+        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head }
     }
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
     /// distributions (`head_sizes` summed per env). The oracles read the world's kinematic
     /// tables (`World::reach_tables`), shared with the per-motion inputs.
     pub fn label(&mut self, envs: &[Env], stage: u8) -> (Vec<Action>, Vec<f32>) {
-        let shared = envs.first().map(|e| e.world().reach_tables(self.tables.space, stage));
-        if let Some(tables) = shared.filter(|t| !Arc::ptr_eq(t, &self.tables) || self.oracles.len() != envs.len()) {
-            self.tables = tables;
-            self.oracles = (0..envs.len()).map(|_| self.planner()).collect();
+        let shared = envs.first().map(|e| e.world().reach_tables(self.space, stage));
+        if let Some(tables) = shared.filter(|t| !self.tables.as_ref().is_some_and(|o| Arc::ptr_eq(t, o)) || self.oracles.len() != envs.len()) {
+            self.oracles = (0..envs.len()).map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead)).collect();
+            self.tables = Some(tables);
         }
-        let space = self.tables.space;
+        let space = self.space;
         let (temp, length_head) = (self.temperature, self.length_head);
         let rows: Vec<(Action, Vec<f32>)> = envs
             .par_iter()

@@ -73,7 +73,5 @@ fn seen_gain(env: &Env, s: &EnvScene, p: u32, h: u16) -> f32 {
 /// The worth of what the view from `(p, h)` shows that the episode has not been shown, over
 /// the size of the view's cone (at most 1).
 fn unseen_worth(env: &Env, s: &EnvScene, view: &SceneView, p: u32, h: u16) -> f32 {
-    let mem = env.ego_memory();
-    let worth: f32 = view.shown(s, p, h).filter(|&k| !mem.is_shown(k)).map(|k| view.value(k)).sum();
-    worth / view.cone_len(h).max(1) as f32
+    env.ego_memory().shown.unseen_worth(view, s, p, h) / view.cone_len(h).max(1) as f32
 }

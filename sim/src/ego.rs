@@ -98,9 +98,9 @@ impl EgoConfig {
 pub struct EgoMemory {
     seen: BTreeSet<(i32, i32)>,
     visited: BTreeSet<(i32, i32)>,
-    /// Per cell of the scene's frontier grid (`frontier::SceneView`, kept with the per-motion
-    /// inputs only): whether a view of the episode has shown it.
-    shown: Vec<bool>,
+    /// The cells of the scene's frontier grid (`frontier::SceneView`) the episode's views
+    /// have shown (kept with the per-motion inputs only).
+    pub shown: crate::frontier::Shown,
     pub collided: bool,
     pub travelled: f32,
 }
@@ -142,21 +142,6 @@ impl EgoMemory {
     /// Whether the episode has seen cell `k` (`cell_key`).
     pub fn is_seen(&self, k: (i32, i32)) -> bool {
         self.seen.contains(&k)
-    }
-
-    /// Whether a view of the episode has shown cell `k` of the frontier grid.
-    pub fn is_shown(&self, k: usize) -> bool {
-        self.shown.get(k).copied().unwrap_or(false)
-    }
-
-    /// Records what the view from `(pos, h)` shows of the frontier grid `view` of scene `s`.
-    pub fn show(&mut self, view: &crate::frontier::SceneView, s: &crate::env::EnvScene, pos: u32, h: u16) {
-        if self.shown.len() != view.len() {
-            self.shown = vec![false; view.len()];
-        }
-        for k in view.shown(s, pos, h) {
-            self.shown[k] = true;
-        }
     }
 
     /// Records a view from `(x, z)` at `heading_deg`.

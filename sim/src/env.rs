@@ -290,7 +290,7 @@ impl Env {
             let (x, z) = s.space.position_xz(pos);
             self.ego.look(&world.cfg.ego, x, z, s.space.heading_deg(heading));
             if world.cfg.ego.motions {
-                self.ego.show(&world.views[scene], s, pos, heading);
+                self.ego.shown.show(&world.views[scene], s, pos, heading);
             }
         }
     }
@@ -364,7 +364,7 @@ impl Env {
                 let (x, z) = s.space.position_xz(self.pos);
                 self.ego.look(&cfg.ego, x, z, s.space.heading_deg(self.heading));
                 if cfg.ego.motions {
-                    self.ego.show(&world.views[self.scene], s, self.pos, self.heading);
+                    self.ego.shown.show(&world.views[self.scene], s, self.pos, self.heading);
                 }
             }
         }

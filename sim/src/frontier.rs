@@ -167,6 +167,37 @@ impl SceneView {
     }
 }
 
+/// An episode's memory of the cells of a scene's grid its views have shown: the explorer's
+/// and the egocentric memory's (`ego::EgoMemory`, for the per-motion inputs).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Shown(Vec<bool>);
+
+impl Shown {
+    pub fn clear(&mut self) {
+        self.0.clear();
+    }
+
+    /// Whether a view has shown cell `k`.
+    pub fn contains(&self, k: usize) -> bool {
+        self.0.get(k).copied().unwrap_or(false)
+    }
+
+    /// Records what the view from `(pos, h)` shows of `view`, the grid of scene `s`.
+    pub fn show(&mut self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) {
+        if self.0.len() != view.len() {
+            self.0 = vec![false; view.len()];
+        }
+        for k in view.shown(s, pos, h) {
+            self.0[k] = true;
+        }
+    }
+
+    /// The worth of what the view from `(pos, h)` would show that no view has shown yet.
+    pub fn unseen_worth(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
+        view.shown(s, pos, h).filter(|&k| !self.contains(k)).map(|k| view.value(k)).sum()
+    }
+}
+
 /// Per heading of the scene: the cell offsets a view from a cell's centre covers.
 fn view_cones(s: &EnvScene, cell: f32, view: f32) -> Vec<Vec<(i32, i32)>> {
     let r = (view / cell).ceil() as i32;

@@ -30,7 +30,7 @@
 use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
 use crate::error::ConfigError;
-use crate::frontier::SceneView;
+use crate::frontier::Shown;
 use crate::env::{Env, EnvScene};
 use crate::kinematics;
 use rand::Rng;
@@ -124,34 +124,11 @@ pub struct Oracle {
     lookahead: bool,
 }
 
-/// The cells of the scene's frontier grid (`frontier::SceneView`) an episode has been
-/// shown, and the weight of a cell's worth beside the visibility gains.
+/// The explorer's memory of what its episode's views have shown, and the weight of an
+/// unseen cell's worth beside the visibility gains.
 struct Frontier {
     weight: f32,
-    seen: Vec<bool>,
-}
-
-impl Frontier {
-    fn new(weight: f32) -> Frontier {
-        Frontier { weight, seen: Vec::new() }
-    }
-
-    /// Clears the memory for an episode on the grid `view`.
-    fn reset(&mut self, view: &SceneView) {
-        self.seen = vec![false; view.len()];
-    }
-
-    /// The worth of what the view from `(pos, h)` shows that no earlier view did.
-    fn unseen(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
-        view.shown(s, pos, h).filter(|&k| !self.seen[k]).map(|k| view.value(k)).sum()
-    }
-
-    /// Records the view from `(pos, h)`.
-    fn look(&mut self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) {
-        for k in view.shown(s, pos, h) {
-            self.seen[k] = true;
-        }
-    }
+    seen: Shown,
 }
 
 impl Oracle {
@@ -178,7 +155,7 @@ impl Oracle {
     /// The explorer: the planner on what the agent has observed, `frontier` per unseen
     /// cell's worth in view (see the module's header).
     pub fn explorer(tables: Arc<ReachTables>, frontier: f32) -> Oracle {
-        Oracle { explore: Some(Frontier::new(frontier)), ..Oracle::with_tables(tables) }
+        Oracle { explore: Some(Frontier { weight: frontier, seen: Shown::default() }), ..Oracle::with_tables(tables) }
     }
 
     /// The explorer with `Some(frontier)`, the oracle with `None`, on shared tables.
@@ -198,7 +175,7 @@ impl Oracle {
 
     /// The frontier term of the view from `(pos, h)` (0 for the oracle).
     fn frontier(&self, env: &Env, s: &EnvScene, pos: u32, h: u16) -> f32 {
-        self.explore.as_ref().map_or(0.0, |f| f.weight * f.unseen(&env.world().views[env.scene()], s, pos, h))
+        self.explore.as_ref().map_or(0.0, |f| f.weight * f.seen.unseen_worth(&env.world().views[env.scene()], s, pos, h))
     }
 
     /// The kinematic table of a scene for this oracle's action set (built once per scene).
@@ -214,7 +191,7 @@ impl Oracle {
             if let Some(f) = &mut self.explore {
                 // Any object it has seen may still need views: no ground truth is read.
                 self.useful = vec![true; s.n_objects];
-                f.reset(&env.world().views[env.scene()]);
+                f.seen.clear();
             } else {
                 let reach = self.reach(env, env.scene());
                 let cov = Coverage::of_start(env.world(), &reach, env.position(), env.heading());
@@ -326,7 +303,7 @@ impl Oracle {
         let (pos, h) = (env.position(), env.heading());
         match &mut self.explore {
             // The explorer cannot know that the graph is complete: it looks and goes on.
-            Some(f) => f.look(&world.views[env.scene()], s, pos, h),
+            Some(f) => f.seen.show(&world.views[env.scene()], s, pos, h),
             None if g.n_discovered >= g.n_gt_nodes => return space.stop(),
             None => {}
         }

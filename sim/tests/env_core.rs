@@ -351,8 +351,8 @@ fn the_per_motion_inputs_foretell_each_motion() {
             assert!((0.0..=1.0).contains(&x[3]));
             // The frontier: the worth of the cells the step's view newly shows.
             let view = &w.views[c.scene()];
-            let shown_before: Vec<bool> = (0..view.len()).map(|k| e.ego_memory().is_shown(k)).collect();
-            let new: f32 = (0..view.len()).filter(|&k| c.ego_memory().is_shown(k) && !shown_before[k]).map(|k| view.value(k)).sum();
+            let shown_before: Vec<bool> = (0..view.len()).map(|k| e.ego_memory().shown.contains(k)).collect();
+            let new: f32 = (0..view.len()).filter(|&k| c.ego_memory().shown.contains(k) && !shown_before[k]).map(|k| view.value(k)).sum();
             let cone = view.cone_len(c.heading()) as f32;
             assert!((x[3] * cone - new).abs() < 1e-3, "({r}, {l}) shows {new} of unseen worth, not {}", x[3] * cone);
             collisions += i.collided as u32;
