@@ -209,7 +209,7 @@ impl PolicyNet {
             ego: (c.ego_inputs > 0).then(|| nn::linear(p / "ego", c.ego_inputs - c.motion_inputs, c.ego_dim, Default::default())),
             motion: (c.motion_inputs > 0).then(|| {
                 let q = p / "motion";
-                let k = MOTION_FEATURES as i64;
+                let k = MOTION_FEATURES as i64 * if c.motion_norm { 2 } else { 1 };
                 let stop = nn::linear(&q / "stop", k, 2, Default::default());
                 // Near zero at first: the Stop prior holds.
                 tch::no_grad(|| {
@@ -328,6 +328,7 @@ impl PolicyNet {
         let z = self.post_norm.forward(&self.post.forward(y)).relu();
         let mut logits: Vec<Tensor> = self.heads.iter().map(|hd| hd.forward(&z)).collect();
         if let (Some(ms), Some(f)) = (&self.motion, &enc.motions) {
+            let f = &if self.cfg.motion_norm { relative_to_best(f) } else { f.shallow_clone() };
             // Joint logits J[r, l] = length head + motion score; the rotation head adds the
             // log-sum over lengths, so p(r) p(l | r) is softmax(rotation head + J) jointly.
             let score = ms.mlp.forward(f).squeeze_dim(-1) + (f * ms.weights.forward(&z).unsqueeze(1)).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
@@ -346,6 +347,15 @@ impl PolicyNet {
     }
 }
 
+/// Per-motion inputs `[M, 504, k]` beside themselves relative to the state's other motions
+/// (`net.motion_norm`): `(x - max) / (max - min + 0.001)` per input, `[M, 504, 2k]`.
+fn relative_to_best(f: &Tensor) -> Tensor {
+    let hi = f.amax([1i64].as_slice(), true);
+    let lo = f.amin([1i64].as_slice(), true);
+    let rel = (f - &hi) / ((&hi - lo) + 1e-3);
+    Tensor::cat(&[f.shallow_clone(), rel], -1)
+}
+
 /// Log-softmax over the admissible entries (`mask` true); inadmissible entries get -inf.
 pub fn masked_log_softmax(logits: &Tensor, mask: &Tensor) -> Tensor {
     logits.masked_fill(&mask.logical_not(), f64::NEG_INFINITY).log_softmax(-1, Kind::Float)
@@ -360,4 +370,34 @@ pub fn masked_entropy(logp: &Tensor, mask: &Tensor) -> Tensor {
 /// Number of trainable parameters.
 pub fn parameter_count(vs: &nn::VarStore) -> i64 {
     vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `net.motion_norm`: each input beside its place between the state's best and worst
+    /// motion, the same whatever the state's scale of gains.
+    #[test]
+    fn relative_inputs_put_the_best_motion_at_0_and_the_worst_at_minus_1() {
+        // Two states of three motions, two inputs: a gain, and an input equal everywhere.
+        let f = Tensor::from_slice(&[0.2f32, 1.0, 0.5, 1.0, 0.0, 1.0, 0.02, 0.0, 0.05, 0.0, 0.0, 0.0]).view([2, 3, 2]);
+        let r = relative_to_best(&f);
+        assert_eq!(r.size(), [2, 3, 4]);
+        let v: Vec<f32> = r.flatten(0, -1).try_into().unwrap();
+        // The raw inputs come first, unchanged.
+        assert_eq!(v[0..2], [0.2, 1.0]);
+        // State 0: gains 0.2, 0.5, 0 -> -0.6, 0, -1 (within the 0.001 guard).
+        let rel0 = [v[2], v[6], v[10]];
+        for (x, want) in rel0.iter().zip([-0.3 / 0.501, 0.0, -0.5 / 0.501]) {
+            assert!((x - want).abs() < 1e-5, "{rel0:?}");
+        }
+        // An input equal over the motions is 0 for all of them.
+        assert!([v[3], v[7], v[11]].iter().all(|x| x.abs() < 1e-6));
+        // State 1 holds gains a tenth of state 0's: nearly the same relative values.
+        let rel1 = [v[14], v[18], v[22]];
+        for (a, b) in rel0.iter().zip(&rel1) {
+            assert!((a - b).abs() < 0.03, "{rel0:?} {rel1:?}");
+        }
+    }
 }

@@ -106,6 +106,11 @@ pub struct NetConfig {
     pub use_graphs: bool,
     /// The MH length head (`independent`, the paper's, or `per_rotation`).
     pub length_head: LengthHead,
+    /// With the per-motion inputs: the motion scorer also reads each input relative to the
+    /// state's other motions, `(x - max) / (max - min + 0.001)` over the 504 (0 for the best
+    /// motion, -1 for the worst), so that a difference in gain of a hundredth between two
+    /// motions is as plain as one of a whole tau (an option beyond the paper).
+    pub motion_norm: bool,
 }
 
 impl Default for NetConfig {
@@ -144,6 +149,7 @@ impl NetConfig {
             use_rgb: true,
             use_graphs: true,
             length_head: LengthHead::Independent,
+            motion_norm: false,
         }
     }
 
@@ -176,6 +182,7 @@ impl NetConfig {
             use_rgb: true,
             use_graphs: true,
             length_head: LengthHead::Independent,
+            motion_norm: false,
         }
     }
 
@@ -235,6 +242,9 @@ impl NetConfig {
                 return Err(ConfigError::invalid("net.length_head", "the per-motion inputs ([env.ego] motions) score (rotation, length) pairs: use \"per_rotation\""));
             }
         }
+        if self.motion_norm && self.motion_inputs == 0 {
+            return Err(ConfigError::invalid("net.motion_norm", "normalises the per-motion inputs: needs [env.ego] motions = true"));
+        }
         if !self.use_graphs && self.ego_inputs == 0 {
             return Err(ConfigError::invalid("net.use_graphs", "false needs the egocentric inputs ([env.ego] enabled): the stagnation signal compares the GSSG embedding or the egocentric one"));
         }
@@ -286,6 +296,8 @@ mod tests {
         let motions = NetConfig { ego_inputs: 487 + n, motion_inputs: n, ..lean.clone() };
         assert_eq!(motions.validate().unwrap_err().key(), "net.length_head");
         NetConfig { length_head: LengthHead::PerRotation, ..motions.clone() }.validate().unwrap();
+        NetConfig { length_head: LengthHead::PerRotation, motion_norm: true, ..motions.clone() }.validate().unwrap();
+        assert_eq!(NetConfig { motion_norm: true, ..lean.clone() }.validate().unwrap_err().key(), "net.motion_norm");
         let short = NetConfig { length_head: LengthHead::PerRotation, motion_inputs: n - 4, ..motions };
         assert_eq!(short.validate().unwrap_err().key(), "net.motion_inputs");
         assert_eq!(NetConfig::small().head_widths(ActionSpace::Mh), vec![24, 21, 2]);
