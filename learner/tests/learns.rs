@@ -107,3 +107,26 @@ fn the_per_motion_student_follows_the_explorer() {
     assert!(agreement[0] < 0.02, "a fresh student does not know the explorer's choice: {:.3}", agreement[0]);
     assert!(late > 0.05, "after 12 blocks the student should take the explorer's motion in more than 5 % of its states: {late:.3}");
 }
+
+/// `net.motion_prior`: a fresh student whose motion weights start at the explorer's
+/// weighting of the per-motion inputs already moves as the explorer does in its first block
+/// (measured: it collides in 0.5 % of its steps against 66 % for the plain fresh student, and
+/// takes the explorer teacher's motion twenty times as often), where the plain fresh student
+/// draws nearly uniformly.
+#[test]
+fn a_motion_prior_starts_the_student_at_the_explorer() {
+    let dir = tempfile::tempdir().unwrap();
+    let first_block = |prior: f64| {
+        let mut cfg = config_in("recipe-motions.toml", dir.path());
+        cfg.data.train_procgen = 0;
+        cfg.train.eval_every = 0;
+        cfg.net.as_mut().expect("the config has a [net]").motion_prior = prior;
+        let mut t = Trainer::new(cfg, tch::Device::Cpu, Some(dir.path())).unwrap();
+        t.train_block().unwrap().0
+    };
+    let (plain, prior) = (first_block(0.0), first_block(1000.0));
+    eprintln!("first block, plain / net.motion_prior = 1000: collisions {:.3} / {:.3}, teacher agreement {:.3} / {:.3}, score {:.3} / {:.3}", plain.collision_rate, prior.collision_rate, plain.teacher_agreement, prior.teacher_agreement, plain.score, prior.score);
+    assert!(prior.collision_rate < 0.1 && plain.collision_rate > 0.3, "collisions: plain {:.3}, prior {:.3}", plain.collision_rate, prior.collision_rate);
+    assert!(prior.teacher_agreement > 5.0 * plain.teacher_agreement.max(0.002), "agreement: plain {:.3}, prior {:.3}", plain.teacher_agreement, prior.teacher_agreement);
+    assert!(prior.score > plain.score + 0.05, "training score: plain {:.3}, prior {:.3}", plain.score, prior.score);
+}

@@ -6,8 +6,9 @@
 //! Options beyond the paper (its configs leave them off): the egocentric inputs' embedding,
 //! a feed-forward core (`net.core = "mlp"`), an MH length head per rotation
 //! (`net.length_head = "per_rotation"`: `p(rotation) p(length | rotation)`), a score of each
-//! motion from its own inputs (`net.motion_inputs`), and a state vector without the RGB embedding
-//! or the graph encoders (`net.use_rgb`, `net.use_graphs`).
+//! motion from its own inputs (`net.motion_inputs`, its weights optionally started at the
+//! explorer's, `net.motion_prior`), and a state vector without the RGB embedding or the graph
+//! encoders (`net.use_rgb`, `net.use_graphs`).
 //!
 //! Parameters live under stable names (`rgb`, `depth`, `lssg`, `gssg`, `core`, `heads`, ...)
 //! so actor and learner load the same checkpoints.
@@ -17,7 +18,7 @@ use crate::graph::GraphEncoder;
 use crate::obs::ObsTensors;
 use crate::error::NetError;
 use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
-use essg_sim::affordance::MOTION_FEATURES;
+use essg_sim::affordance::{explorer_weights, MOTIONS};
 use tch::{nn, nn::Module, nn::RNN, Device, Kind, Tensor};
 
 enum RgbEncoder {
@@ -79,13 +80,15 @@ pub struct Encoded {
     /// The stagnation signal's input: the GSSG embedding `[M, graph_dim]` (the paper's), or
     /// the egocentric embedding `[M, ego_dim]` without `net.use_graphs`.
     pub gssg: Tensor,
-    /// The per-motion inputs `[M, 504, MOTION_FEATURES]` (`net.motion_inputs`).
+    /// The per-motion inputs `[M, 504, k]` (`net.motion_inputs`; k = 4, or 5 with the walk).
     pub motions: Option<Tensor>,
 }
 
 /// The score of each MH motion from its own inputs (`net.motion_inputs`): a small MLP of
 /// the inputs plus a state-dependent weighting of them, and the Stop head's term from the
-/// best value of each input over the motions (what is left to gain anywhere).
+/// best value of each input over the motions (what is left to gain anywhere). With
+/// `net.motion_prior` the weighting's bias starts at that multiple of the one-step
+/// explorer's weights, so a fresh policy already draws the explorer's kind of motion.
 struct MotionScorer {
     mlp: Mlp2,
     weights: nn::Linear,
@@ -209,7 +212,8 @@ impl PolicyNet {
             ego: (c.ego_inputs > 0).then(|| nn::linear(p / "ego", c.ego_inputs - c.motion_inputs, c.ego_dim, Default::default())),
             motion: (c.motion_inputs > 0).then(|| {
                 let q = p / "motion";
-                let k = MOTION_FEATURES as i64 * if c.motion_norm { 2 } else { 1 };
+                let per = c.motion_inputs / MOTIONS as i64;
+                let k = per * if c.motion_norm { 2 } else { 1 };
                 let stop = nn::linear(&q / "stop", k, 2, Default::default());
                 // Near zero at first: the Stop prior holds.
                 tch::no_grad(|| {
@@ -218,7 +222,18 @@ impl PolicyNet {
                         let _ = b.shallow_clone().zero_();
                     }
                 });
-                MotionScorer { mlp: Mlp2::new(&(&q / "mlp"), k, 32, 1), weights: nn::linear(&q / "weights", c.core_hidden, k, Default::default()), stop }
+                let weights = nn::linear(&q / "weights", c.core_hidden, k, Default::default());
+                if c.motion_prior > 0.0 {
+                    // The weights' bias starts at the explorer's weighting of the raw inputs.
+                    let w: Vec<f32> = explorer_weights(per as usize).iter().map(|&x| x * c.motion_prior as f32).collect();
+                    tch::no_grad(|| {
+                        if let Some(b) = &weights.bs {
+                            let _ = b.shallow_clone().zero_();
+                            b.narrow(0, 0, per).copy_(&Tensor::from_slice(&w).to_device(b.device()));
+                        }
+                    });
+                }
+                MotionScorer { mlp: Mlp2::new(&(&q / "mlp"), k, 32, 1), weights, stop }
             }),
             stag: Mlp2::new(&(p / "stagnation"), 3, c.stagnation_hidden, c.stagnation_dim),
             graphs: c.use_graphs.then(|| (GraphEncoder::new(&(p / "lssg"), c), GraphEncoder::new(&(p / "gssg"), c))),
@@ -265,7 +280,7 @@ impl PolicyNet {
             (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => {
                 let (m, k) = (self.cfg.motion_inputs, self.cfg.ego_inputs - self.cfg.motion_inputs);
                 if m > 0 {
-                    motions = Some(e.narrow(1, k, m).view([e.size()[0], (MH_ROTATIONS * MH_LENGTHS) as i64, MOTION_FEATURES as i64]));
+                    motions = Some(e.narrow(1, k, m).view([e.size()[0], MOTIONS as i64, m / MOTIONS as i64]));
                 }
                 Some(l.forward(&e.narrow(1, 0, k)).relu())
             }

@@ -9,7 +9,15 @@
 //!    the map's deficit channel shows);
 //! 3. the frontier: the worth of what the end pose's view would show that no view of the
 //!    episode has shown (`frontier::SceneView`: floor and the room's edges seen from in front
-//!    count 1 per cell, deeper cells 0.1), over the number of cells of a view's cone.
+//!    count 1 per cell, deeper cells 0.1), over the number of cells of a view's cone;
+//! 4. with `[env.ego] walk = true`, the explorer's walk: where no motion's own view gains
+//!    anything (each motion's `gain + frontier * worth - collision cost` at most 1e-4, the
+//!    explorer's own test), 1 for the motions that the explorer's walk toward the pose of
+//!    best gain per distance would take (`policy::walk_target`, `policy::walk_keys`: the
+//!    same target and the same ranking, the target chosen afresh each step), 0 elsewhere
+//!    and in every other state. Without it a student has nothing to go on where its
+//!    surroundings have been seen: the one-step explorer that takes a fixed arbitrary
+//!    motion there instead of walking falls from 0.904 to 0.778 held out.
 //!
 //! These are the terms the explorer (`policy::Oracle::explorer`) scores motions by, given
 //! to the network per motion, so that its length head can weigh them (`net.motion_inputs`)
@@ -19,38 +27,96 @@ use crate::actions::{Action, MH_LENGTHS, MH_ROTATIONS};
 use crate::coverage::Reach;
 use crate::env::{Env, EnvScene};
 use crate::frontier::SceneView;
-use crate::policy::Oracle;
+use crate::policy::{walk_keys, walk_target, Oracle, COLLISION_COST, EXPLORER_FRONTIER};
 use std::collections::HashMap;
 
-/// Inputs per motion.
+/// Inputs per motion (without the walk).
 pub const MOTION_FEATURES: usize = 4;
-/// Length of a step's per-motion block.
+/// Length of a step's per-motion block (without the walk).
 pub const MOTION_INPUTS: usize = MH_ROTATIONS * MH_LENGTHS * MOTION_FEATURES;
+/// The MH motions, rotation-major.
+pub const MOTIONS: usize = MH_ROTATIONS * MH_LENGTHS;
+/// The explorer's own test for a gain worth taking (`policy::Oracle::act`).
+const WORTH: f32 = 1e-4;
+
+/// Inputs per motion with or without the walk (`[env.ego] walk`).
+pub fn features_per_motion(walk: bool) -> usize {
+    MOTION_FEATURES + walk as usize
+}
+
+/// Length of a step's per-motion block with or without the walk.
+pub fn motion_inputs(walk: bool) -> usize {
+    MOTIONS * features_per_motion(walk)
+}
 /// The longest MH move, metres: the distance's unit.
 const LONGEST_MOVE: f32 = 2.0;
 
-/// The per-motion inputs of `env`'s current state (`MOTION_INPUTS` values), `reach` the
-/// scene's move table for the MH motions.
-pub fn motion_features(env: &Env, reach: &Reach) -> Vec<f32> {
+/// The cells of a view's cone at the default egocentric settings (90 degrees, 1.5 m, cells
+/// of 0.25 m: a quarter disc of radius 6 cells; each heading's count differs a little).
+pub const NOMINAL_CONE_CELLS: f32 = std::f32::consts::PI * 36.0 / 4.0;
+
+/// The one-step explorer's score of a motion as a weighting of its `features` inputs
+/// (`net.motion_prior`): the gain toward tau, the frontier weight per unseen cell's worth (the
+/// input is that worth over the cone's size, so a nominal cone's cells multiply it), the
+/// collision cost, and with the walk a hundredth of tau for the walk's motions (more than
+/// any score in the states where the walk is on, which are at most 1e-4). The explorer's
+/// two-step look-ahead is not in it.
+pub fn explorer_weights(features: usize) -> Vec<f32> {
+    let mut w = vec![-COLLISION_COST, 0.0, 1.0, EXPLORER_FRONTIER * NOMINAL_CONE_CELLS];
+    w.resize(features, 0.01);
+    w
+}
+
+/// The per-motion inputs of `env`'s current state (`motion_inputs(walk)` values), `reach`
+/// the scene's move table for the MH motions.
+pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
     let world = env.world();
     let s = &world.scenes[env.scene()];
     let (pos, h) = (env.position(), env.heading());
     let (x0, z0) = s.space.position_xz(pos);
     let view = &world.views[env.scene()];
-    let mut out = Vec::with_capacity(MOTION_INPUTS);
+    let k = features_per_motion(walk);
+    let mut out = Vec::with_capacity(MOTIONS * k);
     // Many motions end at the same pose (blocked ones, for one): each pose once.
     let mut ends: HashMap<(u32, u16), (f32, f32)> = HashMap::new();
-    for r in 0..MH_ROTATIONS as u8 {
-        for l in 0..MH_LENGTHS as u8 {
-            let a = Action::Multi { rotation: r, length: l, stop: false };
-            let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
-            let (x1, z1) = s.space.position_xz(p1);
-            let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
-            let (gain, unseen) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), unseen_worth(env, s, view, p1, h1)));
-            out.extend([collided as u8 as f32, covered, gain, unseen]);
+    let mut best = f32::NEG_INFINITY;
+    let motions: Vec<Action> = (0..MH_ROTATIONS as u8).flat_map(|r| (0..MH_LENGTHS as u8).map(move |l| Action::Multi { rotation: r, length: l, stop: false })).collect();
+    for &a in &motions {
+        let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
+        let (x1, z1) = s.space.position_xz(p1);
+        let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
+        let (gain, unseen) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), unseen_worth(env, s, view, p1, h1)));
+        if (p1, h1) != (pos, h) {
+            best = best.max(gain + EXPLORER_FRONTIER * unseen * view.cone_len(h1).max(1) as f32 - if collided { COLLISION_COST } else { 0.0 });
+        }
+        out.extend([collided as u8 as f32, covered, gain, unseen]);
+        if walk {
+            out.push(0.0);
+        }
+    }
+    if walk && best <= WORTH {
+        for m in walking(env, s, reach, view, &motions) {
+            out[m * k + MOTION_FEATURES] = 1.0;
         }
     }
     out
+}
+
+/// The motions (rotation-major indices, as `motions` are ordered) the explorer's walk would take from `env`'s pose:
+/// those of the least key toward the pose of best gain per distance (none when no
+/// reachable pose gains anything).
+fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView, motions: &[Action]) -> Vec<usize> {
+    let gain = |p: u32, h: u16| seen_gain(env, s, p, h) + EXPLORER_FRONTIER * env.ego_memory().shown.unseen_worth(view, s, p, h);
+    let Some(target) = walk_target(s, reach, env.position(), env.heading(), gain) else { return Vec::new() };
+    let Some(keys) = walk_keys(env, s, reach, motions, target) else { return Vec::new() };
+    let Some(least) = keys.iter().map(|k| k.1).min() else { return Vec::new() };
+    keys.iter()
+        .filter(|k| k.1 == least)
+        .filter_map(|k| match k.0 {
+            Action::Multi { rotation, length, .. } => Some(rotation as usize * MH_LENGTHS + length as usize),
+            _ => None,
+        })
+        .collect()
 }
 
 /// Visibility gain toward tau of a view from `(p, h)`, over the objects already seen.

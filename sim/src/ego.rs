@@ -14,7 +14,8 @@
 //!   fine cells' spacing): the memory of the rest of the room, beyond the fine map's reach;
 //! - `t / T`, whether the last step collided, and the distance it really travelled (in
 //!   units of the longest move, 2 m);
-//! - optionally (`motions = true`, MH) the per-motion inputs of `affordance`.
+//! - optionally (`motions = true`, MH) the per-motion inputs of `affordance`, with
+//!   `walk = true` a fifth one per motion, the explorer's walk.
 //!
 //! A cell counts as seen once its centre lay within `view_distance` of a visited pose and
 //! inside its 90-degree field of view (the visibility rule's frustum, without occlusion:
@@ -50,11 +51,15 @@ pub struct EgoConfig {
     pub coarse_cell: f32,
     /// Append the per-motion inputs (`affordance`, MH only) after the scalars.
     pub motions: bool,
+    /// With `motions`: a fifth input per motion, the explorer's walk (`affordance`): where
+    /// no motion gains anything from its own view, which motions the explorer's walk to the
+    /// best gain per distance would take (an option beyond the paper).
+    pub walk: bool,
 }
 
 impl Default for EgoConfig {
     fn default() -> Self {
-        EgoConfig { enabled: false, map_cells: 11, cell: 0.25, view_distance: 1.5, coarse_cells: 0, coarse_cell: 1.0, motions: false }
+        EgoConfig { enabled: false, map_cells: 11, cell: 0.25, view_distance: 1.5, coarse_cells: 0, coarse_cell: 1.0, motions: false, walk: false }
     }
 }
 
@@ -72,6 +77,9 @@ impl EgoConfig {
         if self.coarse_cells != 0 && (self.coarse_cells % 2 == 0 || !(3..=63).contains(&self.coarse_cells)) {
             return Err(ConfigError::invalid("ego.coarse_cells", format!("{}: use 0 (none) or an odd number from 3 to 63", self.coarse_cells)));
         }
+        if self.walk && !self.motions {
+            return Err(ConfigError::invalid("ego.walk", "is a per-motion input: needs motions = true"));
+        }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
             return Err(ConfigError::invalid("ego.coarse_cell", format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));
         }
@@ -85,7 +93,7 @@ impl EgoConfig {
 
     /// Length of the per-motion block at the end of the egocentric vector (0 when off).
     pub fn motion_len(&self) -> usize {
-        if self.enabled && self.motions { crate::affordance::MOTION_INPUTS } else { 0 }
+        if self.enabled && self.motions { crate::affordance::motion_inputs(self.walk) } else { 0 }
     }
 
     pub fn is_empty(&self) -> bool {

@@ -111,6 +111,12 @@ pub struct NetConfig {
     /// motion, -1 for the worst), so that a difference in gain of a hundredth between two
     /// motions is as plain as one of a whole tau (an option beyond the paper).
     pub motion_norm: bool,
+    /// With the per-motion inputs: the motion scorer's weights of its inputs start at this
+    /// multiple of the one-step explorer's (`affordance::explorer_weights`), so that a fresh
+    /// policy draws its motions from `softmax(motion_prior * explorer score)` instead of
+    /// uniformly, and training starts from the explorer's choices (an option beyond the
+    /// paper; 0, the default: the plain initialisation).
+    pub motion_prior: f64,
 }
 
 impl Default for NetConfig {
@@ -150,6 +156,7 @@ impl NetConfig {
             use_graphs: true,
             length_head: LengthHead::Independent,
             motion_norm: false,
+            motion_prior: 0.0,
         }
     }
 
@@ -183,6 +190,7 @@ impl NetConfig {
             use_graphs: true,
             length_head: LengthHead::Independent,
             motion_norm: false,
+            motion_prior: 0.0,
         }
     }
 
@@ -235,8 +243,9 @@ impl NetConfig {
             return Err(ConfigError::invalid("net.ego_inputs", "must be between 0 and 2^20"));
         }
         if self.motion_inputs != 0 {
-            if self.motion_inputs != crate::affordance::MOTION_INPUTS as i64 || self.ego_inputs <= self.motion_inputs {
-                return Err(ConfigError::invalid("net.motion_inputs", format!("{}: the per-motion block has {} inputs, within the egocentric ones ({})", self.motion_inputs, crate::affordance::MOTION_INPUTS, self.ego_inputs)));
+            let (plain, walk) = (crate::affordance::motion_inputs(false) as i64, crate::affordance::motion_inputs(true) as i64);
+            if ![plain, walk].contains(&self.motion_inputs) || self.ego_inputs <= self.motion_inputs {
+                return Err(ConfigError::invalid("net.motion_inputs", format!("{}: the per-motion block has {plain} inputs ({walk} with the walk), within the egocentric ones ({})", self.motion_inputs, self.ego_inputs)));
             }
             if self.length_head != LengthHead::PerRotation {
                 return Err(ConfigError::invalid("net.length_head", "the per-motion inputs ([env.ego] motions) score (rotation, length) pairs: use \"per_rotation\""));
@@ -244,6 +253,12 @@ impl NetConfig {
         }
         if self.motion_norm && self.motion_inputs == 0 {
             return Err(ConfigError::invalid("net.motion_norm", "normalises the per-motion inputs: needs [env.ego] motions = true"));
+        }
+        if !(self.motion_prior.is_finite() && (0.0..=1e4).contains(&self.motion_prior)) {
+            return Err(ConfigError::invalid("net.motion_prior", "must be between 0 and 10000"));
+        }
+        if self.motion_prior > 0.0 && self.motion_inputs == 0 {
+            return Err(ConfigError::invalid("net.motion_prior", "weighs the per-motion inputs: needs [env.ego] motions = true"));
         }
         if !self.use_graphs && self.ego_inputs == 0 {
             return Err(ConfigError::invalid("net.use_graphs", "false needs the egocentric inputs ([env.ego] enabled): the stagnation signal compares the GSSG embedding or the egocentric one"));
@@ -298,6 +313,14 @@ mod tests {
         NetConfig { length_head: LengthHead::PerRotation, ..motions.clone() }.validate().unwrap();
         NetConfig { length_head: LengthHead::PerRotation, motion_norm: true, ..motions.clone() }.validate().unwrap();
         assert_eq!(NetConfig { motion_norm: true, ..lean.clone() }.validate().unwrap_err().key(), "net.motion_norm");
+        NetConfig { length_head: LengthHead::PerRotation, motion_prior: 100.0, ..motions.clone() }.validate().unwrap();
+        assert_eq!(NetConfig { motion_prior: 100.0, ..lean.clone() }.validate().unwrap_err().key(), "net.motion_prior");
+        for bad in [-1.0, f64::NAN, 1e5] {
+            let c = NetConfig { length_head: LengthHead::PerRotation, motion_prior: bad, ..motions.clone() };
+            assert_eq!(c.validate().unwrap_err().key(), "net.motion_prior", "{bad}");
+        }
+        let n5 = crate::affordance::motion_inputs(true) as i64;
+        NetConfig { length_head: LengthHead::PerRotation, ego_inputs: 487 + n5, motion_inputs: n5, ..motions.clone() }.validate().unwrap();
         let short = NetConfig { length_head: LengthHead::PerRotation, motion_inputs: n - 4, ..motions };
         assert_eq!(short.validate().unwrap_err().key(), "net.motion_inputs");
         assert_eq!(NetConfig::small().head_widths(ActionSpace::Mh), vec![24, 21, 2]);

@@ -88,7 +88,7 @@ pub fn observe(env: &Env) -> StepObs {
         let below: Vec<(f32, f32, f32)> = g.nodes().filter(|&(o, v)| v < tau && g.is_gt_node(o)).map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v)).collect();
         let mut v = env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps() as f32 / world.cfg.max_steps as f32);
         if ego.motions {
-            v.extend(crate::affordance::motion_features(env, &world.motion_reach().get(world, env.scene())));
+            v.extend(crate::affordance::motion_features(env, &world.motion_reach().get(world, env.scene()), ego.walk));
         }
         v
     } else {

@@ -20,6 +20,8 @@
 //! (`frontier::SceneView`: floor cells of 0.25 m, and the room's edges seen from in front,
 //! worth 1 each, deeper cells 0.1). It walks to the best known gain or unseen territory per
 //! distance, and stops when no reachable pose adds either.
+//! The walk's target and its ranking of the motions (`walk_target`, `walk_keys`) are shared
+//! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`).
 //!
 //! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
 //! to the target, so where no move along the target's heading shortened the lattice
@@ -41,6 +43,9 @@ use std::sync::Arc;
 /// training kitchens of the `small` cache 0.0003, 0.001 and 0.003 gave Node Recall 0.934,
 /// 0.928 and 0.925; above 0.001 unseen territory outbids completing the objects seen).
 pub const EXPLORER_FRONTIER: f32 = 0.001;
+
+/// What a colliding motion costs in the planners' scores (beside gains toward tau).
+pub const COLLISION_COST: f32 = 0.01;
 
 /// How the reference planners plan: the explorer's frontier weight, and whether the oracle
 /// and the explorer look a second step ahead (the default) or choose greedily by the first.
@@ -315,7 +320,7 @@ impl Oracle {
         if env.steps().saturating_sub(self.last_change.0) > 2 * s.space.num_positions() as u32 + 50 {
             return space.stop();
         }
-        let collision_cost = |col: bool| if col { 0.01 } else { 0.0 };
+        let collision_cost = |col: bool| if col { COLLISION_COST } else { 0.0 };
         let mut best: Option<(f32, Action)> = None;
         let motions = std::mem::take(&mut self.motions);
         let look = std::mem::take(&mut self.look);
@@ -367,7 +372,7 @@ impl Oracle {
     /// Walks towards the pose with the best gain per distance (in moves); `None` when no
     /// reachable pose gains anything.
     fn navigate(&mut self, env: &Env, s: &EnvScene) -> Option<Action> {
-        let (pos, h0, hs) = (env.position(), env.heading(), s.space.headings);
+        let (pos, h0) = (env.position(), env.heading());
         let reach = self.reach(env, env.scene());
         if let Some((t, th)) = self.target {
             if self.gain(env, s, &[(t, th)]) <= 1e-4 {
@@ -376,51 +381,16 @@ impl Oracle {
         }
         for _attempt in 0..2 {
             if self.target.is_none() {
-                let from = reach.distances(s, pos, h0, false);
-                let mut best: Option<(f32, u32, u16)> = None;
-                for p in 0..s.space.num_positions() as u32 {
-                    if from[p as usize] == u32::MAX {
-                        continue;
-                    }
-                    for h in reach.headings(s, h0) {
-                        let gain = self.gain(env, s, &[(p, h)]);
-                        if gain > 1e-4 {
-                            let v = gain / (1.0 + from[p as usize] as f32);
-                            if best.map_or(true, |(b, _, _)| v > b) {
-                                best = Some((v, p, h));
-                            }
-                        }
-                    }
-                }
-                let (_, t, th) = best?;
-                self.target = Some((t, th));
+                self.target = Some(walk_target(s, &reach, pos, h0, |p, h| self.gain(env, s, &[(p, h)]))?);
             }
-            let (t, th) = self.target?;
-            let to = reach.distances(s, t, h0, true);
-            if to[pos as usize] == u32::MAX {
+            let target = self.target?;
+            let Some(keys) = walk_keys(env, s, &reach, &self.motions, target) else {
                 self.target = None; // a one-way move took the agent out of its basin: choose again
                 continue;
-            }
-            // Lexicographic: moves left to the target; then, at the target, the heading
-            // error, or on the way whether the new heading has a translation that gets
-            // closer; then no collision. From any pose either a translation along the
-            // current heading gets closer or a turn in place faces one that does, so the
-            // distance falls at least every second action.
-            let mut choice: Option<((u32, u32, bool), Action)> = None;
-            for &a in &self.motions {
-                let Some((p1, h1, col)) = Self::motion(env, s, &reach, pos, h0, a) else { continue };
-                if (p1, h1) == (pos, h0) || to[p1 as usize] == u32::MAX {
-                    continue;
-                }
-                let d = to[p1 as usize];
-                let next = if p1 == t {
-                    ((h1 as i32 - th as i32).rem_euclid(hs as i32)).min((th as i32 - h1 as i32).rem_euclid(hs as i32)) as u32
-                } else if reach.succ[s.pose(p1, h1) as usize].iter().any(|&q| to[q as usize] < d) {
-                    0
-                } else {
-                    1
-                };
-                let key = (d, next, col);
+            };
+            // The first motion of the least key.
+            let mut choice: Option<(WalkKey, Action)> = None;
+            for (a, key) in keys {
                 if choice.map_or(true, |(k, _)| key < k) {
                     choice = Some((key, a));
                 }
@@ -429,4 +399,63 @@ impl Oracle {
         }
         None
     }
+}
+
+/// How far a motion leaves the walk from its target (lexicographic, less is better): moves
+/// left to the target; then, at the target, the heading error, or on the way whether the new
+/// heading has a translation that gets closer; then whether it collides.
+pub(crate) type WalkKey = (u32, u32, bool);
+
+/// The walk's target from `(pos, h0)`: the pose with the best `gain` per distance (in the
+/// moves the kinematics really make), among the poses whose gain is above 1e-4; `None` when
+/// no reachable pose gains anything.
+pub(crate) fn walk_target(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, mut gain: impl FnMut(u32, u16) -> f32) -> Option<(u32, u16)> {
+    let from = reach.distances(s, pos, h0, false);
+    let mut best: Option<(f32, u32, u16)> = None;
+    for p in 0..s.space.num_positions() as u32 {
+        if from[p as usize] == u32::MAX {
+            continue;
+        }
+        for h in reach.headings(s, h0) {
+            let g = gain(p, h);
+            if g > 1e-4 {
+                let v = g / (1.0 + from[p as usize] as f32);
+                if best.map_or(true, |(b, _, _)| v > b) {
+                    best = Some((v, p, h));
+                }
+            }
+        }
+    }
+    best.map(|(_, p, h)| (p, h))
+}
+
+/// The [`WalkKey`] of each of `motions` from the env's pose toward `target` (motions that
+/// leave the pose unchanged or end where the target cannot be reached are left out); `None`
+/// when the target cannot be reached from the env's position (a one-way move took the agent
+/// out of its basin). From any pose either a translation along the current heading gets
+/// closer or a turn in place faces one that does, so the distance falls at least every
+/// second action.
+pub(crate) fn walk_keys(env: &Env, s: &EnvScene, reach: &Reach, motions: &[Action], (t, th): (u32, u16)) -> Option<Vec<(Action, WalkKey)>> {
+    let (pos, h0, hs) = (env.position(), env.heading(), s.space.headings);
+    let to = reach.distances(s, t, h0, true);
+    if to[pos as usize] == u32::MAX {
+        return None;
+    }
+    let mut keys = Vec::with_capacity(motions.len());
+    for &a in motions {
+        let Some((p1, h1, col)) = Oracle::motion(env, s, reach, pos, h0, a) else { continue };
+        if (p1, h1) == (pos, h0) || to[p1 as usize] == u32::MAX {
+            continue;
+        }
+        let d = to[p1 as usize];
+        let next = if p1 == t {
+            ((h1 as i32 - th as i32).rem_euclid(hs as i32)).min((th as i32 - h1 as i32).rem_euclid(hs as i32)) as u32
+        } else if reach.succ[s.pose(p1, h1) as usize].iter().any(|&q| to[q as usize] < d) {
+            0
+        } else {
+            1
+        };
+        keys.push((a, (d, next, col)));
+    }
+    Some(keys)
 }

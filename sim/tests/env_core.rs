@@ -318,7 +318,7 @@ fn the_per_motion_inputs_foretell_each_motion() {
     let mut e = Env::new(Arc::clone(&w), vec![0, 1, 2, 3, 4], 4);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
     let motions = ActionSpace::Mh.motions(4);
-    let mut f = motion_features(&e, &w.motion_reach().get(&w, e.scene()));
+    let mut f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), false);
     for _ in 0..2000 {
         if e.steps() > 0 && f.chunks(MOTION_FEATURES).any(|x| x[2] > 0.0) {
             break;
@@ -327,7 +327,7 @@ fn the_per_motion_inputs_foretell_each_motion() {
         if e.step(a).unwrap().done {
             e.reset();
         }
-        f = motion_features(&e, &w.motion_reach().get(&w, e.scene()));
+        f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), false);
     }
     let tau = w.cfg.graph.tau;
     assert_eq!(f.len(), MOTION_INPUTS);
@@ -457,7 +457,7 @@ fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
         let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(false);
         e.reset();
         loop {
-            let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()));
+            let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), false);
             let a = x.act(&e);
             let view = &w.views[e.scene()];
             let score = |r: usize, l: usize, h1: u16| {
@@ -486,4 +486,52 @@ fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
         }
     }
     assert!(greedy > 30 && scored > 10_000, "{greedy} greedy choices, {scored} motions scored");
+}
+
+/// `[env.ego] walk`: the fifth per-motion input is the one-step explorer's walk. Along its own
+/// episodes on real kitchens, where it chooses among scored motions no motion has the walk's
+/// input; where it walks to a far target, its motion is one the input marks (the input
+/// chooses its target afresh each step, the explorer holds its own, so they may part after
+/// the first step of a walk: most of its walking steps must still agree).
+#[test]
+fn the_walk_input_marks_the_explorer_s_walk() {
+    use essg_sim::affordance::{features_per_motion, motion_features, motion_inputs, MOTION_FEATURES};
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::policy::EXPLORER_FRONTIER;
+    let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
+    assert!(EgoConfig { motions: false, ..ego.clone() }.validate().is_err(), "the walk is a per-motion input");
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
+    assert_eq!(w.cfg.ego.motion_len(), motion_inputs(true));
+    let k = features_per_motion(true);
+    let (mut greedy, mut walking, mut marked) = (0, 0, 0);
+    for scene in [0, 1, 2, 3, 4] {
+        let mut e = Env::new(Arc::clone(&w), vec![scene], 5);
+        let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(false);
+        for _ in 0..3 {
+            e.reset();
+            loop {
+                let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), true);
+                assert_eq!(f.len(), motion_inputs(true));
+                let walk: Vec<usize> = (0..f.len() / k).filter(|&m| f[m * k + MOTION_FEATURES] == 1.0).collect();
+                let a = x.act(&e);
+                match a {
+                    Action::Multi { stop: true, .. } => {}
+                    Action::Multi { rotation, length, .. } if x.last_scores.is_empty() => {
+                        walking += 1;
+                        marked += walk.contains(&(rotation as usize * 21 + length as usize)) as usize;
+                    }
+                    _ => {
+                        greedy += 1;
+                        assert!(walk.is_empty(), "a state with a motion worth taking has no walk");
+                    }
+                }
+                if e.step(a).unwrap().done {
+                    break;
+                }
+            }
+        }
+    }
+    eprintln!("{greedy} greedy steps, {walking} walking steps, {marked} of them marked");
+    assert!(greedy > 100 && walking >= 10, "{greedy} greedy and {walking} walking steps");
+    assert!(marked as f64 >= 0.8 * walking as f64, "the walk input marks {marked} of the explorer's {walking} walking motions");
 }
