@@ -27,7 +27,7 @@ use crate::actions::{Action, MH_LENGTHS, MH_ROTATIONS};
 use crate::coverage::Reach;
 use crate::env::{Env, EnvScene};
 use crate::frontier::SceneView;
-use crate::policy::{walk_keys, walk_target, Oracle, COLLISION_COST, EXPLORER_FRONTIER};
+use crate::policy::{walk_keys, walk_target, Oracle, COLLISION_COST, EXPLORER_FRONTIER, WORTH};
 use std::collections::HashMap;
 
 /// Inputs per motion (without the walk).
@@ -36,8 +36,6 @@ pub const MOTION_FEATURES: usize = 4;
 pub const MOTION_INPUTS: usize = MH_ROTATIONS * MH_LENGTHS * MOTION_FEATURES;
 /// The MH motions, rotation-major.
 pub const MOTIONS: usize = MH_ROTATIONS * MH_LENGTHS;
-/// The explorer's own test for a gain worth taking (`policy::Oracle::act`).
-const WORTH: f32 = 1e-4;
 
 /// Inputs per motion with or without the walk (`[env.ego] walk`).
 pub fn features_per_motion(walk: bool) -> usize {
@@ -80,8 +78,7 @@ pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
     // Many motions end at the same pose (blocked ones, for one): each pose once.
     let mut ends: HashMap<(u32, u16), (f32, f32)> = HashMap::new();
     let mut best = f32::NEG_INFINITY;
-    let motions: Vec<Action> = (0..MH_ROTATIONS as u8).flat_map(|r| (0..MH_LENGTHS as u8).map(move |l| Action::Multi { rotation: r, length: l, stop: false })).collect();
-    for &a in &motions {
+    for a in mh_motions() {
         let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
         let (x1, z1) = s.space.position_xz(p1);
         let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
@@ -95,20 +92,26 @@ pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
         }
     }
     if walk && best <= WORTH {
-        for m in walking(env, s, reach, view, &motions) {
+        for m in walking(env, s, reach, view) {
             out[m * k + MOTION_FEATURES] = 1.0;
         }
     }
     out
 }
 
-/// The motions (rotation-major indices, as `motions` are ordered) the explorer's walk would take from `env`'s pose:
+/// The MH motions without Stop, rotation-major (`rotation * 21 + length`).
+fn mh_motions() -> impl Iterator<Item = Action> {
+    (0..MH_ROTATIONS as u8).flat_map(|r| (0..MH_LENGTHS as u8).map(move |l| Action::Multi { rotation: r, length: l, stop: false }))
+}
+
+/// The motions (rotation-major indices) the explorer's walk would take from `env`'s pose:
 /// those of the least key toward the pose of best gain per distance (none when no
 /// reachable pose gains anything).
-fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView, motions: &[Action]) -> Vec<usize> {
+fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView) -> Vec<usize> {
+    let motions: Vec<Action> = mh_motions().collect();
     let gain = |p: u32, h: u16| seen_gain(env, s, p, h) + EXPLORER_FRONTIER * env.ego_memory().shown.unseen_worth(view, s, p, h);
     let Some(target) = walk_target(s, reach, env.position(), env.heading(), gain) else { return Vec::new() };
-    let Some(keys) = walk_keys(env, s, reach, motions, target) else { return Vec::new() };
+    let Some(keys) = walk_keys(env, s, reach, &motions, target) else { return Vec::new() };
     let Some(least) = keys.iter().map(|k| k.1).min() else { return Vec::new() };
     keys.iter()
         .filter(|k| k.1 == least)

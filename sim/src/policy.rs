@@ -46,6 +46,8 @@ pub const EXPLORER_FRONTIER: f32 = 0.001;
 
 /// What a colliding motion costs in the planners' scores (beside gains toward tau).
 pub const COLLISION_COST: f32 = 0.01;
+/// The least score (gain toward tau) the planners count as worth taking: below it they walk.
+pub const WORTH: f32 = 1e-4;
 
 /// How the reference planners plan: the explorer's frontier weight, and whether the oracle
 /// and the explorer look a second step ahead (the default) or choose greedily by the first.
@@ -361,7 +363,7 @@ impl Oracle {
         self.motions = motions;
         self.look = look;
         match best {
-            Some((score, a)) if score > 1e-4 => a,
+            Some((score, a)) if score > WORTH => a,
             _ => {
                 self.last_scores.clear();
                 self.navigate(env, s).unwrap_or(space.stop())
@@ -375,7 +377,7 @@ impl Oracle {
         let (pos, h0) = (env.position(), env.heading());
         let reach = self.reach(env, env.scene());
         if let Some((t, th)) = self.target {
-            if self.gain(env, s, &[(t, th)]) <= 1e-4 {
+            if self.gain(env, s, &[(t, th)]) <= WORTH {
                 self.target = None;
             }
         }
@@ -407,7 +409,7 @@ impl Oracle {
 pub(crate) type WalkKey = (u32, u32, bool);
 
 /// The walk's target from `(pos, h0)`: the pose with the best `gain` per distance (in the
-/// moves the kinematics really make), among the poses whose gain is above 1e-4; `None` when
+/// moves the kinematics really make), among the poses whose gain is above [`WORTH`]; `None` when
 /// no reachable pose gains anything.
 pub(crate) fn walk_target(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, mut gain: impl FnMut(u32, u16) -> f32) -> Option<(u32, u16)> {
     let from = reach.distances(s, pos, h0, false);
@@ -418,7 +420,7 @@ pub(crate) fn walk_target(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, mut ga
         }
         for h in reach.headings(s, h0) {
             let g = gain(p, h);
-            if g > 1e-4 {
+            if g > WORTH {
                 let v = g / (1.0 + from[p as usize] as f32);
                 if best.map_or(true, |(b, _, _)| v > b) {
                     best = Some((v, p, h));
