@@ -6,8 +6,10 @@
 //! - `recipe_env_steps_per_s_end_to_end`: median over the timed blocks;
 //! - `recipe_collect_share`: the fraction of block time spent collecting;
 //! - the same two for `configs/recipe-motions.toml` (`recipe_motions_...`, the per-motion
-//!   inputs and the per-rotation length head), and `recipe_motions_speed_ratio`, its speed
-//!   over the recipe's measured in the same run.
+//!   inputs and the per-rotation length head) and for `configs/recipe-walk.toml`
+//!   (`recipe_walk_...`, with the walk input and the libtorch threads of its config: all
+//!   cores), and `recipe_motions_speed_ratio` / `recipe_walk_speed_ratio`, their speed over
+//!   the recipe's measured in the same run.
 //!
 //! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12).
 
@@ -52,8 +54,10 @@ fn main() {
     let (rate, share) = measure(&root, "configs/recipe.toml", blocks);
     println!("recipe_env_steps_per_s_end_to_end: {rate:.0} steps/s");
     println!("recipe_collect_share: {share:.2} fraction");
-    let (m_rate, m_share) = measure(&root, "configs/recipe-motions.toml", blocks);
-    println!("recipe_motions_env_steps_per_s_end_to_end: {m_rate:.0} steps/s");
-    println!("recipe_motions_collect_share: {m_share:.2} fraction");
-    println!("recipe_motions_speed_ratio: {:.2} ratio", m_rate / rate);
+    for (name, config) in [("recipe_motions", "configs/recipe-motions.toml"), ("recipe_walk", "configs/recipe-walk.toml")] {
+        let (r, sh) = measure(&root, config, blocks);
+        println!("{name}_env_steps_per_s_end_to_end: {r:.0} steps/s");
+        println!("{name}_collect_share: {sh:.2} fraction");
+        println!("{name}_speed_ratio: {:.2} ratio", r / rate);
+    }
 }

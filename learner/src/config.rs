@@ -142,11 +142,15 @@ pub struct TeacherConfig {
     /// planners' default); `false`: by the motion's own gain, a choice that the per-motion
     /// inputs (`[env.ego] motions`) hold all the terms of.
     pub lookahead: bool,
+    /// Whether the imitation teaches the MH Stop head too (the default); `false`: its
+    /// targets are left out and Stop is learnt from the reward alone (the explorer does not
+    /// know when the graph is complete, so it nearly never stops).
+    pub stop: bool,
 }
 
 impl Default for TeacherConfig {
     fn default() -> Self {
-        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true }
+        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true }
     }
 }
 
@@ -208,7 +212,7 @@ pub struct TrainConfig {
     /// own distribution).
     pub eval_temperature: f64,
     pub checkpoint_every: u64,
-    /// Intra-op threads of libtorch (0: libtorch's default).
+    /// Intra-op threads of libtorch (0: one per CPU this process may run on).
     pub threads: usize,
 }
 

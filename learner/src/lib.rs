@@ -231,9 +231,13 @@ impl Trainer {
     /// A trainer; `run_dir` is where spawned actors log, `None` for evaluation only (no
     /// actors at all).
     pub fn new(cfg: RunConfig, device: Device, run_dir: Option<&Path>) -> Result<Trainer> {
-        if cfg.train.threads > 0 {
-            tch::set_num_threads(cfg.train.threads as i32);
-        }
+        // Set either way: the setting is the process's, and an earlier trainer of this
+        // process (a benchmark's, a test's) may have left another.
+        let threads = match cfg.train.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        };
+        tch::set_num_threads(threads as i32);
         let cache = prepare_cache(&cfg)?;
         let world = World::new(&cache, cfg.env.clone())?;
         let mut train_pool = scene_pool(&world, &cfg.data.train_scenes, "data.train_scenes")?;
@@ -274,7 +278,7 @@ impl Trainer {
             (Some(_), ActorsMode::Local) => {
                 let mut a = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
                 if cfg.teacher.enabled() {
-                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, cfg.teacher.temperature as f32, cfg.teacher.frontier(), cfg.teacher.lookahead, net.cfg.length_head));
+                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, cfg.teacher.temperature as f32, cfg.teacher.frontier(), cfg.teacher.lookahead, net.cfg.length_head).teaching_stop(cfg.teacher.stop));
                 }
                 actor = Some(a);
             }

@@ -6,11 +6,12 @@
 //! stored in a run folder (checkpoint files, their manifest, the policy's card), `rollout`
 //! the batched actor that the
 //! in-process and remote actors share (it steps `essg_sim` envs with the network and cuts
-//! rollout chunks for the wire).
+//! rollout chunks for the wire), `memory` how the C allocator keeps the tensors libtorch frees.
 
 pub mod backbone;
 pub mod error;
 pub mod graph;
+pub mod memory;
 pub mod model;
 pub mod obs;
 pub mod params;

@@ -95,6 +95,25 @@ struct MotionScorer {
     stop: nn::Linear,
 }
 
+/// States per piece of the motion scorer's MLP: its hidden layer is `[rows, 504, 32]`, and
+/// a minibatch's in one piece (640 states, 41 MB) lies above glibc's largest mmap threshold
+/// (32 MB), so that every such tensor and its gradient were mapped and unmapped afresh, page
+/// by page, in every forward and backward pass. Pieces of 256 states (16.5 MB) come from
+/// the heap and are reused. The same products, row by row.
+const SCORER_ROWS: i64 = 256;
+
+impl MotionScorer {
+    /// The MLP's score of every motion, `[M, 504]`, in pieces of [`SCORER_ROWS`] states.
+    fn mlp_scores(&self, f: &Tensor) -> Tensor {
+        let m = f.size()[0];
+        if m <= SCORER_ROWS {
+            return self.mlp.forward(f).squeeze_dim(-1);
+        }
+        let parts: Vec<Tensor> = f.split(SCORER_ROWS, 0).iter().map(|c| self.mlp.forward(c).squeeze_dim(-1)).collect();
+        Tensor::cat(&parts, 0)
+    }
+}
+
 /// The core: the paper's LSTM, or feed-forward ReLU layers.
 enum Core {
     Lstm(nn::LSTM),
@@ -160,6 +179,7 @@ impl PolicyNet {
     /// Builds the network under `p`. `rgb_features` is the dimension of cached backbone
     /// features (0: the small RGB CNN on images).
     pub fn new(p: &nn::Path, cfg: &NetConfig, space: ActionSpace, rgb_features: i64) -> PolicyNet {
+        crate::memory::keep_freed_tensors();
         let c = cfg;
         let rgb = c.use_rgb.then(|| {
             if rgb_features > 0 {
@@ -346,7 +366,7 @@ impl PolicyNet {
             let f = &if self.cfg.motion_norm { relative_to_best(f) } else { f.shallow_clone() };
             // Joint logits J[r, l] = length head + motion score; the rotation head adds the
             // log-sum over lengths, so p(r) p(l | r) is softmax(rotation head + J) jointly.
-            let score = ms.mlp.forward(f).squeeze_dim(-1) + (f * ms.weights.forward(&z).unsqueeze(1)).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+            let score = ms.mlp_scores(f) + (f * ms.weights.forward(&z).unsqueeze(1)).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
             let joint = &logits[1] + score;
             let m = joint.size()[0];
             logits[0] = &logits[0] + joint.view([m, MH_ROTATIONS as i64, MH_LENGTHS as i64]).logsumexp([-1i64].as_slice(), false);
@@ -414,5 +434,26 @@ mod tests {
         for (a, b) in rel0.iter().zip(&rel1) {
             assert!((a - b).abs() < 0.03, "{rel0:?} {rel1:?}");
         }
+    }
+
+    /// The motion scorer's MLP in pieces of `SCORER_ROWS` states gives every state the
+    /// scores and the weights the gradients of the whole batch in one piece.
+    #[test]
+    fn the_scorer_in_pieces_scores_and_learns_as_in_one() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mlp = Mlp2::new(&(vs.root() / "m"), 5, 32, 1);
+        let scorer = MotionScorer { mlp, weights: nn::linear(vs.root() / "w", 4, 5, Default::default()), stop: nn::linear(vs.root() / "s", 5, 2, Default::default()) };
+        // Two full pieces and a partial one.
+        let m = 2 * SCORER_ROWS + 37;
+        let f = Tensor::randn([m, MOTIONS as i64, 5], (Kind::Float, Device::Cpu));
+        let pieces = scorer.mlp_scores(&f);
+        let whole = scorer.mlp.forward(&f).squeeze_dim(-1);
+        assert_eq!(pieces.size(), [m, MOTIONS as i64]);
+        assert!(f64::try_from((&pieces - &whole).abs().max()).unwrap() < 1e-6);
+        let grads = |t: &Tensor| Tensor::run_backward(&[(t * t).mean(Kind::Float)], &[&scorer.mlp.0.ws], false, false).remove(0);
+        let (g_pieces, g_whole) = (grads(&scorer.mlp_scores(&f)), grads(&scorer.mlp.forward(&f).squeeze_dim(-1)));
+        let scale = f64::try_from(g_whole.abs().max()).unwrap();
+        assert!(scale > 0.0);
+        assert!(f64::try_from((&g_pieces - &g_whole).abs().max()).unwrap() < 1e-4 * scale);
     }
 }

@@ -274,13 +274,22 @@ pub struct Teacher {
     pub lookahead: bool,
     /// The student's MH length head (`net.length_head`): the shape of the targets.
     pub length_head: LengthHead,
+    /// Whether the MH Stop head's targets are kept (`[teacher] stop`); `false`: they are
+    /// zero, so the imitation's cross entropy leaves that head to the reward.
+    pub stop: bool,
 }
 
 impl Teacher {
     /// `frontier`: the explorer's weight (`None`: the oracle); `lookahead`: whether it
     /// looks a second step ahead.
     pub fn new(space: ActionSpace, temperature: f32, frontier: Option<f32>, lookahead: bool, length_head: LengthHead) -> Teacher {
-        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head }
+        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head, stop: true }
+    }
+
+    /// With `false`, leaves the MH Stop head out of the targets (`[teacher] stop`).
+    pub fn teaching_stop(mut self, stop: bool) -> Teacher {
+        self.stop = stop;
+        self
     }
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
@@ -293,13 +302,19 @@ impl Teacher {
             self.tables = Some(tables);
         }
         let space = self.space;
-        let (temp, length_head) = (self.temperature, self.length_head);
+        let (temp, length_head, stop) = (self.temperature, self.length_head, self.stop);
         let rows: Vec<(Action, Vec<f32>)> = envs
             .par_iter()
             .zip(self.oracles.par_iter_mut())
             .map(|(e, o)| {
                 let a = o.act(e);
-                (a, soft_targets(space, a, &o.last_scores, temp, length_head))
+                let mut t = soft_targets(space, a, &o.last_scores, temp, length_head);
+                if !stop && space == ActionSpace::Mh {
+                    // The Stop head's block is the last (heads: rotation, length, stop).
+                    let n = t.len();
+                    t[n - 2..].fill(0.0);
+                }
+                (a, t)
             })
             .collect();
         let mut acts = Vec::with_capacity(rows.len());

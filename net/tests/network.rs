@@ -221,3 +221,23 @@ fn fresh_mh_policy(seed: i64, max_steps: u32) -> (nn::VarStore, PolicyNet, std::
     let needs = obs::visual_needs(&cfg, cache());
     (vs, netw, world, needs)
 }
+
+/// `[teacher] stop = false`: the teacher's targets for the MH Stop head are zero (so the
+/// imitation leaves that head to the reward), and those of the other heads are unchanged.
+#[test]
+fn a_teacher_that_does_not_teach_stop_leaves_the_stop_targets_out() {
+    use essg_net::rollout::Teacher;
+    use essg_sim::netconfig::LengthHead;
+    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
+    let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
+    let label = |stop: bool| Teacher::new(ActionSpace::Mh, 0.0, None, true, LengthHead::Independent).teaching_stop(stop).label(&b.envs, 4);
+    let ((acts, full), (acts_no, no_stop)) = (label(true), label(false));
+    assert_eq!(acts, acts_no, "the teacher's actions do not change");
+    let width = full.len() / acts.len();
+    assert_eq!(width, 24 + 21 + 2);
+    for (a, z) in full.chunks(width).zip(no_stop.chunks(width)) {
+        assert!((a[width - 2] + a[width - 1] - 1.0).abs() < 1e-6, "the Stop head's target is a distribution: {:?}", &a[width - 2..]);
+        assert_eq!(&z[width - 2..], &[0.0, 0.0]);
+        assert_eq!(&a[..width - 2], &z[..width - 2]);
+    }
+}
