@@ -466,6 +466,9 @@ impl RunConfig {
         if self.teacher.enabled() && self.train.algorithm != Algorithm::Ppo {
             return Err(inv("teacher.kind", "the oracle teacher is mixed into PPO: use train.algorithm = \"ppo\""));
         }
+        if !self.teacher.stop && self.env.action_space != essg_sim::actions::ActionSpace::Mh {
+            return Err(inv("teacher.stop", "leaves the targets of the MH Stop head out: use env.action_space = \"mh\""));
+        }
         if self.imitation.enabled && self.env.action_space != essg_sim::actions::ActionSpace::Sh16 {
             return Err(inv("imitation.enabled", "the expert demonstrates SH16 actions: use env.action_space = \"sh16\""));
         }

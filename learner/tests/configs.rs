@@ -76,6 +76,7 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("[train]\neval_temperature = 0.0\n", "train.eval_temperature"),
         ("[teacher]\nkind = \"explorer\"\nfrontier = 2.0\n", "teacher.frontier"),
         ("[teacher]\nkind = \"sage\"\n", "teacher.kind"),
+        ("[env]\naction_space = \"sh16\"\n[teacher]\nstop = false\n", "teacher.stop"),
         ("[ppo]\nepochs = 0\n", "ppo.epochs"),
         ("[env]\naction_space = \"sh16\"\n[curriculum]\nenabled = true\n", "curriculum.enabled"),
         ("[env]\naction_space = \"sh99\"\n", "action_space"),
