@@ -302,17 +302,19 @@ impl Teacher {
             self.tables = Some(tables);
         }
         let space = self.space;
-        let (temp, length_head, stop) = (self.temperature, self.length_head, self.stop);
+        let (temp, length_head) = (self.temperature, self.length_head);
+        // Without `[teacher] stop`: the width of the MH Stop head's block, the last of each
+        // row (heads: rotation, length, stop), whose targets are zeroed.
+        let unstop = (!self.stop && space == ActionSpace::Mh).then(|| length_head.head_widths(space)[2]);
         let rows: Vec<(Action, Vec<f32>)> = envs
             .par_iter()
             .zip(self.oracles.par_iter_mut())
             .map(|(e, o)| {
                 let a = o.act(e);
                 let mut t = soft_targets(space, a, &o.last_scores, temp, length_head);
-                if !stop && space == ActionSpace::Mh {
-                    // The Stop head's block is the last (heads: rotation, length, stop).
+                if let Some(w) = unstop {
                     let n = t.len();
-                    t[n - 2..].fill(0.0);
+                    t[n - w..].fill(0.0);
                 }
                 (a, t)
             })
