@@ -294,8 +294,11 @@ impl Teacher {
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
     /// distributions (`head_sizes` summed per env). The oracles read the world's kinematic
-    /// tables (`World::reach_tables`), shared with the per-motion inputs.
-    pub fn label(&mut self, envs: &[Env], stage: u8) -> (Vec<Action>, Vec<f32>) {
+    /// tables (`World::reach_tables`), shared with the per-motion inputs. `worth` holds, per
+    /// env, the frontier's worth of each motion's end view that the per-motion inputs of
+    /// these states counted (`obs::observe_with_worth`; empty: none), which the explorer reads
+    /// instead of counting it again (`Oracle::act_given`).
+    pub fn label(&mut self, envs: &[Env], worth: &[Vec<f32>], stage: u8) -> (Vec<Action>, Vec<f32>) {
         let shared = envs.first().map(|e| e.world().reach_tables(self.space, stage));
         if let Some(tables) = shared.filter(|t| !self.tables.as_ref().is_some_and(|o| Arc::ptr_eq(t, o)) || self.oracles.len() != envs.len()) {
             self.oracles = (0..envs.len()).map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead)).collect();
@@ -309,8 +312,9 @@ impl Teacher {
         let rows: Vec<(Action, Vec<f32>)> = envs
             .par_iter()
             .zip(self.oracles.par_iter_mut())
-            .map(|(e, o)| {
-                let a = o.act(e);
+            .enumerate()
+            .map(|(i, (e, o))| {
+                let a = o.act_given(e, worth.get(i).filter(|w| !w.is_empty()).map(|w| &w[..]));
                 let mut t = soft_targets(space, a, &o.last_scores, temp, length_head);
                 if let Some(w) = unstop {
                     let n = t.len();
@@ -367,6 +371,8 @@ pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, 
 /// What the actor decided for every env at one step.
 struct Decision {
     obs: Vec<StepObs>,
+    /// Per env, the frontier's worth of each motion's end view (the explorer teacher's).
+    worth: Vec<Vec<f32>>,
     /// Which envs began an episode with this observation.
     starts: Vec<bool>,
     actions: Vec<Action>,
@@ -411,11 +417,13 @@ impl Actor {
 
     /// Observations of `rows` with their stagnation inputs, and the encoded batch.
     /// `commit` updates the trackers and the stored GSSG embeddings (false for look-ahead).
-    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, ObsTensors, crate::Encoded), NetError> {
+    /// With them, each row's frontier worth of its motions' end views (`obs::observe_with_worth`).
+    #[allow(clippy::type_complexity)]
+    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, Vec<Vec<f32>>, ObsTensors, crate::Encoded), NetError> {
         // In parallel over the envs: the per-motion inputs (`[env.ego] motions`) cost a
         // few hundred view cones per env.
         let envs = &self.envs;
-        let mut o: Vec<StepObs> = rows.par_iter().map(|&e| obs::observe(&envs[e])).collect();
+        let (mut o, worth): (Vec<StepObs>, Vec<Vec<f32>>) = rows.par_iter().map(|&e| obs::observe_with_worth(&envs[e])).unzip();
         let refs: Vec<&StepObs> = o.iter().collect();
         let mut ot = ObsTensors::build(&refs, cache, self.needs, self.device)?;
         let enc = net.encode(&ot)?;
@@ -436,7 +444,7 @@ impl Actor {
         }
         let stag: Vec<f32> = o.iter().flat_map(|s| s.stagnation).collect();
         ot.stagnation = Tensor::from_slice(&stag).view([rows.len() as i64, 3]).to_device(self.device);
-        Ok((o, ot, enc))
+        Ok((o, worth, ot, enc))
     }
 
     /// Draws each env's action head by head (a `per_rotation` length head given the drawn
@@ -517,7 +525,7 @@ impl Actor {
     /// `all` is `0..envs`.
     fn decide(&mut self, net: &PolicyNet, cache: &Cache, masks: &[Tensor], all: &[usize]) -> Result<Decision, NetError> {
         let b = self.envs.len();
-        let (obs, ot, enc) = self.observe_rows(net, cache, all, true)?;
+        let (obs, worth, ot, enc) = self.observe_rows(net, cache, all, true)?;
         let fresh: Vec<i64> = self.fresh.iter().map(|&f| f as i64).collect();
         let st = Tensor::from_slice(&fresh).to_device(self.device);
         let (out, state) = net.core(&enc, &ot.stagnation, &st, 1, b as i64, &self.state);
@@ -525,7 +533,7 @@ impl Actor {
         let values: Vec<f32> = Vec::try_from(&out.value)?;
         self.state = state;
         let starts = std::mem::replace(&mut self.fresh, vec![false; b]);
-        Ok(Decision { obs, starts, actions, logp, values })
+        Ok(Decision { obs, worth, starts, actions, logp, values })
     }
 
     /// Collects `t` steps from every env with `net` at curriculum `stage`.
@@ -568,10 +576,10 @@ impl Actor {
         };
         let all: Vec<usize> = (0..b).collect();
         for step in 0..t {
-            let Decision { obs: o, starts, actions, logp, values } = self.decide(net, cache, &masks, &all)?;
+            let Decision { obs: o, worth, starts, actions, logp, values } = self.decide(net, cache, &masks, &all)?;
             blk.starts.extend(starts);
             if let Some(teacher) = &mut self.teacher {
-                let (acts, targets) = teacher.label(&self.envs, stage);
+                let (acts, targets) = teacher.label(&self.envs, &worth, stage);
                 blk.teacher.extend(acts);
                 blk.teacher_targets.extend(targets);
             }
@@ -659,7 +667,7 @@ impl Actor {
     /// Values of the current observations of `rows` from their current recurrent state,
     /// without changing any actor state.
     fn values_of(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize]) -> Result<Vec<f32>, NetError> {
-        let (_, ot, enc) = self.observe_rows(net, cache, rows, false)?;
+        let (_, _, ot, enc) = self.observe_rows(net, cache, rows, false)?;
         let idx = Tensor::from_slice(&rows.iter().map(|&r| r as i64).collect::<Vec<_>>()).to_device(self.device);
         let st = (self.state.0.index_select(1, &idx), self.state.1.index_select(1, &idx));
         let zeros = Tensor::zeros([rows.len() as i64], (Kind::Int64, self.device));

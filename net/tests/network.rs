@@ -230,7 +230,7 @@ fn a_teacher_that_does_not_teach_stop_leaves_the_stop_targets_out() {
     use essg_sim::netconfig::LengthHead;
     let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
     let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
-    let label = |stop: bool| Teacher::new(ActionSpace::Mh, 0.0, None, true, LengthHead::Independent).teaching_stop(stop).label(&b.envs, 4);
+    let label = |stop: bool| Teacher::new(ActionSpace::Mh, 0.0, None, true, LengthHead::Independent).teaching_stop(stop).label(&b.envs, &[], 4);
     let ((acts, full), (acts_no, no_stop)) = (label(true), label(false));
     assert_eq!(acts, acts_no, "the teacher's actions do not change");
     let width = full.len() / acts.len();
@@ -240,4 +240,41 @@ fn a_teacher_that_does_not_teach_stop_leaves_the_stop_targets_out() {
         assert_eq!(&z[width - 2..], &[0.0, 0.0]);
         assert_eq!(&a[..width - 2], &z[..width - 2]);
     }
+}
+
+/// The explorer teacher reads the frontier's worth of each motion's end view from what the
+/// per-motion inputs of the same states counted (`obs::observe_with_worth`): its actions and
+/// targets are those it gives when it counts the views itself, state by state along random
+/// walks, and another state's worth would change them (it is read, not ignored).
+#[test]
+fn the_explorer_teacher_given_the_inputs_worth_labels_as_it_does_alone() {
+    use essg_net::rollout::Teacher;
+    use essg_sim::actions::Action;
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::netconfig::LengthHead;
+    use essg_sim::policy::EXPLORER_FRONTIER;
+    let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
+    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let mut b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 23);
+    let teacher = || Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), false, LengthHead::PerRotation);
+    let (mut alone, mut given, mut swapped) = (teacher(), teacher(), teacher());
+    let mut differ = 0;
+    for step in 0..12u8 {
+        let worth: Vec<Vec<f32>> = b.envs.iter().map(|e| obs::observe_with_worth(e).1).collect();
+        assert!(worth.iter().all(|w| w.len() == essg_sim::affordance::MOTIONS));
+        let mut rotated = worth.clone();
+        rotated.rotate_left(1);
+        let (a, ta) = alone.label(&b.envs, &[], 4);
+        let (g, tg) = given.label(&b.envs, &worth, 4);
+        let (s, _) = swapped.label(&b.envs, &rotated, 4);
+        assert_eq!((a.clone(), ta), (g, tg), "step {step}: the same labels");
+        differ += a.iter().zip(&s).filter(|(x, y)| x != y).count();
+        for e in b.envs.iter_mut() {
+            let info = e.step(Action::Multi { rotation: (step * 5) % 24, length: 4 + step % 5, stop: false }).unwrap();
+            if info.done {
+                e.reset();
+            }
+        }
+    }
+    assert!(differ > 0, "another env's worth changes the labels");
 }

@@ -68,6 +68,14 @@ pub fn explorer_weights(features: usize) -> Vec<f32> {
 /// The per-motion inputs of `env`'s current state (`motion_inputs(walk)` values), `reach`
 /// the scene's move table for the MH motions.
 pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
+    motion_terms(env, reach, walk).0
+}
+
+/// [`motion_features`], and per motion (rotation-major) the frontier's worth of its end
+/// view as the explorer counts it (`Shown::unseen_worth`, before the cone's size divides
+/// it): what an explorer teacher of the same state reads instead of counting it again
+/// (`Oracle::act_given`).
+pub fn motion_terms(env: &Env, reach: &Reach, walk: bool) -> (Vec<f32>, Vec<f32>) {
     let world = env.world();
     let s = &world.scenes[env.scene()];
     let (pos, h) = (env.position(), env.heading());
@@ -75,6 +83,7 @@ pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
     let view = &world.views[env.scene()];
     let k = features_per_motion(walk);
     let mut out = Vec::with_capacity(MOTIONS * k);
+    let mut worths = Vec::with_capacity(MOTIONS);
     // Many motions end at the same pose (blocked ones, for one): each pose once.
     let mut ends: HashMap<(u32, u16), (f32, f32)> = HashMap::new();
     let mut best = f32::NEG_INFINITY;
@@ -82,11 +91,13 @@ pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
         let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
         let (x1, z1) = s.space.position_xz(p1);
         let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
-        let (gain, unseen) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), unseen_worth(env, s, view, p1, h1)));
+        let (gain, worth) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), env.ego_memory().shown.unseen_worth(view, s, p1, h1)));
+        let unseen = worth / view.cone_len(h1).max(1) as f32;
         if (p1, h1) != (pos, h) {
             best = best.max(gain + EXPLORER_FRONTIER * unseen * view.cone_len(h1).max(1) as f32 - if collided { COLLISION_COST } else { 0.0 });
         }
         out.extend([collided as u8 as f32, covered, gain, unseen]);
+        worths.push(worth);
         if walk {
             out.push(0.0);
         }
@@ -96,7 +107,7 @@ pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
             out[m * k + MOTION_FEATURES] = 1.0;
         }
     }
-    out
+    (out, worths)
 }
 
 /// The MH motions without Stop, rotation-major (`rotation * 21 + length`).
@@ -137,10 +148,4 @@ fn seen_gain(env: &Env, s: &EnvScene, p: u32, h: u16) -> f32 {
         gain += new.min(cfg.tau) - cur.min(cfg.tau);
     }
     gain
-}
-
-/// The worth of what the view from `(p, h)` shows that the episode has not been shown, over
-/// the size of the view's cone (at most 1).
-fn unseen_worth(env: &Env, s: &EnvScene, view: &SceneView, p: u32, h: u16) -> f32 {
-    env.ego_memory().shown.unseen_worth(view, s, p, h) / view.cone_len(h).max(1) as f32
 }

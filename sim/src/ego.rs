@@ -138,6 +138,42 @@ pub fn to_agent(heading_deg: f32, dx: f32, dz: f32) -> (f32, f32) {
     (dx * fx + dz * fz, dx * rx + dz * rz)
 }
 
+/// The seen (bit 0) and visited (bit 1) cells of a square window of world cells, for the
+/// maps' thousands of look-ups per step (a cell outside it is looked up in the sets).
+struct CellWindow<'a> {
+    mem: &'a EgoMemory,
+    i0: i32,
+    j0: i32,
+    w: i32,
+    bits: Vec<u8>,
+}
+
+impl<'a> CellWindow<'a> {
+    /// The window of the cells within `r` of `centre` along each axis.
+    fn around(mem: &'a EgoMemory, centre: (i32, i32), r: i32) -> CellWindow<'a> {
+        let (i0, j0, w) = (centre.0 - r, centre.1 - r, 2 * r + 1);
+        let mut bits = vec![0u8; (w * w) as usize];
+        for (set, bit) in [(&mem.seen, 1u8), (&mem.visited, 2u8)] {
+            for &(i, j) in set.range((i0, i32::MIN)..=(i0 + w - 1, i32::MAX)) {
+                if (j0..j0 + w).contains(&j) {
+                    bits[((i - i0) * w + (j - j0)) as usize] |= bit;
+                }
+            }
+        }
+        CellWindow { mem, i0, j0, w, bits }
+    }
+
+    /// Bit 0: cell `k` seen; bit 1: visited.
+    fn get(&self, k: (i32, i32)) -> u8 {
+        let (a, b) = (k.0 - self.i0, k.1 - self.j0);
+        if (0..self.w).contains(&a) && (0..self.w).contains(&b) {
+            self.bits[(a * self.w + b) as usize]
+        } else {
+            self.mem.seen.contains(&k) as u8 | (self.mem.visited.contains(&k) as u8) << 1
+        }
+    }
+}
+
 impl EgoMemory {
     pub fn clear(&mut self) {
         self.seen.clear();
@@ -174,13 +210,17 @@ impl EgoMemory {
         // The per-motion block (`motions`) is appended by the caller.
         let mut out = vec![0f32; cfg.len() - cfg.motion_len()];
         let fine = cfg.map_cells * cfg.map_cells * MAP_CHANNELS;
-        self.map_into(&mut out[..fine], cfg, space, (x, z, heading_deg), nodes, cfg.map_cells, cfg.cell, 1);
+        // Both maps read the seen and visited cells from one dense window around the agent.
+        let half = |n: usize, size: f32| (n / 2) as f32 * size + size / 2.0;
+        let extent = half(cfg.map_cells, cfg.cell).max(if cfg.coarse_cells > 0 { half(cfg.coarse_cells, cfg.coarse_cell) } else { 0.0 });
+        let win = CellWindow::around(self, cell_key(cfg.cell, x, z), (extent * std::f32::consts::SQRT_2 / cfg.cell).ceil() as i32 + 1);
+        Self::map_into(&win, &mut out[..fine], cfg, space, (x, z, heading_deg), nodes, cfg.map_cells, cfg.cell, 1);
         if cfg.coarse_cells > 0 {
             // An odd count keeps the samples off the fine cells' borders (the coarse map is
             // centred on the agent, which stands at a fine cell's centre on the lattice).
             let sub = ((cfg.coarse_cell / cfg.cell).round() as usize).max(1) | 1;
             let coarse = cfg.coarse_cells * cfg.coarse_cells * MAP_CHANNELS;
-            self.map_into(&mut out[fine..fine + coarse], cfg, space, (x, z, heading_deg), nodes, cfg.coarse_cells, cfg.coarse_cell, sub);
+            Self::map_into(&win, &mut out[fine..fine + coarse], cfg, space, (x, z, heading_deg), nodes, cfg.coarse_cells, cfg.coarse_cell, sub);
         }
         let k = out.len() - SCALARS;
         out[k] = t_frac;
@@ -194,7 +234,7 @@ impl EgoMemory {
     /// seen and blocked, and visited; channel 3 the deficit of the nodes in the cell
     /// (summed, at most 1).
     #[allow(clippy::too_many_arguments)]
-    fn map_into(&self, out: &mut [f32], cfg: &EgoConfig, space: &FreeSpace, pose: (f32, f32, f32), nodes: &[(f32, f32, f32)], n: usize, size: f32, sub: usize) {
+    fn map_into(win: &CellWindow, out: &mut [f32], cfg: &EgoConfig, space: &FreeSpace, pose: (f32, f32, f32), nodes: &[(f32, f32, f32)], n: usize, size: f32, sub: usize) {
         let (x, z, heading_deg) = pose;
         let c = (n / 2) as f32;
         let ((fx, fz), (rx, rz)) = frame(heading_deg);
@@ -210,12 +250,12 @@ impl EgoMemory {
                         let fwd = (c - a as f32 - da) * size;
                         let side = (b as f32 - c + db) * size;
                         let (wx, wz) = (x + fwd * fx + side * rx, z + fwd * fz + side * rz);
-                        let k = cell_key(cfg.cell, wx, wz);
-                        if self.seen.contains(&k) {
+                        let bits = win.get(cell_key(cfg.cell, wx, wz));
+                        if bits & 1 != 0 {
                             let ch = if space.is_free(wx, wz) { 0 } else { 1 };
                             out[plane(ch, a, b)] += w;
                         }
-                        if self.visited.contains(&k) {
+                        if bits & 2 != 0 {
                             out[plane(2, a, b)] += w;
                         }
                     }
@@ -294,5 +334,31 @@ mod tests {
         assert_eq!(f[plane(2, 4, 4)], 0.0, "the current pose is not visited yet");
         assert!((f[plane(3, 0, 4)] - 0.5).abs() < 1e-6, "the node's deficit lies 4 m ahead");
         assert_eq!(f[f.len() - 3], 0.5);
+    }
+
+    /// The maps read the seen and visited cells from a dense window around the agent: they
+    /// hold exactly what the sets' own look-ups give, at every pose of a walk.
+    #[test]
+    fn the_window_reads_the_maps_as_the_sets_do() {
+        let cfg = EgoConfig { enabled: true, coarse_cells: 9, coarse_cell: 1.0, ..EgoConfig::default() };
+        let scene = crate::procgen::generate(&Default::default(), 3);
+        let space = FreeSpace::build(&scene, &crate::freespace::LatticeParams::default());
+        let mut m = EgoMemory::default();
+        let nodes = [(0.5, 1.0, 0.5), (-2.0, 3.0, 1.0)];
+        let (fine, coarse) = (11 * 11 * MAP_CHANNELS, 9 * 9 * MAP_CHANNELS);
+        let mut marked = 0.0;
+        for k in 0..30 {
+            let (x, z, h) = ((k % 7) as f32 * 0.5 - 1.5, (k / 3) as f32 * 0.25 - 1.0, (k * 75 % 360) as f32);
+            m.look(&cfg, x, z, h);
+            let f = m.features(&cfg, &space, x, z, h, &nodes, 0.0);
+            // A window of one far cell: every look-up falls through to the sets.
+            let sets = CellWindow::around(&m, (10_000, 10_000), 0);
+            let mut want = vec![0f32; fine + coarse];
+            EgoMemory::map_into(&sets, &mut want[..fine], &cfg, &space, (x, z, h), &nodes, 11, cfg.cell, 1);
+            EgoMemory::map_into(&sets, &mut want[fine..], &cfg, &space, (x, z, h), &nodes, 9, 1.0, 5);
+            assert_eq!(&f[..fine + coarse], &want[..], "the maps at step {k}");
+            marked += want.iter().sum::<f32>();
+        }
+        assert!(marked > 100.0, "the walk's maps hold seen and visited cells ({marked})");
     }
 }

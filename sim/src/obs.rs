@@ -45,6 +45,13 @@ pub fn encode_prev_action(a: Option<Action>) -> [i64; 2] {
 
 /// The LSSG and GSSG of an env's current state (stagnation filled in by the caller).
 pub fn observe(env: &Env) -> StepObs {
+    observe_with_worth(env).0
+}
+
+/// [`observe`], and with the per-motion inputs (`[env.ego] motions`) the frontier's worth
+/// of each motion's end view (`affordance::motion_terms`; empty without them), which an
+/// explorer teacher of the same state reads instead of counting it again.
+pub fn observe_with_worth(env: &Env) -> (StepObs, Vec<f32>) {
     let world = env.world();
     let s = &world.scenes[env.scene()];
     let ego = &world.cfg.ego;
@@ -83,18 +90,21 @@ pub fn observe(env: &Env) -> StepObs {
             gssg.edges.push((index[a as usize], index[b as usize], r as u8));
         }
     }
+    let mut worth = Vec::new();
     let ego_vec = if ego.enabled {
         let tau = world.cfg.graph.tau;
         let below: Vec<(f32, f32, f32)> = g.nodes().filter(|&(o, v)| v < tau && g.is_gt_node(o)).map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v)).collect();
         let mut v = env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps() as f32 / world.cfg.max_steps as f32);
         if ego.motions {
-            v.extend(crate::affordance::motion_features(env, &world.motion_reach().get(world, env.scene()), ego.walk));
+            let (inputs, w) = crate::affordance::motion_terms(env, &world.motion_reach().get(world, env.scene()), ego.walk);
+            v.extend(inputs);
+            worth = w;
         }
         v
     } else {
         Vec::new()
     };
-    StepObs {
+    let o = StepObs {
         scene: env.scene() as u16,
         pose: env.pose(),
         prev_action: encode_prev_action(env.last_action()),
@@ -102,7 +112,8 @@ pub fn observe(env: &Env) -> StepObs {
         lssg,
         gssg,
         ego: ego_vec,
-    }
+    };
+    (o, worth)
 }
 
 /// Where the images and features of a pose come from: the cache on this host, or the

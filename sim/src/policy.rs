@@ -217,11 +217,20 @@ impl Oracle {
     /// with the environment's aggregation and redundancy rules (an object already observed
     /// from a position, in the episode or earlier in `poses`, adds nothing from it again).
     fn gain(&mut self, env: &Env, s: &EnvScene, poses: &[(u32, u16)]) -> f32 {
+        self.gain_from(env, s, poses, None)
+    }
+
+    /// [`Oracle::gain`], with the frontier's worth of the first pose's view already known
+    /// (`first_worth`, before the explorer's weight) instead of counted again.
+    fn gain_from(&mut self, env: &Env, s: &EnvScene, poses: &[(u32, u16)], first_worth: Option<f32>) -> f32 {
         // (object, global visibility so far) of the objects `poses` have seen
         self.scratch.clear();
         let mut gain = 0.0;
         for (k, &(pos, h)) in poses.iter().enumerate() {
-            gain += self.frontier(env, s, pos, h);
+            gain += match (k, first_worth, &self.explore) {
+                (0, Some(w), Some(f)) => f.weight * w,
+                _ => self.frontier(env, s, pos, h),
+            };
             for &(o, l) in s.local(s.pose(pos, h)) {
                 let earlier = || poses[..k].iter().any(|&(p, hh)| p == pos && s.local(s.pose(p, hh)).iter().any(|x| x.0 == o));
                 let Some((new, add)) = self.sighting(env, o as u32, l, pos, earlier) else { continue };
@@ -301,6 +310,16 @@ impl Oracle {
 
     /// The oracle's action for the env's current state.
     pub fn act(&mut self, env: &Env) -> Action {
+        self.act_given(env, None)
+    }
+
+    /// [`Oracle::act`], where the explorer reads the frontier's worth of each motion's end
+    /// view from `worth` (per MH motion, rotation-major: `affordance::motion_terms`, which
+    /// the per-motion inputs computed for the same state) instead of counting the view's
+    /// cells again: the same value, so the same scores and the same action. The oracle has
+    /// no frontier (`worth` is then not read); the second step of the look-ahead and the
+    /// walk count their views themselves.
+    pub fn act_given(&mut self, env: &Env, worth: Option<&[f32]>) -> Action {
         let space = env.world().cfg.action_space;
         self.begin_episode(env);
         self.last_scores.clear();
@@ -338,7 +357,8 @@ impl Oracle {
             let (g1, g2) = match seen.get(&(p1, h1)) {
                 Some(&v) => v,
                 None => {
-                    let g1 = self.gain(env, s, &[(p1, h1)]);
+                    let known = worth.and_then(|w| motion_index(a).and_then(|m| w.get(m)).copied());
+                    let g1 = self.gain_from(env, s, &[(p1, h1)], known);
                     let mut g2 = g1;
                     if left > 1 && self.lookahead {
                         for &b in &look {
@@ -400,6 +420,14 @@ impl Oracle {
             return choice.map(|c| c.1);
         }
         None
+    }
+}
+
+/// The rotation-major index of an MH motion (`rotation * 21 + length`).
+fn motion_index(a: Action) -> Option<usize> {
+    match a {
+        Action::Multi { rotation, length, stop: false } => Some(rotation as usize * crate::actions::MH_LENGTHS + length as usize),
+        _ => None,
     }
 }
 

@@ -488,6 +488,45 @@ fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
     assert!(greedy > 30 && scored > 10_000, "{greedy} greedy choices, {scored} motions scored");
 }
 
+/// The explorer reads the frontier's worth of its motions' end views from what the
+/// per-motion inputs of the same state counted (`Oracle::act_given`, the teacher's way)
+/// instead of counting it again: along its own episodes on real kitchens, one-step and
+/// two-step, it scores every motion as it does alone, to the last bit, and takes the same
+/// action in every state.
+#[test]
+fn the_explorer_given_the_inputs_worth_acts_as_it_does_alone() {
+    use essg_sim::affordance::{motion_terms, MOTIONS};
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::policy::EXPLORER_FRONTIER;
+    let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    for lookahead in [false, true] {
+        let (mut states, mut scored) = (0, 0);
+        for scene in [0, 2, 4] {
+            let mut e = Env::new(Arc::clone(&w), vec![scene], 7);
+            let explorer = || Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(lookahead);
+            let (mut alone, mut given) = (explorer(), explorer());
+            for _ in 0..2 {
+                e.reset();
+                loop {
+                    let (_, worth) = motion_terms(&e, &w.motion_reach().get(&w, e.scene()), true);
+                    assert_eq!(worth.len(), MOTIONS);
+                    let a = alone.act(&e);
+                    let b = given.act_given(&e, Some(&worth));
+                    assert_eq!(a, b, "lookahead {lookahead}, step {} of scene {scene}", e.steps());
+                    assert_eq!(alone.last_scores, given.last_scores, "the same scores");
+                    states += 1;
+                    scored += alone.last_scores.len();
+                    if e.step(a).unwrap().done {
+                        break;
+                    }
+                }
+            }
+        }
+        assert!(states >= 200 && scored > 10_000, "lookahead {lookahead}: {states} states, {scored} motions scored");
+    }
+}
+
 /// `[env.ego] walk`: the fifth per-motion input is the one-step explorer's walk. Along its own
 /// episodes on real kitchens, where it chooses among scored motions no motion has the walk's
 /// input; where it walks to a far target, its motion is one the input marks (the input
