@@ -92,9 +92,10 @@ pub fn motion_terms(env: &Env, reach: &Reach, walk: bool) -> (Vec<f32>, Vec<f32>
         let (x1, z1) = s.space.position_xz(p1);
         let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
         let (gain, worth) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), env.ego_memory().shown.unseen_worth(view, s, p1, h1)));
-        let unseen = worth / view.cone_len(h1).max(1) as f32;
+        let cone = view.cone_len(h1).max(1) as f32;
+        let unseen = worth / cone;
         if (p1, h1) != (pos, h) {
-            best = best.max(gain + EXPLORER_FRONTIER * unseen * view.cone_len(h1).max(1) as f32 - if collided { COLLISION_COST } else { 0.0 });
+            best = best.max(gain + EXPLORER_FRONTIER * unseen * cone - if collided { COLLISION_COST } else { 0.0 });
         }
         out.extend([collided as u8 as f32, covered, gain, unseen]);
         worths.push(worth);
@@ -115,6 +116,15 @@ fn mh_motions() -> impl Iterator<Item = Action> {
     (0..MH_ROTATIONS as u8).flat_map(|r| (0..MH_LENGTHS as u8).map(move |l| Action::Multi { rotation: r, length: l, stop: false }))
 }
 
+/// The rotation-major index of an MH motion (`rotation * 21 + length`; `None` for Stop and
+/// SH actions), the position of its block in the per-motion inputs.
+pub fn motion_index(a: Action) -> Option<usize> {
+    match a {
+        Action::Multi { rotation, length, stop: false } => Some(rotation as usize * MH_LENGTHS + length as usize),
+        _ => None,
+    }
+}
+
 /// The motions (rotation-major indices) the explorer's walk would take from `env`'s pose:
 /// those of the least key toward the pose of best gain per distance (none when no
 /// reachable pose gains anything).
@@ -126,10 +136,7 @@ fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView) -> Vec<usiz
     let Some(least) = keys.iter().map(|k| k.1).min() else { return Vec::new() };
     keys.iter()
         .filter(|k| k.1 == least)
-        .filter_map(|k| match k.0 {
-            Action::Multi { rotation, length, .. } => Some(rotation as usize * MH_LENGTHS + length as usize),
-            _ => None,
-        })
+        .filter_map(|k| motion_index(k.0))
         .collect()
 }
 

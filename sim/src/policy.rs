@@ -357,7 +357,7 @@ impl Oracle {
             let (g1, g2) = match seen.get(&(p1, h1)) {
                 Some(&v) => v,
                 None => {
-                    let known = worth.and_then(|w| motion_index(a).and_then(|m| w.get(m)).copied());
+                    let known = worth.and_then(|w| crate::affordance::motion_index(a).and_then(|m| w.get(m)).copied());
                     let g1 = self.gain_from(env, s, &[(p1, h1)], known);
                     let mut g2 = g1;
                     if left > 1 && self.lookahead {
@@ -420,14 +420,6 @@ impl Oracle {
             return choice.map(|c| c.1);
         }
         None
-    }
-}
-
-/// The rotation-major index of an MH motion (`rotation * 21 + length`).
-fn motion_index(a: Action) -> Option<usize> {
-    match a {
-        Action::Multi { rotation, length, stop: false } => Some(rotation as usize * crate::actions::MH_LENGTHS + length as usize),
-        _ => None,
     }
 }
 
