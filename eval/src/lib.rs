@@ -77,6 +77,13 @@ pub struct WorldArgs {
     /// Step budget of an episode (default: the paper's 40).
     #[arg(long)]
     pub max_steps: Option<u32>,
+    /// The explorer's frontier: the worth of an unseen floor cell against 1 for an edge cell
+    /// (`[env.ego] floor_worth`).
+    #[arg(long, default_value_t = 1.0)]
+    pub frontier_floor: f32,
+    /// The explorer's frontier: the worth of an unseen deep cell (`[env.ego] deep_worth`).
+    #[arg(long, default_value_t = essg_sim::frontier::DEEP_VALUE)]
+    pub frontier_deep: f32,
 }
 
 impl Default for WorldArgs {
@@ -91,6 +98,8 @@ impl Default for WorldArgs {
             seed: 7271,
             reference_kinematics: false,
             max_steps: None,
+            frontier_floor: 1.0,
+            frontier_deep: essg_sim::frontier::DEEP_VALUE,
         }
     }
 }
@@ -130,6 +139,7 @@ impl WorldArgs {
         action_space: space,
         kinematics: if reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
         max_steps: self.max_steps.unwrap_or(EnvConfig::default().max_steps),
+        ego: essg_sim::ego::EgoConfig { floor_worth: self.frontier_floor, deep_worth: self.frontier_deep, ..Default::default() },
         ..EnvConfig::default()
     };
     cfg.validate()?;

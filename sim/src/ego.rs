@@ -55,11 +55,28 @@ pub struct EgoConfig {
     /// no motion gains anything from its own view, which motions the explorer's walk to the
     /// best gain per distance would take (an option beyond the paper).
     pub walk: bool,
+    /// The frontier's worth of an unseen floor cell (`frontier::SceneView`), against 1 for an
+    /// edge cell: what the explorer and the per-motion inputs count (an option beyond the
+    /// paper; 1, the default, as before).
+    pub floor_worth: f32,
+    /// The frontier's worth of an unseen deep cell, against 1 for an edge cell.
+    pub deep_worth: f32,
 }
 
 impl Default for EgoConfig {
     fn default() -> Self {
-        EgoConfig { enabled: false, map_cells: 11, cell: 0.25, view_distance: 1.5, coarse_cells: 0, coarse_cell: 1.0, motions: false, walk: false }
+        EgoConfig {
+            enabled: false,
+            map_cells: 11,
+            cell: 0.25,
+            view_distance: 1.5,
+            coarse_cells: 0,
+            coarse_cell: 1.0,
+            motions: false,
+            walk: false,
+            floor_worth: 1.0,
+            deep_worth: crate::frontier::DEEP_VALUE,
+        }
     }
 }
 
@@ -79,6 +96,11 @@ impl EgoConfig {
         }
         if self.walk && !self.motions {
             return Err(ConfigError::invalid("ego.walk", "is a per-motion input: needs motions = true"));
+        }
+        for (key, w) in [("ego.floor_worth", self.floor_worth), ("ego.deep_worth", self.deep_worth)] {
+            if !(0.0..=1.0).contains(&w) {
+                return Err(ConfigError::invalid(key, format!("{w}: use 0 to 1 (an edge cell is worth 1)")));
+            }
         }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
             return Err(ConfigError::invalid("ego.coarse_cell", format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));

@@ -157,7 +157,7 @@ impl World {
         cfg.check_cache(cache)?;
         let scenes: Vec<EnvScene> = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
         let reach = Default::default();
-        let views = scenes.iter().map(|s| crate::frontier::SceneView::new(s, cfg.ego.cell, cfg.ego.view_distance)).collect();
+        let views = scenes.iter().map(|s| crate::frontier::SceneView::new(s, &cfg.ego)).collect();
         Ok(Arc::new(World { cfg, scenes, reach, views }))
     }
 

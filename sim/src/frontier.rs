@@ -6,7 +6,8 @@
 //! positions plus the view distance. A view from a pose covers the cells of its 90-degree
 //! cone of `view_distance` (`ego::in_view`, no occlusion). Cells fall in three classes, read
 //! from the reachable lattice alone (no object is looked at):
-//! - floor: a cell that holds a reachable position; shown by any view that covers it;
+//! - floor: a cell that holds a reachable position; shown by any view that covers it, worth
+//!   `floor_worth` of an edge cell (`[env.ego]`, 1 by default);
 //! - edge: a cell without one, but within `EDGE_CELLS` cells of one: the counters, cabinets
 //!   and furniture fronts that line the floor, where a kitchen's objects are. Its outward
 //!   normal points toward the nearby floor, and a view shows it only from in front: when the
@@ -14,7 +15,7 @@
 //!   (`FACE_COS`). Drawers and stove knobs are visible only from in front of their face, and
 //!   low drawers only from afar: a side view of a counter shows none of them;
 //! - deep: farther from the floor (walls, the inside of large furniture, outside the room),
-//!   shown by any view, worth `DEEP_VALUE` of a floor or edge cell.
+//!   shown by any view, worth `deep_worth` of an edge cell (`DEEP_VALUE` by default).
 //!
 //! Before, every cell of the grid was shown by any view that covered it and was worth the
 //! same. On the training kitchens FloorPlan1-27 (10 episodes each, `essg-eval --heldout
@@ -26,13 +27,22 @@
 //! deep cells worth nothing 0.868 (and the explorer stopped after 31 steps). Of the
 //! ground-truth nodes the earlier explorer missed on the held-out kitchens after 40 steps, all
 //! but one of 749 had never been seen, most of them drawers that 3-26 of a scene's poses see.
+//!
+//! Floor cells hold no objects: of the ground-truth nodes an explorer has seen, all but a
+//! few tenths of a percent are discovered at once (one view within about 1.5 m lifts most
+//! objects above tau), so Node Recall is the fraction of objects that a view has shown, and
+//! a view that shows floor shows nothing to find. With `floor_worth = 0` and `deep_worth =
+//! 0.05` (chosen on FloorPlan1-27, 10 episodes each) the explorer reached Node Recall 0.886
+//! after 25 steps and 0.943 after 40 there, against 0.861 and 0.928 with the defaults; held
+//! out (FloorPlan28-30, 30 episodes each) 0.865 and 0.912 against 0.816 and 0.913: the
+//! objects are found sooner, not more of them in the end (README, "The explorer").
 
-use crate::ego::{cell_key, in_view};
+use crate::ego::{cell_key, in_view, EgoConfig};
 use crate::env::EnvScene;
 
 /// How far (in cells, Chebyshev) a non-floor cell may lie from the floor to be an edge.
 pub const EDGE_CELLS: i32 = 2;
-/// The worth of a deep cell, against 1 for floor and edge cells.
+/// The default worth of a deep cell, against 1 for an edge cell (`[env.ego] deep_worth`).
 pub const DEEP_VALUE: f32 = 0.1;
 /// The least cosine between an edge cell's outward normal and the direction to a viewer
 /// that shows it (60 degrees).
@@ -56,8 +66,10 @@ pub struct SceneView {
 }
 
 impl SceneView {
-    /// The grid of scene `s` for cells of `cell` metres and views of `view` metres.
-    pub fn new(s: &EnvScene, cell: f32, view: f32) -> SceneView {
+    /// The grid of scene `s` for the cells, views and worths of `cfg` (`cell`, `view_distance`,
+    /// `floor_worth`, `deep_worth`).
+    pub fn new(s: &EnvScene, cfg: &EgoConfig) -> SceneView {
+        let (cell, view) = (cfg.cell, cfg.view_distance);
         let r = (view / cell).ceil() as i32;
         let keys: Vec<(i32, i32)> = (0..s.space.num_positions() as u32)
             .map(|p| {
@@ -80,13 +92,13 @@ impl SceneView {
             }
         }
         let is_floor = |a: i32, b: i32| a >= 0 && b >= 0 && a < size.0 && b < size.1 && floor[(a * size.1 + b) as usize];
-        v.value = vec![DEEP_VALUE; n];
+        v.value = vec![cfg.deep_worth; n];
         v.normal = vec![None; n];
         for a in 0..size.0 {
             for b in 0..size.1 {
                 let k = (a * size.1 + b) as usize;
                 if floor[k] {
-                    v.value[k] = 1.0;
+                    v.value[k] = cfg.floor_worth;
                     continue;
                 }
                 let near = (-EDGE_CELLS..=EDGE_CELLS).any(|da| (-EDGE_CELLS..=EDGE_CELLS).any(|db| is_floor(a + da, b + db)));

@@ -440,6 +440,67 @@ fn the_room_s_edges_are_shown_from_in_front_only() {
     assert!(front > 20 && side > 20, "the kitchens hold straight counters seen from in front ({front}) and from the side ({side})");
 }
 
+/// `[env.ego] floor_worth` and `deep_worth` set what the frontier's floor and deep cells are
+/// worth (edge cells stay 1), and the explorer and the per-motion inputs read them: with a
+/// floor worth of 0 a view that shows only floor is worth nothing, and the explorer's
+/// episodes change.
+#[test]
+fn the_frontier_s_worths_are_the_config_s() {
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::frontier::{Shown, DEEP_VALUE};
+    let plain = world(ActionSpace::Mh);
+    let ego = EgoConfig { floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let (mut floors, mut edges, mut deeps) = (0, 0, 0);
+    for si in 0..w.scenes.len() {
+        let (a, b) = (&plain.views[si], &w.views[si]);
+        let s = &w.scenes[si];
+        let cell = w.cfg.ego.cell;
+        let floor: std::collections::HashSet<(i32, i32)> = (0..s.space.num_positions() as u32)
+            .map(|p| {
+                let (x, z) = s.space.position_xz(p);
+                essg_sim::ego::cell_key(cell, x, z)
+            })
+            .collect();
+        assert_eq!(a.len(), b.len());
+        for k in 0..a.len() {
+            let expected = if floor.contains(&a.cell_of(k)) {
+                floors += 1;
+                0.0
+            } else if a.value(k) == DEEP_VALUE {
+                deeps += 1;
+                0.05
+            } else {
+                edges += 1;
+                1.0
+            };
+            assert_eq!(b.value(k), expected, "{}: cell {k}", s.name);
+            assert_eq!(a.normal(k), b.normal(k), "the facing rule does not depend on the worths");
+        }
+        // A view's unseen worth is the sum of its cells' worths: none from floor now.
+        let (p, h) = (0, 0);
+        let fresh = Shown::default();
+        let sum: f32 = b.shown(s, p, h).map(|k| b.value(k)).sum();
+        assert_eq!(fresh.unseen_worth(b, s, p, h), sum);
+        assert!(fresh.unseen_worth(a, s, p, h) > fresh.unseen_worth(b, s, p, h), "the start's own floor is worth something only by default");
+    }
+    assert!(floors > 100 && edges > 100 && deeps > 100, "each class is present ({floors}, {edges}, {deeps})");
+    // The explorer follows the worths: its first episode on a kitchen differs.
+    let path = |w: &Arc<World>| {
+        let mut e = Env::new(Arc::clone(w), vec![2], 5);
+        let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), essg_sim::policy::EXPLORER_FRONTIER);
+        let mut poses = Vec::new();
+        while !e.step(x.act(&e)).unwrap().done {
+            poses.push(e.pose());
+        }
+        poses
+    };
+    assert_ne!(path(&plain), path(&w), "the explorer reads the frontier's worths");
+    let bad = EgoConfig { floor_worth: -0.1, ..EgoConfig::default() };
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("ego.floor_worth"), "{err}");
+}
+
 /// The per-motion inputs hold every term of the one-step explorer's choice: along its own
 /// episodes on real kitchens, each motion it scores has the score `gain + frontier * worth -
 /// 0.01 * collided` read from that motion's inputs (worth = the frontier input times the
