@@ -8,8 +8,9 @@
 //!    was already observed from adds nothing under redundancy control; the nodes are those
 //!    the map's deficit channel shows);
 //! 3. the frontier: the worth of what the end pose's view would show that no view of the
-//!    episode has shown (`frontier::SceneView`: floor and the room's edges seen from in front
-//!    count 1 per cell, deeper cells 0.1), over the number of cells of a view's cone;
+//!    episode has shown (`frontier::SceneView`: the room's edges seen from in front count 1
+//!    per cell, floor and deeper cells `[env.ego] floor_worth` and `deep_worth`, by default 1
+//!    and 0.1), over the number of cells of a view's cone;
 //! 4. with `[env.ego] walk = true`, the explorer's walk: where no motion's own view gains
 //!    anything (each motion's `gain + frontier * worth - collision cost` at most 1e-4, the
 //!    explorer's own test), 1 for the motions that the explorer's walk toward the pose of

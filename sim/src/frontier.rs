@@ -28,14 +28,15 @@
 //! ground-truth nodes the earlier explorer missed on the held-out kitchens after 40 steps, all
 //! but one of 749 had never been seen, most of them drawers that 3-26 of a scene's poses see.
 //!
-//! Floor cells hold no objects: of the ground-truth nodes an explorer has seen, all but a
-//! few tenths of a percent are discovered at once (one view within about 1.5 m lifts most
-//! objects above tau), so Node Recall is the fraction of objects that a view has shown, and
-//! a view that shows floor shows nothing to find. With `floor_worth = 0` and `deep_worth =
-//! 0.05` (chosen on FloorPlan1-27, 10 episodes each) the explorer reached Node Recall 0.886
-//! after 25 steps and 0.943 after 40 there, against 0.861 and 0.928 with the defaults; held
-//! out (FloorPlan28-30, 30 episodes each) 0.865 and 0.912 against 0.816 and 0.913: the
-//! objects are found sooner, not more of them in the end (README, "The explorer").
+//! Floor cells hold no objects: of the ground-truth nodes an explorer has seen, all but about
+//! 1 % are discovered at once (one view within about 1.5 m lifts most objects above tau), so
+//! Node Recall is the fraction of objects that a view has shown, and a view that shows floor
+//! shows nothing to find. With `floor_worth = 0` and `deep_worth = 0.05` (chosen on
+//! FloorPlan1-27, 10 episodes each, `essg-eval --max-steps N --frontier-floor F
+//! --frontier-deep D`) the explorer reached Node Recall 0.885 after 25 steps and 0.943 after
+//! 40 there, against 0.862 and 0.928 with the defaults; held out (FloorPlan28-30, 30
+//! episodes each) 0.867 and 0.912 against 0.816 and 0.913: the objects are found sooner, not
+//! more of them in the end (README, "The frontier's worths").
 
 use crate::ego::{cell_key, in_view, EgoConfig};
 use crate::env::EnvScene;

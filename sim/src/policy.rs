@@ -17,9 +17,10 @@
 //! never reads the ground truth (not which objects exist, not which are coverable, not
 //! whether the graph is complete), and it adds a frontier term: `frontier` times the worth of
 //! what a pose's 90-degree, 1.5 m view shows that no earlier view of the episode did
-//! (`frontier::SceneView`: floor cells of 0.25 m, and the room's edges seen from in front,
-//! worth 1 each, deeper cells 0.1). It walks to the best known gain or unseen territory per
-//! distance, and stops when no reachable pose adds either.
+//! (`frontier::SceneView`: cells of 0.25 m, the room's edges seen from in front worth 1 each,
+//! floor and deeper cells by default 1 and 0.1, `[env.ego] floor_worth` and `deep_worth`). It
+//! walks to the best known gain or unseen territory per distance, and stops when no reachable
+//! pose adds either.
 //! The walk's target and its ranking of the motions (`walk_target`, `walk_keys`) are shared
 //! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`).
 //!

@@ -441,9 +441,8 @@ fn the_room_s_edges_are_shown_from_in_front_only() {
 }
 
 /// `[env.ego] floor_worth` and `deep_worth` set what the frontier's floor and deep cells are
-/// worth (edge cells stay 1), and the explorer and the per-motion inputs read them: with a
-/// floor worth of 0 a view that shows only floor is worth nothing, and the explorer's
-/// episodes change.
+/// worth (edge cells stay 1; the facing rule is unchanged), a view's unseen worth is the
+/// sum of its cells' worths, and the explorer follows them: its episode changes.
 #[test]
 fn the_frontier_s_worths_are_the_config_s() {
     use essg_sim::ego::EgoConfig;
