@@ -79,7 +79,7 @@ pub struct WorldArgs {
     pub max_steps: Option<u32>,
     /// The explorer's frontier: the worth of an unseen floor cell against 1 for an edge cell
     /// (`[env.ego] floor_worth`).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = essg_sim::frontier::FLOOR_VALUE)]
     pub frontier_floor: f32,
     /// The explorer's frontier: the worth of an unseen deep cell (`[env.ego] deep_worth`).
     #[arg(long, default_value_t = essg_sim::frontier::DEEP_VALUE)]
@@ -98,7 +98,7 @@ impl Default for WorldArgs {
             seed: 7271,
             reference_kinematics: false,
             max_steps: None,
-            frontier_floor: 1.0,
+            frontier_floor: essg_sim::frontier::FLOOR_VALUE,
             frontier_deep: essg_sim::frontier::DEEP_VALUE,
         }
     }

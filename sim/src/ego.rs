@@ -74,7 +74,7 @@ impl Default for EgoConfig {
             coarse_cell: 1.0,
             motions: false,
             walk: false,
-            floor_worth: 1.0,
+            floor_worth: crate::frontier::FLOOR_VALUE,
             deep_worth: crate::frontier::DEEP_VALUE,
         }
     }

@@ -43,6 +43,8 @@ use crate::env::EnvScene;
 
 /// How far (in cells, Chebyshev) a non-floor cell may lie from the floor to be an edge.
 pub const EDGE_CELLS: i32 = 2;
+/// The default worth of a floor cell, against 1 for an edge cell (`[env.ego] floor_worth`).
+pub const FLOOR_VALUE: f32 = 1.0;
 /// The default worth of a deep cell, against 1 for an edge cell (`[env.ego] deep_worth`).
 pub const DEEP_VALUE: f32 = 0.1;
 /// The least cosine between an edge cell's outward normal and the direction to a viewer

@@ -366,6 +366,17 @@ fn the_per_motion_inputs_foretell_each_motion() {
     assert!(gains > 0, "some motion adds to a seen node");
 }
 
+/// A scene's lattice positions by the world cell (`ego::cell_key`) of `cell` metres that holds
+/// each: the frontier's floor cells.
+fn positions_by_cell(s: &essg_sim::env::EnvScene, cell: f32) -> std::collections::HashMap<(i32, i32), u32> {
+    (0..s.space.num_positions() as u32)
+        .map(|p| {
+            let (x, z) = s.space.position_xz(p);
+            (essg_sim::ego::cell_key(cell, x, z), p)
+        })
+        .collect()
+}
+
 /// The frontier grid (`frontier::SceneView`) of a real kitchen: an edge cell of a straight
 /// counter is shown to a viewer 1 m in front of it facing it, and not to one beside the
 /// counter looking along it, though the cell lies in that view's cone; floor cells are shown
@@ -379,13 +390,7 @@ fn the_room_s_edges_are_shown_from_in_front_only() {
     let (mut front, mut side) = (0, 0);
     for (si, s) in w.scenes.iter().enumerate() {
         let view = &w.views[si];
-        // Lattice positions by world cell.
-        let at: std::collections::HashMap<(i32, i32), u32> = (0..s.space.num_positions() as u32)
-            .map(|p| {
-                let (x, z) = s.space.position_xz(p);
-                (cell_key(cell, x, z), p)
-            })
-            .collect();
+        let at = positions_by_cell(s, cell);
         // The heading that looks most nearly along (dx, dz).
         let facing = |dx: f32, dz: f32| {
             (0..s.space.headings)
@@ -454,16 +459,10 @@ fn the_frontier_s_worths_are_the_config_s() {
     for si in 0..w.scenes.len() {
         let (a, b) = (&plain.views[si], &w.views[si]);
         let s = &w.scenes[si];
-        let cell = w.cfg.ego.cell;
-        let floor: std::collections::HashSet<(i32, i32)> = (0..s.space.num_positions() as u32)
-            .map(|p| {
-                let (x, z) = s.space.position_xz(p);
-                essg_sim::ego::cell_key(cell, x, z)
-            })
-            .collect();
+        let floor = positions_by_cell(s, w.cfg.ego.cell);
         assert_eq!(a.len(), b.len());
         for k in 0..a.len() {
-            let expected = if floor.contains(&a.cell_of(k)) {
+            let expected = if floor.contains_key(&a.cell_of(k)) {
                 floors += 1;
                 0.0
             } else if a.value(k) == DEEP_VALUE {
