@@ -84,6 +84,10 @@ pub struct WorldArgs {
     /// The explorer's frontier: the worth of an unseen deep cell (`[env.ego] deep_worth`).
     #[arg(long, default_value_t = essg_sim::frontier::DEEP_VALUE)]
     pub frontier_deep: f32,
+    /// The explorer's frontier: the share of a cell's objects a view shows per distance band
+    /// over the view's 1.5 m, comma-separated (`[env.ego] sight`; none: all of it).
+    #[arg(long, value_delimiter = ',')]
+    pub frontier_sight: Vec<f32>,
 }
 
 impl Default for WorldArgs {
@@ -100,6 +104,7 @@ impl Default for WorldArgs {
             max_steps: None,
             frontier_floor: essg_sim::frontier::FLOOR_VALUE,
             frontier_deep: essg_sim::frontier::DEEP_VALUE,
+            frontier_sight: Vec::new(),
         }
     }
 }
@@ -139,7 +144,7 @@ impl WorldArgs {
         action_space: space,
         kinematics: if reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
         max_steps: self.max_steps.unwrap_or(EnvConfig::default().max_steps),
-        ego: essg_sim::ego::EgoConfig { floor_worth: self.frontier_floor, deep_worth: self.frontier_deep, ..Default::default() },
+        ego: essg_sim::ego::EgoConfig { floor_worth: self.frontier_floor, deep_worth: self.frontier_deep, sight: self.frontier_sight.clone(), ..Default::default() },
         ..EnvConfig::default()
     };
     cfg.validate()?;

@@ -8,8 +8,10 @@
 //! - the same two for `configs/recipe-motions.toml` (`recipe_motions_...`, the per-motion
 //!   inputs and the per-rotation length head) and for `configs/recipe-walk.toml`
 //!   (`recipe_walk_...`, with the walk input and the libtorch threads of its config: all
-//!   cores), and `recipe_motions_speed_ratio` / `recipe_walk_speed_ratio`, their speed over
-//!   the recipe's measured in the same run.
+//!   cores), for `configs/recipe-stop.toml` (`recipe_stop_...`, the two-step explorer as
+//!   teacher) and for `configs/recipe-ahead.toml` (`recipe_ahead_...`, with the look-ahead
+//!   input), and `recipe_motions_speed_ratio`, `recipe_walk_speed_ratio`, ..., their speed
+//!   over the recipe's measured in the same run.
 //!
 //! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12).
 
@@ -54,7 +56,12 @@ fn main() {
     let (rate, share) = measure(&root, "configs/recipe.toml", blocks);
     println!("recipe_env_steps_per_s_end_to_end: {rate:.0} steps/s");
     println!("recipe_collect_share: {share:.2} fraction");
-    for (name, config) in [("recipe_motions", "configs/recipe-motions.toml"), ("recipe_walk", "configs/recipe-walk.toml")] {
+    for (name, config) in [
+        ("recipe_motions", "configs/recipe-motions.toml"),
+        ("recipe_walk", "configs/recipe-walk.toml"),
+        ("recipe_stop", "configs/recipe-stop.toml"),
+        ("recipe_ahead", "configs/recipe-ahead.toml"),
+    ] {
         let (r, sh) = measure(&root, config, blocks);
         println!("{name}_env_steps_per_s_end_to_end: {r:.0} steps/s");
         println!("{name}_collect_share: {sh:.2} fraction");

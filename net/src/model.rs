@@ -80,7 +80,7 @@ pub struct Encoded {
     /// The stagnation signal's input: the GSSG embedding `[M, graph_dim]` (the paper's), or
     /// the egocentric embedding `[M, ego_dim]` without `net.use_graphs`.
     pub gssg: Tensor,
-    /// The per-motion inputs `[M, 504, k]` (`net.motion_inputs`; k = 4, or 5 with the walk).
+    /// The per-motion inputs `[M, 504, k]` (`net.motion_inputs`; k = 4, 5 with the walk, 6 with the look-ahead too).
     pub motions: Option<Tensor>,
 }
 

@@ -19,6 +19,16 @@
 //!    and in every other state. Without it a student has nothing to go on where its
 //!    surroundings have been seen: the one-step explorer that takes a fixed arbitrary
 //!    motion there instead of walking falls from 0.904 to 0.778 held out.
+//! 5. with `[env.ego] ahead = true` (and `walk`), the explorer's two-step look-ahead: what
+//!    the best second step after the motion adds to the score of its own view
+//!    (`policy::lookahead`, over the planners' coarse set of second steps: the second view's
+//!    frontier term and gain toward tau, counted as the first's, less its collision cost; at
+//!    least 0); 0 when one step is left. The two-step explorer scores a motion
+//!    `gain + frontier * worth + 0.8 * ahead - collision cost`: with this input its score
+//!    too is a weighting of the motion's inputs, so a student can follow the two-step
+//!    teacher (before, it took the teacher's motion in about 0.29 of its states, the
+//!    one-step teacher's in 0.50). The walk's test then counts the look-ahead as the
+//!    two-step explorer's does.
 //!
 //! These are the terms the explorer (`policy::Oracle::explorer`) scores motions by, given
 //! to the network per motion, so that its length head can weigh them (`net.motion_inputs`)
@@ -28,8 +38,10 @@ use crate::actions::{Action, MH_LENGTHS, MH_ROTATIONS};
 use crate::coverage::Reach;
 use crate::env::{Env, EnvScene};
 use crate::frontier::SceneView;
-use crate::policy::{walk_keys, walk_target, Oracle, COLLISION_COST, EXPLORER_FRONTIER, WORTH};
+use crate::actions::ActionSpace;
+use crate::policy::{look_set, lookahead, walk_keys, walk_target, Oracle, ViewMemo, COLLISION_COST, EXPLORER_FRONTIER, LOOKAHEAD, WORTH};
 use std::collections::HashMap;
+use std::sync::OnceLock;
 
 /// Inputs per motion (without the walk).
 pub const MOTION_FEATURES: usize = 4;
@@ -38,14 +50,29 @@ pub const MOTION_INPUTS: usize = MH_ROTATIONS * MH_LENGTHS * MOTION_FEATURES;
 /// The MH motions, rotation-major.
 pub const MOTIONS: usize = MH_ROTATIONS * MH_LENGTHS;
 
-/// Inputs per motion with or without the walk (`[env.ego] walk`).
-pub fn features_per_motion(walk: bool) -> usize {
-    MOTION_FEATURES + walk as usize
+/// Which inputs follow the first four per motion (`[env.ego] walk`, `ahead`; the
+/// look-ahead comes after the walk and needs it).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Extras {
+    pub walk: bool,
+    pub ahead: bool,
 }
 
-/// Length of a step's per-motion block with or without the walk.
-pub fn motion_inputs(walk: bool) -> usize {
-    MOTIONS * features_per_motion(walk)
+impl Extras {
+    /// The walk alone (`[env.ego] walk`), without the look-ahead.
+    pub fn walk(walk: bool) -> Extras {
+        Extras { walk, ahead: false }
+    }
+}
+
+/// Inputs per motion with the `extras`.
+pub fn features_per_motion(extras: Extras) -> usize {
+    MOTION_FEATURES + extras.walk as usize + extras.ahead as usize
+}
+
+/// Length of a step's per-motion block with the `extras`.
+pub fn motion_inputs(extras: Extras) -> usize {
+    MOTIONS * features_per_motion(extras)
 }
 /// The longest MH move, metres: the distance's unit.
 const LONGEST_MOVE: f32 = 2.0;
@@ -54,62 +81,90 @@ const LONGEST_MOVE: f32 = 2.0;
 /// of 0.25 m: a quarter disc of radius 6 cells; each heading's count differs a little).
 pub const NOMINAL_CONE_CELLS: f32 = std::f32::consts::PI * 36.0 / 4.0;
 
-/// The one-step explorer's score of a motion as a weighting of its `features` inputs
+/// The explorer's score of a motion as a weighting of its `features` inputs
 /// (`net.motion_prior`): the gain toward tau, the frontier weight per unseen cell's worth (the
 /// input is that worth over the cone's size, so a nominal cone's cells multiply it), the
-/// collision cost, and with the walk a hundredth of tau for the walk's motions (more than
-/// any score in the states where the walk is on, which are at most 1e-4). The explorer's
-/// two-step look-ahead is not in it.
+/// collision cost, with the walk a hundredth of tau for the walk's motions (more than any
+/// score in the states where the walk is on, which are at most 1e-4), and with the
+/// look-ahead its weight in the two-step score (`policy::LOOKAHEAD`). With four or five
+/// inputs this is the one-step explorer's score, with six the two-step explorer's.
 pub fn explorer_weights(features: usize) -> Vec<f32> {
-    let mut w = vec![-COLLISION_COST, 0.0, 1.0, EXPLORER_FRONTIER * NOMINAL_CONE_CELLS];
-    w.resize(features, 0.01);
+    let mut w = vec![-COLLISION_COST, 0.0, 1.0, EXPLORER_FRONTIER * NOMINAL_CONE_CELLS, 0.01, LOOKAHEAD];
+    w.truncate(features);
+    w.resize(features, 0.0);
     w
 }
 
-/// The per-motion inputs of `env`'s current state (`motion_inputs(walk)` values), `reach`
+/// The per-motion inputs of `env`'s current state (`motion_inputs(extras)` values), `reach`
 /// the scene's move table for the MH motions.
-pub fn motion_features(env: &Env, reach: &Reach, walk: bool) -> Vec<f32> {
-    motion_terms(env, reach, walk).0
+pub fn motion_features(env: &Env, reach: &Reach, extras: Extras) -> Vec<f32> {
+    motion_terms(env, reach, extras).0
 }
 
 /// [`motion_features`], and per motion (rotation-major) the frontier's worth of its end
 /// view as the explorer counts it (`Shown::unseen_worth`, before the cone's size divides
-/// it): what an explorer teacher of the same state reads instead of counting it again
-/// (`Oracle::act_given`).
-pub fn motion_terms(env: &Env, reach: &Reach, walk: bool) -> (Vec<f32>, Vec<f32>) {
+/// it), then with `extras.ahead` a second block of the same length, each motion's
+/// look-ahead: what an explorer teacher of the same state reads instead of counting them
+/// again (`Oracle::act_given`).
+pub fn motion_terms(env: &Env, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<f32>) {
     let world = env.world();
     let s = &world.scenes[env.scene()];
     let (pos, h) = (env.position(), env.heading());
     let (x0, z0) = s.space.position_xz(pos);
     let view = &world.views[env.scene()];
-    let k = features_per_motion(walk);
+    let shown = &env.ego_memory().shown;
+    let g = env.graph();
+    let k = features_per_motion(extras);
+    let look_ahead = extras.ahead && world.cfg.max_steps.saturating_sub(env.steps()) > 1;
     let mut out = Vec::with_capacity(MOTIONS * k);
     let mut worths = Vec::with_capacity(MOTIONS);
     // Many motions end at the same pose (blocked ones, for one): each pose once.
-    let mut ends: HashMap<(u32, u16), (f32, f32)> = HashMap::new();
+    let mut ends: HashMap<(u32, u16), (f32, f32, f32)> = HashMap::new();
     let mut best = f32::NEG_INFINITY;
+    let mut memo = ViewMemo::new(s);
+    let mut aheads = Vec::with_capacity(if extras.ahead { MOTIONS } else { 0 });
     for a in mh_motions() {
         let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
         let (x1, z1) = s.space.position_xz(p1);
         let covered = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt() / LONGEST_MOVE;
-        let (gain, worth) = *ends.entry((p1, h1)).or_insert_with(|| (seen_gain(env, s, p1, h1), env.ego_memory().shown.unseen_worth(view, s, p1, h1)));
+        let (gain, worth, ahead) = *ends.entry((p1, h1)).or_insert_with(|| {
+            let (gain, worth) = (seen_gain(env, s, p1, h1), shown.unseen_worth(view, s, p1, h1));
+            let ahead = if look_ahead {
+                let mut frontier = |p, hh| memo.get(s, p, hh, || EXPLORER_FRONTIER * shown.unseen_worth(view, s, p, hh));
+                lookahead(env, s, reach, mh_look(), (p1, h1), &mut frontier, |o| g.is_seen(o) && g.is_gt_node(o))
+            } else {
+                0.0
+            };
+            (gain, worth, ahead)
+        });
         let cone = view.cone_len(h1).max(1) as f32;
         let unseen = worth / cone;
         if (p1, h1) != (pos, h) {
-            best = best.max(gain + EXPLORER_FRONTIER * unseen * cone - if collided { COLLISION_COST } else { 0.0 });
+            best = best.max(gain + EXPLORER_FRONTIER * worth + LOOKAHEAD * ahead - if collided { COLLISION_COST } else { 0.0 });
         }
         out.extend([collided as u8 as f32, covered, gain, unseen]);
         worths.push(worth);
-        if walk {
+        if extras.walk {
             out.push(0.0);
         }
+        if extras.ahead {
+            out.push(ahead);
+            aheads.push(ahead);
+        }
     }
-    if walk && best <= WORTH {
+    worths.extend(aheads);
+    if extras.walk && best <= WORTH {
         for m in walking(env, s, reach, view) {
             out[m * k + MOTION_FEATURES] = 1.0;
         }
     }
     (out, worths)
+}
+
+/// The planners' coarse set of second steps among the MH motions (`policy::look_set`).
+fn mh_look() -> &'static [Action] {
+    static LOOK: OnceLock<Vec<Action>> = OnceLock::new();
+    LOOK.get_or_init(|| look_set(ActionSpace::Mh, &mh_motions().collect::<Vec<_>>()))
 }
 
 /// The MH motions without Stop, rotation-major (`rotation * 21 + length`).

@@ -15,7 +15,8 @@
 //! - `t / T`, whether the last step collided, and the distance it really travelled (in
 //!   units of the longest move, 2 m);
 //! - optionally (`motions = true`, MH) the per-motion inputs of `affordance`, with
-//!   `walk = true` a fifth one per motion, the explorer's walk.
+//!   `walk = true` a fifth one per motion, the explorer's walk, with `ahead = true` a sixth, its
+//!   two-step look-ahead.
 //!
 //! A cell counts as seen once its centre lay within `view_distance` of a visited pose and
 //! inside its 90-degree field of view (the visibility rule's frustum, without occlusion:
@@ -55,12 +56,21 @@ pub struct EgoConfig {
     /// no motion gains anything from its own view, which motions the explorer's walk to the
     /// best gain per distance would take (an option beyond the paper).
     pub walk: bool,
+    /// With `walk`: a sixth input per motion, the explorer's two-step look-ahead
+    /// (`affordance`): what the best second step after the motion adds to its view's score,
+    /// so that a student can follow the two-step explorer (an option beyond the paper).
+    pub ahead: bool,
     /// The frontier's worth of an unseen floor cell (`frontier::SceneView`), against 1 for an
     /// edge cell: what the explorer and the per-motion inputs count (an option beyond the
     /// paper; 1, the default, as before).
     pub floor_worth: f32,
     /// The frontier's worth of an unseen deep cell, against 1 for an edge cell.
     pub deep_worth: f32,
+    /// The share of a cell's objects a view shows, per band of equal width over
+    /// `view_distance` from the viewer (`frontier::sight_share`): the frontier then counts a
+    /// cell as shown in part, and a later view of it from a better distance is still worth
+    /// something (an option beyond the paper; empty, the default: every view shows all of it).
+    pub sight: Vec<f32>,
 }
 
 impl Default for EgoConfig {
@@ -74,8 +84,10 @@ impl Default for EgoConfig {
             coarse_cell: 1.0,
             motions: false,
             walk: false,
+            ahead: false,
             floor_worth: crate::frontier::FLOOR_VALUE,
             deep_worth: crate::frontier::DEEP_VALUE,
+            sight: Vec::new(),
         }
     }
 }
@@ -97,10 +109,19 @@ impl EgoConfig {
         if self.walk && !self.motions {
             return Err(ConfigError::invalid("ego.walk", "is a per-motion input: needs motions = true"));
         }
+        if self.ahead && !self.walk {
+            return Err(ConfigError::invalid("ego.ahead", "is the per-motion input after the walk: needs walk = true"));
+        }
         for (key, w) in [("ego.floor_worth", self.floor_worth), ("ego.deep_worth", self.deep_worth)] {
             if !(0.0..=1.0).contains(&w) {
                 return Err(ConfigError::invalid(key, format!("{w}: use 0 to 1 (an edge cell is worth 1)")));
             }
+        }
+        if self.sight.len() > 16 {
+            return Err(ConfigError::invalid("ego.sight", format!("{} bands: use at most 16", self.sight.len())));
+        }
+        if let Some(p) = self.sight.iter().find(|p| !(**p > 0.0 && **p <= 1.0)) {
+            return Err(ConfigError::invalid("ego.sight", format!("{p}: each band's share lies in (0, 1]")));
         }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
             return Err(ConfigError::invalid("ego.coarse_cell", format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));
@@ -115,11 +136,16 @@ impl EgoConfig {
 
     /// Length of the per-motion block at the end of the egocentric vector (0 when off).
     pub fn motion_len(&self) -> usize {
-        if self.enabled && self.motions { crate::affordance::motion_inputs(self.walk) } else { 0 }
+        if self.enabled && self.motions { crate::affordance::motion_inputs(self.extras()) } else { 0 }
     }
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// The per-motion inputs after the first four (`walk`, `ahead`).
+    pub fn extras(&self) -> crate::affordance::Extras {
+        crate::affordance::Extras { walk: self.walk, ahead: self.ahead }
     }
 }
 

@@ -57,8 +57,9 @@ const NORMAL_CELLS: i32 = 3;
 #[derive(Clone, Debug)]
 pub struct SceneView {
     cell: f32,
-    /// Per heading: the cell offsets a view from a cell's centre covers.
-    cones: Vec<Vec<(i32, i32)>>,
+    /// Per heading: the cell offsets a view from a cell's centre covers, each with the
+    /// share of what the cell holds that the view shows (its distance's `sight` band).
+    cones: Vec<Vec<((i32, i32), f32)>>,
     /// Grid origin (cell indices) and size.
     origin: (i32, i32),
     size: (i32, i32),
@@ -86,7 +87,7 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view), origin: lo, size, value: Vec::new(), normal: Vec::new() };
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), origin: lo, size, value: Vec::new(), normal: Vec::new() };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -167,15 +168,21 @@ impl SceneView {
 
     /// The grid cells the view from `(pos, h)` shows.
     pub fn shown<'a>(&'a self, s: &EnvScene, pos: u32, h: u16) -> impl Iterator<Item = usize> + 'a {
+        self.sights(s, pos, h).map(|(k, _)| k)
+    }
+
+    /// The grid cells the view from `(pos, h)` shows, each with the share of what it holds
+    /// that the view shows (1 at every distance without `[env.ego] sight`).
+    pub fn sights<'a>(&'a self, s: &EnvScene, pos: u32, h: u16) -> impl Iterator<Item = (usize, f32)> + 'a {
         let (x, z) = s.space.position_xz(pos);
         let (i, j) = cell_key(self.cell, x, z);
-        self.cones[h as usize].iter().filter_map(move |&(di, dj)| {
+        self.cones[h as usize].iter().filter_map(move |&((di, dj), share)| {
             let k = self.index((i + di, j + dj))?;
             match self.normal[k] {
-                None => Some(k),
+                None => Some((k, share)),
                 Some((nx, nz)) => {
                     let d = ((di * di + dj * dj) as f32).sqrt();
-                    (d > 0.0 && (-(di as f32) * nx - dj as f32 * nz) / d >= FACE_COS).then_some(k)
+                    (d > 0.0 && (-(di as f32) * nx - dj as f32 * nz) / d >= FACE_COS).then_some((k, share))
                 }
             }
         })
@@ -183,38 +190,77 @@ impl SceneView {
 }
 
 /// An episode's memory of the cells of a scene's grid its views have shown: the explorer's
-/// and the egocentric memory's (`ego::EgoMemory`, for the per-motion inputs).
+/// and the egocentric memory's (`ego::EgoMemory`, for the per-motion inputs). Per cell, the
+/// share of what it holds that no view has shown yet: 1 before any view, and each view
+/// that shows a cell with share `p` multiplies it by `1 - p` (without `[env.ego] sight`
+/// every share is 1, so a cell is either unshown or shown).
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Shown(Vec<bool>);
+#[serde(from = "StoredShown")]
+pub struct Shown(Vec<f32>);
+
+/// A stored [`Shown`]: the shares kept now, or the flags (shown or not) that the states
+/// saved before `[env.ego] sight` hold, so that their runs still resume.
+#[derive(serde::Deserialize)]
+#[serde(untagged)]
+enum StoredShown {
+    Shares(Vec<f32>),
+    Flags(Vec<bool>),
+}
+
+impl From<StoredShown> for Shown {
+    fn from(s: StoredShown) -> Shown {
+        match s {
+            StoredShown::Shares(v) => Shown(v),
+            StoredShown::Flags(v) => Shown(v.into_iter().map(|shown| if shown { 0.0 } else { 1.0 }).collect()),
+        }
+    }
+}
 
 impl Shown {
     pub fn clear(&mut self) {
         self.0.clear();
     }
 
-    /// Whether a view has shown cell `k`.
+    /// Whether a view has shown cell `k` (any share of it).
     pub fn contains(&self, k: usize) -> bool {
-        self.0.get(k).copied().unwrap_or(false)
+        self.unshown(k) < 1.0
+    }
+
+    /// The share of what cell `k` holds that no view has shown yet.
+    pub fn unshown(&self, k: usize) -> f32 {
+        self.0.get(k).copied().unwrap_or(1.0)
     }
 
     /// Records what the view from `(pos, h)` shows of `view`, the grid of scene `s`.
     pub fn show(&mut self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) {
         if self.0.len() != view.len() {
-            self.0 = vec![false; view.len()];
+            self.0 = vec![1.0; view.len()];
         }
-        for k in view.shown(s, pos, h) {
-            self.0[k] = true;
+        for (k, p) in view.sights(s, pos, h) {
+            self.0[k] *= 1.0 - p;
         }
     }
 
-    /// The worth of what the view from `(pos, h)` would show that no view has shown yet.
+    /// The worth of what the view from `(pos, h)` would show that no view has shown yet:
+    /// per cell its worth, times its share still unshown, times the share the view shows.
     pub fn unseen_worth(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
-        view.shown(s, pos, h).filter(|&k| !self.contains(k)).map(|k| view.value(k)).sum()
+        view.sights(s, pos, h).map(|(k, p)| view.value(k) * self.unshown(k) * p).sum()
     }
 }
 
-/// Per heading of the scene: the cell offsets a view from a cell's centre covers.
-fn view_cones(s: &EnvScene, cell: f32, view: f32) -> Vec<Vec<(i32, i32)>> {
+/// The share of a cell's content that a view shows at distance `d` metres, for the bands of
+/// `sight` over the view distance `view` (1 without bands).
+pub fn sight_share(sight: &[f32], view: f32, d: f32) -> f32 {
+    if sight.is_empty() {
+        return 1.0;
+    }
+    let band = ((d / view * sight.len() as f32) as usize).min(sight.len() - 1);
+    sight[band]
+}
+
+/// Per heading of the scene: the cell offsets a view from a cell's centre covers, with the
+/// share it shows of each (`sight_share`).
+fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i32, i32), f32)>> {
     let r = (view / cell).ceil() as i32;
     (0..s.space.headings)
         .map(|h| {
@@ -222,8 +268,9 @@ fn view_cones(s: &EnvScene, cell: f32, view: f32) -> Vec<Vec<(i32, i32)>> {
             let mut v = Vec::new();
             for di in -r..=r {
                 for dj in -r..=r {
-                    if in_view(deg, di as f32 * cell, dj as f32 * cell, view) {
-                        v.push((di, dj));
+                    let (dx, dz) = (di as f32 * cell, dj as f32 * cell);
+                    if in_view(deg, dx, dz, view) {
+                        v.push(((di, dj), sight_share(sight, view, (dx * dx + dz * dz).sqrt())));
                     }
                 }
             }

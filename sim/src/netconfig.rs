@@ -243,9 +243,11 @@ impl NetConfig {
             return Err(ConfigError::invalid("net.ego_inputs", "must be between 0 and 2^20"));
         }
         if self.motion_inputs != 0 {
-            let (plain, walk) = (crate::affordance::motion_inputs(false) as i64, crate::affordance::motion_inputs(true) as i64);
-            if ![plain, walk].contains(&self.motion_inputs) || self.ego_inputs <= self.motion_inputs {
-                return Err(ConfigError::invalid("net.motion_inputs", format!("{}: the per-motion block has {plain} inputs ({walk} with the walk), within the egocentric ones ({})", self.motion_inputs, self.ego_inputs)));
+            use crate::affordance::{motion_inputs, Extras};
+            let (plain, walk) = (motion_inputs(Extras::walk(false)) as i64, motion_inputs(Extras::walk(true)) as i64);
+            let ahead = motion_inputs(Extras { walk: true, ahead: true }) as i64;
+            if ![plain, walk, ahead].contains(&self.motion_inputs) || self.ego_inputs <= self.motion_inputs {
+                return Err(ConfigError::invalid("net.motion_inputs", format!("{}: the per-motion block has {plain} inputs ({walk} with the walk, {ahead} with the look-ahead too), within the egocentric ones ({})", self.motion_inputs, self.ego_inputs)));
             }
             if self.length_head != LengthHead::PerRotation {
                 return Err(ConfigError::invalid("net.length_head", "the per-motion inputs ([env.ego] motions) score (rotation, length) pairs: use \"per_rotation\""));
@@ -319,8 +321,10 @@ mod tests {
             let c = NetConfig { length_head: LengthHead::PerRotation, motion_prior: bad, ..motions.clone() };
             assert_eq!(c.validate().unwrap_err().key(), "net.motion_prior", "{bad}");
         }
-        let n5 = crate::affordance::motion_inputs(true) as i64;
-        NetConfig { length_head: LengthHead::PerRotation, ego_inputs: 487 + n5, motion_inputs: n5, ..motions.clone() }.validate().unwrap();
+        use crate::affordance::{motion_inputs, Extras};
+        for n5 in [motion_inputs(Extras::walk(true)) as i64, motion_inputs(Extras { walk: true, ahead: true }) as i64] {
+            NetConfig { length_head: LengthHead::PerRotation, ego_inputs: 487 + n5, motion_inputs: n5, ..motions.clone() }.validate().unwrap();
+        }
         let short = NetConfig { length_head: LengthHead::PerRotation, motion_inputs: n - 4, ..motions };
         assert_eq!(short.validate().unwrap_err().key(), "net.motion_inputs");
         assert_eq!(NetConfig::small().head_widths(ActionSpace::Mh), vec![24, 21, 2]);

@@ -96,7 +96,7 @@ pub fn observe_with_worth(env: &Env) -> (StepObs, Vec<f32>) {
         let below: Vec<(f32, f32, f32)> = g.nodes().filter(|&(o, v)| v < tau && g.is_gt_node(o)).map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v)).collect();
         let mut v = env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps() as f32 / world.cfg.max_steps as f32);
         if ego.motions {
-            let (inputs, w) = crate::affordance::motion_terms(env, &world.motion_reach().get(world, env.scene()), ego.walk);
+            let (inputs, w) = crate::affordance::motion_terms(env, &world.motion_reach().get(world, env.scene()), ego.extras());
             v.extend(inputs);
             worth = w;
         }

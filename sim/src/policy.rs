@@ -45,6 +45,10 @@ use std::sync::Arc;
 /// 0.928 and 0.925; above 0.001 unseen territory outbids completing the objects seen).
 pub const EXPLORER_FRONTIER: f32 = 0.001;
 
+/// The weight of what the best second step adds in the planners' two-step score of a
+/// motion (`g1 + LOOKAHEAD * ahead - collision cost`, `lookahead`).
+pub const LOOKAHEAD: f32 = 0.8;
+
 /// What a colliding motion costs in the planners' scores (beside gains toward tau).
 pub const COLLISION_COST: f32 = 0.01;
 /// The least score (gain toward tau) the planners count as worth taking: below it they walk.
@@ -148,15 +152,7 @@ impl Oracle {
     pub fn with_tables(tables: Arc<ReachTables>) -> Oracle {
         let (space, stage) = (tables.space, tables.stage);
         let motions = space.motions(stage);
-        // Coarse look-ahead set: 45-degree turns with a few lengths (subset of admissible).
-        let look: Vec<Action> = motions
-            .iter()
-            .copied()
-            .filter(|&a| match space.decode(a) {
-                Some(c) => c.rotation_deg % 45 == 0 && [0.0f32, 0.3, 0.6, 1.0, 1.5].iter().any(|l| (c.length - l).abs() < 1e-4),
-                None => false,
-            })
-            .collect();
+        let look = look_set(space, &motions);
         Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true }
     }
 
@@ -245,21 +241,11 @@ impl Oracle {
         gain
     }
 
-    /// [`Oracle::gain`] of the two poses `[first, second]`, given `g1` = `gain(&[first])`
-    /// just computed (its per-object state still in the scratch): the first pose is not
-    /// scored again, and the sum runs in the same order, so the value is the same.
-    fn gain_after(&self, env: &Env, s: &EnvScene, g1: f32, first: (u32, u16), second: (u32, u16)) -> f32 {
-        let (pos, h) = second;
-        // The frontier term counts the second view on its own (overlap with the first is
-        // counted twice; a look-ahead's estimate).
-        let mut gain = g1 + self.frontier(env, s, pos, h);
-        for &(o, l) in s.local(s.pose(pos, h)) {
-            let earlier = || first.0 == pos && s.local(s.pose(first.0, first.1)).iter().any(|x| x.0 == o);
-            if let Some((_, add)) = self.sighting(env, o as u32, l, pos, earlier) {
-                gain += add;
-            }
-        }
-        gain
+    /// Whether object `o` counts toward this planner's gains: a ground-truth node this
+    /// episode can complete (for the explorer: any object), and for the explorer one it has
+    /// seen.
+    fn counts(&self, env: &Env, o: u32) -> bool {
+        self.useful.get(o as usize).copied().unwrap_or(false) && (self.explore.is_none() || env.graph().is_seen(o))
     }
 
     /// One more sighting of object `o` with local visibility `l` from `pos`, after the
@@ -269,12 +255,9 @@ impl Oracle {
     fn sighting(&self, env: &Env, o: u32, l: f32, pos: u32, earlier: impl Fn() -> bool) -> Option<(f32, f32)> {
         let cfg = &env.world().cfg.graph;
         let g = env.graph();
-        // Only ground-truth nodes this episode can complete count towards Node Recall.
-        if !self.useful.get(o as usize).copied().unwrap_or(false) {
-            return None;
-        }
-        // The explorer knows (and can aim at) only the objects it has seen.
-        if self.explore.is_some() && !g.is_seen(o) {
+        // Only ground-truth nodes this episode can complete count towards Node Recall; the
+        // explorer knows (and can aim at) only the objects it has seen.
+        if !self.counts(env, o) {
             return None;
         }
         if cfg.redundancy_control && (g.was_observed(o, pos) || earlier()) {
@@ -317,9 +300,10 @@ impl Oracle {
     /// [`Oracle::act`], where the explorer reads the frontier's worth of each motion's end
     /// view from `worth` (per MH motion, rotation-major: `affordance::motion_terms`, which
     /// the per-motion inputs computed for the same state) instead of counting the view's
-    /// cells again: the same value, so the same scores and the same action. The oracle has
-    /// no frontier (`worth` is then not read); the second step of the look-ahead and the
-    /// walk count their views themselves.
+    /// cells again, and with the look-ahead input (`[env.ego] ahead`: then `worth` holds a
+    /// second block, each motion's look-ahead) its look-ahead too: the same values, so the
+    /// same scores and the same action. The oracle has no frontier (`worth` is then not
+    /// read); the walk counts its views itself.
     pub fn act_given(&mut self, env: &Env, worth: Option<&[f32]>) -> Action {
         let space = env.world().cfg.action_space;
         self.begin_episode(env);
@@ -350,32 +334,32 @@ impl Oracle {
         let reach = self.reach(env, env.scene());
         // Many motions end at the same pose (blocked moves, for one): score each pose once.
         let mut seen: std::collections::HashMap<(u32, u16), (f32, f32)> = std::collections::HashMap::new();
+        let mut memo: Option<ViewMemo> = None;
         for &a in &motions {
             let Some((p1, h1, col)) = Self::motion(env, s, &reach, pos, h, a) else { continue };
             if (p1, h1) == (pos, h) {
                 continue; // gains nothing now, and the next state is this one again
             }
-            let (g1, g2) = match seen.get(&(p1, h1)) {
+            let (g1, ahead) = match seen.get(&(p1, h1)) {
                 Some(&v) => v,
                 None => {
                     let known = worth.and_then(|w| crate::affordance::motion_index(a).and_then(|m| w.get(m)).copied());
                     let g1 = self.gain_from(env, s, &[(p1, h1)], known);
-                    let mut g2 = g1;
-                    if left > 1 && self.lookahead {
-                        for &b in &look {
-                            if let Some((p2, h2, col2)) = Self::motion(env, s, &reach, p1, h1, b) {
-                                // The second move pays its collision too, as it will when it
-                                // is the first: otherwise waiting in front of a colliding
-                                // move (0.8 G) beats taking it (G - 0.01) for every G < 0.05.
-                                g2 = g2.max(self.gain_after(env, s, g1, (p1, h1), (p2, h2)) - collision_cost(col2));
-                            }
+                    let known_ahead = worth.filter(|w| w.len() == 2 * crate::affordance::MOTIONS).and_then(|w| crate::affordance::motion_index(a).map(|m| w[crate::affordance::MOTIONS + m]));
+                    let ahead = match (left > 1 && self.lookahead, known_ahead) {
+                        (false, _) => 0.0,
+                        (true, Some(x)) => x,
+                        (true, None) => {
+                            let this = &*self;
+                            let memo = memo.get_or_insert_with(|| ViewMemo::new(s));
+                            lookahead(env, s, &reach, &look, (p1, h1), &mut |p, hh| memo.get(s, p, hh, || this.frontier(env, s, p, hh)), |o| this.counts(env, o))
                         }
-                    }
-                    seen.insert((p1, h1), (g1, g2));
-                    (g1, g2)
+                    };
+                    seen.insert((p1, h1), (g1, ahead));
+                    (g1, ahead)
                 }
             };
-            let score = g1 + 0.8 * (g2 - g1) - collision_cost(col);
+            let score = g1 + LOOKAHEAD * ahead - collision_cost(col);
             self.last_scores.push((a, score, col));
             if best.map_or(true, |(b, _)| score > b) {
                 best = Some((score, a));
@@ -422,6 +406,106 @@ impl Oracle {
         }
         None
     }
+}
+
+/// The planners' coarse set of second steps: the 45-degree turns of `motions` with lengths
+/// of 0, 0.3, 0.6, 1 and 1.5 m.
+pub(crate) fn look_set(space: ActionSpace, motions: &[Action]) -> Vec<Action> {
+    motions
+        .iter()
+        .copied()
+        .filter(|&a| match space.decode(a) {
+            Some(c) => c.rotation_deg % 45 == 0 && [0.0f32, 0.3, 0.6, 1.0, 1.5].iter().any(|l| (c.length - l).abs() < 1e-4),
+            None => false,
+        })
+        .collect()
+}
+
+/// The two-step look-ahead of the planners (the oracle's and the explorer's, and the
+/// per-motion inputs' `[env.ego] ahead`): from the end pose `first` of a motion, what the
+/// best second step of `look` adds to the score of the first view: the second view's
+/// `frontier` term plus its gain toward tau over the objects `counts` admits
+/// ([`second_gain`]), less its collision cost; at least 0 (stopping after the first). The
+/// two-step score of the motion is then `g1 + LOOKAHEAD * ahead`. The frontier term counts
+/// the second view on its own (overlap with the first is counted twice; a look-ahead's
+/// estimate); `frontier` may remember its values (`ViewMemo`): many first poses share second
+/// ones.
+pub(crate) fn lookahead(
+    env: &Env,
+    s: &EnvScene,
+    reach: &Reach,
+    look: &[Action],
+    first: (u32, u16),
+    frontier: &mut impl FnMut(u32, u16) -> f32,
+    counts: impl Fn(u32) -> bool,
+) -> f32 {
+    let mut ahead = 0.0f32;
+    for &b in look {
+        if let Some((p2, h2, col2)) = Oracle::motion(env, s, reach, first.0, first.1, b) {
+            // The second move pays its collision too, as it will when it is the first:
+            // otherwise waiting in front of a colliding move (0.8 G) beats taking it
+            // (G - 0.01) for every G < 0.05.
+            let cost = if col2 { COLLISION_COST } else { 0.0 };
+            ahead = ahead.max(frontier(p2, h2) + second_gain(env, s, first, (p2, h2), &counts) - cost);
+        }
+    }
+    ahead
+}
+
+/// A state's frontier terms of views, per pose of the scene, computed once each: the
+/// look-ahead's second views repeat across first poses.
+pub(crate) struct ViewMemo(Vec<f32>);
+
+impl ViewMemo {
+    pub(crate) fn new(s: &EnvScene) -> ViewMemo {
+        ViewMemo(vec![f32::NAN; s.space.num_poses()])
+    }
+
+    /// The value of the view from `(p, h)`, from `f` the first time.
+    pub(crate) fn get(&mut self, s: &EnvScene, p: u32, h: u16, f: impl FnOnce() -> f32) -> f32 {
+        let k = s.pose(p, h) as usize;
+        if self.0[k].is_nan() {
+            self.0[k] = f();
+        }
+        self.0[k]
+    }
+}
+
+/// The gain toward tau of the view from `second` after the view from `first`, over the
+/// objects `counts` admits, with the environment's aggregation and redundancy rules: an
+/// object the first view counted is aggregated from its value after it, and one already
+/// observed from the second's position (in the episode, or by the first view there) adds
+/// nothing.
+pub(crate) fn second_gain(env: &Env, s: &EnvScene, first: (u32, u16), second: (u32, u16), counts: &impl Fn(u32) -> bool) -> f32 {
+    let cfg = &env.world().cfg.graph;
+    let g = env.graph();
+    let first_local = s.local(s.pose(first.0, first.1));
+    // The value of `o` after the first view, if it counted it.
+    let after_first = |o: u32| {
+        let &(_, l) = first_local.iter().find(|x| x.0 as u32 == o)?;
+        if cfg.redundancy_control && g.was_observed(o, first.0) {
+            return None;
+        }
+        Some(if g.is_seen(o) { cfg.aggregate(g.g[o as usize], l) } else { l })
+    };
+    let mut gain = 0.0;
+    for &(o, l) in s.local(s.pose(second.0, second.1)) {
+        let o = o as u32;
+        if !counts(o) {
+            continue;
+        }
+        let by_first = first.0 == second.0 && first_local.iter().any(|x| x.0 as u32 == o);
+        if cfg.redundancy_control && (g.was_observed(o, second.0) || by_first) {
+            continue;
+        }
+        let (cur, seen) = match after_first(o) {
+            Some(v) => (v, true),
+            None => (g.g[o as usize], g.is_seen(o)),
+        };
+        let new = if seen { cfg.aggregate(cur, l) } else { l };
+        gain += new.min(cfg.tau) - cur.min(cfg.tau);
+    }
+    gain
 }
 
 /// How far a motion leaves the walk from its target (lexicographic, less is better): moves

@@ -5,7 +5,7 @@
 //! as explicit names (`FloorPlan28,Proc0003`).
 
 use crate::error::SceneListError;
-use crate::cache::{build_cache_with, Cache, CacheParams, Progress};
+use crate::cache::{Cache, CacheParams, Progress};
 use crate::error::{CacheError, LayoutError};
 use crate::procgen::{self, ProcgenConfig};
 use crate::scene::Scene;
@@ -88,15 +88,28 @@ impl SceneSource {
 }
 
 /// Opens the cache at `path`, building it first from `source` with `params` when it does not
-/// exist (`progress` sees the build).
+/// exist (`progress` sees the build; [`ensure_built`]).
 /// With `stop`, a build gives up when it is raised and leaves no partial files.
 pub fn open_or_build(path: &Path, params: &CacheParams, source: &SceneSource, progress: &(dyn Fn(Progress) + Sync), stop: Option<&AtomicBool>) -> Result<Cache, CacheError> {
+    ensure_built(path, params, source, progress, stop)?;
+    Cache::open(path)
+}
+
+/// Builds the cache at `path` from `source` with `params` unless it exists. A process that
+/// finds another one building it waits for that build and builds nothing
+/// (`cache::build::lock_build`).
+pub fn ensure_built(path: &Path, params: &CacheParams, source: &SceneSource, progress: &(dyn Fn(Progress) + Sync), stop: Option<&AtomicBool>) -> Result<(), CacheError> {
+    if path.exists() {
+        return Ok(());
+    }
+    // Another process may be building it: wait for its lock, then look again.
+    let _lock = crate::cache::build::lock_build(path)?;
     if !path.exists() {
         let scenes = source.scenes()?;
         tracing::info!("building cache {} ({}, {} scenes)", path.display(), source.describe(), scenes.len());
-        build_cache_with(path, &scenes, params, None, progress, stop)?;
+        crate::cache::build::build_locked(path, &scenes, params, None, progress, stop)?;
     }
-    Cache::open(path)
+    Ok(())
 }
 
 #[cfg(test)]

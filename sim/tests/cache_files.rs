@@ -137,3 +137,34 @@ fn compressed_images_read_back_exactly_and_smaller() {
     let (sa, sb) = (std::fs::metadata(pa).unwrap().len(), std::fs::metadata(pb).unwrap().len());
     assert!(sb * 2 < sa, "compressed {sb} bytes vs raw {sa}");
 }
+
+/// Two processes (here threads, each with its own lock file handle) that find the same
+/// cache missing at once: one builds it while the other waits for its build lock and then
+/// builds nothing, and the cache is intact. Before, the second removed the first's partial file and
+/// wrote its own in its place, so the first renamed a half-written file into place.
+#[test]
+fn concurrent_builders_of_one_cache_wait_for_each_other() {
+    use essg_sim::cache::Progress;
+    use essg_sim::sources::{ensure_built, SceneSource};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("shared.lmdb");
+    let scenes_built = AtomicUsize::new(0);
+    let progress = |p: Progress| {
+        if let Progress::Scene { .. } = p {
+            scenes_built.fetch_add(1, Ordering::SeqCst);
+        }
+    };
+    let source = SceneSource::Procedural { count: 2 };
+    std::thread::scope(|t| {
+        let runs: Vec<_> = (0..2).map(|_| t.spawn(|| ensure_built(&path, &support::tiny_params(), &source, &progress, None))).collect();
+        for r in runs {
+            r.join().unwrap().expect("each builder returns once the cache is there");
+        }
+    });
+    assert_eq!(scenes_built.load(Ordering::SeqCst), 2, "one build of its two scenes, not two builds");
+    let c = Cache::open(&path).unwrap();
+    c.verify().expect("the cache is intact");
+    assert_eq!(c.scenes.len(), 2);
+    assert!(!path.with_extension("partial").exists(), "no partial file is left");
+}

@@ -309,7 +309,7 @@ fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared
 /// already seen; the view's unseen fraction falls once the agent has looked.
 #[test]
 fn the_per_motion_inputs_foretell_each_motion() {
-    use essg_sim::affordance::{motion_features, MOTION_FEATURES, MOTION_INPUTS};
+    use essg_sim::affordance::{motion_features, Extras, MOTION_FEATURES, MOTION_INPUTS};
     use essg_sim::ego::EgoConfig;
     let ego = EgoConfig { enabled: true, motions: true, ..EgoConfig::default() };
     let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
@@ -318,7 +318,7 @@ fn the_per_motion_inputs_foretell_each_motion() {
     let mut e = Env::new(Arc::clone(&w), vec![0, 1, 2, 3, 4], 4);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
     let motions = ActionSpace::Mh.motions(4);
-    let mut f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), false);
+    let mut f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), Extras::walk(false));
     for _ in 0..2000 {
         if e.steps() > 0 && f.chunks(MOTION_FEATURES).any(|x| x[2] > 0.0) {
             break;
@@ -327,7 +327,7 @@ fn the_per_motion_inputs_foretell_each_motion() {
         if e.step(a).unwrap().done {
             e.reset();
         }
-        f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), false);
+        f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), Extras::walk(false));
     }
     let tau = w.cfg.graph.tau;
     assert_eq!(f.len(), MOTION_INPUTS);
@@ -499,31 +499,40 @@ fn the_frontier_s_worths_are_the_config_s() {
     assert!(err.contains("ego.floor_worth"), "{err}");
 }
 
-/// The per-motion inputs hold every term of the one-step explorer's choice: along its own
-/// episodes on real kitchens, each motion it scores has the score `gain + frontier * worth -
-/// 0.01 * collided` read from that motion's inputs (worth = the frontier input times the
-/// view's cone), and the motion it takes is one that the inputs rank first.
-#[test]
-fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
-    use essg_sim::affordance::{motion_features, MOTION_FEATURES};
+/// Along the explorer's own episodes on three real kitchens (one-step or two-step, with
+/// the per-motion inputs of `extras`): each motion it scores has the score `gain + frontier
+/// * worth + 0.8 * ahead - 0.01 * collided` read from that motion's inputs (worth = the
+/// frontier input times the view's cone, ahead the look-ahead input or 0 without it), and
+/// the motion it takes is one the inputs rank first. Returns the greedy choices, the
+/// motions scored, those whose look-ahead input is worth something, and the states with one
+/// step left (where every look-ahead input must be 0).
+fn explorer_scores_from_inputs(lookahead: bool, extras: essg_sim::affordance::Extras) -> (usize, usize, usize, usize) {
+    use essg_sim::affordance::{features_per_motion, motion_features};
     use essg_sim::ego::EgoConfig;
-    use essg_sim::policy::EXPLORER_FRONTIER;
-    let ego = EgoConfig { enabled: true, motions: true, ..EgoConfig::default() };
+    use essg_sim::policy::{EXPLORER_FRONTIER, LOOKAHEAD};
+    let ego = EgoConfig { enabled: true, motions: true, walk: extras.walk, ahead: extras.ahead, ..EgoConfig::default() };
     let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
-    let (mut scored, mut greedy) = (0, 0);
+    let k = features_per_motion(extras);
+    let (mut scored, mut greedy, mut ahead_pays, mut last) = (0, 0, 0, 0);
     for scene in [0, 2, 4] {
         let mut e = Env::new(Arc::clone(&w), vec![scene], 11);
-        let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(false);
+        let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(lookahead);
         e.reset();
         loop {
-            let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), false);
+            let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), extras);
+            assert_eq!(f.len(), 504 * k);
             let a = x.act(&e);
             let view = &w.views[e.scene()];
+            let ahead = |r: usize, l: usize| if extras.ahead { f[(r * 21 + l) * k + k - 1] } else { 0.0 };
             let score = |r: usize, l: usize, h1: u16| {
-                let m = &f[(r * 21 + l) * MOTION_FEATURES..][..MOTION_FEATURES];
-                m[2] + EXPLORER_FRONTIER * m[3] * view.cone_len(h1) as f32 - if m[0] == 1.0 { 0.01 } else { 0.0 }
+                let m = &f[(r * 21 + l) * k..][..k];
+                m[2] + EXPLORER_FRONTIER * m[3] * view.cone_len(h1) as f32 + LOOKAHEAD * ahead(r, l) - if m[0] == 1.0 { 0.01 } else { 0.0 }
             };
             let heading_after = |r: usize| ((e.heading() as usize + r) % 24) as u16;
+            if w.cfg.max_steps - e.steps() <= 1 {
+                assert!((0..24).all(|r| (0..21).all(|l| ahead(r, l) == 0.0)), "no look-ahead with one step left");
+                last += 1;
+            }
             if !x.last_scores.is_empty() {
                 greedy += 1;
                 let mut best = f32::MIN;
@@ -532,6 +541,7 @@ fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
                     let (r, l) = (rotation as usize, length as usize);
                     let from_inputs = score(r, l, heading_after(r));
                     assert!((s - from_inputs).abs() < 1e-4, "({r}, {l}): the explorer scores {s}, the inputs {from_inputs}");
+                    ahead_pays += (ahead(r, l) > 1e-4) as usize;
                     best = best.max(from_inputs);
                     scored += 1;
                 }
@@ -544,17 +554,97 @@ fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
             }
         }
     }
+    (greedy, scored, ahead_pays, last)
+}
+
+/// The per-motion inputs hold every term of the one-step explorer's choice
+/// (`explorer_scores_from_inputs`, without the look-ahead input).
+#[test]
+fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
+    let (greedy, scored, _, _) = explorer_scores_from_inputs(false, essg_sim::affordance::Extras::walk(false));
     assert!(greedy > 30 && scored > 10_000, "{greedy} greedy choices, {scored} motions scored");
+}
+
+/// `[env.ego] ahead`: the sixth per-motion input holds the two-step explorer's look-ahead,
+/// so its every score too is a weighting of the motion's inputs
+/// (`explorer_scores_from_inputs`), and the prior weighs the look-ahead as the explorer does.
+/// Validation: the look-ahead needs the walk.
+#[test]
+fn the_two_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
+    use essg_sim::affordance::{explorer_weights, features_per_motion, Extras};
+    use essg_sim::ego::EgoConfig;
+    let ego = EgoConfig { enabled: true, motions: true, walk: false, ahead: true, ..EgoConfig::default() };
+    let err = ego.validate().unwrap_err().to_string();
+    assert!(err.contains("ego.ahead"), "{err}");
+    let extras = Extras { walk: true, ahead: true };
+    assert_eq!(EgoConfig { walk: true, ..ego }.motion_len(), 504 * 6);
+    assert_eq!(explorer_weights(features_per_motion(extras))[5], essg_sim::policy::LOOKAHEAD);
+    let (greedy, scored, ahead_pays, last) = explorer_scores_from_inputs(true, extras);
+    assert!(greedy > 30 && scored > 10_000 && ahead_pays > 1000, "{greedy} greedy choices, {scored} motions scored, {ahead_pays} with a look-ahead worth something");
+    assert!(last > 0, "an episode reached its last step");
+}
+
+/// `[env.ego] sight`: a view shows a share of each cell by its distance band, the memory
+/// keeps the share still unshown, and a view's unseen worth is each cell's worth times both:
+/// a second view from the same pose is worth what the first left. Without bands a view
+/// shows all of a cell (the default's frontier). Shares outside (0, 1] are refused.
+#[test]
+fn the_frontier_s_sight_shares_a_cell_between_views() {
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::frontier::{sight_share, Shown};
+    let sight = vec![0.32, 0.72, 0.91];
+    assert_eq!((sight_share(&sight, 1.5, 0.1), sight_share(&sight, 1.5, 0.7), sight_share(&sight, 1.5, 1.4), sight_share(&sight, 1.5, 1.6)), (0.32, 0.72, 0.91, 0.91));
+    assert_eq!(sight_share(&[], 1.5, 0.7), 1.0);
+    let plain = world(ActionSpace::Mh);
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: EgoConfig { sight: sight.clone(), ..EgoConfig::default() }, ..EnvConfig::default() }).unwrap();
+    let (mut checked, mut bands) = (0, [0usize; 3]);
+    for si in 0..w.scenes.len() {
+        let (a, b) = (&plain.views[si], &w.views[si]);
+        let s = &w.scenes[si];
+        for p in (0..s.space.num_positions() as u32).step_by(7) {
+            let h = (p % s.space.headings as u32) as u16;
+            let cells: Vec<usize> = a.shown(s, p, h).collect();
+            let shares: Vec<(usize, f32)> = b.sights(s, p, h).collect();
+            assert_eq!(cells, shares.iter().map(|x| x.0).collect::<Vec<_>>(), "the bands change no cell a view shows");
+            assert!(a.sights(s, p, h).all(|x| x.1 == 1.0), "without bands a view shows all of a cell");
+            for &(_, q) in &shares {
+                bands[sight.iter().position(|&x| x == q).expect("a band's share")] += 1;
+            }
+            let mut m = Shown::default();
+            let fresh: f32 = shares.iter().map(|&(k, q)| b.value(k) * q).sum();
+            assert!((m.unseen_worth(b, s, p, h) - fresh).abs() < 1e-4);
+            m.show(b, s, p, h);
+            let left: f32 = shares.iter().map(|&(k, q)| b.value(k) * (1.0 - q) * q).sum();
+            assert!((m.unseen_worth(b, s, p, h) - left).abs() < 1e-4, "{}: a second view is worth what the first left", s.name);
+            assert!(shares.iter().all(|&(k, q)| m.contains(k) && (m.unshown(k) - (1.0 - q)).abs() < 1e-6));
+            let mut full = Shown::default();
+            full.show(a, s, p, h);
+            assert_eq!(full.unseen_worth(a, s, p, h), 0.0, "without bands a view leaves nothing of what it showed");
+            checked += 1;
+        }
+    }
+    assert!(checked > 50 && bands.iter().all(|&n| n > 100), "{checked} views, cells per band {bands:?}");
+    // A state saved before the shares (one flag per cell) still restores: shown is 0 left.
+    let flags = rmp_serde::to_vec_named(&vec![true, false, true]).unwrap();
+    let old: Shown = rmp_serde::from_slice(&flags).expect("the flags of an earlier version restore");
+    assert_eq!((old.unshown(0), old.unshown(1), old.unshown(2), old.contains(1)), (0.0, 1.0, 0.0, false));
+    let mut now = Shown::default();
+    now.show(&w.views[0], &w.scenes[0], 0, 0);
+    assert_eq!(rmp_serde::from_slice::<Shown>(&rmp_serde::to_vec_named(&now).unwrap()).unwrap(), now, "the shares round-trip");
+    for bad in [vec![0.0], vec![1.5], vec![f32::NAN], vec![0.5; 17]] {
+        let err = EgoConfig { sight: bad.clone(), ..EgoConfig::default() }.validate().unwrap_err().to_string();
+        assert!(err.contains("ego.sight"), "{bad:?}: {err}");
+    }
 }
 
 /// The explorer reads the frontier's worth of its motions' end views from what the
 /// per-motion inputs of the same state counted (`Oracle::act_given`, the teacher's way)
-/// instead of counting it again: along its own episodes on real kitchens, one-step and
-/// two-step, it scores every motion as it does alone, to the last bit, and takes the same
-/// action in every state.
+/// instead of counting it again, the two-step explorer their look-ahead too (`[env.ego]
+/// ahead`): along its own episodes on real kitchens, one-step and two-step, it scores every
+/// motion as it does alone, to the last bit, and takes the same action in every state.
 #[test]
 fn the_explorer_given_the_inputs_worth_acts_as_it_does_alone() {
-    use essg_sim::affordance::{motion_terms, MOTIONS};
+    use essg_sim::affordance::{motion_terms, Extras, MOTIONS};
     use essg_sim::ego::EgoConfig;
     use essg_sim::policy::EXPLORER_FRONTIER;
     let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
@@ -568,8 +658,9 @@ fn the_explorer_given_the_inputs_worth_acts_as_it_does_alone() {
             for _ in 0..2 {
                 e.reset();
                 loop {
-                    let (_, worth) = motion_terms(&e, &w.motion_reach().get(&w, e.scene()), true);
-                    assert_eq!(worth.len(), MOTIONS);
+                    // The two-step explorer reads the look-ahead too.
+                    let (_, worth) = motion_terms(&e, &w.motion_reach().get(&w, e.scene()), Extras { walk: true, ahead: lookahead });
+                    assert_eq!(worth.len(), MOTIONS * (1 + lookahead as usize));
                     let a = alone.act(&e);
                     let b = given.act_given(&e, Some(&worth));
                     assert_eq!(a, b, "lookahead {lookahead}, step {} of scene {scene}", e.steps());
@@ -593,14 +684,14 @@ fn the_explorer_given_the_inputs_worth_acts_as_it_does_alone() {
 /// the first step of a walk: most of its walking steps must still agree).
 #[test]
 fn the_walk_input_marks_the_explorer_s_walk() {
-    use essg_sim::affordance::{features_per_motion, motion_features, motion_inputs, MOTION_FEATURES};
+    use essg_sim::affordance::{features_per_motion, motion_features, motion_inputs, Extras, MOTION_FEATURES};
     use essg_sim::ego::EgoConfig;
     use essg_sim::policy::EXPLORER_FRONTIER;
     let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
     assert!(EgoConfig { motions: false, ..ego.clone() }.validate().is_err(), "the walk is a per-motion input");
     let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
-    assert_eq!(w.cfg.ego.motion_len(), motion_inputs(true));
-    let k = features_per_motion(true);
+    assert_eq!(w.cfg.ego.motion_len(), motion_inputs(Extras::walk(true)));
+    let k = features_per_motion(Extras::walk(true));
     let (mut greedy, mut walking, mut marked) = (0, 0, 0);
     for scene in [0, 1, 2, 3, 4] {
         let mut e = Env::new(Arc::clone(&w), vec![scene], 5);
@@ -608,8 +699,8 @@ fn the_walk_input_marks_the_explorer_s_walk() {
         for _ in 0..3 {
             e.reset();
             loop {
-                let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), true);
-                assert_eq!(f.len(), motion_inputs(true));
+                let f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), Extras::walk(true));
+                assert_eq!(f.len(), motion_inputs(Extras::walk(true)));
                 let walk: Vec<usize> = (0..f.len() / k).filter(|&m| f[m * k + MOTION_FEATURES] == 1.0).collect();
                 let a = x.act(&e);
                 match a {

@@ -5,7 +5,11 @@
 //! whole scene (they are small and define the ground-truth edge table); images are then
 //! rendered and written in chunks so memory stays bounded at the paper's 224 x 224. The
 //! file is written under a temporary name and renamed into place only when complete, so an
-//! interrupted build never replaces a good cache.
+//! interrupted build never replaces a good cache. A build holds an exclusive lock on
+//! `<name>.build-lock` beside the cache (`lock_build`; the OS drops it when the process
+//! dies): a second process building the same file waits for the first instead of deleting
+//! its partial file (two learners started together on a missing cache did exactly that),
+//! and `sources::open_or_build` then opens what the first one built.
 
 use super::format::*;
 use super::lmdb;
@@ -103,6 +107,36 @@ pub fn build_cache(
 /// `stop`, the build gives up when it is raised (checked before each scene and after each
 /// chunk of poses) and removes its partial files: a stopped build leaves nothing.
 pub fn build_cache_with(
+    path: &Path,
+    scenes: &[Scene],
+    params: &CacheParams,
+    backbone: Option<&dyn FeatureExtractor>,
+    progress: &(dyn Fn(Progress) + Sync),
+    stop: Option<&std::sync::atomic::AtomicBool>,
+) -> Result<CacheMeta, CacheError> {
+    let _lock = lock_build(path)?;
+    build_locked(path, scenes, params, backbone, progress, stop)
+}
+
+/// Takes the exclusive build lock of cache `path`, waiting while another process holds it;
+/// the lock lasts as long as the returned file is open.
+pub fn lock_build(path: &Path) -> Result<std::fs::File, CacheError> {
+    let file = path.with_extension("build-lock");
+    let err = |what: &str, e: std::io::Error| CacheError::Open { file: file.clone(), message: format!("{what} the build lock: {e}") };
+    let f = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&file).map_err(|e| err("creating", e))?;
+    match f.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            tracing::info!("{}: another process is building this cache; waiting for it", path.display());
+            f.lock().map_err(|e| err("waiting for", e))?;
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(err("taking", e)),
+    }
+    Ok(f)
+}
+
+/// [`build_cache_with`] under the build lock, which the caller holds (`lock_build`).
+pub(crate) fn build_locked(
     path: &Path,
     scenes: &[Scene],
     params: &CacheParams,
