@@ -121,8 +121,7 @@ pub fn motion_terms(env: &Env, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<
     // Many motions end at the same pose (blocked ones, for one): each pose once.
     let mut ends: HashMap<(u32, u16), (f32, f32, f32)> = HashMap::new();
     let mut best = f32::NEG_INFINITY;
-    let mut memo = ViewMemo::new(s);
-    let mut aheads = Vec::with_capacity(if extras.ahead { MOTIONS } else { 0 });
+    let mut memo: Option<ViewMemo> = None;
     for a in mh_motions() {
         let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
         let (x1, z1) = s.space.position_xz(p1);
@@ -130,6 +129,7 @@ pub fn motion_terms(env: &Env, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<
         let (gain, worth, ahead) = *ends.entry((p1, h1)).or_insert_with(|| {
             let (gain, worth) = (seen_gain(env, s, p1, h1), shown.unseen_worth(view, s, p1, h1));
             let ahead = if look_ahead {
+                let memo = memo.get_or_insert_with(|| ViewMemo::new(s));
                 let mut frontier = |p, hh| memo.get(s, p, hh, || EXPLORER_FRONTIER * shown.unseen_worth(view, s, p, hh));
                 lookahead(env, s, reach, mh_look(), (p1, h1), &mut frontier, |o| g.is_seen(o) && g.is_gt_node(o))
             } else {
@@ -149,10 +149,12 @@ pub fn motion_terms(env: &Env, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<
         }
         if extras.ahead {
             out.push(ahead);
-            aheads.push(ahead);
         }
     }
-    worths.extend(aheads);
+    if extras.ahead {
+        // The teacher's block of look-aheads: each motion's last input.
+        worths.extend((0..MOTIONS).map(|m| out[m * k + k - 1]));
+    }
     if extras.walk && best <= WORTH {
         for m in walking(env, s, reach, view) {
             out[m * k + MOTION_FEATURES] = 1.0;
@@ -206,9 +208,7 @@ fn seen_gain(env: &Env, s: &EnvScene, p: u32, h: u16) -> f32 {
         if !g.is_seen(o) || !g.is_gt_node(o) || (cfg.redundancy_control && g.was_observed(o, p)) {
             continue;
         }
-        let cur = g.g[o as usize];
-        let new = cfg.aggregate(cur, l);
-        gain += new.min(cfg.tau) - cur.min(cfg.tau);
+        gain += cfg.sighting(g.g[o as usize], true, l).1;
     }
     gain
 }

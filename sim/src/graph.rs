@@ -39,6 +39,14 @@ impl GraphParams {
         1.0 - (1.0 - g) * (1.0 - self.alpha * l)
     }
 
+    /// One more sighting of local visibility `l` of an object whose global visibility is
+    /// `g` (`seen`: whether it was sighted before; a first sighting sets `g = l`): its new
+    /// global visibility, and its progress toward tau, what the planners count as gain.
+    pub fn sighting(&self, g: f32, seen: bool, l: f32) -> (f32, f32) {
+        let new = if seen { self.aggregate(g, l) } else { l };
+        (new, new.min(self.tau) - g.min(self.tau))
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |k: &str, r: &str| Err(ConfigError::invalid(format!("graph.{k}"), r));
         if !(self.omega > 0.0 && self.omega.is_finite()) {

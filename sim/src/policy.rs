@@ -267,8 +267,7 @@ impl Oracle {
             Some(x) => (x.1, true),
             None => (g.g[o as usize], g.is_seen(o)),
         };
-        let new = if seen { cfg.aggregate(cur, l) } else { l };
-        Some((new, new.min(cfg.tau) - cur.min(cfg.tau)))
+        Some(cfg.sighting(cur, seen, l))
     }
 
     /// Where motion `a` from `(pos, h)` ends, and whether it collides: the scene's move table
@@ -486,7 +485,7 @@ pub(crate) fn second_gain(env: &Env, s: &EnvScene, first: (u32, u16), second: (u
         if cfg.redundancy_control && g.was_observed(o, first.0) {
             return None;
         }
-        Some(if g.is_seen(o) { cfg.aggregate(g.g[o as usize], l) } else { l })
+        Some(cfg.sighting(g.g[o as usize], g.is_seen(o), l).0)
     };
     let mut gain = 0.0;
     for &(o, l) in s.local(s.pose(second.0, second.1)) {
@@ -502,8 +501,7 @@ pub(crate) fn second_gain(env: &Env, s: &EnvScene, first: (u32, u16), second: (u
             Some(v) => (v, true),
             None => (g.g[o as usize], g.is_seen(o)),
         };
-        let new = if seen { cfg.aggregate(cur, l) } else { l };
-        gain += new.min(cfg.tau) - cur.min(cfg.tau);
+        gain += cfg.sighting(cur, seen, l).1;
     }
     gain
 }
