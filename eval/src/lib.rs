@@ -10,7 +10,7 @@ pub mod runs;
 pub use essg_sim::stats;
 pub mod traj;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Parser;
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::Cache;
@@ -88,6 +88,20 @@ pub struct WorldArgs {
     /// over the view's 1.5 m, comma-separated (`[env.ego] sight`; none: all of it).
     #[arg(long, value_delimiter = ',')]
     pub frontier_sight: Vec<f32>,
+    /// The explorer's frontier: learn each unseen cell's worth from the labels of these
+    /// scenes (`[env.ego] prior_scenes`, a scene list; none of the held-out scenes).
+    #[arg(long)]
+    pub frontier_prior: Option<String>,
+    /// A diagnostic explorer told where the objects are: its frontier counts each unseen cell
+    /// as the ground-truth nodes whose box centre lies in it (`frontier::SceneView::apply_labels`;
+    /// it reads the labels of the scenes it is evaluated on: the most a prior of where
+    /// objects are could give).
+    #[arg(long, conflicts_with = "frontier_prior")]
+    pub frontier_labels: bool,
+    /// The explorer's frontier: learn what a view shows of each cell from the labels of these
+    /// scenes (`[env.ego] sight_scenes`, a scene list; none of the held-out scenes).
+    #[arg(long)]
+    pub frontier_sight_from: Option<String>,
 }
 
 impl Default for WorldArgs {
@@ -105,6 +119,9 @@ impl Default for WorldArgs {
             frontier_floor: essg_sim::frontier::FLOOR_VALUE,
             frontier_deep: essg_sim::frontier::DEEP_VALUE,
             frontier_sight: Vec::new(),
+            frontier_prior: None,
+            frontier_labels: false,
+            frontier_sight_from: None,
         }
     }
 }
@@ -144,11 +161,24 @@ impl WorldArgs {
         action_space: space,
         kinematics: if reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
         max_steps: self.max_steps.unwrap_or(EnvConfig::default().max_steps),
-        ego: essg_sim::ego::EgoConfig { floor_worth: self.frontier_floor, deep_worth: self.frontier_deep, sight: self.frontier_sight.clone(), ..Default::default() },
+        ego: essg_sim::ego::EgoConfig {
+            floor_worth: self.frontier_floor,
+            deep_worth: self.frontier_deep,
+            sight: self.frontier_sight.clone(),
+            prior_scenes: self.frontier_prior.clone().unwrap_or_default(),
+            sight_scenes: self.frontier_sight_from.clone().unwrap_or_default(),
+            ..Default::default()
+        },
         ..EnvConfig::default()
     };
     cfg.validate()?;
-    let world = World::new(&cache, cfg)?;
+    let mut world = World::new(&cache, cfg)?;
+    if self.frontier_labels {
+        let w = Arc::get_mut(&mut world).context("the world is shared before its views are labelled")?;
+        for (s, v) in w.scenes.iter().zip(w.views.iter_mut()) {
+            v.apply_labels(s);
+        }
+    }
     let names: Vec<String> = match heldout {
         Some(s) => sources::parse_scene_list(s).map_err(anyhow::Error::msg)?,
         None => {
@@ -161,6 +191,10 @@ impl WorldArgs {
         }
     };
     let scenes = essg_sim::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
+    let learned = world.cfg.ego.label_scene_names();
+    if let Some(n) = names.iter().find(|n| learned.contains(n)) {
+        bail!("--frontier-prior / --frontier-sight-from: {n} is a held-out scene: the frontier would read the labels it is evaluated on");
+    }
     Ok((world, cache, scenes))
     }
 }
@@ -176,6 +210,51 @@ pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, e
         out.extend(first_episodes(&mut batch)?.into_iter().map(|f| f.stats));
     }
     Ok(out)
+}
+
+/// What the explorer's object prior learned: the mean worth of each class of cells in its
+/// scenes, and the range over the edge bins.
+pub fn prior_line(p: &essg_sim::prior::ObjectPrior, scenes: &str) -> String {
+    let edges: Vec<f32> = (0..essg_sim::prior::BINS as u8).filter(|&b| essg_sim::prior::class(b) == 1 && p.cells[b as usize] > 0).map(|b| p.worth(b)).collect();
+    let (lo, hi) = edges.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &w| (l.min(w), h.max(w)));
+    format!(
+        "object prior from {scenes} ({} cells, {} nodes): worth of a floor cell {:.3}, an edge cell {:.3} ({:.3} to {:.3} by shape), a deep cell {:.3}",
+        p.cells.iter().sum::<u64>(),
+        p.objects.iter().sum::<u64>(),
+        p.class_worth(0),
+        p.class_worth(1),
+        lo,
+        hi,
+        p.class_worth(2)
+    )
+}
+
+/// What the explorer's sight model learned: the share of the nodes in range that one view
+/// discovers, per facing of the cell and per distance band.
+pub fn sight_line(m: &essg_sim::prior::SightModel, scenes: &str) -> String {
+    use essg_sim::prior::{ANGLE_BANDS, FACINGS, SIGHT_BANDS, SIGHT_RANGE};
+    let rate = |keep: &dyn Fn(usize, usize) -> bool| {
+        let (mut n, mut k) = (0u64, 0u64);
+        for b in 0..SIGHT_BANDS * ANGLE_BANDS {
+            for f in 0..FACINGS {
+                if keep(b / ANGLE_BANDS, f) {
+                    n += m.seen[b * FACINGS + f];
+                    k += m.found[b * FACINGS + f];
+                }
+            }
+        }
+        k as f64 / n.max(1) as f64
+    };
+    let facings = ["no normal", "behind", "side", "oblique", "in front"];
+    let by_facing: Vec<String> = (0..FACINGS).map(|f| format!("{} {:.2}", facings[f], rate(&|_, g| g == f))).collect();
+    let band = SIGHT_RANGE / SIGHT_BANDS as f32;
+    let by_distance: Vec<String> = (0..SIGHT_BANDS).map(|d| format!("{:.2} {:.2}", (d + 1) as f32 * band, rate(&|e, _| e == d))).collect();
+    format!(
+        "sight model from {scenes} ({} node sightings in range): share a view discovers by facing: {}; by distance (up to m): {}",
+        m.seen.iter().sum::<u64>(),
+        by_facing.join(", "),
+        by_distance.join(", ")
+    )
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
@@ -197,6 +276,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({"cache": path, "scenes": names, "rows": rows}))?);
     } else {
         println!("held-out scenes: {} ({} episodes each), cache {}", names.join(", "), a.episodes, path.display());
+        if let Some(p) = &world.prior {
+            println!("{}", prior_line(p, &a.world.frontier_prior.clone().unwrap_or_default()));
+        }
+        if let Some(m) = &world.sight {
+            println!("{}", sight_line(m, &a.world.frontier_sight_from.clone().unwrap_or_default()));
+        }
         print!("{}", format_table(&rows));
     }
     Ok(())

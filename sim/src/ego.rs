@@ -28,6 +28,14 @@ use crate::geom::heading_xz;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 
+/// The names of a scene list, empty for an empty one (validated by `EgoConfig::validate`).
+fn scene_names(list: &str) -> Vec<String> {
+    if list.trim().is_empty() {
+        return Vec::new();
+    }
+    crate::sources::parse_scene_list(list).unwrap_or_default()
+}
+
 /// Map channels: floor seen and free, seen and blocked, visited, node deficit.
 pub const MAP_CHANNELS: usize = 4;
 /// Scalars after the map: t / T, collided, distance travelled / 2 m.
@@ -71,6 +79,18 @@ pub struct EgoConfig {
     /// cell as shown in part, and a later view of it from a better distance is still worth
     /// something (an option beyond the paper; empty, the default: every view shows all of it).
     pub sight: Vec<f32>,
+    /// The scenes whose labels the object prior is learned from (`prior`, a scene list as
+    /// `data.train_scenes` takes; empty, the default: no prior, the hand-set worths of
+    /// `floor_worth`, `deep_worth` and 1 for an edge cell). With a prior every unseen cell of
+    /// the frontier is worth what the prior's kitchens keep in cells of its shape (an option
+    /// beyond the paper).
+    pub prior_scenes: String,
+    /// The scenes whose labels the sight model is learned from (`prior::SightModel`, a scene
+    /// list; empty, the default: views show the cone of `view_distance` with the facing rule
+    /// and the `sight` bands). With a model every view shows each cell of its range with the
+    /// share of its objects that views at that distance, angle and facing discover in those
+    /// scenes (an option beyond the paper).
+    pub sight_scenes: String,
 }
 
 impl Default for EgoConfig {
@@ -88,6 +108,8 @@ impl Default for EgoConfig {
             floor_worth: crate::frontier::FLOOR_VALUE,
             deep_worth: crate::frontier::DEEP_VALUE,
             sight: Vec::new(),
+            prior_scenes: String::new(),
+            sight_scenes: String::new(),
         }
     }
 }
@@ -123,10 +145,32 @@ impl EgoConfig {
         if let Some(p) = self.sight.iter().find(|p| !(**p > 0.0 && **p <= 1.0)) {
             return Err(ConfigError::invalid("ego.sight", format!("{p}: each band's share lies in (0, 1]")));
         }
+        for (key, list) in [("ego.prior_scenes", &self.prior_scenes), ("ego.sight_scenes", &self.sight_scenes)] {
+            if !list.trim().is_empty() {
+                crate::sources::parse_scene_list(list).map_err(|e| ConfigError::invalid(key, e.0))?;
+            }
+        }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
             return Err(ConfigError::invalid("ego.coarse_cell", format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));
         }
         Ok(())
+    }
+
+    /// The scenes the object prior is learned from (empty: no prior).
+    pub fn prior_scene_names(&self) -> Vec<String> {
+        scene_names(&self.prior_scenes)
+    }
+
+    /// The scenes the sight model is learned from (empty: no model).
+    pub fn sight_scene_names(&self) -> Vec<String> {
+        scene_names(&self.sight_scenes)
+    }
+
+    /// Every scene whose labels the frontier reads (the prior's and the sight model's).
+    pub fn label_scene_names(&self) -> Vec<String> {
+        let mut v = self.prior_scene_names();
+        v.extend(self.sight_scene_names());
+        v
     }
 
     /// Length of the egocentric vector of a step (0 when off).

@@ -149,6 +149,10 @@ pub struct World {
     /// Per scene: its frontier grid (the explorer's and the per-motion inputs' cells), for
     /// the egocentric map's cell and view distance.
     pub views: Vec<crate::frontier::SceneView>,
+    /// The object prior the views' worths were read from (`[env.ego] prior_scenes`).
+    pub prior: Option<crate::prior::ObjectPrior>,
+    /// The sight model the views show cells by (`[env.ego] sight_scenes`).
+    pub sight: Option<crate::prior::SightModel>,
 }
 
 impl World {
@@ -157,8 +161,26 @@ impl World {
         cfg.check_cache(cache)?;
         let scenes: Vec<EnvScene> = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
         let reach = Default::default();
-        let views = scenes.iter().map(|s| crate::frontier::SceneView::new(s, &cfg.ego)).collect();
-        Ok(Arc::new(World { cfg, scenes, reach, views }))
+        let mut views: Vec<crate::frontier::SceneView> = scenes.iter().map(|s| crate::frontier::SceneView::new(s, &cfg.ego)).collect();
+        let prior = match scene_indices(&scenes, &cfg.ego.prior_scene_names(), "ego.prior_scenes")? {
+            fit_on if fit_on.is_empty() => None,
+            fit_on => {
+                let prior = crate::prior::ObjectPrior::fit(fit_on.iter().map(|&i| (&scenes[i], &views[i])));
+                views.iter_mut().for_each(|v| v.apply_prior(&prior));
+                Some(prior)
+            }
+        };
+        let sight = match scene_indices(&scenes, &cfg.ego.sight_scene_names(), "ego.sight_scenes")? {
+            fit_on if fit_on.is_empty() => None,
+            fit_on => {
+                let model = crate::prior::SightModel::fit(fit_on.iter().map(|&i| (&scenes[i], &views[i])), &cfg.graph);
+                for (s, v) in scenes.iter().zip(views.iter_mut()) {
+                    v.apply_sight(s, &model);
+                }
+                Some(model)
+            }
+        };
+        Ok(Arc::new(World { cfg, scenes, reach, views, prior, sight }))
     }
 
     /// The kinematic tables of `space` at curriculum `stage`, shared by everyone who asks.
@@ -175,6 +197,11 @@ impl World {
     pub fn scene_index(&self, name: &str) -> Option<usize> {
         self.scenes.iter().position(|s| s.name == name)
     }
+}
+
+/// The indices of the scenes `names` (for the config key `key`), each of which must be there.
+fn scene_indices(scenes: &[EnvScene], names: &[String], key: &str) -> Result<Vec<usize>, ConfigError> {
+    names.iter().map(|n| scenes.iter().position(|s| &s.name == n).ok_or_else(|| ConfigError::invalid(key, format!("scene {n} is not in the cache")))).collect()
 }
 
 /// What one step did.

@@ -37,6 +37,10 @@
 //! 40 there, against 0.862 and 0.928 with the defaults; held out (FloorPlan28-30, 30
 //! episodes each) 0.867 and 0.912 against 0.816 and 0.913: the objects are found sooner, not
 //! more of them in the end (README, "The frontier's worths").
+//!
+//! With `[env.ego] prior_scenes` every cell's worth is learnt instead, per shape bin, from
+//! the ground-truth nodes of those scenes, and with `sight_scenes` what a view shows of each
+//! cell too (`prior`; measured, neither carries over to the held-out kitchens).
 
 use crate::ego::{cell_key, in_view, EgoConfig};
 use crate::env::EnvScene;
@@ -58,8 +62,12 @@ const NORMAL_CELLS: i32 = 3;
 pub struct SceneView {
     cell: f32,
     /// Per heading: the cell offsets a view from a cell's centre covers, each with the
-    /// share of what the cell holds that the view shows (its distance's `sight` band).
-    cones: Vec<Vec<((i32, i32), f32)>>,
+    /// share of what the cell holds that the view shows (its distance's `sight` band), and
+    /// with a sight model its band there (`prior::sight_band`).
+    cones: Vec<Vec<((i32, i32), f32, u16)>>,
+    /// The sight model's share per band and facing (`prior::SightModel`); empty: the cone,
+    /// the facing rule and the `sight` bands.
+    learned: Vec<f32>,
     /// Grid origin (cell indices) and size.
     origin: (i32, i32),
     size: (i32, i32),
@@ -67,6 +75,8 @@ pub struct SceneView {
     value: Vec<f32>,
     /// Per cell: the outward normal of an edge cell, `None` for floor and deep cells.
     normal: Vec<Option<(f32, f32)>>,
+    /// Per cell: its shape bin (`prior::bins`), what the object prior's worth is read by.
+    bin: Vec<u8>,
 }
 
 impl SceneView {
@@ -87,7 +97,7 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), origin: lo, size, value: Vec::new(), normal: Vec::new() };
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new() };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -96,6 +106,7 @@ impl SceneView {
             }
         }
         let is_floor = |a: i32, b: i32| a >= 0 && b >= 0 && a < size.0 && b < size.1 && floor[(a * size.1 + b) as usize];
+        v.bin = crate::prior::bins(size, &floor);
         v.value = vec![cfg.deep_worth; n];
         v.normal = vec![None; n];
         for a in 0..size.0 {
@@ -105,8 +116,8 @@ impl SceneView {
                     v.value[k] = cfg.floor_worth;
                     continue;
                 }
-                let near = (-EDGE_CELLS..=EDGE_CELLS).any(|da| (-EDGE_CELLS..=EDGE_CELLS).any(|db| is_floor(a + da, b + db)));
-                if !near {
+                // Within EDGE_CELLS of the floor (the bin's class).
+                if crate::prior::class(v.bin[k]) != 1 {
                     continue;
                 }
                 // Toward the floor around it, nearer cells weighing more (1 / d).
@@ -135,6 +146,46 @@ impl SceneView {
         (a >= 0 && b >= 0 && a < self.size.0 && b < self.size.1).then(|| (a * self.size.1 + b) as usize)
     }
 
+    /// The grid index of the cell that holds world point `(x, z)`, if it lies on the grid.
+    pub fn cell_at(&self, x: f32, z: f32) -> Option<usize> {
+        self.index(self.key_at(x, z))
+    }
+
+    /// The world cell (`ego::cell_key`) that holds world point `(x, z)`.
+    pub fn key_at(&self, x: f32, z: f32) -> (i32, i32) {
+        cell_key(self.cell, x, z)
+    }
+
+    /// The cell size, metres.
+    pub fn cell(&self) -> f32 {
+        self.cell
+    }
+
+    /// Views show what the sight model says (`prior::SightModel`): every cell within its
+    /// range and sector, with the learned share of its band and facing, in place of the
+    /// cone, the facing rule and the `sight` bands.
+    pub fn apply_sight(&mut self, s: &EnvScene, model: &crate::prior::SightModel) {
+        let r = (crate::prior::SIGHT_RANGE / self.cell).ceil() as i32;
+        self.cones = (0..s.space.headings)
+            .map(|h| {
+                let deg = s.space.heading_deg(h);
+                let mut v = Vec::new();
+                for di in -r..=r {
+                    for dj in -r..=r {
+                        if let Some(b) = crate::prior::sight_band(deg, di as f32 * self.cell, dj as f32 * self.cell) {
+                            v.push(((di, dj), 1.0, b));
+                        }
+                    }
+                }
+                v
+            })
+            .collect();
+        self.learned = (0..crate::prior::SIGHT_BANDS * crate::prior::ANGLE_BANDS)
+            .flat_map(|b| (0..crate::prior::FACINGS).map(move |f| (b as u16, f)))
+            .map(|(b, f)| model.share(b, f))
+            .collect();
+    }
+
     /// The number of grid cells.
     pub fn len(&self) -> usize {
         self.value.len()
@@ -161,6 +212,33 @@ impl SceneView {
         self.value[k]
     }
 
+    /// Every cell's worth set to the number of ground-truth nodes of `s` whose box centre
+    /// lies in it: the frontier of an explorer told where the objects are. A diagnostic of
+    /// `essg-eval --frontier-labels` (the most a prior of where objects are could give a
+    /// frontier that shows cells as this one does); it reads the labels of the scene itself.
+    pub fn apply_labels(&mut self, s: &EnvScene) {
+        self.value.iter_mut().for_each(|v| *v = 0.0);
+        for &o in &s.gt_nodes {
+            let c = s.objects[o as usize].1;
+            if let Some(k) = self.cell_at(c[0], c[2]) {
+                self.value[k] += 1.0;
+            }
+        }
+    }
+
+    /// The shape bin of cell `k` (`prior::bins`).
+    pub fn bin(&self, k: usize) -> u8 {
+        self.bin[k]
+    }
+
+    /// Every cell's worth read from the object prior by its bin, instead of the hand-set
+    /// worths of its class.
+    pub fn apply_prior(&mut self, prior: &crate::prior::ObjectPrior) {
+        for (v, &b) in self.value.iter_mut().zip(&self.bin) {
+            *v = prior.worth(b);
+        }
+    }
+
     /// The size of the cone of heading `h` (its cells, on the grid or not).
     pub fn cone_len(&self, h: u16) -> usize {
         self.cones[h as usize].len()
@@ -176,8 +254,12 @@ impl SceneView {
     pub fn sights<'a>(&'a self, s: &EnvScene, pos: u32, h: u16) -> impl Iterator<Item = (usize, f32)> + 'a {
         let (x, z) = s.space.position_xz(pos);
         let (i, j) = cell_key(self.cell, x, z);
-        self.cones[h as usize].iter().filter_map(move |&((di, dj), share)| {
+        self.cones[h as usize].iter().filter_map(move |&((di, dj), share, band)| {
             let k = self.index((i + di, j + dj))?;
+            if !self.learned.is_empty() {
+                let facing = crate::prior::facing_band(self.normal[k], di, dj);
+                return Some((k, self.learned[band as usize * crate::prior::FACINGS + facing]));
+            }
             match self.normal[k] {
                 None => Some((k, share)),
                 Some((nx, nz)) => {
@@ -260,7 +342,7 @@ pub fn sight_share(sight: &[f32], view: f32, d: f32) -> f32 {
 
 /// Per heading of the scene: the cell offsets a view from a cell's centre covers, with the
 /// share it shows of each (`sight_share`).
-fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i32, i32), f32)>> {
+fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i32, i32), f32, u16)>> {
     let r = (view / cell).ceil() as i32;
     (0..s.space.headings)
         .map(|h| {
@@ -270,7 +352,7 @@ fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i3
                 for dj in -r..=r {
                     let (dx, dz) = (di as f32 * cell, dj as f32 * cell);
                     if in_view(deg, dx, dz, view) {
-                        v.push(((di, dj), sight_share(sight, view, (dx * dx + dz * dz).sqrt())));
+                        v.push(((di, dj), sight_share(sight, view, (dx * dx + dz * dz).sqrt()), u16::MAX));
                     }
                 }
             }

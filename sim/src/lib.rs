@@ -29,6 +29,7 @@ pub mod labels;
 pub mod netconfig;
 pub mod obs;
 pub mod policy;
+pub mod prior;
 pub mod procgen;
 pub mod relations;
 pub mod render;

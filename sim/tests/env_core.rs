@@ -445,6 +445,17 @@ fn the_room_s_edges_are_shown_from_in_front_only() {
     assert!(front > 20 && side > 20, "the kitchens hold straight counters seen from in front ({front}) and from the side ({side})");
 }
 
+/// The poses of the explorer's first episode on the third kitchen of `w`.
+fn explorer_path(w: &Arc<World>) -> Vec<u32> {
+    let mut e = Env::new(Arc::clone(w), vec![2], 5);
+    let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), essg_sim::policy::EXPLORER_FRONTIER);
+    let mut poses = Vec::new();
+    while !e.step(x.act(&e)).unwrap().done {
+        poses.push(e.pose());
+    }
+    poses
+}
+
 /// `[env.ego] floor_worth` and `deep_worth` set what the frontier's floor and deep cells are
 /// worth (edge cells stay 1; the facing rule is unchanged), a view's unseen worth is the
 /// sum of its cells' worths, and the explorer follows them: its episode changes.
@@ -484,16 +495,7 @@ fn the_frontier_s_worths_are_the_config_s() {
     }
     assert!(floors > 100 && edges > 100 && deeps > 100, "each class is present ({floors}, {edges}, {deeps})");
     // The explorer follows the worths: its first episode on a kitchen differs.
-    let path = |w: &Arc<World>| {
-        let mut e = Env::new(Arc::clone(w), vec![2], 5);
-        let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), essg_sim::policy::EXPLORER_FRONTIER);
-        let mut poses = Vec::new();
-        while !e.step(x.act(&e)).unwrap().done {
-            poses.push(e.pose());
-        }
-        poses
-    };
-    assert_ne!(path(&plain), path(&w), "the explorer reads the frontier's worths");
+    assert_ne!(explorer_path(&plain), explorer_path(&w), "the explorer reads the frontier's worths");
     let bad = EgoConfig { floor_worth: -0.1, ..EgoConfig::default() };
     let err = bad.validate().unwrap_err().to_string();
     assert!(err.contains("ego.floor_worth"), "{err}");
@@ -723,4 +725,77 @@ fn the_walk_input_marks_the_explorer_s_walk() {
     eprintln!("{greedy} greedy steps, {walking} walking steps, {marked} of them marked");
     assert!(greedy > 100 && walking >= 10, "{greedy} greedy and {walking} walking steps");
     assert!(marked as f64 >= 0.8 * walking as f64, "the walk input marks {marked} of the explorer's {walking} walking motions");
+}
+
+/// The frontier learned from labels (`prior`): with `[env.ego] prior_scenes` every cell is
+/// worth its shape bin's prior, fit on the named scenes' ground-truth nodes (the mean edge
+/// cell of those scenes worth about 1, floor nearly nothing); with `sight_scenes` views show
+/// the cells of the sight model's range with its learned shares, which are higher for a cell
+/// faced from in front than from behind; the explorer follows both; a scene the cache does
+/// not hold is refused by name; and `apply_labels` counts the nodes in each cell.
+#[test]
+fn the_frontier_learns_its_worths_and_its_sight_from_the_prior_scenes() {
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::frontier::Shown;
+    use essg_sim::prior::{class, facing_band, sight_band, FACINGS};
+    let plain = world(ActionSpace::Mh);
+    let ego = EgoConfig { prior_scenes: "1,2".into(), sight_scenes: "1,2".into(), ..EgoConfig::default() };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let prior = w.prior.as_ref().expect("a prior");
+    let fit: Vec<usize> = ["FloorPlan1", "FloorPlan2"].iter().map(|n| w.scene_index(n).unwrap()).collect();
+    // What it was fit on: the two scenes' cells, and their nodes whose centre is on the grid.
+    assert_eq!(prior.cells.iter().sum::<u64>() as usize, fit.iter().map(|&i| w.views[i].len()).sum::<usize>());
+    let mut labelled = 0.0;
+    for &i in &fit {
+        let mut v = plain.views[i].clone();
+        v.apply_labels(&w.scenes[i]);
+        labelled += (0..v.len()).map(|k| v.value(k)).sum::<f32>();
+        assert!(w.scenes[i].gt_nodes.len() as f32 >= (0..v.len()).map(|k| v.value(k)).sum::<f32>());
+    }
+    assert_eq!(prior.objects.iter().sum::<u64>() as f32, labelled);
+    assert!(labelled > 60.0, "the two kitchens' nodes lie on their grids ({labelled})");
+    assert!((prior.class_worth(1) - 1.0).abs() < 0.25, "the mean edge cell is worth about 1: {}", prior.class_worth(1));
+    assert!(prior.class_worth(0) < 0.1, "floor holds almost nothing: {}", prior.class_worth(0));
+    for (si, v) in w.views.iter().enumerate() {
+        for k in 0..v.len() {
+            assert_eq!(v.value(k), prior.worth(v.bin(k)), "{}: cell {k} is worth its bin's prior", w.scenes[si].name);
+            // The bins' classes are the frontier's: deep cells are those worth DEEP_VALUE by default.
+            assert_eq!(class(v.bin(k)) == 2, plain.views[si].value(k) == essg_sim::frontier::DEEP_VALUE);
+        }
+    }
+    // The sight model: a face seen from in front shows more than one seen from behind.
+    let m = w.sight.as_ref().expect("a sight model");
+    let rate = |f: usize| {
+        let (mut n, mut k) = (0u64, 0u64);
+        for b in 0..m.seen.len() / FACINGS {
+            n += m.seen[b * FACINGS + f];
+            k += m.found[b * FACINGS + f];
+        }
+        k as f64 / n.max(1) as f64
+    };
+    assert!(m.seen.iter().sum::<u64>() > 10_000, "every pose and node in range counted");
+    assert!(m.found.iter().zip(&m.seen).all(|(k, n)| k <= n));
+    assert!(rate(4) > 1.2 * rate(1), "faced from in front {:.3}, from behind {:.3}", rate(4), rate(1));
+    // A view shows each cell of the model's sector with the learned share of its band.
+    let (si, p, h) = (fit[0], 5u32, 3u16);
+    let (s, v) = (&w.scenes[si], &w.views[si]);
+    let (x, z) = s.space.position_xz(p);
+    let (i, j) = v.key_at(x, z);
+    let mut total = 0.0f32;
+    for (k, share) in v.sights(s, p, h) {
+        let (ci, cj) = v.cell_of(k);
+        let band = sight_band(s.space.heading_deg(h), (ci - i) as f32 * v.cell(), (cj - j) as f32 * v.cell()).expect("in the model's sector");
+        assert_eq!(share, m.share(band, facing_band(v.normal(k), ci - i, cj - j)));
+        total += v.value(k) * share;
+    }
+    assert!(v.cone_len(h) > plain.views[si].cone_len(h), "the model's sector reaches past the 1.5 m cone");
+    assert!((Shown::default().unseen_worth(v, s, p, h) - total).abs() < 1e-4);
+    // The explorer follows the learned frontier.
+    assert_ne!(explorer_path(&plain), explorer_path(&w), "the explorer reads the learned frontier");
+    for key in ["prior_scenes", "sight_scenes"] {
+        let mut ego = EgoConfig::default();
+        *(if key == "prior_scenes" { &mut ego.prior_scenes } else { &mut ego.sight_scenes }) = "1,FloorPlan99".into();
+        let err = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).err().expect("refused").to_string();
+        assert!(err.contains(&format!("ego.{key}")) && err.contains("FloorPlan99"), "{err}");
+    }
 }
