@@ -191,8 +191,7 @@ impl WorldArgs {
         }
     };
     let scenes = essg_sim::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
-    let learned = world.cfg.ego.label_scene_names();
-    if let Some(n) = names.iter().find(|n| learned.contains(n)) {
+    if let Some((_, n)) = world.cfg.ego.label_leak(&names) {
         bail!("--frontier-prior / --frontier-sight-from: {n} is a held-out scene: the frontier would read the labels it is evaluated on");
     }
     Ok((world, cache, scenes))
@@ -232,23 +231,11 @@ pub fn prior_line(p: &essg_sim::prior::ObjectPrior, scenes: &str) -> String {
 /// What the explorer's sight model learned: the share of the nodes in range that one view
 /// discovers, per facing of the cell and per distance band.
 pub fn sight_line(m: &essg_sim::prior::SightModel, scenes: &str) -> String {
-    use essg_sim::prior::{ANGLE_BANDS, FACINGS, SIGHT_BANDS, SIGHT_RANGE};
-    let rate = |keep: &dyn Fn(usize, usize) -> bool| {
-        let (mut n, mut k) = (0u64, 0u64);
-        for b in 0..SIGHT_BANDS * ANGLE_BANDS {
-            for f in 0..FACINGS {
-                if keep(b / ANGLE_BANDS, f) {
-                    n += m.seen[b * FACINGS + f];
-                    k += m.found[b * FACINGS + f];
-                }
-            }
-        }
-        k as f64 / n.max(1) as f64
-    };
+    use essg_sim::prior::{FACINGS, SIGHT_BANDS, SIGHT_RANGE};
     let facings = ["no normal", "behind", "side", "oblique", "in front"];
-    let by_facing: Vec<String> = (0..FACINGS).map(|f| format!("{} {:.2}", facings[f], rate(&|_, g| g == f))).collect();
+    let by_facing: Vec<String> = (0..FACINGS).map(|f| format!("{} {:.2}", facings[f], m.rate(|_, g| g == f))).collect();
     let band = SIGHT_RANGE / SIGHT_BANDS as f32;
-    let by_distance: Vec<String> = (0..SIGHT_BANDS).map(|d| format!("{:.2} {:.2}", (d + 1) as f32 * band, rate(&|e, _| e == d))).collect();
+    let by_distance: Vec<String> = (0..SIGHT_BANDS).map(|d| format!("{:.2} {:.2}", (d + 1) as f32 * band, m.rate(|e, _| e == d))).collect();
     format!(
         "sight model from {scenes} ({} node sightings in range): share a view discovers by facing: {}; by distance (up to m): {}",
         m.seen.iter().sum::<u64>(),

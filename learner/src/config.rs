@@ -477,10 +477,8 @@ impl RunConfig {
         }
         essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r.0))?;
         let eval_scenes = essg_sim::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r.0))?;
-        for (key, names) in [("env.ego.prior_scenes", self.env.ego.prior_scene_names()), ("env.ego.sight_scenes", self.env.ego.sight_scene_names())] {
-            if let Some(n) = names.iter().find(|n| eval_scenes.contains(n)) {
-                return Err(inv(key, &format!("{n} is an evaluation scene (data.eval_scenes): the frontier would read the labels of the scenes it is evaluated on")));
-            }
+        if let Some((key, n)) = self.env.ego.label_leak(&eval_scenes) {
+            return Err(inv(&format!("env.ego.{key}"), &format!("{n} is an evaluation scene (data.eval_scenes): the frontier would read the labels of the scenes it is evaluated on")));
         }
         Ok(())
     }

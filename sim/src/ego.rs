@@ -166,11 +166,12 @@ impl EgoConfig {
         scene_names(&self.sight_scenes)
     }
 
-    /// Every scene whose labels the frontier reads (the prior's and the sight model's).
-    pub fn label_scene_names(&self) -> Vec<String> {
-        let mut v = self.prior_scene_names();
-        v.extend(self.sight_scene_names());
-        v
+    /// The first of `evaluated` whose labels the frontier reads (the prior's or the sight
+    /// model's), with the key that names it: what a run or an evaluation must refuse.
+    pub fn label_leak(&self, evaluated: &[String]) -> Option<(&'static str, String)> {
+        [("prior_scenes", self.prior_scene_names()), ("sight_scenes", self.sight_scene_names())]
+            .into_iter()
+            .find_map(|(key, names)| names.into_iter().find(|n| evaluated.contains(n)).map(|n| (key, n)))
     }
 
     /// Length of the egocentric vector of a step (0 when off).

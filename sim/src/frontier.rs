@@ -165,25 +165,8 @@ impl SceneView {
     /// range and sector, with the learned share of its band and facing, in place of the
     /// cone, the facing rule and the `sight` bands.
     pub fn apply_sight(&mut self, s: &EnvScene, model: &crate::prior::SightModel) {
-        let r = (crate::prior::SIGHT_RANGE / self.cell).ceil() as i32;
-        self.cones = (0..s.space.headings)
-            .map(|h| {
-                let deg = s.space.heading_deg(h);
-                let mut v = Vec::new();
-                for di in -r..=r {
-                    for dj in -r..=r {
-                        if let Some(b) = crate::prior::sight_band(deg, di as f32 * self.cell, dj as f32 * self.cell) {
-                            v.push(((di, dj), 1.0, b));
-                        }
-                    }
-                }
-                v
-            })
-            .collect();
-        self.learned = (0..crate::prior::SIGHT_BANDS * crate::prior::ANGLE_BANDS)
-            .flat_map(|b| (0..crate::prior::FACINGS).map(move |f| (b as u16, f)))
-            .map(|(b, f)| model.share(b, f))
-            .collect();
+        self.cones = cones(s, self.cell, crate::prior::SIGHT_RANGE, |deg, dx, dz| crate::prior::sight_band(deg, dx, dz).map(|b| (1.0, b)));
+        self.learned = model.shares().to_vec();
     }
 
     /// The number of grid cells.
@@ -217,13 +200,20 @@ impl SceneView {
     /// `essg-eval --frontier-labels` (the most a prior of where objects are could give a
     /// frontier that shows cells as this one does); it reads the labels of the scene itself.
     pub fn apply_labels(&mut self, s: &EnvScene) {
-        self.value.iter_mut().for_each(|v| *v = 0.0);
-        for &o in &s.gt_nodes {
-            let c = s.objects[o as usize].1;
-            if let Some(k) = self.cell_at(c[0], c[2]) {
-                self.value[k] += 1.0;
-            }
+        let mut value = vec![0.0; self.value.len()];
+        for (_, k) in self.node_cells(s) {
+            value[k] += 1.0;
         }
+        self.value = value;
+    }
+
+    /// Each ground-truth node of `s` whose box centre lies on the grid, with its cell (the
+    /// labels the object prior, the sight model and `apply_labels` read).
+    pub fn node_cells<'a>(&'a self, s: &'a EnvScene) -> impl Iterator<Item = (u32, usize)> + 'a {
+        s.gt_nodes.iter().filter_map(move |&o| {
+            let c = s.objects[o as usize].1;
+            self.cell_at(c[0], c[2]).map(|k| (o, k))
+        })
     }
 
     /// The shape bin of cell `k` (`prior::bins`).
@@ -343,16 +333,21 @@ pub fn sight_share(sight: &[f32], view: f32, d: f32) -> f32 {
 /// Per heading of the scene: the cell offsets a view from a cell's centre covers, with the
 /// share it shows of each (`sight_share`).
 fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i32, i32), f32, u16)>> {
-    let r = (view / cell).ceil() as i32;
+    cones(s, cell, view, |deg, dx, dz| in_view(deg, dx, dz, view).then(|| (sight_share(sight, view, (dx * dx + dz * dz).sqrt()), u16::MAX)))
+}
+
+/// Per heading of the scene: the cell offsets within `reach` metres that `keep` (given the
+/// heading in degrees and the offset in metres) admits, with the share and band it gives.
+fn cones(s: &EnvScene, cell: f32, reach: f32, keep: impl Fn(f32, f32, f32) -> Option<(f32, u16)>) -> Vec<Vec<((i32, i32), f32, u16)>> {
+    let r = (reach / cell).ceil() as i32;
     (0..s.space.headings)
         .map(|h| {
             let deg = s.space.heading_deg(h);
             let mut v = Vec::new();
             for di in -r..=r {
                 for dj in -r..=r {
-                    let (dx, dz) = (di as f32 * cell, dj as f32 * cell);
-                    if in_view(deg, dx, dz, view) {
-                        v.push(((di, dj), sight_share(sight, view, (dx * dx + dz * dz).sqrt()), u16::MAX));
+                    if let Some((share, band)) = keep(deg, di as f32 * cell, dj as f32 * cell) {
+                        v.push(((di, dj), share, band));
                     }
                 }
             }

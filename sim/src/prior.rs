@@ -145,11 +145,8 @@ impl ObjectPrior {
             for k in 0..v.len() {
                 cells[v.bin(k) as usize] += 1;
             }
-            for &o in &s.gt_nodes {
-                let c = s.objects[o as usize].1;
-                if let Some(k) = v.cell_at(c[0], c[2]) {
-                    objects[v.bin(k) as usize] += 1;
-                }
+            for (_, k) in v.node_cells(s) {
+                objects[v.bin(k) as usize] += 1;
             }
         }
         ObjectPrior::from_counts(cells, objects)
@@ -253,9 +250,7 @@ impl SightModel {
                 for h in 0..s.space.headings {
                     let deg = s.space.heading_deg(h);
                     let local = s.local(s.pose(pos, h));
-                    for &o in &s.gt_nodes {
-                        let c = s.objects[o as usize].1;
-                        let Some(k) = v.cell_at(c[0], c[2]) else { continue };
+                    for (o, k) in v.node_cells(s) {
                         let (ci, cj) = v.cell_of(k);
                         let (di, dj) = (ci - i, cj - j);
                         let Some(band) = sight_band(deg, di as f32 * v.cell(), dj as f32 * v.cell()) else { continue };
@@ -275,6 +270,26 @@ impl SightModel {
     /// facing band.
     pub fn share(&self, band: u16, facing: usize) -> f32 {
         self.share[band as usize * FACINGS + facing]
+    }
+
+    /// Every share, per `band * FACINGS + facing`.
+    pub fn shares(&self) -> &[f32] {
+        &self.share
+    }
+
+    /// The share of the nodes in range that one view discovered in the model's scenes, over
+    /// the (distance band, facing band) pairs that `keep` admits.
+    pub fn rate(&self, keep: impl Fn(usize, usize) -> bool) -> f64 {
+        let (mut n, mut k) = (0u64, 0u64);
+        for b in 0..SIGHT_BANDS * ANGLE_BANDS {
+            for f in 0..FACINGS {
+                if keep(b / ANGLE_BANDS, f) {
+                    n += self.seen[b * FACINGS + f];
+                    k += self.found[b * FACINGS + f];
+                }
+            }
+        }
+        k as f64 / n.max(1) as f64
     }
 }
 

@@ -737,7 +737,7 @@ fn the_walk_input_marks_the_explorer_s_walk() {
 fn the_frontier_learns_its_worths_and_its_sight_from_the_prior_scenes() {
     use essg_sim::ego::EgoConfig;
     use essg_sim::frontier::Shown;
-    use essg_sim::prior::{class, facing_band, sight_band, FACINGS};
+    use essg_sim::prior::{class, facing_band, sight_band};
     let plain = world(ActionSpace::Mh);
     let ego = EgoConfig { prior_scenes: "1,2".into(), sight_scenes: "1,2".into(), ..EgoConfig::default() };
     let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
@@ -765,14 +765,7 @@ fn the_frontier_learns_its_worths_and_its_sight_from_the_prior_scenes() {
     }
     // The sight model: a face seen from in front shows more than one seen from behind.
     let m = w.sight.as_ref().expect("a sight model");
-    let rate = |f: usize| {
-        let (mut n, mut k) = (0u64, 0u64);
-        for b in 0..m.seen.len() / FACINGS {
-            n += m.seen[b * FACINGS + f];
-            k += m.found[b * FACINGS + f];
-        }
-        k as f64 / n.max(1) as f64
-    };
+    let rate = |f: usize| m.rate(|_, g| g == f);
     assert!(m.seen.iter().sum::<u64>() > 10_000, "every pose and node in range counted");
     assert!(m.found.iter().zip(&m.seen).all(|(k, n)| k <= n));
     assert!(rate(4) > 1.2 * rate(1), "faced from in front {:.3}, from behind {:.3}", rate(4), rate(1));
