@@ -8,15 +8,7 @@
 # budget, Node Recall +- its standard deviation and the mean episode length. It builds the
 # `small` cache of the real kitchens at runs/ithor-small.lmdb first when it is missing.
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/env.sh
-cargo build --release --locked -p essg-eval -p essg-cache --bins >&2
-bin="$CARGO_TARGET_DIR/release"
-cache=runs/ithor-small.lmdb
-kitchens=../shared/data/ithor-kitchens/kitchens
-if [ ! -e "$cache" ]; then
-    "$bin/essg-cache" build --config configs/cache/small.toml --kitchens "$kitchens" --scenes 1-30 --out "$cache" >&2
-fi
+source "$(dirname "$0")/explorer-cache.sh"
 explorer() { "$bin/essg-eval" --cache "$cache" --policy explorer --frontier-floor 0 --frontier-deep 0.05 "$@"; }
 row() {
     local label=$1 split=$2

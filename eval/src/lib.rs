@@ -102,6 +102,13 @@ pub struct WorldArgs {
     /// scenes (`[env.ego] sight_scenes`, a scene list; none of the held-out scenes).
     #[arg(long)]
     pub frontier_sight_from: Option<String>,
+    /// The explorer's frontier: what each object the episode has seen adds to the worth of
+    /// the unseen cells around it, as a share of their own (`[env.ego] near_worth`; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub frontier_near: f32,
+    /// The radius of `--frontier-near` around a seen object's cell, cells (`[env.ego] near_cells`).
+    #[arg(long, default_value_t = 1)]
+    pub frontier_near_cells: u32,
 }
 
 impl Default for WorldArgs {
@@ -122,6 +129,8 @@ impl Default for WorldArgs {
             frontier_prior: None,
             frontier_labels: false,
             frontier_sight_from: None,
+            frontier_near: 0.0,
+            frontier_near_cells: 1,
         }
     }
 }
@@ -167,6 +176,8 @@ impl WorldArgs {
             sight: self.frontier_sight.clone(),
             prior_scenes: self.frontier_prior.clone().unwrap_or_default(),
             sight_scenes: self.frontier_sight_from.clone().unwrap_or_default(),
+            near_worth: self.frontier_near,
+            near_cells: self.frontier_near_cells,
             ..Default::default()
         },
         ..EnvConfig::default()

@@ -1,7 +1,8 @@
 //! The explorer's learned frontier from the command line on a tiny procedural cache:
 //! `--frontier-prior` and `--frontier-sight-from` learn from the scenes named, say what the
 //! prior learned, and refuse a held-out scene (its labels would be read by what is evaluated
-//! on it); `--frontier-labels` is the diagnostic explorer told where the objects are.
+//! on it); `--frontier-labels` is the diagnostic explorer told where the objects are;
+//! `--frontier-near` and `--frontier-near-cells` are checked as their config keys are.
 
 use essg_sim::cache::{build_cache, CacheParams};
 use essg_sim::procgen::ProcgenConfig;
@@ -47,4 +48,14 @@ fn the_learned_frontier_reads_only_the_scenes_it_is_given() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("Proc0099 is not in the cache"));
     assert!(!run(&["--frontier-prior", "Proc0000", "--frontier-labels"]).status.success(), "a told explorer learns nothing");
+    // What seen objects add to the frontier: an explorer setting, checked like the config's.
+    let near = run(&["--frontier-near", "2", "--frontier-near-cells", "2"]);
+    assert!(near.status.success(), "{}", String::from_utf8_lossy(&near.stderr));
+    assert!((0.0..=1.0).contains(&node_recall(&String::from_utf8(near.stdout).unwrap())));
+    for (flag, bad) in [("--frontier-near", "101"), ("--frontier-near-cells", "9")] {
+        let refused = run(&[flag, bad]);
+        assert!(!refused.status.success());
+        let key = if flag == "--frontier-near" { "ego.near_worth" } else { "ego.near_cells" };
+        assert!(String::from_utf8_lossy(&refused.stderr).contains(key), "{flag} {bad}: {}", String::from_utf8_lossy(&refused.stderr));
+    }
 }

@@ -9,8 +9,9 @@
 //!   inputs and the per-rotation length head) and for `configs/recipe-walk.toml`
 //!   (`recipe_walk_...`, with the walk input and the libtorch threads of its config: all
 //!   cores), for `configs/recipe-stop.toml` (`recipe_stop_...`, the two-step explorer as
-//!   teacher) and for `configs/recipe-ahead.toml` (`recipe_ahead_...`, with the look-ahead
-//!   input), and `recipe_motions_speed_ratio`, `recipe_walk_speed_ratio`, ..., their speed
+//!   teacher), for `configs/recipe-ahead.toml` (`recipe_ahead_...`, with the look-ahead
+//!   input) and for `configs/recipe-near.toml` (`recipe_near_...`, with seen objects in the
+//!   frontier and the sight bands), and `recipe_motions_speed_ratio`, `recipe_walk_speed_ratio`, ..., their speed
 //!   over the recipe's measured in the same run.
 //!
 //! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12).
@@ -61,6 +62,7 @@ fn main() {
         ("recipe_walk", "configs/recipe-walk.toml"),
         ("recipe_stop", "configs/recipe-stop.toml"),
         ("recipe_ahead", "configs/recipe-ahead.toml"),
+        ("recipe_near", "configs/recipe-near.toml"),
     ] {
         let (r, sh) = measure(&root, config, blocks);
         println!("{name}_env_steps_per_s_end_to_end: {r:.0} steps/s");

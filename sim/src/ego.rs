@@ -91,6 +91,14 @@ pub struct EgoConfig {
     /// share of its objects that views at that distance, angle and facing discover in those
     /// scenes (an option beyond the paper).
     pub sight_scenes: String,
+    /// What each object the episode has seen adds to the worth of the unseen cells within
+    /// `near_cells` of its box centre, as a share of their own worth (`frontier::Shown::note`):
+    /// kitchens keep their objects together (counters of drawers, rows of knobs, shelves), so
+    /// an unseen cell beside a seen object holds more than one elsewhere. It reads only what
+    /// the agent has seen (an option beyond the paper; 0, the default: off).
+    pub near_worth: f32,
+    /// The Chebyshev radius, in cells, of `near_worth` around a seen object's cell.
+    pub near_cells: u32,
 }
 
 impl Default for EgoConfig {
@@ -110,6 +118,8 @@ impl Default for EgoConfig {
             sight: Vec::new(),
             prior_scenes: String::new(),
             sight_scenes: String::new(),
+            near_worth: 0.0,
+            near_cells: 1,
         }
     }
 }
@@ -138,6 +148,12 @@ impl EgoConfig {
             if !(0.0..=1.0).contains(&w) {
                 return Err(ConfigError::invalid(key, format!("{w}: use 0 to 1 (an edge cell is worth 1)")));
             }
+        }
+        if !(self.near_worth >= 0.0 && self.near_worth <= 100.0) {
+            return Err(ConfigError::invalid("ego.near_worth", format!("{}: use 0 (off) to 100", self.near_worth)));
+        }
+        if !(1..=4).contains(&self.near_cells) {
+            return Err(ConfigError::invalid("ego.near_cells", format!("{}: use 1 to 4 cells", self.near_cells)));
         }
         if self.sight.len() > 16 {
             return Err(ConfigError::invalid("ego.sight", format!("{} bands: use at most 16", self.sight.len())));

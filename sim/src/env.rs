@@ -318,6 +318,7 @@ impl Env {
             self.ego.look(&world.cfg.ego, x, z, s.space.heading_deg(heading));
             if world.cfg.ego.motions {
                 self.ego.shown.show(&world.views[scene], s, pos, heading);
+                self.ego.shown.note(&world.views[scene], s, self.graphs[scene].as_ref().expect("graph exists"));
             }
         }
     }
@@ -392,6 +393,7 @@ impl Env {
                 self.ego.look(&cfg.ego, x, z, s.space.heading_deg(self.heading));
                 if cfg.ego.motions {
                     self.ego.shown.show(&world.views[self.scene], s, self.pos, self.heading);
+                    self.ego.shown.note(&world.views[self.scene], s, g);
                 }
             }
         }
@@ -524,6 +526,12 @@ impl Env {
         graphs[s.scene] = Some(s.graph);
         let stage = s.stage.clamp(1, crate::actions::NUM_STAGES);
         let mask = StageMask::new(world.cfg.action_space, stage);
+        let mut ego = s.ego;
+        if world.cfg.ego.enabled && world.cfg.ego.motions {
+            // What seen objects add to the frontier is not stored: note it from the graph.
+            let g = graphs[s.scene].as_ref().expect("graph of the snapshot's scene");
+            ego.shown.note(&world.views[s.scene], sc, g);
+        }
         Ok(Env {
             world,
             pool: s.pool,
@@ -539,7 +547,7 @@ impl Env {
             stats: s.stats,
             stage,
             mask,
-            ego: s.ego,
+            ego,
         })
     }
 }

@@ -41,6 +41,12 @@
 //! With `[env.ego] prior_scenes` every cell's worth is learnt instead, per shape bin, from
 //! the ground-truth nodes of those scenes, and with `sight_scenes` what a view shows of each
 //! cell too (`prior`; measured, neither carries over to the held-out kitchens).
+//!
+//! With `[env.ego] near_worth` an episode's memory (`Shown`) also raises the worth of the
+//! unseen cells around each object its graph has seen (`Shown::note`): kitchens keep their
+//! objects together, and unlike the lattice's shape this carries over (the held-out
+//! two-step explorer after 25 steps: 0.901 instead of 0.867 with the `sight` bands; README,
+//! "Seen objects and the frontier").
 
 use crate::ego::{cell_key, in_view, EgoConfig};
 use crate::env::EnvScene;
@@ -77,6 +83,9 @@ pub struct SceneView {
     normal: Vec<Option<(f32, f32)>>,
     /// Per cell: its shape bin (`prior::bins`), what the object prior's worth is read by.
     bin: Vec<u8>,
+    /// `[env.ego] near_worth` and `near_cells`: what a seen object adds to the worth of the
+    /// cells around its own (`Shown::note`; 0: nothing).
+    near: (f32, i32),
 }
 
 impl SceneView {
@@ -97,7 +106,7 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new() };
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32) };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -266,9 +275,24 @@ impl SceneView {
 /// share of what it holds that no view has shown yet: 1 before any view, and each view
 /// that shows a cell with share `p` multiplies it by `1 - p` (without `[env.ego] sight`
 /// every share is 1, so a cell is either unshown or shown).
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+///
+/// With `[env.ego] near_worth` it also keeps, per cell, what the objects the episode has
+/// seen add to the cell's worth (`note`). That part is not stored: it follows from the
+/// episode's graph, and `Env::restore` notes it again.
+#[derive(Clone, Debug, Default, PartialEq, serde::Deserialize)]
 #[serde(from = "StoredShown")]
-pub struct Shown(Vec<f32>);
+pub struct Shown {
+    unshown: Vec<f32>,
+    /// Per cell, the share of its worth that seen objects nearby add (empty: none).
+    near: Vec<f32>,
+}
+
+/// Stored as the shares alone, as before `near_worth`.
+impl serde::Serialize for Shown {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.unshown.serialize(s)
+    }
+}
 
 /// A stored [`Shown`]: the shares kept now, or the flags (shown or not) that the states
 /// saved before `[env.ego] sight` hold, so that their runs still resume.
@@ -282,15 +306,16 @@ enum StoredShown {
 impl From<StoredShown> for Shown {
     fn from(s: StoredShown) -> Shown {
         match s {
-            StoredShown::Shares(v) => Shown(v),
-            StoredShown::Flags(v) => Shown(v.into_iter().map(|shown| if shown { 0.0 } else { 1.0 }).collect()),
+            StoredShown::Shares(v) => Shown { unshown: v, near: Vec::new() },
+            StoredShown::Flags(v) => Shown { unshown: v.into_iter().map(|shown| if shown { 0.0 } else { 1.0 }).collect(), near: Vec::new() },
         }
     }
 }
 
 impl Shown {
     pub fn clear(&mut self) {
-        self.0.clear();
+        self.unshown.clear();
+        self.near.clear();
     }
 
     /// Whether a view has shown cell `k` (any share of it).
@@ -300,23 +325,53 @@ impl Shown {
 
     /// The share of what cell `k` holds that no view has shown yet.
     pub fn unshown(&self, k: usize) -> f32 {
-        self.0.get(k).copied().unwrap_or(1.0)
+        self.unshown.get(k).copied().unwrap_or(1.0)
     }
 
     /// Records what the view from `(pos, h)` shows of `view`, the grid of scene `s`.
     pub fn show(&mut self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) {
-        if self.0.len() != view.len() {
-            self.0 = vec![1.0; view.len()];
+        if self.unshown.len() != view.len() {
+            self.unshown = vec![1.0; view.len()];
         }
         for (k, p) in view.sights(s, pos, h) {
-            self.0[k] *= 1.0 - p;
+            self.unshown[k] *= 1.0 - p;
         }
     }
 
+    /// Notes the objects graph `g` has seen (any visibility, ground-truth node or not: what
+    /// the agent has seen, not what it should find): each adds `near_worth` to the share of
+    /// worth of the cells within `near_cells` of its box centre's cell. Recounted from the
+    /// graph each time; nothing when `near_worth` is 0.
+    pub fn note(&mut self, view: &SceneView, s: &EnvScene, g: &crate::graph::GlobalGraph) {
+        let (w, r) = view.near;
+        if w <= 0.0 {
+            return;
+        }
+        self.near.clear();
+        self.near.resize(view.len(), 0.0);
+        for (o, _) in g.nodes() {
+            let c = s.objects[o as usize].1;
+            let (i, j) = view.key_at(c[0], c[2]);
+            for di in -r..=r {
+                for dj in -r..=r {
+                    if let Some(k) = view.index((i + di, j + dj)) {
+                        self.near[k] += w;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The worth of unseen cell `k` of `view` with what seen objects nearby add to it.
+    fn worth(&self, view: &SceneView, k: usize) -> f32 {
+        view.value(k) * (1.0 + self.near.get(k).copied().unwrap_or(0.0))
+    }
+
     /// The worth of what the view from `(pos, h)` would show that no view has shown yet:
-    /// per cell its worth, times its share still unshown, times the share the view shows.
+    /// per cell its worth (with what seen objects nearby add, `note`), times its share still
+    /// unshown, times the share the view shows.
     pub fn unseen_worth(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
-        view.sights(s, pos, h).map(|(k, p)| view.value(k) * self.unshown(k) * p).sum()
+        view.sights(s, pos, h).map(|(k, p)| self.worth(view, k) * self.unshown(k) * p).sum()
     }
 }
 

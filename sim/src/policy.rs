@@ -313,7 +313,10 @@ impl Oracle {
         let (pos, h) = (env.position(), env.heading());
         match &mut self.explore {
             // The explorer cannot know that the graph is complete: it looks and goes on.
-            Some(f) => f.seen.show(&world.views[env.scene()], s, pos, h),
+            Some(f) => {
+                f.seen.show(&world.views[env.scene()], s, pos, h);
+                f.seen.note(&world.views[env.scene()], s, g);
+            }
             None if g.n_discovered >= g.n_gt_nodes => return space.stop(),
             None => {}
         }

@@ -792,3 +792,64 @@ fn the_frontier_learns_its_worths_and_its_sight_from_the_prior_scenes() {
         assert!(err.contains(&format!("ego.{key}")) && err.contains("FloorPlan99"), "{err}");
     }
 }
+
+/// `[env.ego] near_worth`: each object the episode has seen (what the agent saw, not which
+/// are ground-truth nodes) adds `near_worth` times their own worth to the unseen cells within
+/// `near_cells` of its box centre's cell; the per-motion inputs' memory notes it after every
+/// view, a snapshot stores only the shares and a restore notes it again, and the explorer
+/// follows it.
+#[test]
+fn seen_objects_raise_the_worth_of_the_cells_around_them() {
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::frontier::Shown;
+    let ego = |near_worth: f32| EgoConfig { enabled: true, motions: true, near_worth, near_cells: 1, ..EgoConfig::default() };
+    let mk = |near_worth: f32| World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_worth), ..EnvConfig::default() }).unwrap();
+    let (plain, w) = (mk(0.0), mk(2.0));
+    let mut e = Env::new(Arc::clone(&w), vec![0], 3);
+    let motions = ActionSpace::Mh.motions(4);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+    while e.graph().nodes().count() < 3 {
+        let a = motions[rand::Rng::gen_range(&mut rng, 0..motions.len())];
+        if e.step(a).unwrap().done {
+            e.reset();
+        }
+    }
+    let (s, view) = (&w.scenes[e.scene()], &w.views[e.scene()]);
+    let seen: Vec<(i32, i32)> = e.graph().nodes().map(|(o, _)| view.key_at(s.objects[o as usize].1[0], s.objects[o as usize].1[2])).collect();
+    let near = |k: usize| {
+        let (i, j) = view.cell_of(k);
+        seen.iter().filter(|&&(a, b)| (a - i).abs() <= 1 && (b - j).abs() <= 1).count() as f32
+    };
+    let mem = &e.ego_memory().shown;
+    // The same shares without the notes: what the frontier would count with near_worth = 0.
+    let bare: Shown = rmp_serde::from_slice(&rmp_serde::to_vec_named(mem).unwrap()).unwrap();
+    assert_eq!(rmp_serde::to_vec_named(&bare).unwrap(), rmp_serde::to_vec_named(mem).unwrap(), "only the shares are stored");
+    let (mut raised, mut checked) = (0, 0);
+    for p in 0..s.space.num_positions() as u32 {
+        for h in (0..s.space.headings).step_by(3) {
+            let want: f32 = view.sights(s, p, h).map(|(k, q)| view.value(k) * (1.0 + 2.0 * near(k)) * mem.unshown(k) * q).sum();
+            let got = mem.unseen_worth(view, s, p, h);
+            assert!((got - want).abs() < 1e-3 * want.max(1.0), "pose ({p}, {h}): {got} against {want}");
+            let base = bare.unseen_worth(view, s, p, h);
+            assert!(got >= base);
+            assert!((base - plain.views[e.scene()].sights(s, p, h).map(|(k, q)| plain.views[e.scene()].value(k) * mem.unshown(k) * q).sum::<f32>()).abs() < 1e-3);
+            raised += (got > base + 1e-3) as usize;
+            checked += 1;
+        }
+    }
+    assert!(raised > 0 && raised < checked, "{raised} of {checked} views near seen objects are worth more");
+    // A restore notes the objects again: the same memory, the same inputs.
+    let r = Env::restore(Arc::clone(&w), e.snapshot()).unwrap();
+    assert_eq!(r.ego_memory(), e.ego_memory());
+    assert_eq!(essg_sim::obs::observe(&r).ego, essg_sim::obs::observe(&e).ego);
+    // The explorer follows it.
+    let explorer = |near_worth: f32| {
+        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: EgoConfig { near_worth, floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() }, ..EnvConfig::default() }).unwrap();
+        explorer_path(&w)
+    };
+    assert_ne!(explorer(0.0), explorer(2.0), "the explorer reads what seen objects add");
+    for (worth, cells) in [(-1.0, 1), (f32::NAN, 1), (101.0, 1), (1.0, 0), (1.0, 5)] {
+        let err = EgoConfig { near_worth: worth, near_cells: cells, ..EgoConfig::default() }.validate().unwrap_err().to_string();
+        assert!(err.contains(if cells == 1 { "ego.near_worth" } else { "ego.near_cells" }), "{worth} {cells}: {err}");
+    }
+}

@@ -252,7 +252,10 @@ fn faults_on_separate_hosts_kill_cut_and_learner_restart() {
     let n = blocks_done(&l);
     wait_blocks(&mut l, n + 1, Duration::from_secs(120));
     h2.set_link(false);
-    l.wait_for("actor host-b left", Duration::from_secs(40));
+    // A cut link sends no FIN: the learner sees b leave when the lease (10 s) runs out, but
+    // a weights put blocked on that link (congestion control Block) can hold the close up to
+    // `wait_before_close` (60 s); 40 s was once too short in a full CI run on 2 cores.
+    l.wait_for("actor host-b left", Duration::from_secs(90));
     let n = blocks_done(&l);
     wait_blocks(&mut l, n + 1, Duration::from_secs(120));
     h2.set_link(true);
