@@ -285,6 +285,9 @@ pub struct Shown {
     unshown: Vec<f32>,
     /// Per cell, the share of its worth that seen objects nearby add (empty: none).
     near: Vec<f32>,
+    /// The graph's count of seen objects when `near` was counted: until it grows, a view
+    /// that shows no new object leaves `near` as it is.
+    noted: u32,
 }
 
 /// Stored as the shares alone, as before `near_worth`.
@@ -306,8 +309,8 @@ enum StoredShown {
 impl From<StoredShown> for Shown {
     fn from(s: StoredShown) -> Shown {
         match s {
-            StoredShown::Shares(v) => Shown { unshown: v, near: Vec::new() },
-            StoredShown::Flags(v) => Shown { unshown: v.into_iter().map(|shown| if shown { 0.0 } else { 1.0 }).collect(), near: Vec::new() },
+            StoredShown::Shares(v) => Shown { unshown: v, ..Shown::default() },
+            StoredShown::Flags(v) => Shown { unshown: v.into_iter().map(|shown| if shown { 0.0 } else { 1.0 }).collect(), ..Shown::default() },
         }
     }
 }
@@ -316,6 +319,7 @@ impl Shown {
     pub fn clear(&mut self) {
         self.unshown.clear();
         self.near.clear();
+        self.noted = 0;
     }
 
     /// Whether a view has shown cell `k` (any share of it).
@@ -341,12 +345,14 @@ impl Shown {
     /// Notes the objects graph `g` has seen (any visibility, ground-truth node or not: what
     /// the agent has seen, not what it should find): each adds `near_worth` to the share of
     /// worth of the cells within `near_cells` of its box centre's cell. Recounted from the
-    /// graph each time; nothing when `near_worth` is 0.
+    /// graph when it has seen a new object since the last count (an episode's graph only
+    /// grows, and `clear` starts the count again); nothing when `near_worth` is 0.
     pub fn note(&mut self, view: &SceneView, s: &EnvScene, g: &crate::graph::GlobalGraph) {
         let (w, r) = view.near;
-        if w <= 0.0 {
+        if w <= 0.0 || (!self.near.is_empty() && self.noted == g.n_seen) {
             return;
         }
+        self.noted = g.n_seen;
         self.near.clear();
         self.near.resize(view.len(), 0.0);
         for (o, _) in g.nodes() {
