@@ -1,4 +1,4 @@
-# Sourced by the explorer's table scripts (frontier-table.sh, frontier-near.sh): builds
+# Sourced by the explorer's table scripts (frontier-table.sh, frontier-near.sh, frontier-kinds.sh): builds
 # essg-eval and essg-cache, sets `bin` to their folder and `cache` to the `small` cache of
 # the real kitchens, runs/ithor-small.lmdb, building it first when it is missing.
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

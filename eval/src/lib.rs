@@ -38,6 +38,11 @@ pub struct EvalArgs {
     /// second step after it (the planners' default look-ahead).
     #[arg(long)]
     pub no_lookahead: bool,
+    /// The explorer rolls out its best CANDIDATES motions for HORIZON imagined views each,
+    /// later views weighed by DISCOUNT per step, and takes the best roll-out
+    /// (`essg_sim::imagine`; `[teacher] rollout`): `C,H,D`, for example `8,6,0.8`.
+    #[arg(long, value_parser = |s: &str| essg_sim::imagine::Rollout::parse(s))]
+    pub rollout: Option<essg_sim::imagine::Rollout>,
     /// Episodes per held-out scene.
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
@@ -109,6 +114,11 @@ pub struct WorldArgs {
     /// The radius of `--frontier-near` around a seen object's cell, cells (`[env.ego] near_cells`).
     #[arg(long, default_value_t = 1)]
     pub frontier_near_cells: u32,
+    /// The explorer's frontier: weigh `--frontier-near` by the seen object's kind, learnt
+    /// from the labels of these scenes (`[env.ego] near_scenes`, a scene list; none of the
+    /// held-out scenes).
+    #[arg(long)]
+    pub frontier_near_from: Option<String>,
 }
 
 impl Default for WorldArgs {
@@ -131,6 +141,7 @@ impl Default for WorldArgs {
             frontier_sight_from: None,
             frontier_near: 0.0,
             frontier_near_cells: 1,
+            frontier_near_from: None,
         }
     }
 }
@@ -178,6 +189,7 @@ impl WorldArgs {
             sight_scenes: self.frontier_sight_from.clone().unwrap_or_default(),
             near_worth: self.frontier_near,
             near_cells: self.frontier_near_cells,
+            near_scenes: self.frontier_near_from.clone().unwrap_or_default(),
             ..Default::default()
         },
         ..EnvConfig::default()
@@ -202,8 +214,13 @@ impl WorldArgs {
         }
     };
     let scenes = essg_sim::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
-    if let Some((_, n)) = world.cfg.ego.label_leak(&names) {
-        bail!("--frontier-prior / --frontier-sight-from: {n} is a held-out scene: the frontier would read the labels it is evaluated on");
+    if let Some((key, n)) = world.cfg.ego.label_leak(&names) {
+        let flag = match key {
+            "prior_scenes" => "--frontier-prior",
+            "sight_scenes" => "--frontier-sight-from",
+            _ => "--frontier-near-from",
+        };
+        bail!("{flag}: {n} is a held-out scene: the frontier would read the labels it is evaluated on");
     }
     Ok((world, cache, scenes))
     }
@@ -241,6 +258,17 @@ pub fn prior_line(p: &essg_sim::prior::ObjectPrior, scenes: &str) -> String {
 
 /// What the explorer's sight model learned: the share of the nodes in range that one view
 /// discovers, per facing of the cell and per distance band.
+/// What the kinds' near weights learnt from `scenes` say: the mean number of nodes around an
+/// object there, and the kinds that weigh least and most.
+pub fn near_line(n: &essg_sim::prior::NearPrior, scenes: &str) -> String {
+    let mut kinds: Vec<(f32, &str)> = n.weights().iter().enumerate().filter_map(|(k, &w)| essg_sim::vocab::OBJECT_TYPES.get(k).map(|name| (w, *name))).filter(|x| x.0 != 1.0).collect();
+    kinds.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let show = |v: &[(f32, &str)]| v.iter().map(|(w, k)| format!("{k} {w:.2}")).collect::<Vec<_>>().join(", ");
+    let lo = &kinds[..kinds.len().min(4)];
+    let hi = &kinds[kinds.len().saturating_sub(4)..];
+    format!("near weights from {scenes} ({} objects, {:.2} nodes around one): least {}; most {}", n.objects(), n.mean(), show(lo), show(hi))
+}
+
 pub fn sight_line(m: &essg_sim::prior::SightModel, scenes: &str) -> String {
     use essg_sim::prior::{FACINGS, SIGHT_BANDS, SIGHT_RANGE};
     let facings = ["no normal", "behind", "side", "oblique", "in front"];
@@ -267,7 +295,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead })?;
+        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout })?;
         rows.push(TableRow::from_episodes(&format!("{p} ({})", space.name()), &eps));
     }
     if a.json {
@@ -279,6 +307,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
         if let Some(m) = &world.sight {
             println!("{}", sight_line(m, &a.world.frontier_sight_from.clone().unwrap_or_default()));
+        }
+        if let Some(n) = &world.near {
+            println!("{}", near_line(n, &a.world.frontier_near_from.clone().unwrap_or_default()));
         }
         print!("{}", format_table(&rows));
     }

@@ -2,7 +2,9 @@
 //! `--frontier-prior` and `--frontier-sight-from` learn from the scenes named, say what the
 //! prior learned, and refuse a held-out scene (its labels would be read by what is evaluated
 //! on it); `--frontier-labels` is the diagnostic explorer told where the objects are;
-//! `--frontier-near` and `--frontier-near-cells` are checked as their config keys are.
+//! `--frontier-near` and `--frontier-near-cells` are checked as their config keys are,
+//! `--frontier-near-from` learns the kinds' weights from the scenes named (and refuses a
+//! held-out one), `--rollout` parses its three numbers and refuses ones out of range.
 
 use essg_sim::cache::{build_cache, CacheParams};
 use essg_sim::procgen::ProcgenConfig;
@@ -52,6 +54,24 @@ fn the_learned_frontier_reads_only_the_scenes_it_is_given() {
     let near = run(&["--frontier-near", "2", "--frontier-near-cells", "2"]);
     assert!(near.status.success(), "{}", String::from_utf8_lossy(&near.stderr));
     assert!((0.0..=1.0).contains(&node_recall(&String::from_utf8(near.stdout).unwrap())));
+    let kinds = run(&["--frontier-near", "2", "--frontier-near-from", "Proc0000"]);
+    assert!(kinds.status.success(), "{}", String::from_utf8_lossy(&kinds.stderr));
+    let out = String::from_utf8(kinds.stdout).unwrap();
+    let line = out.lines().find(|l| l.starts_with("near weights from Proc0000")).unwrap_or_else(|| panic!("{out}"));
+    assert!(line.contains("objects") && line.contains("least") && line.contains("most"), "{line}");
+    assert!((0.0..=1.0).contains(&node_recall(&out)));
+    let refused = run(&["--frontier-near", "2", "--frontier-near-from", "Proc0000,Proc0003"]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--frontier-near-from: Proc0003 is a held-out scene"), "{}", String::from_utf8_lossy(&refused.stderr));
+    let rolled = run(&["--rollout", "4,5,0.8"]);
+    assert!(rolled.status.success(), "{}", String::from_utf8_lossy(&rolled.stderr));
+    assert!(node_recall(&String::from_utf8(rolled.stdout).unwrap()) > 0.0);
+    for (bad, says) in [("0,5,0.8", "candidates"), ("4,5", "CANDIDATES,HORIZON,DISCOUNT"), ("4,5,2", "discount")] {
+        let refused = run(&["--rollout", bad]);
+        assert!(!refused.status.success());
+        let err = String::from_utf8_lossy(&refused.stderr);
+        assert!(err.contains("--rollout") && err.contains(says), "{bad}: {err}");
+    }
     for (flag, bad) in [("--frontier-near", "101"), ("--frontier-near-cells", "9")] {
         let refused = run(&[flag, bad]);
         assert!(!refused.status.success());

@@ -11,7 +11,8 @@
 //!   cores), for `configs/recipe-stop.toml` (`recipe_stop_...`, the two-step explorer as
 //!   teacher), for `configs/recipe-ahead.toml` (`recipe_ahead_...`, with the look-ahead
 //!   input) and for `configs/recipe-near.toml` (`recipe_near_...`, with seen objects in the
-//!   frontier and the sight bands), and `recipe_motions_speed_ratio`, `recipe_walk_speed_ratio`, ..., their speed
+//!   frontier and the sight bands) and for `configs/recipe-kinds.toml` (`recipe_kinds_...`,
+//!   what a seen object adds weighed by its kind), and `recipe_motions_speed_ratio`, `recipe_walk_speed_ratio`, ..., their speed
 //!   over the recipe's measured in the same run.
 //!
 //! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12).
@@ -63,6 +64,7 @@ fn main() {
         ("recipe_stop", "configs/recipe-stop.toml"),
         ("recipe_ahead", "configs/recipe-ahead.toml"),
         ("recipe_near", "configs/recipe-near.toml"),
+        ("recipe_kinds", "configs/recipe-kinds.toml"),
     ] {
         let (r, sh) = measure(&root, config, blocks);
         println!("{name}_env_steps_per_s_end_to_end: {r:.0} steps/s");

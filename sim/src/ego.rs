@@ -99,6 +99,12 @@ pub struct EgoConfig {
     pub near_worth: f32,
     /// The Chebyshev radius, in cells, of `near_worth` around a seen object's cell.
     pub near_cells: u32,
+    /// The scenes whose labels weigh `near_worth` by the seen object's kind
+    /// (`prior::NearPrior`, a scene list; empty, the default: every kind weighs 1). A kind
+    /// weighs what its objects have around them in those scenes: the mean number of
+    /// ground-truth nodes within `near_cells` of one of them, over the mean of all objects
+    /// (stove knobs and drawers come in rows, a fridge or a light switch stands alone).
+    pub near_scenes: String,
 }
 
 impl Default for EgoConfig {
@@ -120,6 +126,7 @@ impl Default for EgoConfig {
             sight_scenes: String::new(),
             near_worth: 0.0,
             near_cells: 1,
+            near_scenes: String::new(),
         }
     }
 }
@@ -161,7 +168,7 @@ impl EgoConfig {
         if let Some(p) = self.sight.iter().find(|p| !(**p > 0.0 && **p <= 1.0)) {
             return Err(ConfigError::invalid("ego.sight", format!("{p}: each band's share lies in (0, 1]")));
         }
-        for (key, list) in [("ego.prior_scenes", &self.prior_scenes), ("ego.sight_scenes", &self.sight_scenes)] {
+        for (key, list) in [("ego.prior_scenes", &self.prior_scenes), ("ego.sight_scenes", &self.sight_scenes), ("ego.near_scenes", &self.near_scenes)] {
             if !list.trim().is_empty() {
                 crate::sources::parse_scene_list(list).map_err(|e| ConfigError::invalid(key, e.0))?;
             }
@@ -182,10 +189,16 @@ impl EgoConfig {
         scene_names(&self.sight_scenes)
     }
 
-    /// The first of `evaluated` whose labels the frontier reads (the prior's or the sight
-    /// model's), with the key that names it: what a run or an evaluation must refuse.
+    /// The scenes the kinds' near weights are learned from (empty: every kind weighs 1).
+    pub fn near_scene_names(&self) -> Vec<String> {
+        scene_names(&self.near_scenes)
+    }
+
+    /// The first of `evaluated` whose labels the frontier reads (the prior's, the sight
+    /// model's or the near weights'), with the key that names it: what a run or an
+    /// evaluation must refuse.
     pub fn label_leak(&self, evaluated: &[String]) -> Option<(&'static str, String)> {
-        [("prior_scenes", self.prior_scene_names()), ("sight_scenes", self.sight_scene_names())]
+        [("prior_scenes", self.prior_scene_names()), ("sight_scenes", self.sight_scene_names()), ("near_scenes", self.near_scene_names())]
             .into_iter()
             .find_map(|(key, names)| names.into_iter().find(|n| evaluated.contains(n)).map(|n| (key, n)))
     }

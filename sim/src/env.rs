@@ -153,6 +153,8 @@ pub struct World {
     pub prior: Option<crate::prior::ObjectPrior>,
     /// The sight model the views show cells by (`[env.ego] sight_scenes`).
     pub sight: Option<crate::prior::SightModel>,
+    /// The kinds' weights of what seen objects add around them (`[env.ego] near_scenes`).
+    pub near: Option<crate::prior::NearPrior>,
 }
 
 impl World {
@@ -180,7 +182,15 @@ impl World {
                 Some(model)
             }
         };
-        Ok(Arc::new(World { cfg, scenes, reach, views, prior, sight }))
+        let near = match scene_indices(&scenes, &cfg.ego.near_scene_names(), "ego.near_scenes")? {
+            fit_on if fit_on.is_empty() => None,
+            fit_on => {
+                let near = crate::prior::NearPrior::fit(fit_on.iter().map(|&i| (&scenes[i], &views[i])), cfg.ego.near_cells as i32);
+                views.iter_mut().for_each(|v| v.apply_near(&near));
+                Some(near)
+            }
+        };
+        Ok(Arc::new(World { cfg, scenes, reach, views, prior, sight, near }))
     }
 
     /// The kinematic tables of `space` at curriculum `stage`, shared by everyone who asks.

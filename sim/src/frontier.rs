@@ -46,7 +46,9 @@
 //! unseen cells around each object its graph has seen (`Shown::note`): kitchens keep their
 //! objects together, and unlike the lattice's shape this carries over (the held-out
 //! two-step explorer after 25 steps: 0.901 instead of 0.867 with the `sight` bands; README,
-//! "Seen objects and the frontier").
+//! "Seen objects and the frontier"). With `[env.ego] near_scenes` what each object adds is
+//! weighed by its kind, learnt from those scenes' labels (`prior::NearPrior`: stove knobs
+//! come in rows, a fridge stands alone; README, "The kinds of seen objects").
 
 use crate::ego::{cell_key, in_view, EgoConfig};
 use crate::env::EnvScene;
@@ -86,6 +88,9 @@ pub struct SceneView {
     /// `[env.ego] near_worth` and `near_cells`: what a seen object adds to the worth of the
     /// cells around its own (`Shown::note`; 0: nothing).
     near: (f32, i32),
+    /// Per object kind, its weight of `near` (`prior::NearPrior`, `[env.ego] near_scenes`;
+    /// empty: 1 for every kind).
+    near_kinds: Vec<f32>,
 }
 
 impl SceneView {
@@ -106,7 +111,7 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32) };
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new() };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -176,6 +181,18 @@ impl SceneView {
     pub fn apply_sight(&mut self, s: &EnvScene, model: &crate::prior::SightModel) {
         self.cones = cones(s, self.cell, crate::prior::SIGHT_RANGE, |deg, dx, dz| crate::prior::sight_band(deg, dx, dz).map(|b| (1.0, b)));
         self.learned = model.shares().to_vec();
+    }
+
+    /// What a seen object adds around it weighed by its kind (`prior::NearPrior`) instead
+    /// of the same for every kind.
+    pub fn apply_near(&mut self, prior: &crate::prior::NearPrior) {
+        self.near_kinds = prior.weights().to_vec();
+    }
+
+    /// The weight of `near_worth` for a seen object of kind `kind` (1 without a near prior
+    /// and for a kind it never saw).
+    pub fn near_weight(&self, kind: u16) -> f32 {
+        self.near_kinds.get(kind as usize).copied().unwrap_or(1.0)
     }
 
     /// The number of grid cells.
@@ -343,8 +360,9 @@ impl Shown {
     }
 
     /// Notes the objects graph `g` has seen (any visibility, ground-truth node or not: what
-    /// the agent has seen, not what it should find): each adds `near_worth` to the share of
-    /// worth of the cells within `near_cells` of its box centre's cell. Recounted from the
+    /// the agent has seen, not what it should find): each adds `near_worth` (times its kind's
+    /// weight, `SceneView::near_weight`) to the share of worth of the cells within
+    /// `near_cells` of its box centre's cell. Recounted from the
     /// graph when it has seen a new object since the last count (an episode's graph only
     /// grows, and `clear` starts the count again); nothing when `near_worth` is 0.
     pub fn note(&mut self, view: &SceneView, s: &EnvScene, g: &crate::graph::GlobalGraph) {
@@ -356,12 +374,13 @@ impl Shown {
         self.near.clear();
         self.near.resize(view.len(), 0.0);
         for (o, _) in g.nodes() {
-            let c = s.objects[o as usize].1;
+            let (kind, c) = s.objects[o as usize];
             let (i, j) = view.key_at(c[0], c[2]);
+            let add = w * view.near_weight(kind);
             for di in -r..=r {
                 for dj in -r..=r {
                     if let Some(k) = view.index((i + di, j + dj)) {
-                        self.near[k] += w;
+                        self.near[k] += add;
                     }
                 }
             }

@@ -23,6 +23,7 @@ pub mod freespace;
 pub mod frontier;
 pub mod geom;
 pub mod graph;
+pub mod imagine;
 pub mod kinematics;
 pub mod coverage;
 pub mod labels;

@@ -22,7 +22,9 @@
 //! walks to the best known gain or unseen territory per distance, and stops when no reachable
 //! pose adds either.
 //! The walk's target and its ranking of the motions (`walk_target`, `walk_keys`) are shared
-//! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`).
+//! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`). With roll-outs
+//! (`with_rollout`, `essg-eval --rollout`) the explorer chooses among its best motions by
+//! imagined continuations of its own greedy choice (`imagine`; measured, no gain).
 //!
 //! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
 //! to the target, so where no move along the target's heading shortened the lattice
@@ -34,6 +36,7 @@ use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
 use crate::error::ConfigError;
 use crate::frontier::Shown;
+use crate::imagine::Rollout;
 use crate::env::{Env, EnvScene};
 use crate::kinematics;
 use rand::Rng;
@@ -60,11 +63,14 @@ pub const WORTH: f32 = 1e-4;
 pub struct PlannerOpts {
     pub frontier: f32,
     pub lookahead: bool,
+    /// The explorer's imagined roll-outs of its best motions (`imagine`; `None`: the
+    /// two-step score decides).
+    pub rollout: Option<Rollout>,
 }
 
 impl Default for PlannerOpts {
     fn default() -> Self {
-        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true }
+        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true, rollout: None }
     }
 }
 
@@ -88,7 +94,7 @@ impl Reference {
         Ok(match name {
             "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
             "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None).with_lookahead(opts.lookahead))),
-            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead))),
+            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_rollout(opts.rollout))),
             other => return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", ")))),
         })
     }
@@ -134,6 +140,8 @@ pub struct Oracle {
     explore: Option<Frontier>,
     /// Whether a motion is scored with the best second step after it (else by its own gain).
     lookahead: bool,
+    /// The explorer's roll-outs of its best motions (`imagine`), `None`: the best score decides.
+    rollout: Option<Rollout>,
 }
 
 /// The explorer's memory of what its episode's views have shown, and the weight of an
@@ -153,7 +161,7 @@ impl Oracle {
         let (space, stage) = (tables.space, tables.stage);
         let motions = space.motions(stage);
         let look = look_set(space, &motions);
-        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true }
+        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None }
     }
 
     /// The explorer: the planner on what the agent has observed, `frontier` per unseen
@@ -174,6 +182,13 @@ impl Oracle {
     /// second step after it.
     pub fn with_lookahead(mut self, on: bool) -> Oracle {
         self.lookahead = on;
+        self
+    }
+
+    /// The same planner, the explorer choosing among its best motions by imagined roll-outs
+    /// (`imagine`; `None`, the default: by the score). The oracle does not roll out.
+    pub fn with_rollout(mut self, rollout: Option<Rollout>) -> Oracle {
+        self.rollout = rollout;
         self
     }
 
@@ -367,6 +382,11 @@ impl Oracle {
                 best = Some((score, a));
             }
         }
+        if let (Some(r), Some(f), Some((b, _))) = (self.rollout, &self.explore, best) {
+            if b > WORTH {
+                best = Some((b, self.rolled_out(env, s, &reach, &look, &r, &f.seen, f.weight, left)));
+            }
+        }
         self.motions = motions;
         self.look = look;
         match best {
@@ -376,6 +396,34 @@ impl Oracle {
                 self.navigate(env, s).unwrap_or(space.stop())
             }
         }
+    }
+
+    /// Of the best `r.candidates` motions of `last_scores` (distinct end poses), the one
+    /// whose imagined roll-out (`imagine::value`, at most `left` views) is worth most; ties
+    /// keep the order of the scores.
+    #[allow(clippy::too_many_arguments)]
+    fn rolled_out(&self, env: &Env, s: &EnvScene, reach: &Reach, look: &[Action], r: &Rollout, shown: &Shown, weight: f32, left: u32) -> Action {
+        let (pos, h) = (env.position(), env.heading());
+        let mut order: Vec<usize> = (0..self.last_scores.len()).collect();
+        order.sort_by(|&i, &j| self.last_scores[j].1.total_cmp(&self.last_scores[i].1).then(i.cmp(&j)));
+        let mut poses: Vec<(u32, u16)> = Vec::with_capacity(r.candidates);
+        let mut best: Option<(f32, Action)> = None;
+        for i in order {
+            let (a, _, col) = self.last_scores[i];
+            let Some((p1, h1, _)) = Self::motion(env, s, reach, pos, h, a) else { continue };
+            if poses.contains(&(p1, h1)) {
+                continue;
+            }
+            poses.push((p1, h1));
+            let v = crate::imagine::value(env, s, reach, look, shown, weight, (p1, h1), col, r, r.horizon.min(left.max(1)), |o| self.counts(env, o));
+            if best.map_or(true, |(b, _)| v > b) {
+                best = Some((v, a));
+            }
+            if poses.len() == r.candidates {
+                break;
+            }
+        }
+        best.map_or(self.last_scores[0].0, |b| b.1)
     }
 
     /// Walks towards the pose with the best gain per distance (in moves); `None` when no

@@ -224,13 +224,20 @@ fn oracle_ends_its_episodes_by_stop() {
 /// The explorer reads nothing of the ground truth: with every scene's ground-truth node list
 /// emptied (which the oracle reads: it then stops at once), the explorer takes exactly the
 /// same actions from the same starts. And on its own it beats the random policy at 40 steps.
-#[test]
-fn the_explorer_acts_on_what_it_has_seen_only() {
-    let w = world(ActionSpace::Mh);
+/// The MH world with every scene's ground-truth node list emptied: what a policy that reads
+/// no ground truth cannot tell from the real one.
+fn blind_world() -> Arc<World> {
     let mut blind = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
     for s in &mut Arc::get_mut(&mut blind).expect("a fresh world").scenes {
         s.gt_nodes.clear();
     }
+    blind
+}
+
+#[test]
+fn the_explorer_acts_on_what_it_has_seen_only() {
+    let w = world(ActionSpace::Mh);
+    let blind = blind_world();
     // One copy of each (space, stage)'s tables per world, for every planner that asks.
     let tables = w.reach_tables(ActionSpace::Mh, 4);
     assert!(Arc::ptr_eq(&tables, &w.reach_tables(ActionSpace::Mh, 4)) && Arc::ptr_eq(&tables, &w.motion_reach()));
@@ -852,4 +859,140 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
         let err = EgoConfig { near_worth: worth, near_cells: cells, ..EgoConfig::default() }.validate().unwrap_err().to_string();
         assert!(err.contains(if cells == 1 { "ego.near_worth" } else { "ego.near_cells" }), "{worth} {cells}: {err}");
     }
+}
+
+/// `[env.ego] near_scenes`: what a seen object adds around it is weighed by its kind, learnt
+/// from those scenes' labels (`prior::NearPrior`): per kind, the mean number of ground-truth
+/// nodes within `near_cells` of its objects over the mean of all objects, shrunk toward 1.
+/// The memory's worths follow the weights, the explorer follows them, and a scene that is
+/// not in the cache is refused with the key named.
+#[test]
+fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::prior::NEAR_SHRINK;
+    let ego = |near_scenes: &str| EgoConfig { enabled: true, motions: true, near_worth: 2.0, near_cells: 1, near_scenes: near_scenes.into(), floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() };
+    let mk = |near_scenes: &str| World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_scenes), ..EnvConfig::default() });
+    let (plain, w) = (mk("").unwrap(), mk("1,2").unwrap());
+    assert!(plain.near.is_none());
+    let prior = w.near.as_ref().expect("near weights");
+    // Counted by hand over the two kitchens: every object, the nodes in the 3 x 3 cells around its own.
+    let fit: Vec<usize> = ["FloorPlan1", "FloorPlan2"].iter().map(|n| w.scene_index(n).unwrap()).collect();
+    let mut per: std::collections::HashMap<u16, (f64, f64)> = Default::default();
+    for &i in &fit {
+        let (s, v) = (&w.scenes[i], &w.views[i]);
+        let cell = |o: u32| v.key_at(s.objects[o as usize].1[0], s.objects[o as usize].1[2]);
+        for o in 0..s.n_objects as u32 {
+            let (a, b) = cell(o);
+            let around = s.gt_nodes.iter().filter(|&&q| q != o && { let (x, y) = cell(q); (x - a).abs() <= 1 && (y - b).abs() <= 1 }).count();
+            let e = per.entry(s.objects[o as usize].0).or_default();
+            e.0 += 1.0;
+            e.1 += around as f64;
+        }
+    }
+    let n: f64 = per.values().map(|x| x.0).sum();
+    let mean = per.values().map(|x| x.1).sum::<f64>() / n;
+    assert_eq!(prior.objects(), fit.iter().map(|&i| w.scenes[i].n_objects).sum::<usize>());
+    assert!((prior.mean() - mean).abs() < 1e-9 && mean > 1.0, "{} nodes around an object, by hand {mean}", prior.mean());
+    for (&kind, &(k, m)) in &per {
+        let want = (m + NEAR_SHRINK * mean) / (k + NEAR_SHRINK) / mean;
+        assert!((prior.weights()[kind as usize] as f64 - want).abs() < 1e-5, "kind {kind}: {} against {want}", prior.weights()[kind as usize]);
+    }
+    let weighs = |name: &str| w.views[0].near_weight(essg_sim::vocab::ObjectType::from_name(name).unwrap().0);
+    assert!(weighs("StoveKnob") > 1.0 && weighs("Fridge") < 1.0, "knobs {} and a fridge {}", weighs("StoveKnob"), weighs("Fridge"));
+    assert_eq!(w.views[0].near_weight(u16::MAX), 1.0, "a kind the labels never held weighs 1");
+    assert!(plain.views.iter().all(|v| v.near_weight(0) == 1.0));
+    // The memory's worths: each seen object adds near_worth times its kind's weight.
+    let mut e = Env::new(Arc::clone(&w), vec![2], 3);
+    let motions = ActionSpace::Mh.motions(4);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+    while e.graph().nodes().count() < 4 {
+        if e.step(motions[rand::Rng::gen_range(&mut rng, 0..motions.len())]).unwrap().done {
+            e.reset();
+        }
+    }
+    let (s, view) = (&w.scenes[e.scene()], &w.views[e.scene()]);
+    let seen: Vec<((i32, i32), f32)> = e.graph().nodes().map(|(o, _)| {
+        let (kind, c) = s.objects[o as usize];
+        (view.key_at(c[0], c[2]), view.near_weight(kind))
+    }).collect();
+    let mem = &e.ego_memory().shown;
+    let mut differs = false;
+    for p in (0..s.space.num_positions() as u32).step_by(2) {
+        for h in (0..s.space.headings).step_by(4) {
+            let want: f32 = view.sights(s, p, h).map(|(k, q)| {
+                let (i, j) = view.cell_of(k);
+                let near: f32 = seen.iter().filter(|((a, b), _)| (a - i).abs() <= 1 && (b - j).abs() <= 1).map(|x| x.1).sum();
+                view.value(k) * (1.0 + 2.0 * near) * mem.unshown(k) * q
+            }).sum();
+            let got = mem.unseen_worth(view, s, p, h);
+            assert!((got - want).abs() < 1e-3 * want.max(1.0), "pose ({p}, {h}): {got} against {want}");
+            let unweighed: f32 = view.sights(s, p, h).map(|(k, q)| {
+                let (i, j) = view.cell_of(k);
+                let near = seen.iter().filter(|((a, b), _)| (a - i).abs() <= 1 && (b - j).abs() <= 1).count() as f32;
+                view.value(k) * (1.0 + 2.0 * near) * mem.unshown(k) * q
+            }).sum();
+            differs |= (got - unweighed).abs() > 1e-3;
+        }
+    }
+    assert!(differs, "the kinds' weights change what some views are worth");
+    assert_ne!(explorer_path(&plain), explorer_path(&w), "the explorer reads the kinds' weights");
+    let err = mk("1,FloorPlan99").err().expect("refused").to_string();
+    assert!(err.contains("ego.near_scenes") && err.contains("FloorPlan99"), "{err}");
+    let err = EgoConfig { near_scenes: "1-".into(), ..EgoConfig::default() }.validate().unwrap_err().to_string();
+    assert!(err.contains("ego.near_scenes"), "{err}");
+}
+
+/// The explorer's roll-outs (`imagine`): with one candidate it takes the motion its scores
+/// rank first, as without; with more, each action is one of its best candidates by score
+/// (distinct end poses), some episodes change, and it still reads no ground truth.
+#[test]
+fn the_explorer_s_rollouts_choose_among_its_best_motions() {
+    use essg_sim::imagine::Rollout;
+    let w = world(ActionSpace::Mh);
+    let blind = blind_world();
+    let tables = w.reach_tables(ActionSpace::Mh, 4);
+    let explorer = |r: Option<Rollout>| Oracle::explorer(Arc::clone(&tables), essg_sim::policy::EXPLORER_FRONTIER).with_rollout(r);
+    let one = Some(Rollout { candidates: 1, horizon: 6, discount: 0.9 });
+    let eight = Some(Rollout { candidates: 8, horizon: 6, discount: 0.8 });
+    let mut changed = 0;
+    for scene in 2..5 {
+        let mut e = Env::new(Arc::clone(&w), vec![scene], 11);
+        let mut b = Env::new(Arc::clone(&blind), vec![scene], 11);
+        let (mut plain, mut single, mut rolled, mut rolled_blind) = (explorer(None), explorer(one), explorer(eight), explorer(eight));
+        loop {
+            // Both see the same states: the plain explorer's scores are the rolled one's.
+            let x = plain.act(&e);
+            assert_eq!(single.act(&e), x, "scene {scene}, step {}: one candidate is the best score's", e.steps());
+            let y = rolled.act(&e);
+            assert_eq!(rolled_blind.act(&b), y, "scene {scene}: the roll-outs read the ground truth");
+            if !plain.last_scores.is_empty() {
+                // Where a motion ends: a copy of the env takes it.
+                let end = |a: Action| {
+                    let mut probe = Env::restore(Arc::clone(&w), e.snapshot()).unwrap();
+                    probe.step(a).unwrap();
+                    (probe.position(), probe.heading())
+                };
+                let mut ranked: Vec<(f32, Action)> = plain.last_scores.iter().map(|x| (x.1, x.0)).collect();
+                ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+                let mut poses = Vec::new();
+                for (_, a) in ranked {
+                    let p = end(a);
+                    if !poses.contains(&p) {
+                        poses.push(p);
+                    }
+                    if poses.len() == 8 {
+                        break;
+                    }
+                }
+                assert!(poses.contains(&end(y)), "scene {scene}: the roll-out's motion is one of the 8 best");
+            }
+            changed += (x != y) as usize;
+            let (da, db) = (e.step(y).unwrap().done, b.step(y).unwrap().done);
+            assert_eq!(da, db);
+            if da {
+                break;
+            }
+        }
+    }
+    assert!(changed > 0, "the roll-outs change some of the explorer's choices");
 }
