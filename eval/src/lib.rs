@@ -40,7 +40,7 @@ pub struct EvalArgs {
     pub no_lookahead: bool,
     /// The explorer rolls out its best CANDIDATES motions for HORIZON imagined views each,
     /// later views weighed by DISCOUNT per step, and takes the best roll-out
-    /// (`essg_sim::imagine`; `[teacher] rollout`): `C,H,D`, for example `8,6,0.8`.
+    /// (`essg_sim::imagine`): `C,H,D`, for example `8,6,0.8`.
     #[arg(long, value_parser = |s: &str| essg_sim::imagine::Rollout::parse(s))]
     pub rollout: Option<essg_sim::imagine::Rollout>,
     /// Episodes per held-out scene.
@@ -256,8 +256,6 @@ pub fn prior_line(p: &essg_sim::prior::ObjectPrior, scenes: &str) -> String {
     )
 }
 
-/// What the explorer's sight model learned: the share of the nodes in range that one view
-/// discovers, per facing of the cell and per distance band.
 /// What the kinds' near weights learnt from `scenes` say: the mean number of nodes around an
 /// object there, and the kinds that weigh least and most.
 pub fn near_line(n: &essg_sim::prior::NearPrior, scenes: &str) -> String {
@@ -269,6 +267,8 @@ pub fn near_line(n: &essg_sim::prior::NearPrior, scenes: &str) -> String {
     format!("near weights from {scenes} ({} objects, {:.2} nodes around one): least {}; most {}", n.objects(), n.mean(), show(lo), show(hi))
 }
 
+/// What the explorer's sight model learned: the share of the nodes in range that one view
+/// discovers, per facing of the cell and per distance band.
 pub fn sight_line(m: &essg_sim::prior::SightModel, scenes: &str) -> String {
     use essg_sim::prior::{FACINGS, SIGHT_BANDS, SIGHT_RANGE};
     let facings = ["no normal", "behind", "side", "oblique", "in front"];

@@ -1,5 +1,6 @@
-//! The explorer's imagined roll-outs (`[teacher] rollout`, `essg-eval --rollout`): a longer
-//! horizon than the planners' two-step look-ahead, on what the agent knows alone.
+//! The explorer's imagined roll-outs (`Oracle::with_rollout`, `essg-eval --rollout`): a
+//! longer horizon than the planners' two-step look-ahead, on what the agent knows alone.
+//! Measured, no gain (README, "Imagined roll-outs"), so no config or teacher uses them.
 //!
 //! The two-step explorer scores a motion by its view plus 0.8 times the best second view
 //! after it (`policy::lookahead`), so it goes where the next two views pay most, and leaves
@@ -25,8 +26,7 @@ use crate::env::{Env, EnvScene};
 use crate::frontier::Shown;
 use crate::policy::{Oracle, COLLISION_COST, WORTH};
 
-/// How the explorer rolls out its candidate motions (`[teacher] rollout`, `essg-eval
-/// --rollout C,H,D`).
+/// How the explorer rolls out its candidate motions (`essg-eval --rollout C,H,D`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Rollout {
     /// How many of the best motions by the two-step score are rolled out.
@@ -79,35 +79,27 @@ struct Imagined {
 }
 
 impl Imagined {
-    /// The gain toward tau of the view from `(pos, h)` over the objects `counts` admits.
-    fn gain(&self, env: &Env, s: &EnvScene, pos: u32, h: u16, counts: &impl Fn(u32) -> bool) -> f32 {
+    /// Each object the view from `(pos, h)` would add to, among those `counts` admits, with
+    /// its global visibility after the view and its gain toward tau (the environment's
+    /// aggregation and redundancy rules, after the imagined views before it).
+    fn sightings<'a>(&'a self, env: &'a Env, s: &'a EnvScene, pos: u32, h: u16, counts: &'a impl Fn(u32) -> bool) -> impl Iterator<Item = (u16, f32, f32)> + 'a {
         let cfg = &env.world().cfg.graph;
         let g = env.graph();
-        let mut gain = 0.0;
-        for &(o, l) in s.local(s.pose(pos, h)) {
-            if !counts(o as u32) {
-                continue;
-            }
-            if cfg.redundancy_control && (g.was_observed(o as u32, pos) || self.observed.contains(&(o, pos))) {
-                continue;
+        s.local(s.pose(pos, h)).iter().filter_map(move |&(o, l)| {
+            if !counts(o as u32) || (cfg.redundancy_control && (g.was_observed(o as u32, pos) || self.observed.contains(&(o, pos)))) {
+                return None;
             }
             let (cur, seen) = self.g.iter().find(|x| x.0 == o).map_or((g.g[o as usize], g.is_seen(o as u32)), |x| (x.1, true));
-            gain += cfg.sighting(cur, seen, l).1;
-        }
-        gain
+            let (new, gain) = cfg.sighting(cur, seen, l);
+            Some((o, new, gain))
+        })
     }
 
     /// Takes the view from `(pos, h)`.
     fn view(&mut self, env: &Env, s: &EnvScene, pos: u32, h: u16, counts: &impl Fn(u32) -> bool) {
-        let cfg = &env.world().cfg.graph;
-        let g = env.graph();
         self.shown.show(&env.world().views[env.scene()], s, pos, h);
-        for &(o, l) in s.local(s.pose(pos, h)) {
-            if !counts(o as u32) || (cfg.redundancy_control && (g.was_observed(o as u32, pos) || self.observed.contains(&(o, pos)))) {
-                continue;
-            }
-            let (cur, seen) = self.g.iter().find(|x| x.0 == o).map_or((g.g[o as usize], g.is_seen(o as u32)), |x| (x.1, true));
-            let new = cfg.sighting(cur, seen, l).0;
+        let seen: Vec<(u16, f32)> = self.sightings(env, s, pos, h, counts).map(|(o, new, _)| (o, new)).collect();
+        for (o, new) in seen {
             match self.g.iter_mut().find(|x| x.0 == o) {
                 Some(x) => x.1 = new,
                 None => self.g.push((o, new)),
@@ -123,11 +115,11 @@ impl Imagined {
 /// step; it ends early where no motion is worth [`WORTH`]. `shown` is the explorer's
 /// memory, `weight` its frontier weight, `counts` the objects whose gains count.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn value(env: &Env, s: &EnvScene, reach: &Reach, look: &[Action], shown: &Shown, weight: f32, first: (u32, u16), collided: bool, r: &Rollout, horizon: u32, counts: impl Fn(u32) -> bool) -> f32 {
+pub(crate) fn value(env: &Env, s: &EnvScene, reach: &Reach, look: &[Action], shown: &Shown, weight: f32, first: (u32, u16), collided: bool, discount: f32, horizon: u32, counts: impl Fn(u32) -> bool) -> f32 {
     let view = &env.world().views[env.scene()];
     let cost = |c: bool| if c { COLLISION_COST } else { 0.0 };
     let mut im = Imagined { shown: shown.clone(), g: Vec::new(), observed: Vec::new() };
-    let worth = |im: &Imagined, p: u32, h: u16| weight * im.shown.unseen_worth(view, s, p, h) + im.gain(env, s, p, h, &counts);
+    let worth = |im: &Imagined, p: u32, h: u16| weight * im.shown.unseen_worth(view, s, p, h) + im.sightings(env, s, p, h, &counts).map(|x| x.2).sum::<f32>();
     let mut total = worth(&im, first.0, first.1) - cost(collided);
     im.view(env, s, first.0, first.1, &counts);
     let (mut pose, mut w) = (first, 1.0f32);
@@ -144,7 +136,7 @@ pub(crate) fn value(env: &Env, s: &EnvScene, reach: &Reach, look: &[Action], sho
             }
         }
         let Some((v, next)) = best.filter(|b| b.0 > WORTH) else { break };
-        w *= r.discount;
+        w *= discount;
         total += w * v;
         im.view(env, s, next.0, next.1, &counts);
         pose = next;

@@ -405,7 +405,8 @@ impl Oracle {
     fn rolled_out(&self, env: &Env, s: &EnvScene, reach: &Reach, look: &[Action], r: &Rollout, shown: &Shown, weight: f32, left: u32) -> Action {
         let (pos, h) = (env.position(), env.heading());
         let mut order: Vec<usize> = (0..self.last_scores.len()).collect();
-        order.sort_by(|&i, &j| self.last_scores[j].1.total_cmp(&self.last_scores[i].1).then(i.cmp(&j)));
+        // A stable sort: equal scores keep their order.
+        order.sort_by(|&i, &j| self.last_scores[j].1.total_cmp(&self.last_scores[i].1));
         let mut poses: Vec<(u32, u16)> = Vec::with_capacity(r.candidates);
         let mut best: Option<(f32, Action)> = None;
         for i in order {
@@ -415,7 +416,7 @@ impl Oracle {
                 continue;
             }
             poses.push((p1, h1));
-            let v = crate::imagine::value(env, s, reach, look, shown, weight, (p1, h1), col, r, r.horizon.min(left.max(1)), |o| self.counts(env, o));
+            let v = crate::imagine::value(env, s, reach, look, shown, weight, (p1, h1), col, r.discount, r.horizon.min(left.max(1)), |o| self.counts(env, o));
             if best.map_or(true, |(b, _)| v > b) {
                 best = Some((v, a));
             }
