@@ -12,10 +12,12 @@
 //!   teacher), for `configs/recipe-ahead.toml` (`recipe_ahead_...`, with the look-ahead
 //!   input) and for `configs/recipe-near.toml` (`recipe_near_...`, with seen objects in the
 //!   frontier and the sight bands) and for `configs/recipe-kinds.toml` (`recipe_kinds_...`,
-//!   what a seen object adds weighed by its kind), and `recipe_motions_speed_ratio`, `recipe_walk_speed_ratio`, ..., their speed
-//!   over the recipe's measured in the same run.
+//!   what a seen object adds weighed by its kind) and for `configs/recipe-deadline.toml`
+//!   (`recipe_deadline_...`, its reward's deadline), and `recipe_motions_speed_ratio`,
+//!   `recipe_walk_speed_ratio`, ..., their speed over the recipe's measured in the same run.
 //!
-//! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12).
+//! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12;
+//! `ESSG_BENCH_ONLY=recipe_kinds,recipe_near`: only those beside the recipe).
 
 use essg_learner::config::RunConfig;
 use essg_learner::Trainer;
@@ -55,6 +57,7 @@ fn measure(root: &Path, config: &str, blocks: usize) -> (f64, f64) {
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let blocks: usize = std::env::var("ESSG_BENCH_BLOCKS").ok().and_then(|t| t.parse().ok()).unwrap_or(12);
+    let only: Option<Vec<String>> = std::env::var("ESSG_BENCH_ONLY").ok().map(|v| v.split(',').map(|n| n.trim().to_string()).collect());
     let (rate, share) = measure(&root, "configs/recipe.toml", blocks);
     println!("recipe_env_steps_per_s_end_to_end: {rate:.0} steps/s");
     println!("recipe_collect_share: {share:.2} fraction");
@@ -65,7 +68,11 @@ fn main() {
         ("recipe_ahead", "configs/recipe-ahead.toml"),
         ("recipe_near", "configs/recipe-near.toml"),
         ("recipe_kinds", "configs/recipe-kinds.toml"),
+        ("recipe_deadline", "configs/recipe-deadline.toml"),
     ] {
+        if only.as_ref().is_some_and(|o| !o.iter().any(|n| n == name)) {
+            continue;
+        }
         let (r, sh) = measure(&root, config, blocks);
         println!("{name}_env_steps_per_s_end_to_end: {r:.0} steps/s");
         println!("{name}_collect_share: {sh:.2} fraction");

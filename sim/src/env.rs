@@ -62,6 +62,12 @@ impl EnvConfig {
         }
         self.graph.validate().map_err(wrap)?;
         self.ego.validate().map_err(wrap)?;
+        if self.reward.deadline >= self.max_steps {
+            return Err(ConfigError::invalid(
+                "env.reward.deadline",
+                format!("{} is not below the step budget (max_steps {}), so it would never charge a step", self.reward.deadline, self.max_steps),
+            ));
+        }
         if self.ego.enabled && self.ego.motions && self.action_space != ActionSpace::Mh {
             return Err(ConfigError::invalid("env.ego.motions", format!("the per-motion inputs are the MH motions; the action space is {}", self.action_space.name())));
         }
@@ -414,7 +420,7 @@ impl Env {
         let potential = self.current_potential();
         let events = match cfg.reward.kind {
             RewardKind::Paper => ev.reward(&cfg.reward),
-            RewardKind::Recall => cfg.reward.recall_events(info.collided, info.stopped, !info.stopped && self.t >= cfg.max_steps, self.graph_ref().node_recall()),
+            RewardKind::Recall => cfg.reward.recall_events(self.t, info.collided, info.stopped, !info.stopped && self.t >= cfg.max_steps, self.graph_ref().node_recall()),
         };
         info.reward = potential - self.potential + events;
         self.potential = potential;

@@ -9,7 +9,11 @@
 //! toward the discovery threshold); each step costs `step_cost`; a collision costs
 //! `recall_collision` (with no movement bonus for the partial move); and Stop is paid by
 //! what is left to find, `-stop_left * (1 - R_node)` (with `budget_left`, so is the end of
-//! the step budget, and a Stop then costs nothing against running out the clock). The paper's potential weighs edge
+//! the step budget, and a Stop then costs nothing against running out the clock). With a
+//! `deadline` D, every step after the D-th costs `late_cost` instead of `step_cost`: a
+//! budget of D steps for the episode, so that the reward's optimum is the most Node Recall
+//! within D steps, ended by Stop (a step cost alone trades Node Recall for length at a rate
+//! that does not say where to stop). The paper's potential weighs edge
 //! recall ten times Node Recall and its diversity term pays for every new (object,
 //! position) pair forever, so stopping never pays.
 
@@ -62,6 +66,10 @@ pub struct RewardParams {
     /// only a Stop pays it, so running out the budget is never worse than stopping by more
     /// than the step costs it saves, and the policy learns not to stop).
     pub budget_left: bool,
+    /// `recall`: the steps after this many cost `late_cost` (0: no deadline).
+    pub deadline: u32,
+    /// `recall`: the cost of every step after the `deadline`.
+    pub late_cost: f32,
 }
 
 impl Default for RewardParams {
@@ -86,6 +94,8 @@ impl Default for RewardParams {
             recall_collision: -0.05,
             stop_left: 1.0,
             budget_left: false,
+            deadline: 0,
+            late_cost: 0.0,
         }
     }
 }
@@ -109,6 +119,7 @@ impl RewardParams {
             ("step_cost", self.step_cost),
             ("recall_collision", self.recall_collision),
             ("stop_left", self.stop_left),
+            ("late_cost", self.late_cost),
         ];
         for (k, v) in all {
             if !v.is_finite() {
@@ -122,6 +133,17 @@ impl RewardParams {
         }
         if self.step_cost < 0.0 || self.stop_left < 0.0 {
             return Err(ConfigError::invalid("reward.step_cost", "step_cost and stop_left are costs and must be >= 0"));
+        }
+        if self.deadline > 0 {
+            if self.kind != RewardKind::Recall {
+                return Err(ConfigError::invalid("reward.deadline", "only the recall reward has a deadline (kind = \"recall\")"));
+            }
+            if !(self.late_cost > self.step_cost) {
+                return Err(ConfigError::invalid(
+                    "reward.late_cost",
+                    format!("a deadline needs a late_cost above the step_cost ({} against {})", self.late_cost, self.step_cost),
+                ));
+            }
         }
         Ok(())
     }
@@ -140,10 +162,19 @@ impl RewardParams {
         self.recall_progress * progress + self.recall_node * node_recall
     }
 
-    /// The `recall` event terms of one step: the step cost, a collision, and a Stop (or,
-    /// with `budget_left`, the budget's last step) with `node_recall` reached.
-    pub fn recall_events(&self, collided: bool, stopped: bool, at_budget: bool, node_recall: f32) -> f32 {
-        let mut r = -self.step_cost;
+    /// The cost of the episode's `t`-th step (1-based): `late_cost` after the deadline.
+    pub fn step_cost_at(&self, t: u32) -> f32 {
+        if self.deadline > 0 && t > self.deadline {
+            self.late_cost
+        } else {
+            self.step_cost
+        }
+    }
+
+    /// The `recall` event terms of the episode's `t`-th step: its step cost, a collision,
+    /// and a Stop (or, with `budget_left`, the budget's last step) with `node_recall` reached.
+    pub fn recall_events(&self, t: u32, collided: bool, stopped: bool, at_budget: bool, node_recall: f32) -> f32 {
+        let mut r = -self.step_cost_at(t);
         if collided {
             r += self.recall_collision;
         }

@@ -143,6 +143,56 @@ fn the_recall_reward_pays_progress_and_charges_time_collisions_and_what_stop_lea
 }
 
 #[test]
+fn a_deadline_charges_the_steps_after_it_and_the_budget_s_end_what_is_left() {
+    use essg_sim::reward::{RewardKind, RewardParams};
+    let reward = RewardParams { kind: RewardKind::Recall, step_cost: 0.005, budget_left: true, deadline: 6, late_cost: 0.2, ..RewardParams::default() };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 10, reward: reward.clone(), ..EnvConfig::default() }).unwrap();
+    let tau = w.cfg.graph.tau;
+    let potential = |e: &Env| reward.recall_potential(e.graph().node_recall(), e.graph().progress(tau));
+    // Steps 1-6 cost step_cost, steps 7-10 late_cost; the 10th is also charged what is left.
+    let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+    let mut costs = Vec::new();
+    for t in 1..=10u32 {
+        let before = potential(&e);
+        let i = e.step(Action::Multi { rotation: if t % 3 == 0 { 6 } else { 0 }, length: 10, stop: false }).unwrap();
+        let mut cost = potential(&e) - before - i.reward + if i.collided { reward.recall_collision } else { 0.0 };
+        if t == 10 {
+            assert!(i.truncated && !i.stopped);
+            cost -= reward.stop_left * (1.0 - e.graph().node_recall());
+        } else {
+            assert!(!i.done, "step {t} ended the episode");
+        }
+        costs.push(cost);
+    }
+    for (k, c) in costs.iter().enumerate() {
+        let expect = if k < 6 { 0.005 } else { 0.2 };
+        assert!((c - expect).abs() < 1e-5, "step {}: cost {c} expected {expect}", k + 1);
+    }
+    // A Stop at the deadline costs only the step's own step_cost and what is left; a Stop
+    // one step later pays the late cost too.
+    for (moves, cost) in [(5u32, 0.005f32), (6, 0.2)] {
+        let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+        for _ in 0..moves {
+            e.step(Action::Multi { rotation: 1, length: 0, stop: false }).unwrap();
+        }
+        let nr = e.graph().node_recall();
+        let stop = e.step(ActionSpace::Mh.stop()).unwrap();
+        let expect = -cost - reward.stop_left * (1.0 - nr);
+        assert!(stop.stopped && (stop.reward - expect).abs() < 1e-5, "stop after {moves}: reward {} expected {expect}", stop.reward);
+    }
+    // Refused: a deadline at or past the budget, one with no late cost above the step cost,
+    // one on the paper's reward.
+    let bad = |r: RewardParams, max_steps: u32| EnvConfig { action_space: ActionSpace::Mh, max_steps, reward: r, ..EnvConfig::default() }.validate().unwrap_err().to_string();
+    assert!(bad(reward.clone(), 6).contains("env.reward.deadline"), "{}", bad(reward.clone(), 6));
+    let e = bad(RewardParams { late_cost: 0.005, ..reward.clone() }, 10);
+    assert!(e.contains("late_cost"), "{e}");
+    let e = bad(RewardParams { kind: RewardKind::Paper, ..reward.clone() }, 10);
+    assert!(e.contains("reward.deadline"), "{e}");
+    assert!(EnvConfig { action_space: ActionSpace::Mh, max_steps: 10, reward: reward.clone(), ..EnvConfig::default() }.validate().is_ok());
+    assert_eq!(RewardParams::default().deadline, 0);
+}
+
+#[test]
 fn episodes_truncate_at_the_budget() {
     let w = world(ActionSpace::Sh16);
     let mut e = Env::new(Arc::clone(&w), vec![2], 3);
