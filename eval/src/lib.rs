@@ -218,7 +218,8 @@ impl WorldArgs {
         let flag = match key {
             "prior_scenes" => "--frontier-prior",
             "sight_scenes" => "--frontier-sight-from",
-            _ => "--frontier-near-from",
+            "near_scenes" => "--frontier-near-from",
+            other => other,
         };
         bail!("{flag}: {n} is a held-out scene: the frontier would read the labels it is evaluated on");
     }

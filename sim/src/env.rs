@@ -170,32 +170,25 @@ impl World {
         let scenes: Vec<EnvScene> = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
         let reach = Default::default();
         let mut views: Vec<crate::frontier::SceneView> = scenes.iter().map(|s| crate::frontier::SceneView::new(s, &cfg.ego)).collect();
-        let prior = match scene_indices(&scenes, &cfg.ego.prior_scene_names(), "ego.prior_scenes")? {
-            fit_on if fit_on.is_empty() => None,
-            fit_on => {
-                let prior = crate::prior::ObjectPrior::fit(fit_on.iter().map(|&i| (&scenes[i], &views[i])));
-                views.iter_mut().for_each(|v| v.apply_prior(&prior));
-                Some(prior)
+        // The scenes a label-fitted part of the frontier learns from (`None`: none named).
+        let fit_on = |names: Vec<String>, key: &str| scene_indices(&scenes, &names, key).map(|on| Some(on).filter(|on| !on.is_empty()));
+        let prior = fit_on(cfg.ego.prior_scene_names(), "ego.prior_scenes")?.map(|on| {
+            let prior = crate::prior::ObjectPrior::fit(on.iter().map(|&i| (&scenes[i], &views[i])));
+            views.iter_mut().for_each(|v| v.apply_prior(&prior));
+            prior
+        });
+        let sight = fit_on(cfg.ego.sight_scene_names(), "ego.sight_scenes")?.map(|on| {
+            let model = crate::prior::SightModel::fit(on.iter().map(|&i| (&scenes[i], &views[i])), &cfg.graph);
+            for (s, v) in scenes.iter().zip(views.iter_mut()) {
+                v.apply_sight(s, &model);
             }
-        };
-        let sight = match scene_indices(&scenes, &cfg.ego.sight_scene_names(), "ego.sight_scenes")? {
-            fit_on if fit_on.is_empty() => None,
-            fit_on => {
-                let model = crate::prior::SightModel::fit(fit_on.iter().map(|&i| (&scenes[i], &views[i])), &cfg.graph);
-                for (s, v) in scenes.iter().zip(views.iter_mut()) {
-                    v.apply_sight(s, &model);
-                }
-                Some(model)
-            }
-        };
-        let near = match scene_indices(&scenes, &cfg.ego.near_scene_names(), "ego.near_scenes")? {
-            fit_on if fit_on.is_empty() => None,
-            fit_on => {
-                let near = crate::prior::NearPrior::fit(fit_on.iter().map(|&i| (&scenes[i], &views[i])), cfg.ego.near_cells as i32);
-                views.iter_mut().for_each(|v| v.apply_near(&near));
-                Some(near)
-            }
-        };
+            model
+        });
+        let near = fit_on(cfg.ego.near_scene_names(), "ego.near_scenes")?.map(|on| {
+            let near = crate::prior::NearPrior::fit(on.iter().map(|&i| (&scenes[i], &views[i])), cfg.ego.near_cells as i32);
+            views.iter_mut().for_each(|v| v.apply_near(&near));
+            near
+        });
         Ok(Arc::new(World { cfg, scenes, reach, views, prior, sight, near }))
     }
 
