@@ -17,6 +17,7 @@ if [ -z "${ESSG_BENCH_NO_TORCH:-}" ]; then
 fi
 cargo bench --locked -p essg-sim --bench env_step
 cargo bench --locked -p essg-sim --bench cache_build
+cargo bench --locked -p essg-sim --bench motion_inputs
 cargo bench --locked -p essg-learner --bench learner
 cargo bench --locked -p essg-learner --bench recipe
 # The distributed bench starts the workspace's binaries (built by cargo test with the

@@ -121,7 +121,7 @@ pub fn motion_terms(env: &Env, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<
     // Many motions end at the same pose (blocked ones, for one): each pose once.
     let mut ends: HashMap<(u32, u16), (f32, f32, f32)> = HashMap::new();
     let mut best = f32::NEG_INFINITY;
-    let mut memo: Option<ViewMemo> = None;
+    let mut memo: Option<(ViewMemo, ViewMemo)> = None;
     for a in mh_motions() {
         let (p1, h1, collided) = Oracle::motion(env, s, reach, pos, h, a).expect("a motion, not a Stop");
         let (x1, z1) = s.space.position_xz(p1);
@@ -129,9 +129,9 @@ pub fn motion_terms(env: &Env, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<
         let (gain, worth, ahead) = *ends.entry((p1, h1)).or_insert_with(|| {
             let (gain, worth) = (seen_gain(env, s, p1, h1), shown.unseen_worth(view, s, p1, h1));
             let ahead = if look_ahead {
-                let memo = memo.get_or_insert_with(|| ViewMemo::new(s));
+                let (memo, gains) = memo.get_or_insert_with(|| (ViewMemo::new(s), ViewMemo::new(s)));
                 let mut frontier = |p, hh| memo.get(s, p, hh, || EXPLORER_FRONTIER * shown.unseen_worth(view, s, p, hh));
-                lookahead(env, s, reach, mh_look(), (p1, h1), &mut frontier, |o| g.is_seen(o) && g.is_gt_node(o))
+                lookahead(env, s, reach, mh_look(), (p1, h1), &mut frontier, gains, |o| g.is_seen(o) && g.is_gt_node(o))
             } else {
                 0.0
             };

@@ -49,6 +49,11 @@
 //! "Seen objects and the frontier"). With `[env.ego] near_scenes` what each object adds is
 //! weighed by its kind, learnt from those scenes' labels (`prior::NearPrior`: stove knobs
 //! come in rows, a fridge stands alone; README, "The kinds of seen objects").
+//!
+//! Speed: what each pose's view shows is counted once per scene (`PoseSights`, on first use),
+//! and an episode's memory keeps each cell's worth times its share still unshown, so the
+//! worth of a view is one product per cell it shows; both give the sums counted from the
+//! cone to the last bit (the tests below).
 
 use crate::ego::{cell_key, in_view, EgoConfig};
 use crate::env::EnvScene;
@@ -91,6 +96,59 @@ pub struct SceneView {
     /// Per object kind, its weight of `near` (`prior::NearPrior`, `[env.ego] near_scenes`;
     /// empty: 1 for every kind).
     near_kinds: Vec<f32>,
+    /// What each pose's view shows, counted once per scene on first use (`PoseSights`).
+    table: std::sync::OnceLock<Option<PoseSights>>,
+}
+
+/// Per pose of a scene (`EnvScene::pose`), the cells its view shows and the share of each:
+/// [`SceneView::sights`] read from a table instead of the cone, the grid bounds and the facing
+/// rule, in the cone's order, so every sum over a view is the same to the last bit. Each
+/// entry packs the cell's grid index (low 24 bits) with the index of its share in `shares`
+/// (high 8 bits): 4 bytes per cell shown, about 0.4 MB per kitchen of the `small` cache (the
+/// `motion_inputs` bench's peak memory over the 30 real kitchens: 77 MB, 66 MB without it).
+#[derive(Clone, Debug)]
+struct PoseSights {
+    offsets: Vec<u32>,
+    entries: Vec<u32>,
+    shares: Vec<f32>,
+}
+
+impl PoseSights {
+    /// The table of `view` over the poses of `s`; `None` where it cannot be packed (a grid
+    /// of 2^24 cells or more, more than 256 distinct shares, more than 2^32 entries): the
+    /// views are then counted from the cone each time.
+    fn build(view: &SceneView, s: &EnvScene) -> Option<PoseSights> {
+        if view.len() >= 1 << 24 {
+            return None;
+        }
+        let poses = s.space.num_poses();
+        let mut t = PoseSights { offsets: Vec::with_capacity(poses + 1), entries: Vec::new(), shares: Vec::new() };
+        t.offsets.push(0);
+        for pos in 0..s.space.num_positions() as u32 {
+            for h in 0..s.space.headings {
+                debug_assert_eq!(s.pose(pos, h) as usize + 1, t.offsets.len());
+                for (k, p) in view.sights_counted(s, pos, h) {
+                    let i = match t.shares.iter().position(|&x| x.to_bits() == p.to_bits()) {
+                        Some(i) => i,
+                        None if t.shares.len() < 256 => {
+                            t.shares.push(p);
+                            t.shares.len() - 1
+                        }
+                        None => return None,
+                    };
+                    t.entries.push(k as u32 | (i as u32) << 24);
+                }
+                t.offsets.push(u32::try_from(t.entries.len()).ok()?);
+            }
+        }
+        t.entries.shrink_to_fit();
+        Some(t)
+    }
+
+    fn of(&self, pose: u32) -> impl Iterator<Item = (usize, f32)> + '_ {
+        let (a, b) = (self.offsets[pose as usize] as usize, self.offsets[pose as usize + 1] as usize);
+        self.entries[a..b].iter().map(|&e| ((e & 0xff_ffff) as usize, self.shares[(e >> 24) as usize]))
+    }
 }
 
 impl SceneView {
@@ -111,7 +169,7 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new() };
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new(), table: std::sync::OnceLock::new() };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -181,6 +239,7 @@ impl SceneView {
     pub fn apply_sight(&mut self, s: &EnvScene, model: &crate::prior::SightModel) {
         self.cones = cones(s, self.cell, crate::prior::SIGHT_RANGE, |deg, dx, dz| crate::prior::sight_band(deg, dx, dz).map(|b| (1.0, b)));
         self.learned = model.shares().to_vec();
+        self.table = std::sync::OnceLock::new();
     }
 
     /// What a seen object adds around it weighed by its kind (`prior::NearPrior`) instead
@@ -266,8 +325,20 @@ impl SceneView {
     }
 
     /// The grid cells the view from `(pos, h)` shows, each with the share of what it holds
-    /// that the view shows (1 at every distance without `[env.ego] sight`).
+    /// that the view shows (1 at every distance without `[env.ego] sight`), from the table of
+    /// the scene's poses (built on the first call; `s` must be the scene of this grid).
     pub fn sights<'a>(&'a self, s: &EnvScene, pos: u32, h: u16) -> impl Iterator<Item = (usize, f32)> + 'a {
+        let pose = s.pose(pos, h);
+        let table = self.table.get_or_init(|| PoseSights::build(self, s)).as_ref();
+        let (from_table, counted) = match table {
+            Some(t) => (Some(t.of(pose)), None),
+            None => (None, Some(self.sights_counted(s, pos, h))),
+        };
+        from_table.into_iter().flatten().chain(counted.into_iter().flatten())
+    }
+
+    /// [`SceneView::sights`] counted from the cone, the grid's bounds and the facing rule.
+    fn sights_counted<'a>(&'a self, s: &EnvScene, pos: u32, h: u16) -> impl Iterator<Item = (usize, f32)> + 'a {
         let (x, z) = s.space.position_xz(pos);
         let (i, j) = cell_key(self.cell, x, z);
         self.cones[h as usize].iter().filter_map(move |&((di, dj), share, band)| {
@@ -296,7 +367,7 @@ impl SceneView {
 /// With `[env.ego] near_worth` it also keeps, per cell, what the objects the episode has
 /// seen add to the cell's worth (`note`). That part is not stored: it follows from the
 /// episode's graph, and `Env::restore` notes it again.
-#[derive(Clone, Debug, Default, PartialEq, serde::Deserialize)]
+#[derive(Clone, Debug, Default, serde::Deserialize)]
 #[serde(from = "StoredShown")]
 pub struct Shown {
     unshown: Vec<f32>,
@@ -305,6 +376,17 @@ pub struct Shown {
     /// The graph's count of seen objects when `near` was counted: until it grows, a view
     /// that shows no new object leaves `near` as it is.
     noted: u32,
+    /// Per cell, its worth times its share still unshown, the product `unseen_worth` sums
+    /// (kept by `show` and `note`; empty until one of them has run on this grid, and then
+    /// counted per cell).
+    left: Vec<f32>,
+}
+
+/// The memory itself: `left` only caches what the rest gives.
+impl PartialEq for Shown {
+    fn eq(&self, o: &Shown) -> bool {
+        self.unshown == o.unshown && self.near == o.near && self.noted == o.noted
+    }
 }
 
 /// Stored as the shares alone, as before `near_worth`.
@@ -337,6 +419,7 @@ impl Shown {
         self.unshown.clear();
         self.near.clear();
         self.noted = 0;
+        self.left.clear();
     }
 
     /// Whether a view has shown cell `k` (any share of it).
@@ -354,9 +437,22 @@ impl Shown {
         if self.unshown.len() != view.len() {
             self.unshown = vec![1.0; view.len()];
         }
+        let keep = self.left.len() == view.len();
         for (k, p) in view.sights(s, pos, h) {
             self.unshown[k] *= 1.0 - p;
+            if keep {
+                self.left[k] = self.worth(view, k) * self.unshown[k];
+            }
         }
+        if !keep {
+            self.count_left(view);
+        }
+    }
+
+    /// Counts `left` afresh for every cell of `view`.
+    fn count_left(&mut self, view: &SceneView) {
+        let left: Vec<f32> = (0..view.len()).map(|k| self.worth(view, k) * self.unshown(k)).collect();
+        self.left = left;
     }
 
     /// Notes the objects graph `g` has seen (any visibility, ground-truth node or not: what
@@ -385,6 +481,7 @@ impl Shown {
                 }
             }
         }
+        self.count_left(view);
     }
 
     /// The worth of unseen cell `k` of `view` with what seen objects nearby add to it.
@@ -396,7 +493,12 @@ impl Shown {
     /// per cell its worth (with what seen objects nearby add, `note`), times its share still
     /// unshown, times the share the view shows.
     pub fn unseen_worth(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
-        view.sights(s, pos, h).map(|(k, p)| self.worth(view, k) * self.unshown(k) * p).sum()
+        if self.left.len() == view.len() {
+            // The same products, summed in the same order.
+            view.sights(s, pos, h).map(|(k, p)| self.left[k] * p).sum()
+        } else {
+            view.sights(s, pos, h).map(|(k, p)| self.worth(view, k) * self.unshown(k) * p).sum()
+        }
     }
 }
 
@@ -434,4 +536,69 @@ fn cones(s: &EnvScene, cell: f32, reach: f32, keep: impl Fn(f32, f32, f32) -> Op
             v
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::actions::ActionSpace;
+    use crate::ego::EgoConfig;
+    use crate::env::{Env, EnvConfig};
+    use crate::policy::{Oracle, EXPLORER_FRONTIER};
+    use std::sync::Arc;
+
+    /// The table of each pose's view gives the cells and shares the cone, the grid's bounds
+    /// and the facing rule give, in the same order, for the `sight` bands and for a learnt
+    /// sight model (which replaces the cones after the grid is built); and along the
+    /// explorer's episodes the worth of a view summed from the kept products is the one
+    /// counted from the memory's shares and worths, to the last bit, also for a memory
+    /// restored from its stored form (which has no kept products until its next view).
+    #[test]
+    fn the_views_table_and_the_kept_worths_give_the_counted_sums_to_the_last_bit() {
+        let bands = EgoConfig { enabled: true, motions: true, floor_worth: 0.0, deep_worth: 0.05, sight: vec![0.32, 0.72, 0.91], near_worth: 2.0, near_cells: 2, ..EgoConfig::default() };
+        let learnt = EgoConfig { sight_scenes: "2".into(), near_scenes: "2".into(), ..bands.clone() };
+        for ego in [bands, learnt] {
+            let (_dir, w) = crate::test_world::real_kitchens(&[2, 28], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
+            for (scene, s) in w.scenes.iter().enumerate() {
+                let view = &w.views[scene];
+                let mut cells = 0;
+                for pos in 0..s.space.num_positions() as u32 {
+                    for h in 0..s.space.headings {
+                        let table: Vec<(usize, u32)> = view.sights(s, pos, h).map(|(k, p)| (k, p.to_bits())).collect();
+                        let counted: Vec<(usize, u32)> = view.sights_counted(s, pos, h).map(|(k, p)| (k, p.to_bits())).collect();
+                        assert_eq!(table, counted, "scene {scene}, pose ({pos}, {h})");
+                        cells += table.len();
+                    }
+                }
+                assert!(cells > 10 * s.space.num_poses(), "{cells} cells shown over {} poses", s.space.num_poses());
+                let mut e = Env::new(Arc::clone(&w), vec![scene], 5);
+                let mut explorer = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER);
+                e.reset();
+                let mut nonzero = 0;
+                for step in 0..30 {
+                    let shown = &e.ego_memory().shown;
+                    // Restored as `Env::restore` does: the stored shares, then the graph noted.
+                    let bare: super::Shown = rmp_serde::from_slice(&rmp_serde::to_vec(shown).unwrap()).unwrap();
+                    assert!(bare.left.is_empty() && bare.unshown == shown.unshown);
+                    let mut restored = bare.clone();
+                    restored.note(view, s, e.graph());
+                    assert_eq!(&restored, shown);
+                    for pos in (0..s.space.num_positions() as u32).step_by(3) {
+                        for h in (0..s.space.headings).step_by(2) {
+                            let counted: f32 = view.sights_counted(s, pos, h).map(|(k, p)| shown.worth(view, k) * shown.unshown(k) * p).sum();
+                            assert_eq!(shown.unseen_worth(view, s, pos, h).to_bits(), counted.to_bits(), "scene {scene}, step {step}, pose ({pos}, {h})");
+                            nonzero += (counted > 0.0) as usize;
+                            assert_eq!(restored.unseen_worth(view, s, pos, h).to_bits(), counted.to_bits());
+                            let bare_counted: f32 = view.sights_counted(s, pos, h).map(|(k, p)| bare.worth(view, k) * bare.unshown(k) * p).sum();
+                            assert_eq!(bare.unseen_worth(view, s, pos, h).to_bits(), bare_counted.to_bits());
+                        }
+                    }
+                    let a = explorer.act(&e);
+                    if e.step(a).unwrap().done {
+                        break;
+                    }
+                }
+                assert!(nonzero > 100, "{nonzero} views worth something");
+            }
+        }
+    }
 }

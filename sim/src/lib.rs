@@ -41,3 +41,6 @@ pub mod stagnation;
 pub mod stats;
 pub mod visibility;
 pub mod vocab;
+
+#[cfg(test)]
+mod test_world;

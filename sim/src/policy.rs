@@ -351,7 +351,7 @@ impl Oracle {
         let reach = self.reach(env, env.scene());
         // Many motions end at the same pose (blocked moves, for one): score each pose once.
         let mut seen: std::collections::HashMap<(u32, u16), (f32, f32)> = std::collections::HashMap::new();
-        let mut memo: Option<ViewMemo> = None;
+        let mut memo: Option<(ViewMemo, ViewMemo)> = None;
         for &a in &motions {
             let Some((p1, h1, col)) = Self::motion(env, s, &reach, pos, h, a) else { continue };
             if (p1, h1) == (pos, h) {
@@ -368,8 +368,8 @@ impl Oracle {
                         (true, Some(x)) => x,
                         (true, None) => {
                             let this = &*self;
-                            let memo = memo.get_or_insert_with(|| ViewMemo::new(s));
-                            lookahead(env, s, &reach, &look, (p1, h1), &mut |p, hh| memo.get(s, p, hh, || this.frontier(env, s, p, hh)), |o| this.counts(env, o))
+                            let (memo, gains) = memo.get_or_insert_with(|| (ViewMemo::new(s), ViewMemo::new(s)));
+                            lookahead(env, s, &reach, &look, (p1, h1), &mut |p, hh| memo.get(s, p, hh, || this.frontier(env, s, p, hh)), gains, |o| this.counts(env, o))
                         }
                     };
                     seen.insert((p1, h1), (g1, ahead));
@@ -481,6 +481,12 @@ pub(crate) fn look_set(space: ActionSpace, motions: &[Action]) -> Vec<Action> {
 /// the second view on its own (overlap with the first is counted twice; a look-ahead's
 /// estimate); `frontier` may remember its values (`ViewMemo`): many first poses share second
 /// ones.
+///
+/// `gains` remembers, per pose of the state, the gain of a view on its own
+/// ([`view_gain`]): when the first view counts no object below tau ([`first_matters`]),
+/// that is the second's gain after it to the last bit, and the many first poses that share
+/// second ones count each second view once (the per-motion inputs' look-ahead was the
+/// largest part of an episode step's time).
 pub(crate) fn lookahead(
     env: &Env,
     s: &EnvScene,
@@ -488,17 +494,30 @@ pub(crate) fn lookahead(
     look: &[Action],
     first: (u32, u16),
     frontier: &mut impl FnMut(u32, u16) -> f32,
+    gains: &mut ViewMemo,
     counts: impl Fn(u32) -> bool,
 ) -> f32 {
-    let mut ahead = 0.0f32;
-    for &b in look {
-        if let Some((p2, h2, col2)) = Oracle::motion(env, s, reach, first.0, first.1, b) {
-            // The second move pays its collision too, as it will when it is the first:
-            // otherwise waiting in front of a colliding move (0.8 G) beats taking it
-            // (G - 0.01) for every G < 0.05.
-            let cost = if col2 { COLLISION_COST } else { 0.0 };
-            ahead = ahead.max(frontier(p2, h2) + second_gain(env, s, first, (p2, h2), &counts) - cost);
+    let matters = first_matters(env, s, first, &counts);
+    let seconds = look.iter().filter_map(|&b| Oracle::motion(env, s, reach, first.0, first.1, b));
+    best_second(seconds, frontier, |p2, h2| {
+        if matters {
+            second_gain(env, s, first, (p2, h2), &counts)
+        } else {
+            gains.get(s, p2, h2, || view_gain(env, s, (p2, h2), &counts))
         }
+    })
+}
+
+/// What the best of the second steps (end pose, collided) adds: its view's `frontier` term
+/// plus its `gain`, less its collision cost; at least 0.
+fn best_second(seconds: impl Iterator<Item = (u32, u16, bool)>, frontier: &mut impl FnMut(u32, u16) -> f32, mut gain: impl FnMut(u32, u16) -> f32) -> f32 {
+    let mut ahead = 0.0f32;
+    for (p2, h2, col2) in seconds {
+        // The second move pays its collision too, as it will when it is the first:
+        // otherwise waiting in front of a colliding move (0.8 G) beats taking it
+        // (G - 0.01) for every G < 0.05.
+        let cost = if col2 { COLLISION_COST } else { 0.0 };
+        ahead = ahead.max(frontier(p2, h2) + gain(p2, h2) - cost);
     }
     ahead
 }
@@ -558,6 +577,35 @@ pub(crate) fn second_gain(env: &Env, s: &EnvScene, first: (u32, u16), second: (u
     gain
 }
 
+/// The gain toward tau of the view from `second` on its own, over the objects `counts`
+/// admits: [`second_gain`] after a first view that counted none of them, term by term in the
+/// same order.
+pub(crate) fn view_gain(env: &Env, s: &EnvScene, second: (u32, u16), counts: &impl Fn(u32) -> bool) -> f32 {
+    let cfg = &env.world().cfg.graph;
+    let g = env.graph();
+    let mut gain = 0.0;
+    for &(o, l) in s.local(s.pose(second.0, second.1)) {
+        let o = o as u32;
+        if !counts(o) || (cfg.redundancy_control && g.was_observed(o, second.0)) {
+            continue;
+        }
+        gain += cfg.sighting(g.g[o as usize], g.is_seen(o), l).1;
+    }
+    gain
+}
+
+/// Whether the view from `first` sees an object `counts` admits whose global visibility is
+/// below tau. When it sees none, [`second_gain`] after it is [`view_gain`] to the last bit:
+/// the objects it sees are at or above tau, where every sighting gains `tau - tau = 0` (the
+/// aggregation never lowers a visibility, in floating point too: `1 - g` is exact for
+/// `g >= 0.5`, the product with `1 - l <= 1` is at most it, so `1 - (1 - g)(1 - l) >= g`),
+/// whether the first view counted them, the redundancy control dropped them, or not.
+pub(crate) fn first_matters(env: &Env, s: &EnvScene, first: (u32, u16), counts: &impl Fn(u32) -> bool) -> bool {
+    let tau = env.world().cfg.graph.tau;
+    let g = env.graph();
+    s.local(s.pose(first.0, first.1)).iter().any(|&(o, _)| counts(o as u32) && g.g[o as usize] < tau)
+}
+
 /// How far a motion leaves the walk from its target (lexicographic, less is better): moves
 /// left to the target; then, at the target, the heading error, or on the way whether the new
 /// heading has a translation that gets closer; then whether it collides.
@@ -615,4 +663,62 @@ pub(crate) fn walk_keys(env: &Env, s: &EnvScene, reach: &Reach, motions: &[Actio
         keys.push((a, (d, next, col)));
     }
     Some(keys)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ego::EgoConfig;
+    use crate::env::EnvConfig;
+
+    /// The look-ahead with each second view's gain remembered where the first view counts no
+    /// object below tau gives, along the explorer's episodes on real kitchens, for the
+    /// explorer's objects (those it has seen) and for the oracle's (every ground-truth node),
+    /// the same value to the last bit as counting every second view after its first; and
+    /// both ways are taken.
+    #[test]
+    fn remembered_second_gains_give_the_look_ahead_to_the_last_bit() {
+        let ego = EgoConfig { enabled: true, motions: true, walk: true, ahead: true, ..EgoConfig::default() };
+        let (_dir, w) = crate::test_world::real_kitchens(&[2, 28, 30], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
+        let space = ActionSpace::Mh;
+        let motions = space.motions(4);
+        let look = look_set(space, &motions);
+        let (mut fast, mut full) = (0usize, 0usize);
+        for scene in 0..3 {
+            let mut e = Env::new(Arc::clone(&w), vec![scene], 11);
+            let mut explorer = Oracle::explorer(w.reach_tables(space, 4), EXPLORER_FRONTIER).with_lookahead(true);
+            let reach = w.motion_reach().get(&w, scene);
+            let s = &w.scenes[scene];
+            e.reset();
+            for _ in 0..25 {
+                let g = e.graph();
+                let shown = &e.ego_memory().shown;
+                let view = &w.views[scene];
+                let seen = |o: u32| g.is_seen(o) && g.is_gt_node(o);
+                let gt = |o: u32| g.is_gt_node(o);
+                let counts: [&dyn Fn(u32) -> bool; 2] = [&seen, &gt];
+                for counts in counts {
+                    let (mut memo, mut gains) = (ViewMemo::new(s), ViewMemo::new(s));
+                    for &a in motions.iter().step_by(3) {
+                        let (p1, h1, _) = Oracle::motion(&e, s, &reach, e.position(), e.heading(), a).unwrap();
+                        let mut frontier = |p, hh| memo.get(s, p, hh, || EXPLORER_FRONTIER * shown.unseen_worth(view, s, p, hh));
+                        let remembered = lookahead(&e, s, &reach, &look, (p1, h1), &mut frontier, &mut gains, counts);
+                        let seconds = look.iter().filter_map(|&b| Oracle::motion(&e, s, &reach, p1, h1, b));
+                        let counted = best_second(seconds, &mut frontier, |p2, h2| second_gain(&e, s, (p1, h1), (p2, h2), &counts));
+                        assert_eq!(remembered.to_bits(), counted.to_bits(), "scene {scene}, step {}, first pose ({p1}, {h1})", e.steps());
+                        if first_matters(&e, s, (p1, h1), &counts) {
+                            full += 1;
+                        } else {
+                            fast += 1;
+                        }
+                    }
+                }
+                let a = explorer.act(&e);
+                if e.step(a).unwrap().done {
+                    break;
+                }
+            }
+        }
+        assert!(fast > 1000 && full > 1000, "{fast} first poses remembered, {full} counted");
+    }
 }
