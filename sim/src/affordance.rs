@@ -39,7 +39,7 @@ use crate::coverage::Reach;
 use crate::env::{Env, EnvScene};
 use crate::frontier::SceneView;
 use crate::actions::ActionSpace;
-use crate::policy::{look_set, lookahead, walk_keys, walk_target, Oracle, ViewMemo, COLLISION_COST, EXPLORER_FRONTIER, LOOKAHEAD, WORTH};
+use crate::policy::{look_set, lookahead, view_gain, walk_keys, walk_target, Oracle, ViewMemo, COLLISION_COST, EXPLORER_FRONTIER, LOOKAHEAD, WORTH};
 use std::collections::HashMap;
 use std::sync::OnceLock;
 
@@ -198,17 +198,9 @@ fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView) -> Vec<usiz
         .collect()
 }
 
-/// Visibility gain toward tau of a view from `(p, h)`, over the objects already seen.
+/// Visibility gain toward tau of a view from `(p, h)`, over the objects already seen (the
+/// look-ahead's `policy::view_gain` for the seen ground-truth nodes).
 fn seen_gain(env: &Env, s: &EnvScene, p: u32, h: u16) -> f32 {
-    let cfg = &env.world().cfg.graph;
     let g = env.graph();
-    let mut gain = 0.0;
-    for &(o, l) in s.local(s.pose(p, h)) {
-        let o = o as u32;
-        if !g.is_seen(o) || !g.is_gt_node(o) || (cfg.redundancy_control && g.was_observed(o, p)) {
-            continue;
-        }
-        gain += cfg.sighting(g.g[o as usize], true, l).1;
-    }
-    gain
+    view_gain(env, s, (p, h), &|o| g.is_seen(o) && g.is_gt_node(o))
 }
