@@ -78,6 +78,12 @@ pub struct PpoConfig {
     pub kl_stop_factor: f64,
     /// Minibatches of whole env sequences per epoch (1 = the paper's full batch).
     pub minibatches: usize,
+    /// The weight of the MH Stop head's entropy in the entropy bonus (1: the paper's sum
+    /// over the heads that acted). The Stop head acts at every step, and with
+    /// `entropy_coef` its bonus holds the Stop hazard away from 0 before a reward's
+    /// deadline as strongly as the few hundredths a later step finds pull it there; 0
+    /// leaves Stop to the reward alone.
+    pub stop_entropy: f64,
 }
 
 impl Default for PpoConfig {
@@ -96,6 +102,7 @@ impl Default for PpoConfig {
             target_kl: 0.01,
             kl_stop_factor: 1.5,
             minibatches: 1,
+            stop_entropy: 1.0,
         }
     }
 }
@@ -146,11 +153,17 @@ pub struct TeacherConfig {
     /// targets are left out and Stop is learnt from the reward alone (the explorer does not
     /// know when the graph is complete, so it nearly never stops).
     pub stop: bool,
+    /// Behaviour cloning of the whole policy before the DAgger blocks: in the first
+    /// `clone_blocks` blocks the teacher acts itself (the envs run its own episodes) and the
+    /// update is the imitation alone, every head included, with the critic and the collision
+    /// head fitted to those episodes (`updates::clone_update`); PPO with the teacher's labels
+    /// on the policy's own states follows. 0: off.
+    pub clone_blocks: u64,
 }
 
 impl Default for TeacherConfig {
     fn default() -> Self {
-        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true }
+        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true, clone_blocks: 0 }
     }
 }
 
@@ -164,11 +177,19 @@ impl TeacherConfig {
         (self.kind == "explorer").then_some(self.frontier as f32)
     }
 
-    /// The imitation coefficient of block `block` (0 when off).
+    /// Whether block `block` is one of the teacher's own (`clone_blocks`).
+    pub fn clones(&self, block: u64) -> bool {
+        self.enabled() && block < self.clone_blocks
+    }
+
+    /// The imitation coefficient of block `block` (0 when off): `coef` in the cloning
+    /// blocks, then falling linearly to `final_coef` over `decay_blocks`.
     pub fn coef_at(&self, block: u64) -> f64 {
         if !self.enabled() {
             return 0.0;
         }
+        // The decay counts the blocks after the cloning ones, which weigh the imitation `coef`.
+        let block = block.saturating_sub(self.clone_blocks);
         let f = if self.decay_blocks == 0 { 1.0 } else { (block as f64 / self.decay_blocks as f64).min(1.0) };
         self.coef + (self.final_coef - self.coef) * f
     }
@@ -185,6 +206,15 @@ impl TeacherConfig {
         }
         if !(self.temperature >= 0.0 && self.temperature <= 10.0) {
             return Err(ConfigError::invalid("teacher.temperature", "must be between 0 and 10"));
+        }
+        if self.clone_blocks > 0 && !self.enabled() {
+            return Err(ConfigError::invalid("teacher.clone_blocks", "clones a teacher's episodes: set teacher.kind to oracle or explorer"));
+        }
+        if self.clone_blocks > 0 && self.coef <= 0.0 {
+            return Err(ConfigError::invalid("teacher.clone_blocks", "the cloning blocks weigh the imitation by teacher.coef: set it above 0"));
+        }
+        if self.clone_blocks > 1_000_000 {
+            return Err(ConfigError::invalid("teacher.clone_blocks", "must be at most 1000000"));
         }
         Ok(())
     }
@@ -420,6 +450,12 @@ impl RunConfig {
         if p.epochs == 0 || p.epochs > 100 {
             return Err(inv("ppo.epochs", "must be between 1 and 100"));
         }
+        if !(p.stop_entropy >= 0.0 && p.stop_entropy <= 10.0) {
+            return Err(inv("ppo.stop_entropy", "must be between 0 and 10"));
+        }
+        if p.stop_entropy != 1.0 && self.env.action_space != essg_sim::actions::ActionSpace::Mh {
+            return Err(inv("ppo.stop_entropy", "weighs the MH Stop head's entropy: use env.action_space = \"mh\""));
+        }
         if p.minibatches == 0 || p.minibatches > t.envs {
             return Err(inv("ppo.minibatches", &format!("must be between 1 and train.envs ({})", t.envs)));
         }
@@ -511,6 +547,10 @@ pub struct ImitationConfig {
     /// generated when it exists and matches the cache and the generation parameters.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dataset: Option<PathBuf>,
+    /// What the cloned network gives RL: `encoders` (the paper: the encoders only; core,
+    /// heads and value start at their initialisation) or `all` (the whole cloned policy,
+    /// core and heads included).
+    pub keep: String,
 }
 
 impl Default for ImitationConfig {
@@ -529,6 +569,7 @@ impl Default for ImitationConfig {
             beam_width: 4,
             horizon: 2,
             dataset: None,
+            keep: "encoders".into(),
         }
     }
 }
@@ -566,6 +607,9 @@ impl ImitationConfig {
         if self.horizon == 0 || self.horizon > 3 {
             return inv("horizon", "must be between 1 and 3");
         }
+        if !matches!(self.keep.as_str(), "encoders" | "all") {
+            return inv("keep", &format!("{:?}: use encoders (the paper) or all", self.keep));
+        }
         if let Some(p) = &self.dataset {
             if p.as_os_str().is_empty() {
                 return inv("dataset", "must be a file path (leave it out for <run-dir>/il-dataset.bin)");
@@ -575,6 +619,11 @@ impl ImitationConfig {
             }
         }
         Ok(())
+    }
+
+    /// Whether the whole cloned policy goes on to RL (`keep = "all"`).
+    pub fn keeps_all(&self) -> bool {
+        self.keep == "all"
     }
 
     pub fn expert(&self) -> ExpertConfig {

@@ -384,8 +384,10 @@ impl Trainer {
     pub fn train_block(&mut self) -> Result<(BlockMetrics, Vec<EpisodeStats>)> {
         let t0 = Instant::now();
         let stage = self.curriculum.stage();
+        let cloning = self.cfg.teacher.clones(self.block);
         let (blk, info) = match (&mut self.actor, &self.remote) {
             (Some(a), _) => {
+                a.driven = cloning;
                 let blk = a.collect(&self.net, &self.cache, self.cfg.train.rollout, stage).map_err(anyhow::Error::msg)?;
                 (blk, remote::BlockInfo { actors: 1, ..Default::default() })
             }
@@ -395,6 +397,10 @@ impl Trainer {
         let collect_secs = t0.elapsed().as_secs_f64();
         let needs = visual_needs(&self.net.cfg, &self.cache);
         let (base, stats) = match self.cfg.train.algorithm {
+            Algorithm::Ppo if cloning => {
+                let tc = self.cfg.teacher.coef_at(self.block);
+                (0.0, updates::clone_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, tc).map_err(anyhow::Error::msg)?)
+            }
             Algorithm::Ppo => {
                 let ec = self.curriculum.entropy_coef(self.cfg.ppo.entropy_coef);
                 let tc = self.cfg.teacher.coef_at(self.block);
@@ -410,7 +416,9 @@ impl Trainer {
         let steps = (blk.t * blk.b) as u64;
         self.env_steps += steps;
         self.full_block_steps.get_or_insert(steps);
-        if let Some(p) = self.curriculum.end_block(self.block, block_stats(&eps)) {
+        // The curriculum judges the policy's episodes, not the teacher's of a cloning block.
+        let judged = if cloning { None } else { block_stats(&eps) };
+        if let Some(p) = self.curriculum.end_block(self.block, judged) {
             eprintln!("curriculum: block {} promotes stage {} -> {} ({:?})", p.block, p.from, p.to, p.reason);
         }
         let secs = t0.elapsed().as_secs_f64();
@@ -451,6 +459,7 @@ impl Trainer {
             imitation_loss: stats.imitation_loss,
             teacher_agreement: stats.teacher_agreement,
             teacher_entropy: stats.teacher_entropy,
+            cloning: if self.cfg.teacher.enabled() { cloning as u8 as f64 } else { f64::NAN },
             collect_seconds: collect_secs,
             update_seconds: update_secs,
             ..BlockMetrics::default()
@@ -625,7 +634,8 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
             t.env_steps, m.steps_per_s, m.score, m.episode_return, m.episode_length, m.move_success, m.policy_loss, m.value_loss, m.entropy, m.approx_kl, m.stage
         );
         if m.teacher_agreement.is_finite() {
-            println!("            | imitation {:.3} (floor {:.3}) | teacher agreement {:.3} | collect {:.2} s update {:.2} s", m.imitation_loss, m.teacher_entropy, m.teacher_agreement, m.collect_seconds, m.update_seconds);
+            let whose = if m.cloning == 1.0 { " | the teacher's episodes (cloning)" } else { "" };
+            println!("            | imitation {:.3} (floor {:.3}) | teacher agreement {:.3} | collect {:.2} s update {:.2} s{whose}", m.imitation_loss, m.teacher_entropy, m.teacher_agreement, m.collect_seconds, m.update_seconds);
         }
         if t.remote.is_some() {
             println!("            | actors {} | policy lag {}/{:.2}/{} | dropped chunks {}", m.actors, m.policy_lag_min, m.policy_lag_mean, m.policy_lag_max, m.dropped_chunks);

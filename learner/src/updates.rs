@@ -10,6 +10,12 @@
 //! (bootstrapping it as if the episode went on taught the critic returns that never come).
 //! On an MH Stop step only the Stop head acted: the rotation and length heads' log-probs and
 //! entropies enter neither the PPO ratio, nor REINFORCE's gradient, nor the entropy bonus.
+//!
+//! Behaviour cloning of the whole policy (`[teacher] clone_blocks`, `clone_update`) runs
+//! PPO's epochs and minibatches over a block of the teacher's own episodes with the
+//! imitation's cross entropy over every head that acted in the teacher's action instead of
+//! the clipped surrogate and the entropy bonus (the actions are the teacher's, so there is
+//! no ratio to take); the critic and the collision head are fitted as in PPO.
 
 use crate::error::TrainError;
 use crate::adam::Adam;
@@ -149,6 +155,12 @@ pub fn acting_heads(actions: &Tensor, heads: usize) -> Vec<Option<Tensor>> {
 /// heads that acted (a per-rotation length head's given the taken rotation: its entropy
 /// term is then a one-sample estimate of the conditional entropy).
 fn logp_entropy(out: &Outputs, actions: &Tensor, masks: &[Tensor]) -> (Tensor, Tensor) {
+    logp_weighted_entropy(out, actions, masks, 1.0)
+}
+
+/// As [`logp_entropy`], the MH Stop head's entropy weighed `stop` (`ppo.stop_entropy`; 1:
+/// the plain sum over the heads).
+fn logp_weighted_entropy(out: &Outputs, actions: &Tensor, masks: &[Tensor], stop: f64) -> (Tensor, Tensor) {
     let mut logp = Tensor::zeros([actions.size()[0]], (Kind::Float, actions.device()));
     let mut ent = Tensor::zeros([actions.size()[0]], (Kind::Float, actions.device()));
     let acted = acting_heads(actions, out.logits.len());
@@ -163,6 +175,9 @@ fn logp_entropy(out: &Outputs, actions: &Tensor, masks: &[Tensor]) -> (Tensor, T
         if let Some(w) = &acted[h] {
             lp_a = lp_a * w;
             e = e * w;
+        }
+        if stop != 1.0 && acted.len() == 3 && h == 2 {
+            e = e * stop;
         }
         logp = logp + lp_a;
         ent = ent + e;
@@ -200,6 +215,26 @@ fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds)
 /// the loss adds `teacher_coef` times their negative log-probability.
 #[allow(clippy::too_many_arguments)]
 pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64, teacher_coef: f64) -> Result<UpdateStats, TrainError> {
+    phase(net, vs, adam, blk, cache, needs, cfg, entropy_coef, teacher_coef, false)
+}
+
+/// Behaviour cloning of the whole policy on a block of the teacher's own episodes (the
+/// envs took the teacher's actions, `Actor::driven`): PPO's epochs and minibatches with
+/// `coef` times the cross entropy with the teacher's targets over every head that acted,
+/// the critic's and the collision head's losses as in PPO, and neither the clipped
+/// surrogate nor the entropy bonus. `teacher_agreement` is then the share of states where
+/// the policy's own draw (`Block::sampled`) was the teacher's action.
+#[allow(clippy::too_many_arguments)]
+pub fn clone_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, coef: f64) -> Result<UpdateStats, TrainError> {
+    if blk.teacher.len() != blk.actions.len() || blk.teacher.is_empty() {
+        return Err(TrainError::from("behaviour cloning: the block holds no teacher labels".to_string()));
+    }
+    phase(net, vs, adam, blk, cache, needs, cfg, 0.0, coef, true)
+}
+
+/// PPO's phase (`cloning = false`) or the behaviour cloning's (`true`, see `clone_update`).
+#[allow(clippy::too_many_arguments)]
+fn phase(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64, teacher_coef: f64, cloning: bool) -> Result<UpdateStats, TrainError> {
     let dev = net.device;
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
@@ -221,7 +256,9 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
     let width: usize = widths.iter().sum();
     let taught = blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
     if taught {
-        stats.teacher_agreement = blk.actions.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
+        // In a cloning block the actions are the teacher's: compare the policy's own draws.
+        let own = if cloning && blk.sampled.len() == blk.teacher.len() { &blk.sampled } else { &blk.actions };
+        stats.teacher_agreement = own.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
         stats.teacher_entropy = target_entropy(&blk.teacher, &blk.teacher_targets, &widths, net.per_rotation());
     }
     let groups: Vec<Vec<usize>> = (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();
@@ -232,7 +269,7 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
         for rp in &replays {
             let acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.actions[k]).collect::<Vec<_>>())).view([-1, heads]).to_device(dev);
             let out = rp.forward(net)?;
-            let (logp, ent) = logp_entropy(&out, &acts, &masks);
+            let (logp, ent) = logp_weighted_entropy(&out, &acts, &masks, cfg.stop_entropy);
             let old_lp = rp.gather(&old_logp, dev);
             let old_v = rp.gather(&old_values, dev);
             let a = normalise(&rp.gather(&adv, dev));
@@ -240,7 +277,7 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
             let log_ratio = &logp - &old_lp;
             let ratio = log_ratio.exp();
             let approx_kl = ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]);
-            if epoch > 0 && approx_kl > cfg.kl_stop_factor * cfg.target_kl {
+            if !cloning && epoch > 0 && approx_kl > cfg.kl_stop_factor * cfg.target_kl {
                 stats.approx_kl = approx_kl;
                 break 'epochs;
             }
@@ -252,7 +289,11 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
             let value_loss = (v - &r).pow_tensor_scalar(2).maximum(&(v_clipped - &r).pow_tensor_scalar(2)).mean(Kind::Float) * 0.5;
             let entropy = ent.mean(Kind::Float);
             let (coll, acc) = collision_terms(&out, &rp.gather_bool(&blk.translation, dev), &rp.gather_bool(&blk.collided, dev));
-            let mut loss: Tensor = &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef;
+            let mut loss: Tensor = if cloning {
+                &value_loss * cfg.value_coef + &coll * cfg.collision_coef
+            } else {
+                &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef
+            };
             if taught && teacher_coef > 0.0 {
                 let t_acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.teacher[k]).collect::<Vec<_>>())).view([-1, heads]).to_device(dev);
                 let targets: Vec<f32> = rp.rows.iter().flat_map(|&k| blk.teacher_targets[k * width..(k + 1) * width].iter().copied()).collect();
@@ -264,7 +305,7 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
             Adam::zero_grad(vs);
             loss.backward();
             stats.grad_norm = adam.step(vs, cfg.max_grad_norm);
-            stats.policy_loss = policy_loss.double_value(&[]);
+            stats.policy_loss = if cloning { f64::NAN } else { policy_loss.double_value(&[]) };
             stats.value_loss = value_loss.double_value(&[]);
             stats.entropy = entropy.double_value(&[]);
             stats.approx_kl = approx_kl;
@@ -406,6 +447,13 @@ mod tests {
         let (h0, h1, h2) = (h(&lp[0]), h(&lp[1]), h(&lp[2]));
         assert!((ent.double_value(&[0]) - h2.double_value(&[0])).abs() < 1e-5);
         assert!((ent.double_value(&[1]) - (h0.double_value(&[1]) + h1.double_value(&[1]) + h2.double_value(&[1]))).abs() < 1e-4);
+        // `ppo.stop_entropy`: the Stop head's entropy weighed, the log-probs as they were.
+        let (logp_w, ent_w) = logp_weighted_entropy(&out, &acts, &masks, 0.25);
+        assert!(logp_w.equal(&logp), "the weight leaves the log-probs alone");
+        assert!((ent_w.double_value(&[0]) - 0.25 * h2.double_value(&[0])).abs() < 1e-5);
+        assert!((ent_w.double_value(&[1]) - (h0.double_value(&[1]) + h1.double_value(&[1]) + 0.25 * h2.double_value(&[1]))).abs() < 1e-4);
+        let (_, ent_1) = logp_weighted_entropy(&out, &acts, &masks, 1.0);
+        assert!(ent_1.equal(&ent), "weight 1 is the plain sum to the last bit");
     }
 
     /// MH outputs of `m` rows with a length head per rotation (`[m, 24 * 21]`).

@@ -77,6 +77,11 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("[teacher]\nkind = \"explorer\"\nfrontier = 2.0\n", "teacher.frontier"),
         ("[teacher]\nkind = \"sage\"\n", "teacher.kind"),
         ("[env]\naction_space = \"sh16\"\n[teacher]\nstop = false\n", "teacher.stop"),
+        ("[teacher]\nclone_blocks = 5\n", "teacher.clone_blocks"),
+        ("[teacher]\nkind = \"oracle\"\ncoef = 0.0\nclone_blocks = 5\n", "teacher.clone_blocks"),
+        ("[imitation]\nkeep = \"heads\"\n", "imitation.keep"),
+        ("[ppo]\nstop_entropy = -1.0\n", "ppo.stop_entropy"),
+        ("[env]\naction_space = \"sh16\"\n[ppo]\nstop_entropy = 0.0\n", "ppo.stop_entropy"),
         ("[ppo]\nepochs = 0\n", "ppo.epochs"),
         ("[env]\naction_space = \"sh16\"\n[curriculum]\nenabled = true\n", "curriculum.enabled"),
         ("[env]\naction_space = \"sh99\"\n", "action_space"),
@@ -106,4 +111,15 @@ fn bad_run_configs_name_the_key_and_reason() {
         let e = RunConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains(key), "{text:?}: {e}");
     }
+}
+
+/// With `clone_blocks`, the cloning blocks weigh the imitation `coef` and its decay to
+/// `final_coef` counts the blocks after them.
+#[test]
+fn the_imitation_decay_starts_after_the_cloning_blocks() {
+    let t = essg_learner::config::TeacherConfig { kind: "oracle".into(), coef: 10.0, final_coef: 1.0, decay_blocks: 90, clone_blocks: 20, ..Default::default() };
+    assert!(t.clones(0) && t.clones(19) && !t.clones(20));
+    assert_eq!((t.coef_at(0), t.coef_at(20), t.coef_at(65), t.coef_at(110), t.coef_at(500)), (10.0, 10.0, 5.5, 1.0, 1.0));
+    let off = essg_learner::config::TeacherConfig { clone_blocks: 0, ..t.clone() };
+    assert_eq!((off.coef_at(45), off.clones(0)), (5.5, false));
 }

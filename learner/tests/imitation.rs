@@ -115,10 +115,36 @@ fn behaviour_cloning_learns_and_only_the_encoders_are_kept() {
         }
     }
     assert!(changed > 10, "only {changed} encoder tensors changed");
-    assert_eq!(report.encoder_tensors_kept + report.other_tensors_reset, init.len());
+    assert_eq!(report.tensors_kept + report.other_tensors_reset, init.len());
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("imitation.json")).unwrap()).unwrap();
     assert!(json["final"]["accuracy"].as_f64().unwrap() > 0.0 && json["epochs"].as_array().unwrap().len() == 20);
     // RL continues from there.
+    t.train_block().unwrap();
+}
+
+/// `imitation.keep = "all"` (beyond the paper): the whole cloned policy goes on to RL, core
+/// and SH head included.
+#[test]
+fn keeping_all_gives_rl_the_whole_cloned_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path(), 3, 1);
+    cfg.imitation.keep = "all".into();
+    cfg.validate().unwrap();
+    let mut t = Trainer::new(cfg, tch::Device::Cpu, Some(dir.path())).unwrap();
+    let init = weights(&t.vs);
+    let (report, bc) = t.pretrain(Some(dir.path())).unwrap();
+    let bcw = weights(&bc);
+    let now = weights(&t.vs);
+    assert_eq!((report.tensors_kept, report.other_tensors_reset), (init.len(), 0));
+    for (name, w) in &now {
+        assert!(w.equal(&bcw[name]), "{name} is not the cloned tensor");
+    }
+    let trained: Vec<&String> = now.keys().filter(|n| !now[*n].equal(&init[*n])).collect();
+    assert!(trained.iter().any(|n| n.starts_with("core")) && trained.iter().any(|n| n.starts_with("heads.")), "the core and the SH head come from cloning: {trained:?}");
+    let mut bad = config(dir.path(), 3, 1);
+    bad.imitation.keep = "heads".into();
+    let e = bad.validate().unwrap_err().to_string();
+    assert!(e.contains("imitation.keep") && e.contains("heads"), "{e}");
     t.train_block().unwrap();
 }
 

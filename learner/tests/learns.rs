@@ -130,3 +130,46 @@ fn a_motion_prior_starts_the_student_at_the_explorer() {
     assert!(prior.teacher_agreement > 5.0 * plain.teacher_agreement.max(0.002), "agreement: plain {:.3}, prior {:.3}", plain.teacher_agreement, prior.teacher_agreement);
     assert!(prior.score > plain.score + 0.05, "training score: plain {:.3}, prior {:.3}", plain.score, prior.score);
 }
+
+/// `[teacher] clone_blocks`: behaviour cloning of the whole policy, heads included, before
+/// the DAgger blocks. In the cloning blocks the envs run the oracle's own episodes (their
+/// Node Recall is the oracle's, nearly every one ended by its Stop) and the imitation loss
+/// falls (measured 5.24 -> 4.23 over 8 blocks; its floor, the targets' entropy, is about 2).
+/// The policy that comes out of them, drawing its own actions on the held-out kitchens,
+/// finds more than the fresh policy (measured 0.582 against 0.529) and ends most episodes
+/// by its own Stop, which the fresh one (the Stop prior of 1/505) nearly never does
+/// (measured: truncated 0 against 0.93).
+#[test]
+fn cloning_the_oracle_gives_the_whole_policy_its_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let clone_blocks = 8;
+    let mut cfg = config_in("recipe.toml", dir.path());
+    cfg.data.train_procgen = 0;
+    cfg.train.eval_every = 0;
+    cfg.teacher.clone_blocks = clone_blocks;
+    let mut t = Trainer::new(cfg, tch::Device::Cpu, Some(dir.path())).unwrap();
+    let held_out = |t: &Trainer| {
+        let eps = t.evaluate(10, 99).unwrap();
+        let n = eps.len() as f64;
+        (eps.iter().map(|e| e.node_recall as f64).sum::<f64>() / n, eps.iter().filter(|e| e.truncated).count() as f64 / n)
+    };
+    let (fresh, fresh_truncated) = held_out(&t);
+    let mut rows = Vec::new();
+    while t.block < clone_blocks {
+        rows.push(t.train_block().unwrap().0);
+        t.block += 1;
+    }
+    let (cloned, cloned_truncated) = held_out(&t);
+    let own = t.train_block().unwrap().0;
+    let (first, last) = (&rows[0], &rows[clone_blocks as usize - 1]);
+    eprintln!(
+        "cloning blocks: score {:.3} truncated {:.3}, imitation loss {:.3} -> {:.3}; held out: fresh {fresh:.3} (truncated {fresh_truncated:.3}), after cloning {cloned:.3} (truncated {cloned_truncated:.3})",
+        first.score, first.truncated, first.imitation_loss, last.imitation_loss
+    );
+    assert!(rows.iter().all(|m| m.cloning == 1.0) && own.cloning == 0.0, "the cloning blocks, then the policy's own");
+    assert!(first.score > 0.9 && first.truncated < 0.2, "the cloning blocks run the oracle's episodes: score {:.3}, truncated {:.3}", first.score, first.truncated);
+    assert!(first.policy_loss.is_nan() && first.entropy_coef == 0.0 && own.policy_loss.is_finite(), "no policy-gradient term while cloning, PPO's after");
+    assert!(last.imitation_loss < first.imitation_loss - 0.5, "imitation loss {:.3} -> {:.3}", first.imitation_loss, last.imitation_loss);
+    assert!(cloned > fresh + 0.02, "held out after cloning {cloned:.3}, fresh {fresh:.3}");
+    assert!(cloned_truncated < 0.5 && fresh_truncated > 0.8, "the cloned Stop head: truncated {cloned_truncated:.3} against the fresh policy's {fresh_truncated:.3}");
+}

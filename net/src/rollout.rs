@@ -75,6 +75,9 @@ pub struct Block {
     /// The teacher's target distribution of each head in each state, the heads' classes
     /// side by side (`ActionSpace::head_sizes`), empty without a teacher.
     pub teacher_targets: Vec<f32>,
+    /// In a block the teacher drove (`Actor::driven`: `actions` are the teacher's), the
+    /// policy's own draw in each state; empty otherwise.
+    pub sampled: Vec<Action>,
 }
 
 /// Identity of a chunk on the wire.
@@ -179,6 +182,7 @@ impl Block {
             behaviour_logp: false,
             teacher: Vec::new(),
             teacher_targets: Vec::new(),
+            sampled: Vec::new(),
         };
         for s in 0..t {
             for c in chunks {
@@ -251,6 +255,11 @@ pub struct Actor {
     pub temperature: f32,
     /// Labels every visited state with the oracle's action (`[teacher]`).
     pub teacher: Option<Teacher>,
+    /// The envs take the teacher's actions instead of the policy's draws (behaviour cloning
+    /// on the teacher's own episodes, `[teacher] clone_blocks`); the block records the
+    /// teacher's actions, NaN log-probabilities (they are not the policy's draws) and the
+    /// draws themselves in `Block::sampled`. Needs `teacher`.
+    pub driven: bool,
 }
 
 /// The oracle planner as a teacher: one oracle per env (their kinematic tables shared),
@@ -403,6 +412,7 @@ impl Actor {
             greedy: false,
             temperature: 1.0,
             teacher: None,
+            driven: false,
         }
     }
 
@@ -573,13 +583,21 @@ impl Actor {
             behaviour_logp: false,
             teacher: Vec::new(),
             teacher_targets: Vec::new(),
+            sampled: Vec::new(),
         };
+        if self.driven && self.teacher.is_none() {
+            return Err(NetError::Inputs("a teacher-driven block needs a teacher ([teacher] kind)".into()));
+        }
         let all: Vec<usize> = (0..b).collect();
         for step in 0..t {
-            let Decision { obs: o, worth, starts, actions, logp, values } = self.decide(net, cache, &masks, &all)?;
+            let Decision { obs: o, worth, starts, mut actions, mut logp, values } = self.decide(net, cache, &masks, &all)?;
             blk.starts.extend(starts);
             if let Some(teacher) = &mut self.teacher {
                 let (acts, targets) = teacher.label(&self.envs, &worth, stage);
+                if self.driven {
+                    blk.sampled.extend(std::mem::replace(&mut actions, acts.clone()));
+                    logp.fill(f32::NAN);
+                }
                 blk.teacher.extend(acts);
                 blk.teacher_targets.extend(targets);
             }

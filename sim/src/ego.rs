@@ -13,7 +13,8 @@
 //!   its heading, with the same four channels as fractions of each cell (sampled on the
 //!   fine cells' spacing): the memory of the rest of the room, beyond the fine map's reach;
 //! - `t / T`, whether the last step collided, and the distance it really travelled (in
-//!   units of the longest move, 2 m);
+//!   units of the longest move, 2 m); optionally (`clock` = K > 0) the one-hot of the steps
+//!   taken over K inputs;
 //! - optionally (`motions = true`, MH) the per-motion inputs of `affordance`, with
 //!   `walk = true` a fifth one per motion, the explorer's walk, with `ahead = true` a sixth, its
 //!   two-step look-ahead.
@@ -105,6 +106,11 @@ pub struct EgoConfig {
     /// ground-truth nodes within `near_cells` of one of them, over the mean of all objects
     /// (stove knobs and drawers come in rows, a fridge or a light switch stands alone).
     pub near_scenes: String,
+    /// With K > 0, K inputs after the scalars: the one-hot of the steps the episode has
+    /// taken (the last input for K - 1 steps or more), so that a head can act on one step
+    /// of the budget exactly (a Stop at a reward's deadline), where `t / T` needs a steep
+    /// weight to tell step 24 from step 25. 0 (the default): none.
+    pub clock: usize,
 }
 
 impl Default for EgoConfig {
@@ -127,6 +133,7 @@ impl Default for EgoConfig {
             near_worth: 0.0,
             near_cells: 1,
             near_scenes: String::new(),
+            clock: 0,
         }
     }
 }
@@ -161,6 +168,9 @@ impl EgoConfig {
         }
         if !(1..=4).contains(&self.near_cells) {
             return Err(ConfigError::invalid("ego.near_cells", format!("{}: use 1 to 4 cells", self.near_cells)));
+        }
+        if self.clock > 1000 {
+            return Err(ConfigError::invalid("ego.clock", format!("{}: use 0 (none) to 1000 steps", self.clock)));
         }
         if self.sight.len() > 16 {
             return Err(ConfigError::invalid("ego.sight", format!("{} bands: use at most 16", self.sight.len())));
@@ -205,7 +215,7 @@ impl EgoConfig {
 
     /// Length of the egocentric vector of a step (0 when off).
     pub fn len(&self) -> usize {
-        if self.enabled { (self.map_cells * self.map_cells + self.coarse_cells * self.coarse_cells) * MAP_CHANNELS + SCALARS + self.motion_len() } else { 0 }
+        if self.enabled { (self.map_cells * self.map_cells + self.coarse_cells * self.coarse_cells) * MAP_CHANNELS + SCALARS + self.clock + self.motion_len() } else { 0 }
     }
 
     /// Length of the per-motion block at the end of the egocentric vector (0 when off).
@@ -324,11 +334,11 @@ impl EgoMemory {
         }
     }
 
-    /// The map around `(x, z)` at `heading_deg` and the scalars (`len() - motion_len()`
-    /// values): `nodes` are the GSSG's
-    /// (box centre x, z, remaining deficit) of nodes below tau.
+    /// The map around `(x, z)` at `heading_deg`, the scalars and the clock (`len() -
+    /// motion_len()` values): `nodes` are the GSSG's (box centre x, z, remaining deficit) of
+    /// nodes below tau; `steps` the steps taken, `t_frac` their share of the budget.
     #[allow(clippy::too_many_arguments)]
-    pub fn features(&self, cfg: &EgoConfig, space: &FreeSpace, x: f32, z: f32, heading_deg: f32, nodes: &[(f32, f32, f32)], t_frac: f32) -> Vec<f32> {
+    pub fn features(&self, cfg: &EgoConfig, space: &FreeSpace, x: f32, z: f32, heading_deg: f32, nodes: &[(f32, f32, f32)], steps: u32, t_frac: f32) -> Vec<f32> {
         // The per-motion block (`motions`) is appended by the caller.
         let mut out = vec![0f32; cfg.len() - cfg.motion_len()];
         let fine = cfg.map_cells * cfg.map_cells * MAP_CHANNELS;
@@ -344,10 +354,13 @@ impl EgoMemory {
             let coarse = cfg.coarse_cells * cfg.coarse_cells * MAP_CHANNELS;
             Self::map_into(&win, &mut out[fine..fine + coarse], cfg, space, (x, z, heading_deg), nodes, cfg.coarse_cells, cfg.coarse_cell, sub);
         }
-        let k = out.len() - SCALARS;
+        let k = out.len() - SCALARS - cfg.clock;
         out[k] = t_frac;
         out[k + 1] = if self.collided { 1.0 } else { 0.0 };
         out[k + 2] = self.travelled / LONGEST_MOVE;
+        if cfg.clock > 0 {
+            out[k + SCALARS + (steps as usize).min(cfg.clock - 1)] = 1.0;
+        }
         out
     }
 
@@ -404,6 +417,29 @@ impl EgoMemory {
 mod tests {
     use super::*;
 
+    /// `clock`: K one-hot inputs of the steps taken after the three scalars, the last one
+    /// from K - 1 steps on; the map and the scalars are where they are without it.
+    #[test]
+    fn the_clock_marks_the_steps_taken() {
+        let plain = EgoConfig { enabled: true, ..EgoConfig::default() };
+        let cfg = EgoConfig { clock: 5, ..plain.clone() };
+        cfg.validate().unwrap();
+        assert_eq!(cfg.len(), plain.len() + 5);
+        let scene = crate::procgen::generate(&Default::default(), 0);
+        let space = FreeSpace::build(&scene, &crate::freespace::LatticeParams::default());
+        let mut m = EgoMemory::default();
+        m.look(&cfg, 0.0, 0.0, 0.0);
+        let base = m.features(&plain, &space, 0.0, 0.0, 0.0, &[], 2, 0.05);
+        for (steps, hot) in [(0u32, 0usize), (2, 2), (4, 4), (9, 4)] {
+            let f = m.features(&cfg, &space, 0.0, 0.0, 0.0, &[], steps, 0.05);
+            assert_eq!(f.len(), cfg.len());
+            assert_eq!(&f[..base.len()], &base[..], "maps and scalars unchanged");
+            let clock = &f[base.len()..];
+            assert!(clock.iter().enumerate().all(|(i, &v)| v == if i == hot { 1.0 } else { 0.0 }), "{steps} steps: {clock:?}");
+        }
+        assert!(EgoConfig { clock: 1001, ..plain }.validate().unwrap_err().to_string().contains("ego.clock"));
+    }
+
     #[test]
     fn the_frame_turns_with_the_heading() {
         // Heading 0 looks along +z; its right is +x.
@@ -440,7 +476,7 @@ mod tests {
         let mut m = EgoMemory::default();
         // Look along +z from the origin, then stand 3 m behind it (-z), facing +z again.
         m.look(&cfg, 0.0, 0.0, 0.0);
-        let f = m.features(&cfg, &space, 0.0, -3.0, 0.0, &[(0.0, 1.0, 0.5)], 0.5);
+        let f = m.features(&cfg, &space, 0.0, -3.0, 0.0, &[(0.0, 1.0, 0.5)], 20, 0.5);
         assert_eq!(f.len(), cfg.len());
         assert_eq!(cfg.len(), (11 * 11 + 9 * 9) * 4 + 3);
         let fine = 11 * 11 * 4;
@@ -472,7 +508,7 @@ mod tests {
         for k in 0..30 {
             let (x, z, h) = ((k % 7) as f32 * 0.5 - 1.5, (k / 3) as f32 * 0.25 - 1.0, (k * 75 % 360) as f32);
             m.look(&cfg, x, z, h);
-            let f = m.features(&cfg, &space, x, z, h, &nodes, 0.0);
+            let f = m.features(&cfg, &space, x, z, h, &nodes, 0, 0.0);
             // A window of one far cell: every look-up falls through to the sets.
             let sets = CellWindow::around(&m, (10_000, 10_000), 0);
             let mut want = vec![0f32; fine + coarse];

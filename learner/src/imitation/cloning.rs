@@ -1,6 +1,6 @@
 //! Behaviour cloning through the real network: windows of demonstrations from a zero
 //! recurrent state, class-weighted cross entropy, Adam; the stagnation inputs recomputed with
-//! the current weights; and what is kept afterwards (the encoder tensors only).
+//! the current weights; and what is kept afterwards (the encoder tensors, or every tensor).
 
 use crate::error::TrainError;
 use super::Demo;
@@ -206,11 +206,17 @@ pub fn is_encoder_variable(name: &str) -> bool {
 /// Copies the encoder tensors of `src` into `dst` (same network config); returns the names
 /// copied. The other variables of `dst` are left as they are.
 pub fn keep_encoder(dst: &VarStore, src: &VarStore) -> Result<Vec<String>, TrainError> {
+    keep_tensors(dst, src, false)
+}
+
+/// Copies the tensors of `src` into `dst` (same network config): every one with `all`,
+/// else the encoders' (`is_encoder_variable`). Returns the names copied, sorted.
+pub fn keep_tensors(dst: &VarStore, src: &VarStore, all: bool) -> Result<Vec<String>, TrainError> {
     let from = src.variables();
     let mut names = Vec::new();
     tch::no_grad(|| -> Result<(), TrainError> {
         for (name, mut t) in dst.variables() {
-            if !is_encoder_variable(&name) {
+            if !all && !is_encoder_variable(&name) {
                 continue;
             }
             let s = from.get(&name).ok_or_else(|| format!("the pretrained network lacks {name}"))?;

@@ -78,7 +78,8 @@ pub struct ImitationReport {
     pub r#final: BcStats,
     /// Share of the most frequent expert action (plain accuracy of a constant guess).
     pub majority_share: f64,
-    pub encoder_tensors_kept: usize,
+    /// Tensors copied into the trainer's network (the encoders', or all with `keep = "all"`).
+    pub tensors_kept: usize,
     pub other_tensors_reset: usize,
     pub seconds: f64,
 }
@@ -179,9 +180,13 @@ pub fn pretrain(
         fin.balanced_accuracy,
         1.0 / data.stats.class_counts.iter().filter(|&&c| c > 0).count().max(1) as f64
     ));
-    let kept = keep_encoder(target, &bc_vs)?;
+    let kept = keep_tensors(target, &bc_vs, il.keeps_all())?;
     let others = target.variables().len() - kept.len();
-    log(&format!("imitation: kept {} encoder tensors; core, heads, value and collision ({} tensors) stay at their initialisation", kept.len(), others));
+    if il.keeps_all() {
+        log(&format!("imitation: kept the whole cloned policy ({} tensors, imitation.keep = \"all\")", kept.len()));
+    } else {
+        log(&format!("imitation: kept {} encoder tensors; core, heads, value and collision ({} tensors) stay at their initialisation", kept.len(), others));
+    }
     let report = ImitationReport {
         generation: data.stats,
         dataset: dataset.map(|p| p.display().to_string()),
@@ -191,7 +196,7 @@ pub fn pretrain(
         epochs,
         r#final: fin,
         majority_share,
-        encoder_tensors_kept: kept.len(),
+        tensors_kept: kept.len(),
         other_tensors_reset: others,
         seconds: t0.elapsed().as_secs_f64(),
     };
