@@ -226,9 +226,6 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
 /// the policy's own draw (`Block::sampled`) was the teacher's action.
 #[allow(clippy::too_many_arguments)]
 pub fn clone_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, coef: f64) -> Result<UpdateStats, TrainError> {
-    if blk.teacher.len() != blk.actions.len() || blk.teacher.is_empty() {
-        return Err(TrainError::from("behaviour cloning: the block holds no teacher labels".to_string()));
-    }
     phase(net, vs, adam, blk, cache, needs, cfg, 0.0, coef, true)
 }
 
@@ -255,6 +252,9 @@ fn phase(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &C
     let widths = net.cfg.head_widths(net.space);
     let width: usize = widths.iter().sum();
     let taught = blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
+    if cloning && !taught {
+        return Err(TrainError::from("behaviour cloning: the block holds no teacher labels"));
+    }
     if taught {
         // In a cloning block the actions are the teacher's: compare the policy's own draws.
         let own = if cloning && blk.sampled.len() == blk.teacher.len() { &blk.sampled } else { &blk.actions };

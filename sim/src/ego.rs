@@ -336,9 +336,9 @@ impl EgoMemory {
 
     /// The map around `(x, z)` at `heading_deg`, the scalars and the clock (`len() -
     /// motion_len()` values): `nodes` are the GSSG's (box centre x, z, remaining deficit) of
-    /// nodes below tau; `steps` the steps taken, `t_frac` their share of the budget.
+    /// nodes below tau; `steps` the steps taken of a budget of `max_steps`.
     #[allow(clippy::too_many_arguments)]
-    pub fn features(&self, cfg: &EgoConfig, space: &FreeSpace, x: f32, z: f32, heading_deg: f32, nodes: &[(f32, f32, f32)], steps: u32, t_frac: f32) -> Vec<f32> {
+    pub fn features(&self, cfg: &EgoConfig, space: &FreeSpace, x: f32, z: f32, heading_deg: f32, nodes: &[(f32, f32, f32)], steps: u32, max_steps: u32) -> Vec<f32> {
         // The per-motion block (`motions`) is appended by the caller.
         let mut out = vec![0f32; cfg.len() - cfg.motion_len()];
         let fine = cfg.map_cells * cfg.map_cells * MAP_CHANNELS;
@@ -355,7 +355,7 @@ impl EgoMemory {
             Self::map_into(&win, &mut out[fine..fine + coarse], cfg, space, (x, z, heading_deg), nodes, cfg.coarse_cells, cfg.coarse_cell, sub);
         }
         let k = out.len() - SCALARS - cfg.clock;
-        out[k] = t_frac;
+        out[k] = steps as f32 / max_steps as f32;
         out[k + 1] = if self.collided { 1.0 } else { 0.0 };
         out[k + 2] = self.travelled / LONGEST_MOVE;
         if cfg.clock > 0 {
@@ -429,9 +429,9 @@ mod tests {
         let space = FreeSpace::build(&scene, &crate::freespace::LatticeParams::default());
         let mut m = EgoMemory::default();
         m.look(&cfg, 0.0, 0.0, 0.0);
-        let base = m.features(&plain, &space, 0.0, 0.0, 0.0, &[], 2, 0.05);
         for (steps, hot) in [(0u32, 0usize), (2, 2), (4, 4), (9, 4)] {
-            let f = m.features(&cfg, &space, 0.0, 0.0, 0.0, &[], steps, 0.05);
+            let base = m.features(&plain, &space, 0.0, 0.0, 0.0, &[], steps, 40);
+            let f = m.features(&cfg, &space, 0.0, 0.0, 0.0, &[], steps, 40);
             assert_eq!(f.len(), cfg.len());
             assert_eq!(&f[..base.len()], &base[..], "maps and scalars unchanged");
             let clock = &f[base.len()..];
@@ -476,7 +476,7 @@ mod tests {
         let mut m = EgoMemory::default();
         // Look along +z from the origin, then stand 3 m behind it (-z), facing +z again.
         m.look(&cfg, 0.0, 0.0, 0.0);
-        let f = m.features(&cfg, &space, 0.0, -3.0, 0.0, &[(0.0, 1.0, 0.5)], 20, 0.5);
+        let f = m.features(&cfg, &space, 0.0, -3.0, 0.0, &[(0.0, 1.0, 0.5)], 20, 40);
         assert_eq!(f.len(), cfg.len());
         assert_eq!(cfg.len(), (11 * 11 + 9 * 9) * 4 + 3);
         let fine = 11 * 11 * 4;
@@ -508,7 +508,7 @@ mod tests {
         for k in 0..30 {
             let (x, z, h) = ((k % 7) as f32 * 0.5 - 1.5, (k / 3) as f32 * 0.25 - 1.0, (k * 75 % 360) as f32);
             m.look(&cfg, x, z, h);
-            let f = m.features(&cfg, &space, x, z, h, &nodes, 0, 0.0);
+            let f = m.features(&cfg, &space, x, z, h, &nodes, 0, 40);
             // A window of one far cell: every look-up falls through to the sets.
             let sets = CellWindow::around(&m, (10_000, 10_000), 0);
             let mut want = vec![0f32; fine + coarse];

@@ -94,7 +94,7 @@ pub fn observe_with_worth(env: &Env) -> (StepObs, Vec<f32>) {
     let ego_vec = if ego.enabled {
         let tau = world.cfg.graph.tau;
         let below: Vec<(f32, f32, f32)> = g.nodes().filter(|&(o, v)| v < tau && g.is_gt_node(o)).map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v)).collect();
-        let mut v = env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps(), env.steps() as f32 / world.cfg.max_steps as f32);
+        let mut v = env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps(), world.cfg.max_steps);
         if ego.motions {
             let (inputs, w) = crate::affordance::motion_terms(env, &world.motion_reach().get(world, env.scene()), ego.extras());
             v.extend(inputs);

@@ -203,14 +203,9 @@ pub fn is_encoder_variable(name: &str) -> bool {
     PREFIXES.iter().any(|p| name.starts_with(p))
 }
 
-/// Copies the encoder tensors of `src` into `dst` (same network config); returns the names
-/// copied. The other variables of `dst` are left as they are.
-pub fn keep_encoder(dst: &VarStore, src: &VarStore) -> Result<Vec<String>, TrainError> {
-    keep_tensors(dst, src, false)
-}
-
 /// Copies the tensors of `src` into `dst` (same network config): every one with `all`,
-/// else the encoders' (`is_encoder_variable`). Returns the names copied, sorted.
+/// else the encoders' (`is_encoder_variable`). Returns the names copied, sorted; the other
+/// variables of `dst` are left as they are.
 pub fn keep_tensors(dst: &VarStore, src: &VarStore, all: bool) -> Result<Vec<String>, TrainError> {
     let from = src.variables();
     let mut names = Vec::new();
