@@ -18,6 +18,7 @@ fi
 cargo bench --locked -p essg-sim --bench env_step
 cargo bench --locked -p essg-sim --bench cache_build
 cargo bench --locked -p essg-sim --bench motion_inputs
+cargo bench --locked -p essg-net --bench scorer_pieces
 cargo bench --locked -p essg-learner --bench learner
 cargo bench --locked -p essg-learner --bench recipe
 # The distributed bench starts the workspace's binaries (built by cargo test with the

@@ -13,7 +13,8 @@
 //!   input) and for `configs/recipe-near.toml` (`recipe_near_...`, with seen objects in the
 //!   frontier and the sight bands) and for `configs/recipe-kinds.toml` (`recipe_kinds_...`,
 //!   what a seen object adds weighed by its kind) and for `configs/recipe-deadline.toml`
-//!   (`recipe_deadline_...`, its reward's deadline), and `recipe_motions_speed_ratio`,
+//!   (`recipe_deadline_...`, its reward's deadline) and for `configs/recipe-clock.toml`
+//!   (`recipe_clock_...`, the clock among the inputs), and `recipe_motions_speed_ratio`,
 //!   `recipe_walk_speed_ratio`, ..., their speed over the recipe's measured in the same run.
 //!
 //! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12;
@@ -69,6 +70,7 @@ fn main() {
         ("recipe_near", "configs/recipe-near.toml"),
         ("recipe_kinds", "configs/recipe-kinds.toml"),
         ("recipe_deadline", "configs/recipe-deadline.toml"),
+        ("recipe_clock", "configs/recipe-clock.toml"),
     ] {
         if only.as_ref().is_some_and(|o| !o.iter().any(|n| n == name)) {
             continue;

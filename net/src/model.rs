@@ -95,12 +95,16 @@ struct MotionScorer {
     stop: nn::Linear,
 }
 
-/// States per piece of the motion scorer's MLP: its hidden layer is `[rows, 504, 32]`, and
-/// a minibatch's in one piece (640 states, 41 MB) lies above glibc's largest mmap threshold
+/// States per piece of the motion scorer's MLP: its hidden layer is `[rows, 504, 32]`. A
+/// minibatch's in one piece (640 states, 41 MB) lay above glibc's largest mmap threshold
 /// (32 MB), so that every such tensor and its gradient were mapped and unmapped afresh, page
-/// by page, in every forward and backward pass. Pieces of 256 states (16.5 MB) come from
-/// the heap and are reused. The same products, row by row.
-const SCORER_ROWS: i64 = 256;
+/// by page, in every forward and backward pass; pieces of 256 states (16.5 MB) came from the
+/// heap but still streamed through memory op by op. Pieces of 16 states (1 MB) stay in the
+/// cache from the forward op to the next and through each piece's backward: the forward and
+/// backward of a 640-state minibatch took 80 ms against 162 ms with 256 states (1 thread;
+/// 62 against 127 ms with 2; bench net/benches/scorer_pieces.rs). The same
+/// products, row by row.
+const SCORER_ROWS: i64 = 16;
 
 impl MotionScorer {
     /// The MLP's score of every motion, `[M, 504]`, in pieces of [`SCORER_ROWS`] states.
@@ -300,7 +304,11 @@ impl PolicyNet {
             (Some(l), Some(e)) if e.size()[1] == self.cfg.ego_inputs => {
                 let (m, k) = (self.cfg.motion_inputs, self.cfg.ego_inputs - self.cfg.motion_inputs);
                 if m > 0 {
-                    motions = Some(e.narrow(1, k, m).view([e.size()[0], MOTIONS as i64, m / MOTIONS as i64]));
+                    // One contiguous copy: the scorer's pieces and its amax read the block
+                    // again and again, and as a strided view of the egocentric rows every
+                    // piece's linear copied its rows first (the MLP's forward of a 640-state
+                    // minibatch 45-65 ms in the update, 20 ms from the copy).
+                    motions = Some(e.narrow(1, k, m).contiguous().view([e.size()[0], MOTIONS as i64, m / MOTIONS as i64]));
                 }
                 Some(l.forward(&e.narrow(1, 0, k)).relu())
             }
