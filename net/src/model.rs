@@ -101,8 +101,8 @@ struct MotionScorer {
 /// by page, in every forward and backward pass; pieces of 256 states (16.5 MB) came from the
 /// heap but still streamed through memory op by op. Pieces of 16 states (1 MB) stay in the
 /// cache from the forward op to the next and through each piece's backward: the forward and
-/// backward of a 640-state minibatch took 80 ms against 162 ms with 256 states (1 thread;
-/// 62 against 127 ms with 2; bench net/benches/scorer_pieces.rs). The same
+/// backward of a 640-state minibatch take 72 ms against 125 ms with 256 states (1 thread;
+/// 59 against 109 ms with 2; `cargo bench -p essg-net --bench scorer_pieces`). The same
 /// products, row by row.
 const SCORER_ROWS: i64 = 16;
 
