@@ -104,17 +104,26 @@ struct MotionScorer {
 /// backward of a 640-state minibatch take 72 ms against 125 ms with 256 states (1 thread;
 /// 59 against 109 ms with 2; `cargo bench -p essg-net --bench scorer_pieces`). The same
 /// products, row by row.
-const SCORER_ROWS: i64 = 16;
+pub const SCORER_ROWS: i64 = 16;
+
+/// Hidden units per motion of the motion scorer's MLP.
+pub const SCORER_HIDDEN: i64 = 32;
+
+/// `piece` applied to `f` in pieces of `rows` rows along its first dimension, the outputs
+/// concatenated (one call when `f` has no more rows): how the motion scorer runs its MLP,
+/// and what `benches/scorer_pieces.rs` times.
+pub fn in_pieces(f: &Tensor, rows: i64, piece: impl Fn(&Tensor) -> Tensor) -> Tensor {
+    if f.size()[0] <= rows {
+        return piece(f);
+    }
+    let parts: Vec<Tensor> = f.split(rows, 0).iter().map(piece).collect();
+    Tensor::cat(&parts, 0)
+}
 
 impl MotionScorer {
     /// The MLP's score of every motion, `[M, 504]`, in pieces of [`SCORER_ROWS`] states.
     fn mlp_scores(&self, f: &Tensor) -> Tensor {
-        let m = f.size()[0];
-        if m <= SCORER_ROWS {
-            return self.mlp.forward(f).squeeze_dim(-1);
-        }
-        let parts: Vec<Tensor> = f.split(SCORER_ROWS, 0).iter().map(|c| self.mlp.forward(c).squeeze_dim(-1)).collect();
-        Tensor::cat(&parts, 0)
+        in_pieces(f, SCORER_ROWS, |c| self.mlp.forward(c).squeeze_dim(-1))
     }
 }
 
@@ -257,7 +266,7 @@ impl PolicyNet {
                         }
                     });
                 }
-                MotionScorer { mlp: Mlp2::new(&(&q / "mlp"), k, 32, 1), weights, stop }
+                MotionScorer { mlp: Mlp2::new(&(&q / "mlp"), k, SCORER_HIDDEN, 1), weights, stop }
             }),
             stag: Mlp2::new(&(p / "stagnation"), 3, c.stagnation_hidden, c.stagnation_dim),
             graphs: c.use_graphs.then(|| (GraphEncoder::new(&(p / "lssg"), c), GraphEncoder::new(&(p / "gssg"), c))),
