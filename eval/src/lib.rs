@@ -15,7 +15,8 @@ use clap::Parser;
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::Cache;
 use essg_sim::env::{EnvConfig, EpisodeStats, World};
-use essg_sim::eval::{first_episodes, format_table, scene_seed, ReferenceBatch, TableRow};
+use essg_sim::eval::{first_episodes, format_table, scene_seed, FirstEpisode, ReferenceBatch, TableRow};
+use essg_sim::stopping::{self, StopBound};
 use essg_sim::kinematics::KinematicsMode;
 use essg_sim::sources;
 use std::path::PathBuf;
@@ -49,6 +50,11 @@ pub struct EvalArgs {
     /// Print JSON instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Beside each policy's row, the most Node Recall its own walks would give if each
+    /// episode were ended by Stop where it pays, within this mean length (steps), and with
+    /// every episode ended as this step (`essg_sim::stopping`).
+    #[arg(long)]
+    pub stop_bound: Option<f64>,
 }
 
 /// Which cache, action space, stage, held-out scenes and seed: the arguments shared by
@@ -114,6 +120,10 @@ pub struct WorldArgs {
     /// The radius of `--frontier-near` around a seen object's cell, cells (`[env.ego] near_cells`).
     #[arg(long, default_value_t = 1)]
     pub frontier_near_cells: u32,
+    /// The explorer's frontier: how far a view reaches, metres (`[env.ego] view_distance`;
+    /// the `--frontier-sight` bands divide it in three).
+    #[arg(long, default_value_t = 1.5)]
+    pub frontier_view: f32,
     /// The explorer's frontier: weigh `--frontier-near` by the seen object's kind, learnt
     /// from the labels of these scenes (`[env.ego] near_scenes`, a scene list; none of the
     /// held-out scenes).
@@ -142,6 +152,7 @@ impl Default for WorldArgs {
             frontier_near: 0.0,
             frontier_near_cells: 1,
             frontier_near_from: None,
+            frontier_view: 1.5,
         }
     }
 }
@@ -190,6 +201,7 @@ impl WorldArgs {
             near_worth: self.frontier_near,
             near_cells: self.frontier_near_cells,
             near_scenes: self.frontier_near_from.clone().unwrap_or_default(),
+            view_distance: self.frontier_view,
             ..Default::default()
         },
         ..EnvConfig::default()
@@ -232,13 +244,19 @@ impl WorldArgs {
 /// loop and from the same start poses as a learned policy evaluated with the same seed.
 /// `opts` say how the oracle and the explorer plan (the random policy ignores them).
 pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, opts: essg_sim::policy::PlannerOpts) -> Result<Vec<EpisodeStats>> {
+    Ok(evaluate_episodes(world, scenes, policy, stage, episodes, seed, opts)?.into_iter().map(|f| f.stats).collect())
+}
+
+/// [`evaluate`], keeping each episode's start, actions and Node Recall after every step.
+pub fn evaluate_episodes(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, opts: essg_sim::policy::PlannerOpts) -> Result<Vec<FirstEpisode>> {
     let mut out = Vec::new();
     for (k, &si) in scenes.iter().enumerate() {
         let mut batch = ReferenceBatch::new(world, si, episodes, stage, scene_seed(seed, k), policy, opts)?;
-        out.extend(first_episodes(&mut batch)?.into_iter().map(|f| f.stats));
+        out.extend(first_episodes(&mut batch)?);
     }
     Ok(out)
 }
+
 
 /// What the explorer's object prior learned: the mean worth of each class of cells in its
 /// scenes, and the range over the edge bins.
@@ -295,12 +313,18 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let path = cache.path.clone();
     let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
+    let mut bounds = Vec::new();
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout })?;
-        rows.push(TableRow::from_episodes(&format!("{p} ({})", space.name()), &eps));
+        let eps = evaluate_episodes(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout })?;
+        let label = format!("{p} ({})", space.name());
+        if let Some(budget) = a.stop_bound {
+            bounds.push(stopping::report(&label, &eps, budget).map_err(anyhow::Error::msg)?);
+        }
+        rows.push(TableRow::from_episodes(&label, &eps.into_iter().map(|f| f.stats).collect::<Vec<_>>()));
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"cache": path, "scenes": names, "rows": rows}))?);
+        let bounds: Vec<&StopBound> = bounds.iter().map(|b| &b.1).collect();
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"cache": path, "scenes": names, "rows": rows, "stop_bounds": bounds}))?);
     } else {
         println!("held-out scenes: {} ({} episodes each), cache {}", names.join(", "), a.episodes, path.display());
         if let Some(p) = &world.prior {
@@ -313,6 +337,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
             println!("{}", near_line(n, &a.world.frontier_near_from.clone().unwrap_or_default()));
         }
         print!("{}", format_table(&rows));
+        for (line, _) in &bounds {
+            println!("{line}");
+        }
     }
     Ok(())
 }

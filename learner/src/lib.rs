@@ -72,6 +72,11 @@ pub struct LearnerArgs {
     /// With --eval-only: the sampling temperature (`train.eval_temperature`).
     #[arg(long)]
     pub temperature: Option<f64>,
+    /// With --eval-only: the most Node Recall the policy's own walks would give if each
+    /// episode were ended by Stop where it pays, within this mean length (steps), and with
+    /// every episode ended as this step (`essg_sim::stopping`).
+    #[arg(long)]
+    pub stop_bound: Option<f64>,
     /// Override the config's block budget.
     #[arg(long)]
     pub blocks: Option<u64>,
@@ -376,8 +381,13 @@ impl Trainer {
 
     /// Evaluates on the held-out scenes.
     pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<EpisodeStats>> {
+        Ok(self.evaluate_episodes(episodes, seed)?.into_iter().map(|e| e.stats).collect())
+    }
+
+    /// [`Trainer::evaluate`], keeping each episode's actions and Node Recall after every step.
+    pub fn evaluate_episodes(&self, episodes: usize, seed: u64) -> Result<Vec<essg_sim::eval::FirstEpisode>> {
         let needs = visual_needs(&self.net.cfg, &self.cache);
-        eval::evaluate(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, rollout::Acting { greedy: self.cfg.train.eval_deterministic, temperature: self.cfg.train.eval_temperature as f32 }).map_err(anyhow::Error::msg)
+        eval::evaluate_episodes(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, rollout::Acting { greedy: self.cfg.train.eval_deterministic, temperature: self.cfg.train.eval_temperature as f32 }).map_err(anyhow::Error::msg)
     }
 
     /// Runs one block: collect, update, curriculum. Returns its metrics (the evaluation's NaN).
@@ -540,6 +550,9 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     if a.resume_from.is_some() && !(a.resume || a.eval_only) {
         bail!("--resume-from goes with --resume or --eval-only");
     }
+    if a.stop_bound.is_some() && !a.eval_only {
+        bail!("--stop-bound goes with --eval-only");
+    }
     if a.greedy {
         if !a.eval_only {
             bail!("--greedy goes with --eval-only (for training runs set train.eval_deterministic)");
@@ -563,16 +576,22 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     let mut t = Trainer::new(cfg.clone(), device, (!a.eval_only).then_some(run.as_path()))?;
     if a.eval_only {
         t.resume_from(&run, a.resume_from.as_deref())?;
-        let eps = t.evaluate(a.episodes, cfg.train.seed ^ 0xe7a1)?;
+        let firsts = t.evaluate_episodes(a.episodes, cfg.train.seed ^ 0xe7a1)?;
         let mode = match (cfg.train.eval_deterministic, cfg.train.eval_temperature) {
             (true, _) => " greedy".to_string(),
             (false, x) if x != 1.0 => format!(" T={x}"),
             _ => String::new(),
         };
         let label = format!("block {}{mode}", t.block - 1);
+        let bound = a.stop_bound.map(|b| essg_sim::stopping::report(&label, &firsts, b)).transpose().map_err(anyhow::Error::msg)?;
+        let eps: Vec<EpisodeStats> = firsts.into_iter().map(|e| e.stats).collect();
         let row = TableRow::from_episodes(&label, &eps);
         print!("{}", format_table(std::slice::from_ref(&row)));
         println!("{}", serde_json::to_string(&row)?);
+        if let Some((line, b)) = bound {
+            println!("{line}");
+            println!("{}", serde_json::to_string(&b)?);
+        }
         return Ok(());
     }
     if a.resume {

@@ -128,6 +128,10 @@ pub struct FirstEpisode {
     pub start: (u32, u16),
     pub actions: Vec<Action>,
     pub stats: EpisodeStats,
+    /// Node Recall at the start (the first view's) and after each step: `recall[t]` after
+    /// `t` steps, `recall.len() == actions.len() + 1` (`stopping`: the most a stopping rule
+    /// could make of the episode).
+    pub recall: Vec<f32>,
 }
 
 /// Steps every env of `p` until its first episode ends (Stop or truncation at the world's
@@ -142,6 +146,7 @@ pub fn first_episodes<P: BatchPolicy + ?Sized>(p: &mut P) -> Result<Vec<FirstEpi
     let mut actions: Vec<Vec<Action>> = vec![Vec::new(); n];
     let mut stats: Vec<Option<EpisodeStats>> = vec![None; n];
     let mut live = vec![true; n];
+    let mut recall: Vec<Vec<f32>> = envs.iter().map(|e| vec![e.graph().node_recall()]).collect();
     for _ in 0..max_steps {
         if !live.contains(&true) {
             break;
@@ -155,6 +160,7 @@ pub fn first_episodes<P: BatchPolicy + ?Sized>(p: &mut P) -> Result<Vec<FirstEpi
         for e in stepping {
             let info = envs[e].step(acts[e]).map_err(|source| EnvError::InBatch { index: e, source: Box::new(source) })?;
             actions[e].push(acts[e]);
+            recall[e].push(envs[e].graph().node_recall());
             if info.done {
                 stats[e] = Some(envs[e].episode_stats());
                 live[e] = false;
@@ -165,9 +171,10 @@ pub fn first_episodes<P: BatchPolicy + ?Sized>(p: &mut P) -> Result<Vec<FirstEpi
         .into_iter()
         .zip(actions)
         .zip(stats)
+        .zip(recall)
         .enumerate()
-        .map(|(index, ((start, actions), stats))| match stats {
-            Some(stats) => Ok(FirstEpisode { start, actions, stats }),
+        .map(|(index, (((start, actions), stats), recall))| match stats {
+            Some(stats) => Ok(FirstEpisode { start, actions, stats, recall }),
             None => Err(EnvError::Unended { index, max_steps }.into()),
         })
         .collect()

@@ -39,6 +39,7 @@ pub mod scene;
 pub mod sources;
 pub mod stagnation;
 pub mod stats;
+pub mod stopping;
 pub mod visibility;
 pub mod vocab;
 
