@@ -165,11 +165,23 @@ pub fn at_step(eps: &[Vec<Ending>], step: u32) -> Option<(f64, f64)> {
     Some((nr / n, len / n))
 }
 
+/// The most steps (episodes x allowed total length x endings) `report` lets the dynamic
+/// programme take: a few seconds. The paper's 90 held-out episodes at 25 steps take 8e6.
+pub const MAX_WORK: f64 = 4e9;
+
 /// The bound of `eps` within a mean length of `budget`, and beside it every episode ended as
 /// step `budget`, as one line (`essg-eval --stop-bound`, `essg-learner --eval-only
 /// --stop-bound`), with the bound itself.
 pub fn report(label: &str, eps: &[FirstEpisode], budget: f64) -> Result<(String, StopBound), String> {
     let all: Vec<Vec<Ending>> = eps.iter().map(|f| endings(&f.recall, f.stats.stopped)).collect();
+    let longest = all.iter().map(Vec::len).max().unwrap_or(0) as f64;
+    let work = all.len() as f64 * (budget.max(0.0) * all.len() as f64).min(all.len() as f64 * longest) * longest;
+    if work > MAX_WORK {
+        return Err(format!(
+            "--stop-bound {budget}: {} episodes of up to {longest} endings make a knapsack of {work:.1e} steps (at most {MAX_WORK:.0e}): evaluate fewer episodes or a shorter budget",
+            all.len()
+        ));
+    }
     let b = bound(&all, budget).ok_or_else(|| format!("--stop-bound {budget}: needs episodes with a step each and a mean length of at least one step"))?;
     let line = format!(
         "stop bound {label}: ended where it pays within a mean of {budget} steps: node recall {:.3} after {:.1} steps ({:.0} % by Stop, price {:.4} per step); every episode ended as step {}: {:.3} after {:.1}",
@@ -284,6 +296,36 @@ mod tests {
                 assert!(b.node_recall >= b.at_step_node_recall - 1e-6, "{b:?}");
             }
         }
+    }
+
+    #[test]
+    fn report_names_the_bound_and_refuses_a_knapsack_too_large() {
+        let episode = |steps: usize, stopped: bool| FirstEpisode {
+            start: (0, 0),
+            actions: Vec::new(),
+            stats: crate::env::EpisodeStats {
+                scene: "s".into(),
+                length: steps as u32,
+                path_length: 0.0,
+                translations: 0,
+                successful_translations: 0,
+                collisions: 0,
+                episode_return: 0.0,
+                node_recall: 1.0,
+                edge_recall: 0.0,
+                stopped,
+                truncated: !stopped,
+            },
+            recall: (0..=steps).map(|t| (t as f32 / steps as f32).min(1.0)).collect(),
+        };
+        let (line, b) = report("explorer (mh)", &[episode(10, true), episode(40, false)], 25.0).unwrap();
+        assert!(line.starts_with("stop bound explorer (mh): ") && line.contains("every episode ended as step 25"), "{line}");
+        assert!(b.length <= 25.0 && b.node_recall > 0.0, "{b:?}");
+        // 3000 episodes of 400 steps within a mean of 200: 7e11 steps of the programme.
+        let many: Vec<FirstEpisode> = (0..3000).map(|_| episode(400, false)).collect();
+        let err = report("big", &many, 200.0).unwrap_err();
+        assert!(err.contains("--stop-bound 200") && err.contains("fewer episodes"), "{err}");
+        assert!(report("none", &[], 25.0).unwrap_err().contains("--stop-bound"));
     }
 
     #[test]
