@@ -121,7 +121,7 @@ pub struct WorldArgs {
     #[arg(long, default_value_t = 1)]
     pub frontier_near_cells: u32,
     /// The explorer's frontier: how far a view reaches, metres (`[env.ego] view_distance`;
-    /// the `--frontier-sight` bands divide it in three).
+    /// the `--frontier-sight` bands divide it equally).
     #[arg(long, default_value_t = 1.5)]
     pub frontier_view: f32,
     /// The explorer's frontier: weigh `--frontier-near` by the seen object's kind, learnt
@@ -256,7 +256,6 @@ pub fn evaluate_episodes(world: &Arc<World>, scenes: &[usize], policy: &str, sta
     }
     Ok(out)
 }
-
 
 /// What the explorer's object prior learned: the mean worth of each class of cells in its
 /// scenes, and the range over the edge bins.

@@ -59,11 +59,12 @@ pub struct StopBound {
 
 /// For each episode the ending that maximises `r - price * length`, the shorter on ties.
 fn choose(eps: &[Vec<Ending>], price: f64) -> Vec<usize> {
+    let trade = |x: &Ending| x.node_recall as f64 - price * x.length as f64;
     eps.iter()
         .map(|e| {
             let mut best = 0;
             for (k, x) in e.iter().enumerate() {
-                let (v, b) = (x.node_recall as f64 - price * x.length as f64, e[best].node_recall as f64 - price * e[best].length as f64);
+                let (v, b) = (trade(x), trade(&e[best]));
                 if v > b + 1e-12 || ((v - b).abs() <= 1e-12 && x.length < e[best].length) {
                     best = k;
                 }
