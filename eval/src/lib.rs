@@ -44,6 +44,10 @@ pub struct EvalArgs {
     /// (`essg_sim::imagine`): `C,H,D`, for example `8,6,0.8`.
     #[arg(long, value_parser = |s: &str| essg_sim::imagine::Rollout::parse(s))]
     pub rollout: Option<essg_sim::imagine::Rollout>,
+    /// The explorer stops when its best motion's two-step score (gains toward tau plus the
+    /// weighed frontier worth) is below this (none: it walks on to the budget).
+    #[arg(long)]
+    pub explorer_stop: Option<f32>,
     /// Episodes per held-out scene.
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
@@ -124,6 +128,11 @@ pub struct WorldArgs {
     /// the `--frontier-sight` bands divide it equally).
     #[arg(long, default_value_t = 1.5)]
     pub frontier_view: f32,
+    /// The explorer's frontier: nest the `--frontier-sight` bands (`[env.ego] sight_nested`):
+    /// a cell keeps the largest share any view has shown of it, and a view adds only what its
+    /// share exceeds that by.
+    #[arg(long)]
+    pub frontier_nested: bool,
     /// The explorer's frontier: weigh `--frontier-near` by the seen object's kind, learnt
     /// from the labels of these scenes (`[env.ego] near_scenes`, a scene list; none of the
     /// held-out scenes).
@@ -153,6 +162,7 @@ impl Default for WorldArgs {
             frontier_near_cells: 1,
             frontier_near_from: None,
             frontier_view: 1.5,
+            frontier_nested: false,
         }
     }
 }
@@ -202,6 +212,7 @@ impl WorldArgs {
             near_cells: self.frontier_near_cells,
             near_scenes: self.frontier_near_from.clone().unwrap_or_default(),
             view_distance: self.frontier_view,
+            sight_nested: self.frontier_nested,
             ..Default::default()
         },
         ..EnvConfig::default()
@@ -314,7 +325,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let mut rows = Vec::new();
     let mut bounds = Vec::new();
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate_episodes(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout })?;
+        let eps = evaluate_episodes(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout, stop_below: a.explorer_stop })?;
         let label = format!("{p} ({})", space.name());
         if let Some(budget) = a.stop_bound {
             bounds.push(stopping::report(&label, &eps, budget).map_err(anyhow::Error::msg)?);

@@ -153,6 +153,12 @@ pub struct TeacherConfig {
     /// targets are left out and Stop is learnt from the reward alone (the explorer does not
     /// know when the graph is complete, so it nearly never stops).
     pub stop: bool,
+    /// `kind = "explorer"` with `stop`: the explorer labels Stop where its best motion's
+    /// two-step score (gains toward tau plus the weighed frontier worth) is below this
+    /// (`Oracle::with_stop_below`), so the Stop head learns a rule the student's inputs hold
+    /// the terms of; absent (the default): the explorer walks on and Stop is learnt from the
+    /// reward (an option beyond the paper).
+    pub stop_below: Option<f64>,
     /// Behaviour cloning of the whole policy before the DAgger blocks: in the first
     /// `clone_blocks` blocks the teacher acts itself (the envs run its own episodes) and the
     /// update is the imitation alone, every head included, with the critic and the collision
@@ -163,7 +169,7 @@ pub struct TeacherConfig {
 
 impl Default for TeacherConfig {
     fn default() -> Self {
-        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true, clone_blocks: 0 }
+        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true, stop_below: None, clone_blocks: 0 }
     }
 }
 
@@ -206,6 +212,14 @@ impl TeacherConfig {
         }
         if !(self.temperature >= 0.0 && self.temperature <= 10.0) {
             return Err(ConfigError::invalid("teacher.temperature", "must be between 0 and 10"));
+        }
+        if let Some(t) = self.stop_below {
+            if self.kind != "explorer" || !self.stop {
+                return Err(ConfigError::invalid("teacher.stop_below", "is the explorer's Stop: needs kind = \"explorer\" and stop = true"));
+            }
+            if !(t > 0.0 && t <= 10.0) {
+                return Err(ConfigError::invalid("teacher.stop_below", format!("{t}: use (0, 10]")));
+            }
         }
         if self.clone_blocks > 0 && !self.enabled() {
             return Err(ConfigError::invalid("teacher.clone_blocks", "clones a teacher's episodes: set teacher.kind to oracle or explorer"));

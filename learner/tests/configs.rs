@@ -113,6 +113,25 @@ fn bad_run_configs_name_the_key_and_reason() {
     }
 }
 
+/// `[teacher] stop_below` is the explorer's Stop: refused for another teacher, without
+/// `stop`, and outside (0, 10].
+#[test]
+fn the_teacher_s_stop_threshold_is_checked() {
+    use essg_learner::config::TeacherConfig;
+    let ok = TeacherConfig { kind: "explorer".into(), stop_below: Some(0.0035), ..Default::default() };
+    ok.validate().unwrap();
+    for bad in [
+        TeacherConfig { kind: "oracle".into(), ..ok.clone() },
+        TeacherConfig { stop: false, ..ok.clone() },
+        TeacherConfig { stop_below: Some(0.0), ..ok.clone() },
+        TeacherConfig { stop_below: Some(f64::NAN), ..ok.clone() },
+        TeacherConfig { stop_below: Some(11.0), ..ok.clone() },
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("teacher.stop_below"), "{bad:?}: {e}");
+    }
+}
+
 /// With `clone_blocks`, the cloning blocks weigh the imitation `coef` and its decay to
 /// `final_coef` counts the blocks after them.
 #[test]

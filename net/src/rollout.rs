@@ -286,18 +286,28 @@ pub struct Teacher {
     /// Whether the MH Stop head's targets are kept (`[teacher] stop`); `false`: they are
     /// zero, so the imitation's cross entropy leaves that head to the reward.
     pub stop: bool,
+    /// The explorer's Stop threshold (`Oracle::with_stop_below`, `[teacher] stop_below`):
+    /// below this best score it labels Stop; `None`: it walks on.
+    pub stop_below: Option<f32>,
 }
 
 impl Teacher {
     /// `frontier`: the explorer's weight (`None`: the oracle); `lookahead`: whether it
     /// looks a second step ahead.
     pub fn new(space: ActionSpace, temperature: f32, frontier: Option<f32>, lookahead: bool, length_head: LengthHead) -> Teacher {
-        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head, stop: true }
+        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head, stop: true, stop_below: None }
     }
 
     /// With `false`, leaves the MH Stop head out of the targets (`[teacher] stop`).
     pub fn teaching_stop(mut self, stop: bool) -> Teacher {
         self.stop = stop;
+        self
+    }
+
+    /// With `Some(t)`, the explorer labels Stop where its best motion scores below `t`
+    /// (`[teacher] stop_below`).
+    pub fn stopping_below(mut self, stop_below: Option<f32>) -> Teacher {
+        self.stop_below = stop_below;
         self
     }
 
@@ -310,7 +320,7 @@ impl Teacher {
     pub fn label(&mut self, envs: &[Env], worth: &[Vec<f32>], stage: u8) -> (Vec<Action>, Vec<f32>) {
         let shared = envs.first().map(|e| e.world().reach_tables(self.space, stage));
         if let Some(tables) = shared.filter(|t| !self.tables.as_ref().is_some_and(|o| Arc::ptr_eq(t, o)) || self.oracles.len() != envs.len()) {
-            self.oracles = (0..envs.len()).map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead)).collect();
+            self.oracles = (0..envs.len()).map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead).with_stop_below(self.stop_below)).collect();
             self.tables = Some(tables);
         }
         let space = self.space;

@@ -242,6 +242,27 @@ fn a_teacher_that_does_not_teach_stop_leaves_the_stop_targets_out() {
     }
 }
 
+/// `[teacher] stop_below`: the explorer teacher labels Stop, a one-hot on the Stop head,
+/// where its best motion scores below the threshold (every state, with one above any score),
+/// and without one it labels no Stop at all.
+#[test]
+fn the_explorer_teacher_labels_stop_below_its_threshold() {
+    use essg_net::rollout::Teacher;
+    use essg_sim::netconfig::LengthHead;
+    use essg_sim::policy::EXPLORER_FRONTIER;
+    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
+    let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
+    let label = |t: Option<f32>| Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent).stopping_below(t).label(&b.envs, &[], 4);
+    let (walks, _) = label(None);
+    assert!(walks.iter().all(|&a| a != ActionSpace::Mh.stop()), "without a threshold the explorer walks on");
+    let (stops, targets) = label(Some(1e9));
+    assert!(stops.iter().all(|&a| a == ActionSpace::Mh.stop()), "{stops:?}");
+    let width = targets.len() / stops.len();
+    for row in targets.chunks(width) {
+        assert_eq!(&row[width - 2..], &[0.0, 1.0], "the Stop head's target is Stop");
+    }
+}
+
 /// The explorer teacher reads the frontier's worth of each motion's end view from what the
 /// per-motion inputs of the same states counted (`obs::observe_with_worth`): its actions and
 /// targets are those it gives when it counts the views itself, state by state along random

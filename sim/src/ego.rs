@@ -80,6 +80,14 @@ pub struct EgoConfig {
     /// cell as shown in part, and a later view of it from a better distance is still worth
     /// something (an option beyond the paper; empty, the default: every view shows all of it).
     pub sight: Vec<f32>,
+    /// With `sight`: the bands are nested instead of independent (`frontier::Shown`). A view
+    /// at a band's distance shows what a view at a nearer band shows and more (the camera's
+    /// field reaches lower parts of a counter from farther away: drawers, low shelves), so a
+    /// cell keeps the largest share any view has shown of it, and a view adds only what its
+    /// share exceeds that by; many near views of a counter then never add up to the far
+    /// view its drawers need. `false` (the default): each view shows its share of what is
+    /// still unshown, independently of the others (an option beyond the paper).
+    pub sight_nested: bool,
     /// The scenes whose labels the object prior is learned from (`prior`, a scene list as
     /// `data.train_scenes` takes; empty, the default: no prior, the hand-set worths of
     /// `floor_worth`, `deep_worth` and 1 for an edge cell). With a prior every unseen cell of
@@ -128,6 +136,7 @@ impl Default for EgoConfig {
             floor_worth: crate::frontier::FLOOR_VALUE,
             deep_worth: crate::frontier::DEEP_VALUE,
             sight: Vec::new(),
+            sight_nested: false,
             prior_scenes: String::new(),
             sight_scenes: String::new(),
             near_worth: 0.0,
@@ -174,6 +183,9 @@ impl EgoConfig {
         }
         if self.sight.len() > 16 {
             return Err(ConfigError::invalid("ego.sight", format!("{} bands: use at most 16", self.sight.len())));
+        }
+        if self.sight_nested && self.sight.is_empty() && self.sight_scenes.trim().is_empty() {
+            return Err(ConfigError::invalid("ego.sight_nested", "nests what views show of a cell: needs `sight` bands or `sight_scenes`"));
         }
         if let Some(p) = self.sight.iter().find(|p| !(**p > 0.0 && **p <= 1.0)) {
             return Err(ConfigError::invalid("ego.sight", format!("{p}: each band's share lies in (0, 1]")));

@@ -96,6 +96,9 @@ pub struct SceneView {
     /// Per object kind, its weight of `near` (`prior::NearPrior`, `[env.ego] near_scenes`;
     /// empty: 1 for every kind).
     near_kinds: Vec<f32>,
+    /// `[env.ego] sight_nested`: a cell keeps the largest share any view has shown of it
+    /// (`Shown`), instead of each view showing its share of what is still unshown.
+    nested: bool,
     /// What each pose's view shows, counted once per scene on first use (`PoseSights`).
     table: std::sync::OnceLock<Option<PoseSights>>,
 }
@@ -169,7 +172,7 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new(), table: std::sync::OnceLock::new() };
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new(), nested: cfg.sight_nested, table: std::sync::OnceLock::new() };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -362,7 +365,9 @@ impl SceneView {
 /// and the egocentric memory's (`ego::EgoMemory`, for the per-motion inputs). Per cell, the
 /// share of what it holds that no view has shown yet: 1 before any view, and each view
 /// that shows a cell with share `p` multiplies it by `1 - p` (without `[env.ego] sight`
-/// every share is 1, so a cell is either unshown or shown).
+/// every share is 1, so a cell is either unshown or shown). With `[env.ego] sight_nested`
+/// a view of share `p` lowers it to `1 - p` at most (the largest share shown is kept), and
+/// is worth only what `p` exceeds the share already shown by.
 ///
 /// With `[env.ego] near_worth` it also keeps, per cell, what the objects the episode has
 /// seen add to the cell's worth (`note`). That part is not stored: it follows from the
@@ -378,7 +383,7 @@ pub struct Shown {
     noted: u32,
     /// Per cell, its worth times its share still unshown, the product `unseen_worth` sums
     /// (kept by `show` and `note`; empty until one of them has run on this grid, and then
-    /// counted per cell).
+    /// counted per cell); with nested sight its worth alone.
     left: Vec<f32>,
 }
 
@@ -439,9 +444,13 @@ impl Shown {
         }
         let keep = self.left.len() == view.len();
         for (k, p) in view.sights(s, pos, h) {
-            self.unshown[k] *= 1.0 - p;
+            if view.nested {
+                self.unshown[k] = self.unshown[k].min(1.0 - p);
+            } else {
+                self.unshown[k] *= 1.0 - p;
+            }
             if keep {
-                self.left[k] = self.worth(view, k) * self.unshown[k];
+                self.left[k] = self.kept(view, k);
             }
         }
         if !keep {
@@ -451,8 +460,24 @@ impl Shown {
 
     /// Counts `left` afresh for every cell of `view`.
     fn count_left(&mut self, view: &SceneView) {
-        let left: Vec<f32> = (0..view.len()).map(|k| self.worth(view, k) * self.unshown(k)).collect();
+        let left: Vec<f32> = (0..view.len()).map(|k| self.kept(view, k)).collect();
         self.left = left;
+    }
+
+    /// What `left` keeps of cell `k`: its worth times its share unshown, with nested sight
+    /// its worth alone (what a view adds then depends on the view's share, `new_share`).
+    fn kept(&self, view: &SceneView, k: usize) -> f32 {
+        if view.nested {
+            self.worth(view, k)
+        } else {
+            self.worth(view, k) * self.unshown(k)
+        }
+    }
+
+    /// The share of cell `k` that a view showing share `p` of it adds with nested sight: what
+    /// `p` exceeds the largest share shown so far by.
+    fn new_share(&self, k: usize, p: f32) -> f32 {
+        (p - (1.0 - self.unshown(k))).max(0.0)
     }
 
     /// Notes the objects graph `g` has seen (any visibility, ground-truth node or not: what
@@ -491,8 +516,16 @@ impl Shown {
 
     /// The worth of what the view from `(pos, h)` would show that no view has shown yet:
     /// per cell its worth (with what seen objects nearby add, `note`), times its share still
-    /// unshown, times the share the view shows.
+    /// unshown, times the share the view shows; with nested sight, times what the view's
+    /// share exceeds the share already shown by.
     pub fn unseen_worth(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
+        if view.nested {
+            return if self.left.len() == view.len() {
+                view.sights(s, pos, h).map(|(k, p)| self.left[k] * self.new_share(k, p)).sum()
+            } else {
+                view.sights(s, pos, h).map(|(k, p)| self.worth(view, k) * self.new_share(k, p)).sum()
+            };
+        }
         if self.left.len() == view.len() {
             // The same products, summed in the same order.
             view.sights(s, pos, h).map(|(k, p)| self.left[k] * p).sum()

@@ -66,11 +66,14 @@ pub struct PlannerOpts {
     /// The explorer's imagined roll-outs of its best motions (`imagine`; `None`: the
     /// two-step score decides).
     pub rollout: Option<Rollout>,
+    /// The explorer stops when its best motion's score is below this (`None`: it walks on
+    /// while any reachable pose adds anything, so in practice to the budget).
+    pub stop_below: Option<f32>,
 }
 
 impl Default for PlannerOpts {
     fn default() -> Self {
-        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true, rollout: None }
+        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true, rollout: None, stop_below: None }
     }
 }
 
@@ -94,7 +97,7 @@ impl Reference {
         Ok(match name {
             "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
             "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None).with_lookahead(opts.lookahead))),
-            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_rollout(opts.rollout))),
+            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_rollout(opts.rollout).with_stop_below(opts.stop_below))),
             other => return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", ")))),
         })
     }
@@ -142,6 +145,8 @@ pub struct Oracle {
     lookahead: bool,
     /// The explorer's roll-outs of its best motions (`imagine`), `None`: the best score decides.
     rollout: Option<Rollout>,
+    /// The explorer's Stop: below this best score it stops (`None`: it walks on).
+    stop_below: Option<f32>,
 }
 
 /// The explorer's memory of what its episode's views have shown, and the weight of an
@@ -161,7 +166,7 @@ impl Oracle {
         let (space, stage) = (tables.space, tables.stage);
         let motions = space.motions(stage);
         let look = look_set(space, &motions);
-        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None }
+        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None, stop_below: None }
     }
 
     /// The explorer: the planner on what the agent has observed, `frontier` per unseen
@@ -189,6 +194,15 @@ impl Oracle {
     /// (`imagine`; `None`, the default: by the score). The oracle does not roll out.
     pub fn with_rollout(mut self, rollout: Option<Rollout>) -> Oracle {
         self.rollout = rollout;
+        self
+    }
+
+    /// The same planner, the explorer stopping when its best motion's score is below
+    /// `stop_below` (`None`, the default: it walks on). The score is a sum of gains toward
+    /// tau and the frontier's weighed worth, so the threshold prices a step in those units;
+    /// the oracle keeps its own Stop.
+    pub fn with_stop_below(mut self, stop_below: Option<f32>) -> Oracle {
+        self.stop_below = stop_below;
         self
     }
 
@@ -389,6 +403,12 @@ impl Oracle {
         }
         self.motions = motions;
         self.look = look;
+        if let (Some(t), Some(_)) = (self.stop_below, &self.explore) {
+            if best.map_or(true, |(b, _)| b < t) {
+                self.last_scores.clear();
+                return space.stop();
+            }
+        }
         match best {
             Some((score, a)) if score > WORTH => a,
             _ => {

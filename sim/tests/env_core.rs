@@ -696,6 +696,94 @@ fn the_frontier_s_sight_shares_a_cell_between_views() {
     }
 }
 
+/// The explorer's Stop (`Oracle::with_stop_below`): without it the explorer walks every
+/// episode to the budget; with a threshold above any score it stops at once; with one in
+/// between its episodes end by Stop, shorter, and it takes the same actions until then.
+#[test]
+fn the_explorer_stops_below_its_threshold() {
+    let w = world(ActionSpace::Mh);
+    let tables = w.reach_tables(ActionSpace::Mh, 4);
+    let explorer = |t: Option<f32>| Oracle::explorer(Arc::clone(&tables), essg_sim::policy::EXPLORER_FRONTIER).with_stop_below(t);
+    let budget = w.cfg.max_steps as usize;
+    let (mut stopped, mut shorter) = (0, 0);
+    for scene in 2..5 {
+        let run = |t: Option<f32>| {
+            let mut e = Env::new(Arc::clone(&w), vec![scene], 5);
+            let mut x = explorer(t);
+            e.reset();
+            let mut acts = Vec::new();
+            loop {
+                let a = x.act(&e);
+                acts.push(a);
+                if e.step(a).unwrap().done {
+                    break;
+                }
+            }
+            acts
+        };
+        let free = run(None);
+        assert_eq!(free.len(), budget, "scene {scene}: without a threshold the explorer walks to the budget");
+        assert!(!free.contains(&ActionSpace::Mh.stop()));
+        assert_eq!(run(Some(1e9)), vec![ActionSpace::Mh.stop()], "above every score it stops at once");
+        let some = run(Some(0.01));
+        if some.last() == Some(&ActionSpace::Mh.stop()) {
+            stopped += 1;
+            shorter += (some.len() < budget) as usize;
+            assert_eq!(&some[..some.len() - 1], &free[..some.len() - 1], "scene {scene}: the same walk until the Stop");
+        }
+    }
+    assert!(stopped >= 2 && shorter == stopped, "{stopped} of 3 episodes stopped at 0.01, {shorter} before the budget");
+}
+
+/// `[env.ego] sight_nested`: a cell keeps the largest share any view has shown of it, so a
+/// view is worth per cell only what its share exceeds that by: a second view from the same
+/// pose is worth nothing, two views of a cell from the near band add up to no more than one,
+/// and a farther view still adds its band's excess. The kept products and the memory
+/// restored from its stored shares (which has none) give the same worths. Nesting without
+/// bands or a sight model is refused.
+#[test]
+fn nested_sight_keeps_the_largest_share_a_view_has_shown() {
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::frontier::Shown;
+    let sight = vec![0.32, 0.72, 0.91];
+    let ego = |nested| EgoConfig { sight: sight.clone(), sight_nested: nested, ..EgoConfig::default() };
+    let apart = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(false), ..EnvConfig::default() }).unwrap();
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(true), ..EnvConfig::default() }).unwrap();
+    let (mut pairs, mut excess, mut differs) = (0, 0, 0);
+    for si in 0..w.scenes.len() {
+        let (v, s) = (&w.views[si], &w.scenes[si]);
+        let n = s.space.num_positions() as u32;
+        for p in (0..n).step_by(5) {
+            let h = (p % s.space.headings as u32) as u16;
+            let shares: Vec<(usize, f32)> = v.sights(s, p, h).collect();
+            assert_eq!(shares, apart.views[si].sights(s, p, h).collect::<Vec<_>>(), "nesting changes no view's shares");
+            let mut m = Shown::default();
+            let fresh: f32 = shares.iter().map(|&(k, q)| v.value(k) * q).sum();
+            assert!((m.unseen_worth(v, s, p, h) - fresh).abs() < 1e-4, "a first view is worth what it is without nesting");
+            m.show(v, s, p, h);
+            assert!(shares.iter().all(|&(k, q)| (m.unshown(k) - (1.0 - q)).abs() < 1e-6));
+            assert_eq!(m.unseen_worth(v, s, p, h), 0.0, "{}: a second view from the same pose adds nothing", s.name);
+            m.show(v, s, p, h);
+            assert!(shares.iter().all(|&(k, q)| (m.unshown(k) - (1.0 - q)).abs() < 1e-6), "a view shown twice keeps its share");
+            // Another pose: per cell, what its share exceeds the first view's by.
+            let (p2, h2) = ((p * 7 + 3) % n, (h + 1) % s.space.headings);
+            let want: f32 = v.sights(s, p2, h2).map(|(k, q)| v.value(k) * (q - (1.0 - m.unshown(k))).max(0.0)).sum();
+            let got = m.unseen_worth(v, s, p2, h2);
+            assert!((got - want).abs() < 1e-4, "{}: {got} against {want}", s.name);
+            let restored: Shown = rmp_serde::from_slice(&rmp_serde::to_vec_named(&m).unwrap()).unwrap();
+            assert_eq!(restored.unseen_worth(v, s, p2, h2).to_bits(), got.to_bits(), "the kept worths and the stored shares agree");
+            let mut indep = Shown::default();
+            indep.show(&apart.views[si], s, p, h);
+            differs += ((indep.unseen_worth(&apart.views[si], s, p2, h2) - got).abs() > 1e-4) as usize;
+            excess += v.sights(s, p2, h2).any(|(k, q)| m.contains(k) && q > 1.0 - m.unshown(k) + 1e-6) as usize;
+            pairs += 1;
+        }
+    }
+    assert!(pairs > 50 && excess > 10 && differs > 10, "{pairs} pairs of views, {excess} with a cell shown better the second time, {differs} worth another sum than without nesting");
+    let err = EgoConfig { sight_nested: true, ..EgoConfig::default() }.validate().unwrap_err().to_string();
+    assert!(err.contains("ego.sight_nested"), "{err}");
+}
+
 /// The explorer reads the frontier's worth of its motions' end views from what the
 /// per-motion inputs of the same state counted (`Oracle::act_given`, the teacher's way)
 /// instead of counting it again, the two-step explorer their look-ahead too (`[env.ego]
