@@ -42,6 +42,12 @@
 //! the ground-truth nodes of those scenes, and with `sight_scenes` what a view shows of each
 //! cell too (`prior`; measured, neither carries over to the held-out kitchens).
 //!
+//! With `[env.ego] sight_nested` the `sight` bands nest (`Shown`): a view from a band shows
+//! what a nearer band shows and more, so a cell keeps the largest share any view has shown
+//! of it and near views of a counter never add up to the far view its low drawers need
+//! (held out, the two-step explorer's bound within a mean of 25 steps: 0.938 against 0.933;
+//! level on the training kitchens; README, "Nested sight bands, and the explorer's own Stop").
+//!
 //! With `[env.ego] near_worth` an episode's memory (`Shown`) also raises the worth of the
 //! unseen cells around each object its graph has seen (`Shown::note`): kitchens keep their
 //! objects together, and unlike the lattice's shape this carries over (the held-out

@@ -24,7 +24,9 @@
 //! The walk's target and its ranking of the motions (`walk_target`, `walk_keys`) are shared
 //! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`). With roll-outs
 //! (`with_rollout`, `essg-eval --rollout`) the explorer chooses among its best motions by
-//! imagined continuations of its own greedy choice (`imagine`; measured, no gain).
+//! imagined continuations of its own greedy choice (`imagine`; measured, no gain). With a
+//! Stop threshold (`with_stop_below`, `essg-eval --explorer-stop`, `[teacher] stop_below`)
+//! it stops where its best motion scores below it, a rule of what it has observed.
 //!
 //! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
 //! to the target, so where no move along the target's heading shortened the lattice
