@@ -526,11 +526,9 @@ impl Shown {
     /// share exceeds the share already shown by.
     pub fn unseen_worth(&self, view: &SceneView, s: &EnvScene, pos: u32, h: u16) -> f32 {
         if view.nested {
-            return if self.left.len() == view.len() {
-                view.sights(s, pos, h).map(|(k, p)| self.left[k] * self.new_share(k, p)).sum()
-            } else {
-                view.sights(s, pos, h).map(|(k, p)| self.worth(view, k) * self.new_share(k, p)).sum()
-            };
+            // `left` keeps each cell's worth itself (`kept`): read it where it is counted.
+            let kept = self.left.len() == view.len();
+            return view.sights(s, pos, h).map(|(k, p)| if kept { self.left[k] } else { self.worth(view, k) } * self.new_share(k, p)).sum();
         }
         if self.left.len() == view.len() {
             // The same products, summed in the same order.
