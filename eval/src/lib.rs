@@ -48,6 +48,20 @@ pub struct EvalArgs {
     /// weighed frontier worth) is below this (none: it walks on to the budget).
     #[arg(long)]
     pub explorer_stop: Option<f32>,
+    /// With --explorer-stop: the explorer walks on while the best gain per move of its walk
+    /// over every reachable pose is at least this, times (steps / 25)^RISE.
+    #[arg(long)]
+    pub explorer_stop_rate: Option<f32>,
+    /// With --explorer-stop-rate: how the rate's threshold rises with the steps taken.
+    #[arg(long, default_value_t = 0.0)]
+    pub explorer_stop_rise: f32,
+    /// With --explorer-stop: the explorer walks on while the edge cells still hold at least
+    /// this worth that some pose can show.
+    #[arg(long)]
+    pub explorer_stop_left: Option<f32>,
+    /// The explorer ends every episode with Stop as this step (the clock's rule).
+    #[arg(long)]
+    pub explorer_stop_at: Option<u32>,
     /// Episodes per held-out scene.
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
@@ -324,8 +338,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
     let mut bounds = Vec::new();
+    let stop = essg_sim::policy::StopRule { below: a.explorer_stop, rate: a.explorer_stop_rate, rise: a.explorer_stop_rise, left: a.explorer_stop_left, at: a.explorer_stop_at };
+    stop.validate(|f| if f == "below" { "--explorer-stop".into() } else { format!("--explorer-stop-{f}") }).map_err(anyhow::Error::msg)?;
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate_episodes(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout, stop_below: a.explorer_stop })?;
+        let eps = evaluate_episodes(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout, stop })?;
         let label = format!("{p} ({})", space.name());
         if let Some(budget) = a.stop_bound {
             bounds.push(stopping::report(&label, &eps, budget).map_err(anyhow::Error::msg)?);

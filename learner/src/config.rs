@@ -159,6 +159,10 @@ pub struct TeacherConfig {
     /// the terms of; absent (the default): the explorer walks on and Stop is learnt from the
     /// reward (an option beyond the paper).
     pub stop_below: Option<f64>,
+    /// `kind = "explorer"` with `stop`: the explorer labels Stop as step `stop_at` of each
+    /// episode (and after it), the clock's rule (`policy::StopRule::at`), which the student's
+    /// clock (`[env.ego] clock`) holds; absent (the default): no such label.
+    pub stop_at: Option<u32>,
     /// Behaviour cloning of the whole policy before the DAgger blocks: in the first
     /// `clone_blocks` blocks the teacher acts itself (the envs run its own episodes) and the
     /// update is the imitation alone, every head included, with the critic and the collision
@@ -169,7 +173,7 @@ pub struct TeacherConfig {
 
 impl Default for TeacherConfig {
     fn default() -> Self {
-        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true, stop_below: None, clone_blocks: 0 }
+        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true, stop_below: None, stop_at: None, clone_blocks: 0 }
     }
 }
 
@@ -181,6 +185,11 @@ impl TeacherConfig {
     /// The explorer's frontier weight, `None` for the oracle.
     pub fn frontier(&self) -> Option<f32> {
         (self.kind == "explorer").then_some(self.frontier as f32)
+    }
+
+    /// The explorer teacher's own Stop (`stop_below`, `stop_at`).
+    pub fn stop_rule(&self) -> essg_sim::policy::StopRule {
+        essg_sim::policy::StopRule { below: self.stop_below.map(|t| t as f32), at: self.stop_at, ..Default::default() }
     }
 
     /// Whether block `block` is one of the teacher's own (`clone_blocks`).
@@ -219,6 +228,14 @@ impl TeacherConfig {
             }
             if !(t > 0.0 && t <= 10.0) {
                 return Err(ConfigError::invalid("teacher.stop_below", format!("{t}: use (0, 10]")));
+            }
+        }
+        if let Some(at) = self.stop_at {
+            if self.kind != "explorer" || !self.stop {
+                return Err(ConfigError::invalid("teacher.stop_at", "is the explorer's Stop: needs kind = \"explorer\" and stop = true"));
+            }
+            if !(1..=1000).contains(&at) {
+                return Err(ConfigError::invalid("teacher.stop_at", format!("{at}: use a step from 1 to 1000")));
             }
         }
         if self.clone_blocks > 0 && !self.enabled() {

@@ -283,7 +283,7 @@ impl Trainer {
             (Some(_), ActorsMode::Local) => {
                 let mut a = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
                 if cfg.teacher.enabled() {
-                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, cfg.teacher.temperature as f32, cfg.teacher.frontier(), cfg.teacher.lookahead, net.cfg.length_head).teaching_stop(cfg.teacher.stop).stopping_below(cfg.teacher.stop_below.map(|t| t as f32)));
+                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, cfg.teacher.temperature as f32, cfg.teacher.frontier(), cfg.teacher.lookahead, net.cfg.length_head).teaching_stop(cfg.teacher.stop).stopping(cfg.teacher.stop_rule()));
                 }
                 actor = Some(a);
             }

@@ -113,8 +113,8 @@ fn bad_run_configs_name_the_key_and_reason() {
     }
 }
 
-/// `[teacher] stop_below` is the explorer's Stop: refused for another teacher, without
-/// `stop`, and outside (0, 10].
+/// `[teacher] stop_below` and `stop_at` are the explorer's Stop: refused for another
+/// teacher, without `stop`, and outside (0, 10] and 1 to 1000 steps.
 #[test]
 fn the_teacher_s_stop_threshold_is_checked() {
     use essg_learner::config::TeacherConfig;
@@ -129,6 +129,19 @@ fn the_teacher_s_stop_threshold_is_checked() {
     ] {
         let e = bad.validate().unwrap_err().to_string();
         assert!(e.contains("teacher.stop_below"), "{bad:?}: {e}");
+    }
+    // `stop_at`, the clock's Stop: the explorer's too, from step 1 to 1000.
+    let at = TeacherConfig { kind: "explorer".into(), stop_at: Some(25), ..Default::default() };
+    at.validate().unwrap();
+    assert_eq!(at.stop_rule(), essg_sim::policy::StopRule { at: Some(25), ..Default::default() });
+    for bad in [
+        TeacherConfig { kind: "oracle".into(), ..at.clone() },
+        TeacherConfig { stop: false, ..at.clone() },
+        TeacherConfig { stop_at: Some(0), ..at.clone() },
+        TeacherConfig { stop_at: Some(1001), ..at.clone() },
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("teacher.stop_at"), "{bad:?}: {e}");
     }
 }
 

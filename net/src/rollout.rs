@@ -17,7 +17,7 @@ use essg_sim::stagnation::{Stagnation, StagnationParams};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use essg_sim::coverage::ReachTables;
-use essg_sim::policy::Oracle;
+use essg_sim::policy::{Oracle, StopRule};
 use rayon::prelude::*;
 use std::sync::Arc;
 use tch::{Device, Kind, Tensor};
@@ -286,16 +286,16 @@ pub struct Teacher {
     /// Whether the MH Stop head's targets are kept (`[teacher] stop`); `false`: they are
     /// zero, so the imitation's cross entropy leaves that head to the reward.
     pub stop: bool,
-    /// The explorer's Stop threshold (`Oracle::with_stop_below`, `[teacher] stop_below`):
-    /// below this best score it labels Stop; `None`: it walks on.
-    pub stop_below: Option<f32>,
+    /// The explorer's own Stop (`Oracle::with_stop`, `[teacher] stop_below`, `stop_at`):
+    /// where it stops it labels Stop; the default: it walks on.
+    pub stop_rule: StopRule,
 }
 
 impl Teacher {
     /// `frontier`: the explorer's weight (`None`: the oracle); `lookahead`: whether it
     /// looks a second step ahead.
     pub fn new(space: ActionSpace, temperature: f32, frontier: Option<f32>, lookahead: bool, length_head: LengthHead) -> Teacher {
-        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head, stop: true, stop_below: None }
+        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head, stop: true, stop_rule: StopRule::default() }
     }
 
     /// With `false`, leaves the MH Stop head out of the targets (`[teacher] stop`).
@@ -306,8 +306,14 @@ impl Teacher {
 
     /// With `Some(t)`, the explorer labels Stop where its best motion scores below `t`
     /// (`[teacher] stop_below`).
-    pub fn stopping_below(mut self, stop_below: Option<f32>) -> Teacher {
-        self.stop_below = stop_below;
+    pub fn stopping_below(self, stop_below: Option<f32>) -> Teacher {
+        self.stopping(StopRule::below(stop_below))
+    }
+
+    /// The explorer labels Stop where `rule` stops it (`StopRule`, `[teacher] stop_below`,
+    /// `stop_at`).
+    pub fn stopping(mut self, rule: StopRule) -> Teacher {
+        self.stop_rule = rule;
         self
     }
 
@@ -320,7 +326,7 @@ impl Teacher {
     pub fn label(&mut self, envs: &[Env], worth: &[Vec<f32>], stage: u8) -> (Vec<Action>, Vec<f32>) {
         let shared = envs.first().map(|e| e.world().reach_tables(self.space, stage));
         if let Some(tables) = shared.filter(|t| !self.tables.as_ref().is_some_and(|o| Arc::ptr_eq(t, o)) || self.oracles.len() != envs.len()) {
-            self.oracles = (0..envs.len()).map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead).with_stop_below(self.stop_below)).collect();
+            self.oracles = (0..envs.len()).map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead).with_stop(self.stop_rule)).collect();
             self.tables = Some(tables);
         }
         let space = self.space;

@@ -261,6 +261,22 @@ fn the_explorer_teacher_labels_stop_below_its_threshold() {
     for row in targets.chunks(width) {
         assert_eq!(&row[width - 2..], &[0.0, 1.0], "the Stop head's target is Stop");
     }
+    // `[teacher] stop_at`: Stop as step 3, so from the third state on (two steps taken).
+    let mut b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
+    let mut clock = Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent).stopping(essg_sim::policy::StopRule { at: Some(3), ..Default::default() });
+    for step in 0..3 {
+        let (acts, targets) = clock.label(&b.envs, &[], 4);
+        let want = if step == 2 { [0.0, 1.0] } else { [1.0, 0.0] };
+        for (a, row) in acts.iter().zip(targets.chunks(width)) {
+            assert_eq!(*a == ActionSpace::Mh.stop(), step == 2, "step {step}: {a:?}");
+            assert_eq!(&row[width - 2..], &want, "step {step}: the Stop head's target");
+        }
+        if step < 2 {
+            for (e, &a) in b.envs.iter_mut().zip(&acts) {
+                e.step(a).unwrap();
+            }
+        }
+    }
 }
 
 /// The explorer teacher reads the frontier's worth of each motion's end view from what the

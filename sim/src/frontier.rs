@@ -56,6 +56,9 @@
 //! weighed by its kind, learnt from those scenes' labels (`prior::NearPrior`: stove knobs
 //! come in rows, a fridge stands alone; README, "The kinds of seen objects").
 //!
+//! `Shown::edge_left` sums what the edge cells still hold that some pose can show, the
+//! explorer's worth-left Stop rule (`policy::StopRule::left`).
+//!
 //! Speed: what each pose's view shows is counted once per scene (`PoseSights`, on first use),
 //! and an episode's memory keeps each cell's worth times its share still unshown, so the
 //! worth of a view is one product per cell it shows; both give the sums counted from the
@@ -107,6 +110,9 @@ pub struct SceneView {
     nested: bool,
     /// What each pose's view shows, counted once per scene on first use (`PoseSights`).
     table: std::sync::OnceLock<Option<PoseSights>>,
+    /// Per cell, the largest share any pose's view shows of it (`Shown::edge_left`, counted
+    /// on first use).
+    reachable: std::sync::OnceLock<Vec<f32>>,
 }
 
 /// Per pose of a scene (`EnvScene::pose`), the cells its view shows and the share of each:
@@ -178,7 +184,7 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new(), nested: cfg.sight_nested, table: std::sync::OnceLock::new() };
+        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new(), nested: cfg.sight_nested, table: std::sync::OnceLock::new(), reachable: std::sync::OnceLock::new() };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -249,6 +255,7 @@ impl SceneView {
         self.cones = cones(s, self.cell, crate::prior::SIGHT_RANGE, |deg, dx, dz| crate::prior::sight_band(deg, dx, dz).map(|b| (1.0, b)));
         self.learned = model.shares().to_vec();
         self.table = std::sync::OnceLock::new();
+        self.reachable = std::sync::OnceLock::new();
     }
 
     /// What a seen object adds around it weighed by its kind (`prior::NearPrior`) instead
@@ -518,6 +525,32 @@ impl Shown {
     /// The worth of unseen cell `k` of `view` with what seen objects nearby add to it.
     fn worth(&self, view: &SceneView, k: usize) -> f32 {
         view.value(k) * (1.0 + self.near.get(k).copied().unwrap_or(0.0))
+    }
+
+    /// The worth the edge cells of `view` still hold that some pose of scene `s` can show:
+    /// per edge cell its worth (with what seen objects nearby add) times what the largest
+    /// share any pose's view shows of it exceeds the share shown so far by (without nested
+    /// sight, times its share unshown where some pose shows it at all). It falls to 0 as the
+    /// views cover every edge a pose can see, where the worth summed over all cells keeps
+    /// what no view can show.
+    pub fn edge_left(&self, view: &SceneView, s: &EnvScene) -> f32 {
+        let best = view.reachable.get_or_init(|| {
+            let mut best = vec![0.0f32; view.len()];
+            for pos in 0..s.space.num_positions() as u32 {
+                for h in 0..s.space.headings {
+                    for (k, p) in view.sights(s, pos, h) {
+                        best[k] = best[k].max(p);
+                    }
+                }
+            }
+            best
+        });
+        let share = |k: usize| match view.nested {
+            true => (best[k] - (1.0 - self.unshown(k))).max(0.0),
+            false if best[k] > 0.0 => self.unshown(k),
+            false => 0.0,
+        };
+        (0..view.len()).filter(|&k| view.normal(k).is_some()).map(|k| self.worth(view, k) * share(k)).sum()
     }
 
     /// The worth of what the view from `(pos, h)` would show that no view has shown yet:

@@ -25,8 +25,11 @@
 //! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`). With roll-outs
 //! (`with_rollout`, `essg-eval --rollout`) the explorer chooses among its best motions by
 //! imagined continuations of its own greedy choice (`imagine`; measured, no gain). With a
-//! Stop threshold (`with_stop_below`, `essg-eval --explorer-stop`, `[teacher] stop_below`)
-//! it stops where its best motion scores below it, a rule of what it has observed.
+//! Stop rule (`StopRule`, `with_stop`, `essg-eval --explorer-stop*`, `[teacher] stop_below`,
+//! `stop_at`) it stops where its best motion scores below a threshold, unless its walk still
+//! offers a gain per move or its edges still hold worth, or as a given step: rules of what it
+//! has observed (measured: none comes within 0.015 of a Stop that knew the future; README,
+//! "The explorer's Stop rules, and the clock's").
 //!
 //! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
 //! to the target, so where no move along the target's heading shortened the lattice
@@ -68,14 +71,68 @@ pub struct PlannerOpts {
     /// The explorer's imagined roll-outs of its best motions (`imagine`; `None`: the
     /// two-step score decides).
     pub rollout: Option<Rollout>,
-    /// The explorer stops when its best motion's score is below this (`None`: it walks on
-    /// while any reachable pose adds anything, so in practice to the budget).
-    pub stop_below: Option<f32>,
+    /// The explorer's own Stop (`StopRule::default()`: it walks on while any reachable pose
+    /// adds anything, so in practice to the budget).
+    pub stop: StopRule,
 }
 
 impl Default for PlannerOpts {
     fn default() -> Self {
-        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true, rollout: None, stop_below: None }
+        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true, rollout: None, stop: StopRule::default() }
+    }
+}
+
+/// The steps at which the walk's rate threshold is `StopRule::rate` itself (before, it is
+/// lower by `(steps / RISE_PIVOT)^rise`, after, higher): the mean episode length.
+pub const RISE_PIVOT: f32 = 25.0;
+
+/// The explorer's own Stop, rules of what it has observed (`essg-eval --explorer-stop`,
+/// `--explorer-stop-rate`, `--explorer-stop-rise`, `--explorer-stop-left`,
+/// `--explorer-stop-at`; `[teacher] stop_below`, `stop_at`). The default stops never; the
+/// oracle keeps its own Stop whatever the rule.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StopRule {
+    /// Stop where the best motion's two-step score is below this (gains toward tau plus the
+    /// frontier's weighed worth, so it prices a step in those units)...
+    pub below: Option<f32>,
+    /// ... unless the walk's best gain per move over every reachable pose (`walk_best`, what
+    /// the explorer's walk would head for) is at least `rate * (steps / RISE_PIVOT)^rise`...
+    pub rate: Option<f32>,
+    pub rise: f32,
+    /// ... or the edge cells still hold at least this worth that some pose can show
+    /// (`Shown::edge_left`).
+    pub left: Option<f32>,
+    /// Stop as step `at` of the episode, whatever the scores: the clock's rule.
+    pub at: Option<u32>,
+}
+
+impl StopRule {
+    /// The rule that stops below `below` alone.
+    pub fn below(below: Option<f32>) -> StopRule {
+        StopRule { below, ..StopRule::default() }
+    }
+
+    /// Refuses exceptions without the threshold they are exceptions to, and thresholds that
+    /// are not positive and finite; `key` names the option of each field ("below", "rate",
+    /// "rise", "left", "at"), as `--explorer-stop-rate` or `teacher.stop_rate`.
+    pub fn validate(&self, key: impl Fn(&str) -> String) -> Result<(), ConfigError> {
+        let positive = |v: Option<f32>, field: &str| match v {
+            Some(x) if !(x.is_finite() && x > 0.0) => Err(ConfigError::invalid(key(field), format!("{x}: must be positive and finite"))),
+            _ => Ok(()),
+        };
+        positive(self.below, "below")?;
+        positive(self.rate, "rate")?;
+        positive(self.left, "left")?;
+        if !(self.rise.is_finite() && (0.0..=20.0).contains(&self.rise)) {
+            return Err(ConfigError::invalid(key("rise"), format!("{}: use 0 to 20", self.rise)));
+        }
+        if self.below.is_none() && (self.rate.is_some() || self.left.is_some() || self.rise != 0.0) {
+            return Err(ConfigError::invalid(key("below"), "is needed: the rate, its rise and the worth left are exceptions to the score threshold"));
+        }
+        if self.at == Some(0) {
+            return Err(ConfigError::invalid(key("at"), "0: an episode's Stop is its step 1 at the earliest"));
+        }
+        Ok(())
     }
 }
 
@@ -99,7 +156,7 @@ impl Reference {
         Ok(match name {
             "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
             "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None).with_lookahead(opts.lookahead))),
-            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_rollout(opts.rollout).with_stop_below(opts.stop_below))),
+            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_rollout(opts.rollout).with_stop(opts.stop))),
             other => return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", ")))),
         })
     }
@@ -147,8 +204,8 @@ pub struct Oracle {
     lookahead: bool,
     /// The explorer's roll-outs of its best motions (`imagine`), `None`: the best score decides.
     rollout: Option<Rollout>,
-    /// The explorer's Stop: below this best score it stops (`None`: it walks on).
-    stop_below: Option<f32>,
+    /// The explorer's own Stop (the default: it walks on).
+    stop: StopRule,
 }
 
 /// The explorer's memory of what its episode's views have shown, and the weight of an
@@ -168,7 +225,7 @@ impl Oracle {
         let (space, stage) = (tables.space, tables.stage);
         let motions = space.motions(stage);
         let look = look_set(space, &motions);
-        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None, stop_below: None }
+        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None, stop: StopRule::default() }
     }
 
     /// The explorer: the planner on what the agent has observed, `frontier` per unseen
@@ -203,8 +260,14 @@ impl Oracle {
     /// `stop_below` (`None`, the default: it walks on). The score is a sum of gains toward
     /// tau and the frontier's weighed worth, so the threshold prices a step in those units;
     /// the oracle keeps its own Stop.
-    pub fn with_stop_below(mut self, stop_below: Option<f32>) -> Oracle {
-        self.stop_below = stop_below;
+    pub fn with_stop_below(self, stop_below: Option<f32>) -> Oracle {
+        self.with_stop(StopRule::below(stop_below))
+    }
+
+    /// The same planner, the explorer stopping by `rule` (`StopRule`); the oracle keeps its
+    /// own Stop.
+    pub fn with_stop(mut self, rule: StopRule) -> Oracle {
+        self.stop = rule;
         self
     }
 
@@ -405,11 +468,9 @@ impl Oracle {
         }
         self.motions = motions;
         self.look = look;
-        if let (Some(t), Some(_)) = (self.stop_below, &self.explore) {
-            if best.map_or(true, |(b, _)| b < t) {
-                self.last_scores.clear();
-                return space.stop();
-            }
+        if self.explore.is_some() && self.stops(env, s, best.map(|b| b.0)) {
+            self.last_scores.clear();
+            return space.stop();
         }
         match best {
             Some((score, a)) if score > WORTH => a,
@@ -418,6 +479,33 @@ impl Oracle {
                 self.navigate(env, s).unwrap_or(space.stop())
             }
         }
+    }
+
+    /// Whether the explorer's `StopRule` ends the episode here, `best` its best motion's
+    /// two-step score (`None`: no motion). The exceptions to the score threshold are counted
+    /// only where it would stop: each reads every reachable pose.
+    fn stops(&mut self, env: &Env, s: &EnvScene, best: Option<f32>) -> bool {
+        let rule = self.stop;
+        if rule.at.is_some_and(|at| env.steps() + 1 >= at) {
+            return true;
+        }
+        let Some(t) = rule.below else { return false };
+        if best.is_some_and(|b| b >= t) {
+            return false;
+        }
+        if let Some(r) = rule.rate {
+            let r = r * (env.steps().max(1) as f32 / RISE_PIVOT).powf(rule.rise);
+            let reach = self.reach(env, env.scene());
+            if walk_best(s, &reach, env.position(), env.heading(), |p, h| self.gain(env, s, &[(p, h)])).is_some_and(|(v, _, _)| v >= r) {
+                return false;
+            }
+        }
+        if let (Some(a), Some(f)) = (rule.left, &self.explore) {
+            if f.seen.edge_left(&env.world().views[env.scene()], s) >= a {
+                return false;
+            }
+        }
+        true
     }
 
     /// Of the best `r.candidates` motions of `last_scores` (distinct end poses), the one
@@ -636,7 +724,12 @@ pub(crate) type WalkKey = (u32, u32, bool);
 /// The walk's target from `(pos, h0)`: the pose with the best `gain` per distance (in the
 /// moves the kinematics really make), among the poses whose gain is above [`WORTH`]; `None` when
 /// no reachable pose gains anything.
-pub(crate) fn walk_target(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, mut gain: impl FnMut(u32, u16) -> f32) -> Option<(u32, u16)> {
+pub(crate) fn walk_target(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, gain: impl FnMut(u32, u16) -> f32) -> Option<(u32, u16)> {
+    walk_best(s, reach, pos, h0, gain).map(|(_, p, h)| (p, h))
+}
+
+/// [`walk_target`] with its gain per distance: `(gain / (1 + moves), position, heading)`.
+pub(crate) fn walk_best(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, mut gain: impl FnMut(u32, u16) -> f32) -> Option<(f32, u32, u16)> {
     let from = reach.distances(s, pos, h0, false);
     let mut best: Option<(f32, u32, u16)> = None;
     for p in 0..s.space.num_positions() as u32 {
@@ -653,7 +746,7 @@ pub(crate) fn walk_target(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, mut ga
             }
         }
     }
-    best.map(|(_, p, h)| (p, h))
+    best
 }
 
 /// The [`WalkKey`] of each of `motions` from the env's pose toward `target` (motions that

@@ -696,6 +696,22 @@ fn the_frontier_s_sight_shares_a_cell_between_views() {
     }
 }
 
+/// The actions of one episode of the explorer with Stop rule `rule` on `scene` (seed 5).
+fn explorer_episode(w: &Arc<World>, tables: &Arc<essg_sim::coverage::ReachTables>, scene: usize, rule: essg_sim::policy::StopRule) -> Vec<Action> {
+    let mut e = Env::new(Arc::clone(w), vec![scene], 5);
+    let mut x = Oracle::explorer(Arc::clone(tables), essg_sim::policy::EXPLORER_FRONTIER).with_stop(rule);
+    e.reset();
+    let mut acts = Vec::new();
+    loop {
+        let a = x.act(&e);
+        acts.push(a);
+        if e.step(a).unwrap().done {
+            break;
+        }
+    }
+    acts
+}
+
 /// The explorer's Stop (`Oracle::with_stop_below`): without it the explorer walks every
 /// episode to the budget; with a threshold above any score it stops at once; with one in
 /// between its episodes end by Stop, shorter, and it takes the same actions until then.
@@ -703,24 +719,10 @@ fn the_frontier_s_sight_shares_a_cell_between_views() {
 fn the_explorer_stops_below_its_threshold() {
     let w = world(ActionSpace::Mh);
     let tables = w.reach_tables(ActionSpace::Mh, 4);
-    let explorer = |t: Option<f32>| Oracle::explorer(Arc::clone(&tables), essg_sim::policy::EXPLORER_FRONTIER).with_stop_below(t);
     let budget = w.cfg.max_steps as usize;
     let (mut stopped, mut shorter) = (0, 0);
     for scene in 2..5 {
-        let run = |t: Option<f32>| {
-            let mut e = Env::new(Arc::clone(&w), vec![scene], 5);
-            let mut x = explorer(t);
-            e.reset();
-            let mut acts = Vec::new();
-            loop {
-                let a = x.act(&e);
-                acts.push(a);
-                if e.step(a).unwrap().done {
-                    break;
-                }
-            }
-            acts
-        };
+        let run = |t: Option<f32>| explorer_episode(&w, &tables, scene, essg_sim::policy::StopRule::below(t));
         let free = run(None);
         assert_eq!(free.len(), budget, "scene {scene}: without a threshold the explorer walks to the budget");
         assert!(!free.contains(&ActionSpace::Mh.stop()));
@@ -733,6 +735,76 @@ fn the_explorer_stops_below_its_threshold() {
         }
     }
     assert!(stopped >= 2 && shorter == stopped, "{stopped} of 3 episodes stopped at 0.01, {shorter} before the budget");
+}
+
+/// The explorer's other Stop rules (`StopRule`): with `at` it ends every episode by Stop as
+/// that step and walks as it does without until then; with the score threshold above every
+/// score, a rate or a worth left that nothing reaches leaves the rule stopping at once,
+/// while one that every walk's start reaches walks on; exceptions without the threshold,
+/// and thresholds that are not positive, are refused by name.
+#[test]
+fn the_explorer_stops_by_its_clock_its_walk_s_rate_and_what_is_left() {
+    use essg_sim::policy::StopRule;
+    let w = world(ActionSpace::Mh);
+    let tables = w.reach_tables(ActionSpace::Mh, 4);
+    let run = |scene: usize, rule: StopRule| explorer_episode(&w, &tables, scene, rule);
+    let stop = ActionSpace::Mh.stop();
+    let always = Some(1e9);
+    for scene in 2..5 {
+        let free = run(scene, StopRule::default());
+        let clock = run(scene, StopRule { at: Some(7), ..StopRule::default() });
+        assert_eq!(clock.len(), 7, "scene {scene}: Stop as step 7");
+        assert_eq!(clock[6], stop);
+        assert_eq!(&clock[..6], &free[..6], "scene {scene}: the same walk until the clock's Stop");
+        assert_eq!(run(scene, StopRule { below: always, rate: Some(1e9), ..StopRule::default() }), vec![stop], "no walk reaches a rate of 1e9");
+        assert_eq!(run(scene, StopRule { below: always, left: Some(1e9), ..StopRule::default() }), vec![stop], "no kitchen holds 1e9 left");
+        for rule in [StopRule { below: always, rate: Some(1e-6), ..StopRule::default() }, StopRule { below: always, left: Some(1e-3), ..StopRule::default() }] {
+            let walked = run(scene, rule);
+            assert!(walked.len() > 3 && walked[0] != stop, "scene {scene}: {rule:?} walks on at first, {} steps", walked.len());
+        }
+    }
+    let key = |f: &str| format!("x.{f}");
+    assert!(StopRule { below: Some(0.01), rate: Some(0.005), rise: 4.0, left: Some(50.0), at: Some(30) }.validate(key).is_ok());
+    for (bad, field) in [
+        (StopRule { rate: Some(0.005), ..StopRule::default() }, "x.below"),
+        (StopRule { left: Some(5.0), ..StopRule::default() }, "x.below"),
+        (StopRule { below: Some(0.0), ..StopRule::default() }, "x.below"),
+        (StopRule { below: Some(0.01), rate: Some(f32::NAN), ..StopRule::default() }, "x.rate"),
+        (StopRule { below: Some(0.01), rise: -1.0, ..StopRule::default() }, "x.rise"),
+        (StopRule { below: Some(0.01), left: Some(-2.0), ..StopRule::default() }, "x.left"),
+        (StopRule { at: Some(0), ..StopRule::default() }, "x.at"),
+    ] {
+        let e = bad.validate(key).unwrap_err().to_string();
+        assert!(e.contains(field), "{bad:?}: {e}");
+    }
+}
+
+/// `Shown::edge_left`, the worth the edge cells still hold that some pose can show: more
+/// than 0 before any view, never rising as views add up without new objects noted, and 0
+/// once every pose of the scene has looked (nested bands: each cell then holds the largest
+/// share any pose shows; without bands every shown cell is shown whole).
+#[test]
+fn the_worth_left_falls_to_zero_once_every_pose_has_looked() {
+    use essg_sim::ego::EgoConfig;
+    use essg_sim::frontier::Shown;
+    for ego in [EgoConfig::default(), EgoConfig { sight: vec![0.2, 0.5, 0.9], sight_nested: true, ..EgoConfig::default() }] {
+        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
+        for si in 0..w.scenes.len() {
+            let (v, s) = (&w.views[si], &w.scenes[si]);
+            let mut m = Shown::default();
+            let mut last = m.edge_left(v, s);
+            assert!(last > 0.0, "{}: edges to see", s.name);
+            for p in 0..s.space.num_positions() as u32 {
+                for h in 0..s.space.headings {
+                    m.show(v, s, p, h);
+                }
+                let now = m.edge_left(v, s);
+                assert!(now <= last + 1e-3, "{}: {now} after {last}", s.name);
+                last = now;
+            }
+            assert!(last.abs() < 1e-3, "{} ({:?}): {last} left after every pose", s.name, ego.sight);
+        }
+    }
 }
 
 /// `[env.ego] sight_nested`: a cell keeps the largest share any view has shown of it, so a
