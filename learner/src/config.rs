@@ -155,7 +155,7 @@ pub struct TeacherConfig {
     pub stop: bool,
     /// `kind = "explorer"` with `stop`: the explorer labels Stop where its best motion's
     /// two-step score (gains toward tau plus the weighed frontier worth) is below this
-    /// (`Oracle::with_stop_below`), so the Stop head learns a rule the student's inputs hold
+    /// (`policy::StopRule::below`), so the Stop head learns a rule the student's inputs hold
     /// the terms of; absent (the default): the explorer walks on and Stop is learnt from the
     /// reward (an option beyond the paper).
     pub stop_below: Option<f64>,
@@ -222,21 +222,18 @@ impl TeacherConfig {
         if !(self.temperature >= 0.0 && self.temperature <= 10.0) {
             return Err(ConfigError::invalid("teacher.temperature", "must be between 0 and 10"));
         }
+        // Both are the explorer's own Stop, labelled only where the Stop head is taught.
+        let set = if self.stop_below.is_some() { Some("teacher.stop_below") } else if self.stop_at.is_some() { Some("teacher.stop_at") } else { None };
+        if let Some(key) = set.filter(|_| self.kind != "explorer" || !self.stop) {
+            return Err(ConfigError::invalid(key, "is the explorer's Stop: needs kind = \"explorer\" and stop = true"));
+        }
         if let Some(t) = self.stop_below {
-            if self.kind != "explorer" || !self.stop {
-                return Err(ConfigError::invalid("teacher.stop_below", "is the explorer's Stop: needs kind = \"explorer\" and stop = true"));
-            }
             if !(t > 0.0 && t <= 10.0) {
                 return Err(ConfigError::invalid("teacher.stop_below", format!("{t}: use (0, 10]")));
             }
         }
-        if let Some(at) = self.stop_at {
-            if self.kind != "explorer" || !self.stop {
-                return Err(ConfigError::invalid("teacher.stop_at", "is the explorer's Stop: needs kind = \"explorer\" and stop = true"));
-            }
-            if !(1..=1000).contains(&at) {
-                return Err(ConfigError::invalid("teacher.stop_at", format!("{at}: use a step from 1 to 1000")));
-            }
+        if let Some(at) = self.stop_at.filter(|at| !(1..=1000).contains(at)) {
+            return Err(ConfigError::invalid("teacher.stop_at", format!("{at}: use a step from 1 to 1000")));
         }
         if self.clone_blocks > 0 && !self.enabled() {
             return Err(ConfigError::invalid("teacher.clone_blocks", "clones a teacher's episodes: set teacher.kind to oracle or explorer"));

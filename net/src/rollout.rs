@@ -304,12 +304,6 @@ impl Teacher {
         self
     }
 
-    /// With `Some(t)`, the explorer labels Stop where its best motion scores below `t`
-    /// (`[teacher] stop_below`).
-    pub fn stopping_below(self, stop_below: Option<f32>) -> Teacher {
-        self.stopping(StopRule::below(stop_below))
-    }
-
     /// The explorer labels Stop where `rule` stops it (`StopRule`, `[teacher] stop_below`,
     /// `stop_at`).
     pub fn stopping(mut self, rule: StopRule) -> Teacher {

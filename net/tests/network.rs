@@ -252,7 +252,7 @@ fn the_explorer_teacher_labels_stop_below_its_threshold() {
     use essg_sim::policy::EXPLORER_FRONTIER;
     let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
     let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
-    let label = |t: Option<f32>| Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent).stopping_below(t).label(&b.envs, &[], 4);
+    let label = |t: Option<f32>| Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent).stopping(essg_sim::policy::StopRule::below(t)).label(&b.envs, &[], 4);
     let (walks, _) = label(None);
     assert!(walks.iter().all(|&a| a != ActionSpace::Mh.stop()), "without a threshold the explorer walks on");
     let (stops, targets) = label(Some(1e9));

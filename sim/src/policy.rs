@@ -256,16 +256,8 @@ impl Oracle {
         self
     }
 
-    /// The same planner, the explorer stopping when its best motion's score is below
-    /// `stop_below` (`None`, the default: it walks on). The score is a sum of gains toward
-    /// tau and the frontier's weighed worth, so the threshold prices a step in those units;
-    /// the oracle keeps its own Stop.
-    pub fn with_stop_below(self, stop_below: Option<f32>) -> Oracle {
-        self.with_stop(StopRule::below(stop_below))
-    }
-
-    /// The same planner, the explorer stopping by `rule` (`StopRule`); the oracle keeps its
-    /// own Stop.
+    /// The same planner, the explorer stopping by `rule` (`StopRule`; the default: it walks
+    /// on); the oracle keeps its own Stop.
     pub fn with_stop(mut self, rule: StopRule) -> Oracle {
         self.stop = rule;
         self

@@ -712,7 +712,7 @@ fn explorer_episode(w: &Arc<World>, tables: &Arc<essg_sim::coverage::ReachTables
     acts
 }
 
-/// The explorer's Stop (`Oracle::with_stop_below`): without it the explorer walks every
+/// The explorer's Stop below a score (`StopRule::below`): without it the explorer walks every
 /// episode to the budget; with a threshold above any score it stops at once; with one in
 /// between its episodes end by Stop, shorter, and it takes the same actions until then.
 #[test]
