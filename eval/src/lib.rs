@@ -73,6 +73,18 @@ pub struct EvalArgs {
     /// every episode ended as this step (`essg_sim::stopping`).
     #[arg(long)]
     pub stop_bound: Option<f64>,
+    /// Write each episode's Node Recall after every step to this file, one JSON line per
+    /// episode (policy, scene, start, length, stopped, recall): the data of a stopping
+    /// analysis (`essg_sim::stopping`) for rules this command does not know.
+    #[arg(long)]
+    pub curves: Option<PathBuf>,
+    /// With --curves: each line also holds, per state of the episode (before each of its
+    /// steps), what the explorer's Stop rules read there (`policy::StopSignals`: its best
+    /// two-step score, its walk's gain per move, the worth its edges hold), the objects the
+    /// graph has seen and their summed deficit to tau, counted by an explorer (this
+    /// command's frontier options) that replays the episode.
+    #[arg(long, requires = "curves")]
+    pub stop_signals: bool,
 }
 
 /// Which cache, action space, stage, held-out scenes and seed: the arguments shared by
@@ -338,11 +350,19 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let names: Vec<String> = scenes.iter().map(|&s| world.scenes[s].name.clone()).collect();
     let mut rows = Vec::new();
     let mut bounds = Vec::new();
+    let mut curves = match &a.curves {
+        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).with_context(|| format!("--curves: cannot create {}", p.display()))?)),
+        None => None,
+    };
     let stop = essg_sim::policy::StopRule { below: a.explorer_stop, rate: a.explorer_stop_rate, rise: a.explorer_stop_rise, left: a.explorer_stop_left, at: a.explorer_stop_at };
     stop.validate(|f| if f == "below" { "--explorer-stop".into() } else { format!("--explorer-stop-{f}") }).map_err(anyhow::Error::msg)?;
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
         let eps = evaluate_episodes(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout, stop })?;
         let label = format!("{p} ({})", space.name());
+        if let Some(w) = curves.as_mut() {
+            let signals = if a.stop_signals { Some(stopping::replay_signals(&world, a.world.stage, &eps, a.frontier, !a.no_lookahead).map_err(anyhow::Error::msg)?) } else { None };
+            stopping::write_curves(w, &label, &eps, signals.as_deref()).with_context(|| format!("--curves: writing {}", a.curves.as_ref().map(|p| p.display().to_string()).unwrap_or_default()))?;
+        }
         if let Some(budget) = a.stop_bound {
             bounds.push(stopping::report(&label, &eps, budget).map_err(anyhow::Error::msg)?);
         }

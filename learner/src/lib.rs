@@ -77,6 +77,20 @@ pub struct LearnerArgs {
     /// every episode ended as this step (`essg_sim::stopping`).
     #[arg(long)]
     pub stop_bound: Option<f64>,
+    /// With --eval-only: write each episode's Node Recall after every step to this file, one
+    /// JSON line per episode (`essg_sim::stopping::write_curves`).
+    #[arg(long)]
+    pub curves: Option<PathBuf>,
+    /// With --curves: each line also holds, per state, what an explorer replaying the
+    /// episode reads there (`essg_sim::stopping::replay_signals`; the teacher's frontier
+    /// weight and look-ahead, the config's frontier).
+    #[arg(long, requires = "curves")]
+    pub stop_signals: bool,
+    /// With --eval-only: evaluate on these scenes instead of `data.eval_scenes`; each must be
+    /// a training scene (`data.train_scenes`): the policy's training walks, to choose or fit
+    /// a Stop on (`--curves`) without reading the held-out ones.
+    #[arg(long)]
+    pub scenes: Option<String>,
     /// Override the config's block budget.
     #[arg(long)]
     pub blocks: Option<u64>,
@@ -387,7 +401,7 @@ impl Trainer {
     /// [`Trainer::evaluate`], keeping each episode's actions and Node Recall after every step.
     pub fn evaluate_episodes(&self, episodes: usize, seed: u64) -> Result<Vec<essg_sim::eval::FirstEpisode>> {
         let needs = visual_needs(&self.net.cfg, &self.cache);
-        eval::evaluate_episodes(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, rollout::Acting { greedy: self.cfg.train.eval_deterministic, temperature: self.cfg.train.eval_temperature as f32 }).map_err(anyhow::Error::msg)
+        eval::evaluate_episodes(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, rollout::Acting { greedy: self.cfg.train.eval_deterministic, temperature: self.cfg.train.eval_temperature as f32, stop: self.cfg.stop.rule_stop() }).map_err(anyhow::Error::msg)
     }
 
     /// Runs one block: collect, update, curriculum. Returns its metrics (the evaluation's NaN).
@@ -553,6 +567,12 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     if a.stop_bound.is_some() && !a.eval_only {
         bail!("--stop-bound goes with --eval-only");
     }
+    if a.curves.is_some() && !a.eval_only {
+        bail!("--curves goes with --eval-only");
+    }
+    if a.scenes.is_some() && !a.eval_only {
+        bail!("--scenes goes with --eval-only");
+    }
     if a.greedy {
         if !a.eval_only {
             bail!("--greedy goes with --eval-only (for training runs set train.eval_deterministic)");
@@ -576,14 +596,33 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     let mut t = Trainer::new(cfg.clone(), device, (!a.eval_only).then_some(run.as_path()))?;
     if a.eval_only {
         t.resume_from(&run, a.resume_from.as_deref())?;
+        let mut on = String::new();
+        if let Some(list) = &a.scenes {
+            let pool = scene_pool(&t.world, list, "--scenes")?;
+            let train = t.train_pool()?;
+            if let Some(&s) = pool.iter().find(|s| !train.contains(s)) {
+                bail!("--scenes: {} is not a training scene (data.train_scenes = {:?})", t.world.scenes[s].name, cfg.data.train_scenes);
+            }
+            t.eval_pool = pool;
+            on = format!(" on training scenes {list}");
+        }
         let firsts = t.evaluate_episodes(a.episodes, cfg.train.seed ^ 0xe7a1)?;
         let mode = match (cfg.train.eval_deterministic, cfg.train.eval_temperature) {
             (true, _) => " greedy".to_string(),
             (false, x) if x != 1.0 => format!(" T={x}"),
             _ => String::new(),
         };
-        let label = format!("block {}{mode}", t.block - 1);
+        let label = format!("block {}{mode}{on}", t.block - 1);
         let bound = a.stop_bound.map(|b| essg_sim::stopping::report(&label, &firsts, b)).transpose().map_err(anyhow::Error::msg)?;
+        if let Some(path) = &a.curves {
+            let signals = if a.stop_signals {
+                Some(essg_sim::stopping::replay_signals(&t.world, t.curriculum.stage(), &firsts, cfg.teacher.frontier as f32, cfg.teacher.lookahead).map_err(anyhow::Error::msg)?)
+            } else {
+                None
+            };
+            let mut w = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("--curves: cannot create {}", path.display()))?);
+            essg_sim::stopping::write_curves(&mut w, &label, &firsts, signals.as_deref()).with_context(|| format!("--curves: writing {}", path.display()))?;
+        }
         let eps: Vec<EpisodeStats> = firsts.into_iter().map(|e| e.stats).collect();
         let row = TableRow::from_episodes(&label, &eps);
         print!("{}", format_table(std::slice::from_ref(&row)));

@@ -145,6 +145,34 @@ fn the_teacher_s_stop_threshold_is_checked() {
     }
 }
 
+/// `[stop]`: the Stop head alone (the default, no rule keys), or the explorer's rule beside
+/// it, read from a config file and checked, each refusal naming its key.
+#[test]
+fn the_evaluation_s_stop_rule_is_read_and_checked() {
+    use essg_learner::config::{RunConfig, StopConfig};
+    assert_eq!(RunConfig::default().stop.rule_stop(), None);
+    let cfg: RunConfig = toml::from_str("[stop]\nrule = \"explorer\"\nbelow = 0.01\nrate = 0.015\nrise = 4.0\n").unwrap();
+    cfg.stop.validate().unwrap();
+    let r = cfg.stop.rule_stop().unwrap();
+    assert_eq!(r.rule, essg_sim::policy::StopRule { below: Some(0.01), rate: Some(0.015), rise: 4.0, left: None, at: None });
+    assert_eq!((r.frontier, r.lookahead), (essg_sim::policy::EXPLORER_FRONTIER, true));
+    let ok = cfg.stop.clone();
+    for (bad, key) in [
+        (StopConfig { rule: "head".into(), ..ok.clone() }, "stop.rule"),
+        (StopConfig { rule: "policy".into(), ..ok.clone() }, "stop.rule"),
+        (StopConfig { below: None, at: None, rate: None, rise: 0.0, ..ok.clone() }, "stop.rule"),
+        (StopConfig { below: None, at: Some(25), ..ok.clone() }, "stop.below"),
+        (StopConfig { below: Some(-1.0), ..ok.clone() }, "stop.below"),
+        (StopConfig { rise: 30.0, ..ok.clone() }, "stop.rise"),
+        (StopConfig { at: Some(0), ..ok.clone() }, "stop.at"),
+        (StopConfig { frontier: 2.0, ..ok.clone() }, "stop.frontier"),
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains(key), "{bad:?}: {e}");
+    }
+    assert!(toml::from_str::<RunConfig>("[stop]\nrule = \"explorer\"\nbelw = 0.01\n").is_err(), "an unknown key is refused");
+}
+
 /// With `clone_blocks`, the cloning blocks weigh the imitation `coef` and its decay to
 /// `final_coef` counts the blocks after them.
 #[test]

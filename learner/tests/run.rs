@@ -81,6 +81,22 @@ fn resumed_runs_continue_exactly() {
     let out = learner(&["--run-dir", a.to_str().unwrap(), "--eval-only", "--episodes", "2"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("node_recall"));
+    // On training scenes, with the walks' curves and the explorer's signals: one line per
+    // episode; a held-out scene is refused there.
+    let curves = dir.path().join("curves.jsonl");
+    let out = learner(&["--run-dir", a.to_str().unwrap(), "--eval-only", "--episodes", "2", "--scenes", "1,2", "--curves", curves.to_str().unwrap(), "--stop-signals"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("on training scenes 1,2"));
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&curves).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 4);
+    assert_eq!(lines.iter().filter(|e| e["scene"] == "FloorPlan2").count(), 2);
+    for e in &lines {
+        let n = e["length"].as_u64().unwrap() as usize;
+        assert_eq!((e["recall"].as_array().unwrap().len(), e["signals"].as_array().unwrap().len()), (n + 1, n));
+    }
+    let out = learner(&["--run-dir", a.to_str().unwrap(), "--eval-only", "--episodes", "1", "--scenes", "1,28"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--scenes: FloorPlan28 is not a training scene"), "{err}");
     // Starting a new run over an existing one is refused.
     let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", a.to_str().unwrap()]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--resume"));

@@ -706,15 +706,31 @@ impl Actor {
 
 pub use essg_sim::eval::FirstEpisode;
 
-/// How a learned policy acts in evaluation: argmax actions, or sampled at a temperature.
+/// How a learned policy acts in evaluation: argmax actions, or sampled at a temperature,
+/// and whether the explorer's Stop rule ends its episodes beside its own Stop head.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Acting {
     pub greedy: bool,
     pub temperature: f32,
+    pub stop: Option<RuleStop>,
 }
 
 impl Acting {
-    pub const SAMPLED: Acting = Acting { greedy: false, temperature: 1.0 };
+    pub const SAMPLED: Acting = Acting { greedy: false, temperature: 1.0, stop: None };
+}
+
+/// The explorer's Stop rule on the policy's own episode (`[stop] rule = "explorer"`): an
+/// explorer (`Oracle::explorer`, frontier weight `frontier`, look-ahead `lookahead`, the
+/// world's frontier) follows each env, its memory fed by the views of the policy's own
+/// poses, and where its rule (`policy::StopRule`) would stop the policy's action is Stop.
+/// Its inputs are what the agent has observed (the views its poses showed, the objects its
+/// graph has seen); where it walks on, the policy's own action is taken (its Stop head
+/// included).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RuleStop {
+    pub rule: essg_sim::policy::StopRule,
+    pub frontier: f32,
+    pub lookahead: bool,
 }
 
 /// A learned policy in the evaluation loop (`essg_sim::eval::first_episodes`): the rollout
@@ -725,6 +741,8 @@ pub struct LearnedBatch<'a> {
     cache: &'a Cache,
     masks: Vec<Tensor>,
     all: Vec<usize>,
+    /// Per env, the explorer whose Stop rule ends its episode (`Acting::stop`).
+    stoppers: Vec<essg_sim::policy::Oracle>,
 }
 
 impl<'a> LearnedBatch<'a> {
@@ -735,7 +753,14 @@ impl<'a> LearnedBatch<'a> {
         let mut actor = Actor::with_envs(world, essg_sim::eval::batch_envs(world, scene, n, stage, seed), seed, net, needs);
         actor.greedy = acting.greedy;
         actor.temperature = acting.temperature;
-        LearnedBatch { actor, net, cache, masks: head_masks(net.space, stage, net.device), all: (0..n).collect() }
+        let stoppers = match acting.stop {
+            Some(r) => {
+                let tables = world.reach_tables(world.cfg.action_space, stage);
+                (0..n).map(|_| essg_sim::policy::Oracle::explorer(Arc::clone(&tables), r.frontier).with_lookahead(r.lookahead).with_stop(r.rule)).collect()
+            }
+            None => Vec::new(),
+        };
+        LearnedBatch { actor, net, cache, masks: head_masks(net.space, stage, net.device), all: (0..n).collect(), stoppers }
     }
 }
 
@@ -747,10 +772,19 @@ impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
     }
 
     /// Acts for every row, finished envs included, so that the sampling of an env does
-    /// not depend on when the others end.
-    fn act(&mut self, _live: &[bool]) -> Result<Vec<Action>, NetError> {
+    /// not depend on when the others end; with the explorer's Stop rule, a live env whose
+    /// explorer stops takes Stop instead.
+    fn act(&mut self, live: &[bool]) -> Result<Vec<Action>, NetError> {
         let (net, cache, masks, all) = (self.net, self.cache, &self.masks, &self.all);
-        tch::no_grad(|| self.actor.decide(net, cache, masks, all)).map(|d| d.actions)
+        let mut actions = tch::no_grad(|| self.actor.decide(net, cache, masks, all)).map(|d| d.actions)?;
+        for (k, explorer) in self.stoppers.iter_mut().enumerate() {
+            let env = &self.actor.envs[k];
+            let stop = env.world().cfg.action_space.stop();
+            if live[k] && explorer.act(env) == stop {
+                actions[k] = stop;
+            }
+        }
+        Ok(actions)
     }
 }
 

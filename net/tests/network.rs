@@ -145,8 +145,8 @@ fn sampling_temperature_goes_from_the_policy_to_its_argmax() {
     use essg_net::rollout::{first_episodes, Acting};
     let (_vs, netw, world, needs) = fresh_mh_policy(5, 6);
     let run = |acting: Acting| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 11, acting).unwrap();
-    let greedy = run(Acting { greedy: true, temperature: 1.0 });
-    let cold = run(Acting { greedy: false, temperature: 1e-4 });
+    let greedy = run(Acting { greedy: true, ..Acting::SAMPLED });
+    let cold = run(Acting { temperature: 1e-4, ..Acting::SAMPLED });
     let warm = run(Acting::SAMPLED);
     assert_eq!(greedy.len(), 8);
     for (g, c) in greedy.iter().zip(&cold) {
@@ -314,4 +314,40 @@ fn the_explorer_teacher_given_the_inputs_worth_labels_as_it_does_alone() {
         }
     }
     assert!(differ > 0, "another env's worth changes the labels");
+}
+
+/// `[stop] rule = "explorer"`: an explorer follows each of a learned policy's evaluation
+/// episodes, its memory fed by the policy's own views, and where its Stop rule stops the
+/// policy's action is Stop. The walk before is the policy's own, and the rule stops at the
+/// first state where the signals that `stopping::replay_signals` reads off the same walk
+/// say it should: the online rule is the one the offline analysis scores.
+#[test]
+fn the_explorer_s_stop_rule_ends_a_learned_policy_s_episodes_where_its_signals_say() {
+    use essg_net::rollout::{first_episodes, Acting, RuleStop};
+    use essg_sim::policy::StopRule;
+    let (_vs, netw, world, needs) = fresh_mh_policy(7, 30);
+    let rule = |rule: StopRule| Some(RuleStop { rule, frontier: essg_sim::policy::EXPLORER_FRONTIER, lookahead: true });
+    let run = |stop: Option<RuleStop>| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 13, Acting { stop, ..Acting::SAMPLED }).unwrap();
+    let free = run(None);
+    // The same walk up to the Stop: the explorer changes no sampling.
+    let same_walk = |ruled: &[essg_sim::eval::FirstEpisode], want: &dyn Fn(usize) -> usize| {
+        for (k, (f, r)) in free.iter().zip(ruled).enumerate() {
+            let n = want(k);
+            assert_eq!(f.start, r.start);
+            assert_eq!(r.actions.len(), n, "episode {k}: {} steps, the rule's are {n} (free: {})", r.actions.len(), f.actions.len());
+            assert!(r.stats.stopped, "episode {k} ends by Stop");
+            assert_eq!(r.actions[..n - 1], f.actions[..n - 1], "episode {k}: the policy's own walk before the Stop");
+        }
+    };
+    // The clock: Stop as step 4, or sooner where the policy's own head stopped.
+    same_walk(&run(rule(StopRule { at: Some(4), ..Default::default() })), &|k| free[k].actions.len().min(4));
+    // A score threshold: the first state whose best two-step score is below it.
+    let signals = essg_sim::stopping::replay_signals(&world, 4, &free, essg_sim::policy::EXPLORER_FRONTIER, true).unwrap();
+    let mut best: Vec<f32> = signals.iter().flat_map(|s| s.iter().skip(1).map(|x| x.explorer.best)).collect();
+    best.sort_by(f32::total_cmp);
+    let below = best[best.len() / 3];
+    assert!(below > 0.0, "the walks' scores: {best:?}");
+    let first = |k: usize| signals[k].iter().position(|x| x.explorer.best < below).map_or(free[k].actions.len(), |t| (t + 1).min(free[k].actions.len()));
+    assert!((0..free.len()).any(|k| first(k) < free[k].actions.len()), "the threshold stops some walk early");
+    same_walk(&run(rule(StopRule::below(Some(below)))), &first);
 }

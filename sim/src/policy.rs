@@ -206,6 +206,19 @@ pub struct Oracle {
     rollout: Option<Rollout>,
     /// The explorer's own Stop (the default: it walks on).
     stop: StopRule,
+    /// The best motion's two-step score of the last `act` (`None`: no motion scored).
+    last_best: Option<f32>,
+}
+
+/// What the explorer's Stop rules read at a state (`Oracle::stop_signals`, after `act`
+/// there): its best motion's two-step score (0 without one), its walk's best gain per move
+/// over every reachable pose (0 without one), and the worth its edges still hold that some
+/// pose can show (`Shown::edge_left`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct StopSignals {
+    pub best: f32,
+    pub walk: f32,
+    pub left: f32,
 }
 
 /// The explorer's memory of what its episode's views have shown, and the weight of an
@@ -225,7 +238,7 @@ impl Oracle {
         let (space, stage) = (tables.space, tables.stage);
         let motions = space.motions(stage);
         let look = look_set(space, &motions);
-        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None, stop: StopRule::default() }
+        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None, stop: StopRule::default(), last_best: None }
     }
 
     /// The explorer: the planner on what the agent has observed, `frontier` per unseen
@@ -460,6 +473,7 @@ impl Oracle {
         }
         self.motions = motions;
         self.look = look;
+        self.last_best = best.map(|b| b.0);
         if self.explore.is_some() && self.stops(env, s, best.map(|b| b.0)) {
             self.last_scores.clear();
             return space.stop();
@@ -471,6 +485,17 @@ impl Oracle {
                 self.navigate(env, s).unwrap_or(space.stop())
             }
         }
+    }
+
+    /// The explorer's `StopSignals` at the env's state, which its last `act` must have seen
+    /// (its memory then holds the state's view); `None` for the oracle.
+    pub fn stop_signals(&mut self, env: &Env) -> Option<StopSignals> {
+        let world = Arc::clone(env.world());
+        let s = &world.scenes[env.scene()];
+        let left = self.explore.as_ref()?.seen.edge_left(&world.views[env.scene()], s);
+        let reach = self.reach(env, env.scene());
+        let walk = walk_best(s, &reach, env.position(), env.heading(), |p, h| self.gain(env, s, &[(p, h)])).map_or(0.0, |(v, _, _)| v);
+        Some(StopSignals { best: self.last_best.unwrap_or(0.0), walk, left })
     }
 
     /// Whether the explorer's `StopRule` ends the episode here, `best` its best motion's

@@ -14,9 +14,19 @@
 //!
 //! Beside it, `at_step`: every episode ended by Stop as step `b` (or at its own end, if
 //! sooner): what a rule that reads only the clock gets from the same walks.
+//!
+//! For rules this module does not know, `write_curves` writes each episode's Node Recall
+//! after every step as a JSON line (`essg-eval --curves`, `essg-learner --eval-only
+//! --curves`), and `replay_signals` adds, per state, what an explorer replaying the episode
+//! reads there (`policy::StopSignals`, the objects seen and their deficit): the data to fit
+//! and score a Stop of observed quantities offline, on any policy's walks
+//! (`scripts/stop-fit.py`).
 
+use crate::env::{Env, World};
 use crate::eval::FirstEpisode;
+use crate::policy::{Oracle, StopSignals};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// One way an episode can end: its length (steps, Stop included) and its Node Recall.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -195,6 +205,74 @@ pub fn report(label: &str, eps: &[FirstEpisode], budget: f64) -> Result<(String,
         b.at_step_length
     );
     Ok((line, b))
+}
+
+/// What an explorer's Stop rules read at one state of an episode, and what the graph holds
+/// there (observed quantities only).
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct StateSignals {
+    #[serde(flatten)]
+    pub explorer: StopSignals,
+    /// Objects the graph has seen (any visibility).
+    pub seen: u32,
+    /// Their summed deficit to tau, `max(0, tau - g)`.
+    pub deficit: f32,
+}
+
+/// Replays each episode from its start and actions, an explorer (frontier weight
+/// `frontier`, the world's frontier) acting at every state to keep its memory of the views
+/// and reading its `StopSignals` there, before the episode's own action is taken. The
+/// environment is deterministic: a replay that does not end as the episode did is an error.
+pub fn replay_signals(world: &Arc<World>, stage: u8, eps: &[FirstEpisode], frontier: f32, lookahead: bool) -> Result<Vec<Vec<StateSignals>>, String> {
+    let tables = world.reach_tables(world.cfg.action_space, stage);
+    let tau = world.cfg.graph.tau;
+    let mut out = Vec::with_capacity(eps.len());
+    for (i, e) in eps.iter().enumerate() {
+        let scene = world.scene_index(&e.stats.scene).ok_or_else(|| format!("episode {i}: the world has no scene {}", e.stats.scene))?;
+        let mut env = Env::new(Arc::clone(world), vec![scene], 0);
+        env.set_stage(stage);
+        env.reset_to(scene, e.start.0, e.start.1);
+        let mut explorer = Oracle::explorer(Arc::clone(&tables), frontier).with_lookahead(lookahead);
+        let mut sig = Vec::with_capacity(e.actions.len());
+        for (t, &act) in e.actions.iter().enumerate() {
+            explorer.act(&env);
+            let g = env.graph();
+            let n = world.scenes[scene].n_objects as u32;
+            let seen: Vec<u32> = (0..n).filter(|&o| g.is_seen(o)).collect();
+            let deficit = seen.iter().map(|&o| (tau - g.g[o as usize]).max(0.0)).sum();
+            let explorer = explorer.stop_signals(&env).ok_or("the explorer has no frontier")?;
+            sig.push(StateSignals { explorer, seen: seen.len() as u32, deficit });
+            let info = env.step(act).map_err(|e| format!("replaying episode {i}, step {}: {e}", t + 1))?;
+            if info.done && t + 1 != e.actions.len() {
+                return Err(format!("replaying episode {i} ended after {} of its {} steps", t + 1, e.actions.len()));
+            }
+        }
+        let r = env.episode_stats().node_recall;
+        if (r - e.stats.node_recall).abs() > 1e-6 {
+            return Err(format!("replaying episode {i} diverged: Node Recall {r} against {}", e.stats.node_recall));
+        }
+        out.push(sig);
+    }
+    Ok(out)
+}
+
+/// One JSON line per episode: the policy's label, the scene, the episode's index in it, its
+/// start pose, length, whether it ended by Stop, and its Node Recall after every step
+/// (`recall[t]` after `t` steps).
+/// With `signals` (`replay_signals`, one list per episode), each line also holds them.
+pub fn write_curves(w: &mut impl std::io::Write, label: &str, eps: &[FirstEpisode], signals: Option<&[Vec<StateSignals>]>) -> std::io::Result<()> {
+    let mut index = std::collections::HashMap::<&str, usize>::new();
+    for (i, e) in eps.iter().enumerate() {
+        let k = index.entry(e.stats.scene.as_str()).or_insert(0);
+        let mut line = serde_json::json!({"policy": label, "scene": e.stats.scene, "episode": *k, "start": [e.start.0, e.start.1], "length": e.stats.length, "stopped": e.stats.stopped, "recall": e.recall});
+        if let Some(sig) = signals.and_then(|s| s.get(i)) {
+            line["signals"] = serde_json::to_value(sig).map_err(std::io::Error::other)?;
+        }
+        *k += 1;
+        writeln!(w, "{line}")?;
+    }
+    w.flush()?;
+    Ok(())
 }
 
 #[cfg(test)]
