@@ -235,7 +235,13 @@ fn learned_trajectories(a: &TrajArgs) -> Result<()> {
     };
     let needs = essg_sim::obs::visual_needs(&p.net.cfg, &p.cache);
     let stage = p.card.stage;
-    let trajs = crate::traj::learned(&p.world, &p.cache, &p.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy)?;
+    // The run's `[stop]` rule ends the episodes as in its evaluation (none without a config).
+    let cfg = dir.join("config.toml");
+    let stop = match std::fs::read_to_string(&cfg) {
+        Ok(text) => essg_sim::rulestop::of_run_config(&text).with_context(|| format!("{}", cfg.display()))?.rule_stop(),
+        Err(_) => None,
+    };
+    let trajs = crate::traj::learned(&p.world, &p.cache, &p.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy, stop)?;
     let name = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf()).file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
     let title = format!(
         "{} — {name} block {} ({}, stage {stage}, {})",

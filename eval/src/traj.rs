@@ -125,8 +125,8 @@ pub fn replay(world: &Arc<World>, scene: usize, pos: u32, heading: u16, stage: u
 /// A replay that does not end as the actor's episode did is an error (the environment must
 /// be deterministic).
 #[allow(clippy::too_many_arguments)]
-pub fn learned(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, stage: u8, episodes: usize, seed: u64, greedy: bool) -> Result<Vec<Trajectory>> {
-    let acting = Acting { greedy, ..Acting::SAMPLED };
+pub fn learned(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, stage: u8, episodes: usize, seed: u64, greedy: bool, stop: Option<essg_net::rollout::RuleStop>) -> Result<Vec<Trajectory>> {
+    let acting = Acting { greedy, stop, ..Acting::SAMPLED };
     let firsts = first_episodes(world, cache, net, needs, scene, episodes, stage, seed, acting).map_err(anyhow::Error::msg)?;
     replayed(world, scene, stage, &firsts)
 }

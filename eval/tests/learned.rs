@@ -91,7 +91,7 @@ fn learned_checkpoint_map_has_a_path_per_episode() {
         let o = cmd.output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let text = std::fs::read_to_string(&out).unwrap();
-        let trajs = essg_eval::traj::learned(&t.world, &t.cache, &t.net, needs, scene, stage, 3, 5, greedy).unwrap();
+        let trajs = essg_eval::traj::learned(&t.world, &t.cache, &t.net, needs, scene, stage, 3, 5, greedy, None).unwrap();
         assert_eq!(trajs.len(), 3);
         let poses: usize = trajs.iter().map(|t| t.poses.len()).sum();
         // A path and a start ring per episode, a heading triangle per pose (start included).
@@ -108,6 +108,25 @@ fn learned_checkpoint_map_has_a_path_per_episode() {
         let mode = if greedy { "greedy" } else { "sampled" };
         assert!(text.contains("Proc0002") && text.contains("tiny-run block 0") && text.contains(mode), "title missing");
     }
+    // The run's `[stop]` rule ends the drawn episodes as its evaluation does: the explorer's
+    // clock at step 2 (the policy's own Stop may come sooner); a bad rule is refused by key.
+    let toml_path = run.join("config.toml");
+    let plain = std::fs::read_to_string(&toml_path).unwrap();
+    assert_eq!(plain.matches("rule = \"policy\"").count(), 1, "the resolved config's [stop]");
+    let with = |at: u32| plain.replace("rule = \"policy\"", &format!("rule = \"explorer\"\nat = {at}"));
+    std::fs::write(&toml_path, with(2)).unwrap();
+    let out = d.path().join("learned-stop.svg");
+    let o = bin().args(["plot", "trajectories", "--run"]).arg(&run).args(["--scene", "Proc0002", "--episodes", "3", "--seed", "5", "--out"]).arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.contains("length 1 ") || text.contains("length 2 "), "episodes of at most 2 steps");
+    assert!((3..=12).all(|n| !text.contains(&format!("length {n} "))), "no episode past the rule's step 2");
+    let free = essg_eval::traj::learned(&t.world, &t.cache, &t.net, needs, scene, stage, 3, 5, false, None).unwrap();
+    assert!(free.iter().any(|tr| tr.stats.length > 2), "without the rule some episode runs past step 2");
+    std::fs::write(&toml_path, with(0)).unwrap();
+    let o = bin().args(["plot", "trajectories", "--run"]).arg(&run).args(["--out"]).arg(&out).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("stop.at"), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::write(&toml_path, plain).unwrap();
     // --policy with --run, --greedy without it, and a folder without a run are refused.
     let out = d.path().join("x.svg");
     assert!(!bin().args(["plot", "trajectories", "--run"]).arg(&run).args(["--policy", "oracle", "--out"]).arg(&out).output().unwrap().status.success());

@@ -369,66 +369,8 @@ impl Default for DistConfig {
     }
 }
 
-/// How the policy's episodes end in evaluation (an option beyond the paper): `rule =
-/// "policy"` (the default) by the policy's own Stop head alone; `rule = "explorer"` also where
-/// the explorer's Stop rule, run on the policy's own episode, stops (`rollout::RuleStop`: an
-/// explorer of frontier weight `frontier` and look-ahead `lookahead` follows the episode, its
-/// memory fed by the views of the policy's poses, and stops by `policy::StopRule` over what
-/// it has observed: below the two-step score `below`, unless its walk offers a gain per move
-/// of `rate * (steps / 25)^rise` or its edges hold the worth `left`; or as step `at`).
-/// Training episodes are not affected: they run to the budget or the Stop head.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct StopConfig {
-    /// `policy` or `explorer`.
-    pub rule: String,
-    pub frontier: f64,
-    pub lookahead: bool,
-    pub below: Option<f64>,
-    pub rate: Option<f64>,
-    pub rise: f64,
-    pub left: Option<f64>,
-    pub at: Option<u32>,
-}
-
-impl Default for StopConfig {
-    fn default() -> Self {
-        StopConfig { rule: "policy".into(), frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, below: None, rate: None, rise: 0.0, left: None, at: None }
-    }
-}
-
-impl StopConfig {
-    /// The explorer's rule, `None` with `rule = "policy"`.
-    pub fn rule_stop(&self) -> Option<essg_net::rollout::RuleStop> {
-        (self.rule == "explorer").then(|| essg_net::rollout::RuleStop {
-            rule: essg_sim::policy::StopRule { below: self.below.map(|x| x as f32), rate: self.rate.map(|x| x as f32), rise: self.rise as f32, left: self.left.map(|x| x as f32), at: self.at },
-            frontier: self.frontier as f32,
-            lookahead: self.lookahead,
-        })
-    }
-
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        match self.rule.as_str() {
-            "policy" => {
-                if self.below.is_some() || self.rate.is_some() || self.left.is_some() || self.at.is_some() || self.rise != 0.0 {
-                    return Err(ConfigError::invalid("stop.rule", "\"policy\" ends episodes by the Stop head alone: set rule = \"explorer\" for below, rate, rise, left or at"));
-                }
-            }
-            "explorer" => {
-                if !(self.frontier >= 0.0 && self.frontier <= 1.0) {
-                    return Err(ConfigError::invalid("stop.frontier", "must be between 0 and 1"));
-                }
-                if self.below.is_none() && self.at.is_none() {
-                    return Err(ConfigError::invalid("stop.rule", "\"explorer\" needs below or at: without either the explorer stops only where no reachable pose adds anything"));
-                }
-                let r = self.rule_stop().expect("the explorer's rule");
-                r.rule.validate(|f| format!("stop.{f}"))?;
-            }
-            other => return Err(ConfigError::invalid("stop.rule", format!("{other:?}: use policy or explorer"))),
-        }
-        Ok(())
-    }
-}
+/// `[stop]`: how evaluation episodes end (`essg_sim::rulestop`).
+pub use essg_sim::rulestop::StopConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -719,19 +719,8 @@ impl Acting {
     pub const SAMPLED: Acting = Acting { greedy: false, temperature: 1.0, stop: None };
 }
 
-/// The explorer's Stop rule on the policy's own episode (`[stop] rule = "explorer"`): an
-/// explorer (`Oracle::explorer`, frontier weight `frontier`, look-ahead `lookahead`, the
-/// world's frontier) follows each env, its memory fed by the views of the policy's own
-/// poses, and where its rule (`policy::StopRule`) would stop the policy's action is Stop.
-/// Its inputs are what the agent has observed (the views its poses showed, the objects its
-/// graph has seen); where it walks on, the policy's own action is taken (its Stop head
-/// included).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RuleStop {
-    pub rule: essg_sim::policy::StopRule,
-    pub frontier: f32,
-    pub lookahead: bool,
-}
+/// The explorer's Stop rule on a policy's own episode (`essg_sim::rulestop`).
+pub use essg_sim::rulestop::RuleStop;
 
 /// A learned policy in the evaluation loop (`essg_sim::eval::first_episodes`): the rollout
 /// actor's envs, observations, recurrent state and sampling, without recording a block.

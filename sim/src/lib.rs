@@ -35,6 +35,7 @@ pub mod procgen;
 pub mod relations;
 pub mod render;
 pub mod reward;
+pub mod rulestop;
 pub mod scene;
 pub mod sources;
 pub mod stagnation;
