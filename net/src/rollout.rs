@@ -766,10 +766,9 @@ impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
     fn act(&mut self, live: &[bool]) -> Result<Vec<Action>, NetError> {
         let (net, cache, masks, all) = (self.net, self.cache, &self.masks, &self.all);
         let mut actions = tch::no_grad(|| self.actor.decide(net, cache, masks, all)).map(|d| d.actions)?;
+        let stop = self.net.space.stop();
         for (k, explorer) in self.stoppers.iter_mut().enumerate() {
-            let env = &self.actor.envs[k];
-            let stop = env.world().cfg.action_space.stop();
-            if live[k] && explorer.act(env) == stop {
+            if live[k] && explorer.act(&self.actor.envs[k]) == stop {
                 actions[k] = stop;
             }
         }

@@ -492,10 +492,21 @@ impl Oracle {
     pub fn stop_signals(&mut self, env: &Env) -> Option<StopSignals> {
         let world = Arc::clone(env.world());
         let s = &world.scenes[env.scene()];
-        let left = self.explore.as_ref()?.seen.edge_left(&world.views[env.scene()], s);
+        let left = self.worth_left(env, s)?;
+        Some(StopSignals { best: self.last_best.unwrap_or(0.0), walk: self.walk_rate(env, s).unwrap_or(0.0), left })
+    }
+
+    /// The walk's best gain per move over every reachable pose (`walk_best`; `None`: no pose
+    /// gains anything).
+    fn walk_rate(&mut self, env: &Env, s: &EnvScene) -> Option<f32> {
         let reach = self.reach(env, env.scene());
-        let walk = walk_best(s, &reach, env.position(), env.heading(), |p, h| self.gain(env, s, &[(p, h)])).map_or(0.0, |(v, _, _)| v);
-        Some(StopSignals { best: self.last_best.unwrap_or(0.0), walk, left })
+        walk_best(s, &reach, env.position(), env.heading(), |p, h| self.gain(env, s, &[(p, h)])).map(|(v, _, _)| v)
+    }
+
+    /// The worth the explorer's edges still hold that some pose can show
+    /// (`Shown::edge_left`; `None` for the oracle).
+    fn worth_left(&self, env: &Env, s: &EnvScene) -> Option<f32> {
+        self.explore.as_ref().map(|f| f.seen.edge_left(&env.world().views[env.scene()], s))
     }
 
     /// Whether the explorer's `StopRule` ends the episode here, `best` its best motion's
@@ -512,13 +523,12 @@ impl Oracle {
         }
         if let Some(r) = rule.rate {
             let r = r * (env.steps().max(1) as f32 / RISE_PIVOT).powf(rule.rise);
-            let reach = self.reach(env, env.scene());
-            if walk_best(s, &reach, env.position(), env.heading(), |p, h| self.gain(env, s, &[(p, h)])).is_some_and(|(v, _, _)| v >= r) {
+            if self.walk_rate(env, s).is_some_and(|v| v >= r) {
                 return false;
             }
         }
-        if let (Some(a), Some(f)) = (rule.left, &self.explore) {
-            if f.seen.edge_left(&env.world().views[env.scene()], s) >= a {
+        if let Some(a) = rule.left {
+            if self.worth_left(env, s).is_some_and(|w| w >= a) {
                 return false;
             }
         }

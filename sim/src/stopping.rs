@@ -20,7 +20,7 @@
 //! --curves`), and `replay_signals` adds, per state, what an explorer replaying the episode
 //! reads there (`policy::StopSignals`, the objects seen and their deficit): the data to fit
 //! and score a Stop of observed quantities offline, on any policy's walks
-//! (`scripts/stop-fit.py`).
+//! (`scripts/stop-fit.sh`, `scripts/stop_fit.py`).
 
 use crate::env::{Env, World};
 use crate::eval::FirstEpisode;
@@ -229,6 +229,7 @@ pub fn replay_signals(world: &Arc<World>, stage: u8, eps: &[FirstEpisode], front
     let mut out = Vec::with_capacity(eps.len());
     for (i, e) in eps.iter().enumerate() {
         let scene = world.scene_index(&e.stats.scene).ok_or_else(|| format!("episode {i}: the world has no scene {}", e.stats.scene))?;
+        let objects = world.scenes[scene].n_objects as u32;
         let mut env = Env::new(Arc::clone(world), vec![scene], 0);
         env.set_stage(stage);
         env.reset_to(scene, e.start.0, e.start.1);
@@ -237,11 +238,9 @@ pub fn replay_signals(world: &Arc<World>, stage: u8, eps: &[FirstEpisode], front
         for (t, &act) in e.actions.iter().enumerate() {
             explorer.act(&env);
             let g = env.graph();
-            let n = world.scenes[scene].n_objects as u32;
-            let seen: Vec<u32> = (0..n).filter(|&o| g.is_seen(o)).collect();
-            let deficit = seen.iter().map(|&o| (tau - g.g[o as usize]).max(0.0)).sum();
+            let (seen, deficit) = (0..objects).filter(|&o| g.is_seen(o)).fold((0, 0.0), |(n, d), o| (n + 1, d + (tau - g.g[o as usize]).max(0.0)));
             let explorer = explorer.stop_signals(&env).ok_or("the explorer has no frontier")?;
-            sig.push(StateSignals { explorer, seen: seen.len() as u32, deficit });
+            sig.push(StateSignals { explorer, seen, deficit });
             let info = env.step(act).map_err(|e| format!("replaying episode {i}, step {}: {e}", t + 1))?;
             if info.done && t + 1 != e.actions.len() {
                 return Err(format!("replaying episode {i} ended after {} of its {} steps", t + 1, e.actions.len()));
