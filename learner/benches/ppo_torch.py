@@ -4,7 +4,7 @@
 The Rust benchmark writes one real block (observations as tensors, actions, advantages,
 returns, old log-probs and values, recurrent state) to a safetensors file and runs this
 script on it; the script builds the same architecture (the `small` or `paper` preset of
-sim/src/netconfig.rs) and times the same update: K = 4 epochs of full-batch recurrent
+common/sim/src/netconfig.rs) and times the same update: K = 4 epochs of full-batch recurrent
 replay with the clipped surrogate, clipped value loss, entropy over the admissible actions,
 the collision BCE on translation steps, global-norm clipping and Adam. It prints
 `ppo_update_seconds_per_block_pytorch_<preset>: S s`.

@@ -1,4 +1,4 @@
-//! The motion scorer's MLP (net/src/model.rs, `MotionScorer`: per state and motion, 6
+//! The motion scorer's MLP (common/net/src/model.rs, `MotionScorer`: per state and motion, 6
 //! inputs -> `SCORER_HIDDEN` -> 1) forward and backward over one PPO minibatch of 640 states
 //! x 504 motions, through the model's own `model::in_pieces`: the states in pieces of
 //! `rows`, each piece linear, ReLU, linear, the scores concatenated, then one backward. Its

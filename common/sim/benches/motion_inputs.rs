@@ -23,7 +23,7 @@ fn main() {
     rayon::ThreadPoolBuilder::new().num_threads(1).build_global().ok();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("bench.lmdb");
-    let kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens");
+    let kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ithor-kitchens/kitchens");
     let real = kitchens.exists();
     let (label, scenes) = if real {
         ("ithor30", sources::load_layouts(&kitchens, &sources::parse_scene_list("1-30").unwrap()).unwrap())

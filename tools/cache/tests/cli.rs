@@ -8,7 +8,7 @@ fn bin() -> Command {
 }
 
 fn kitchens() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens")
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ithor-kitchens/kitchens")
 }
 
 #[test]

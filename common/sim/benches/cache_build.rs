@@ -19,7 +19,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn main() {
     let dir = tempfile::tempdir().unwrap();
-    let kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens");
+    let kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ithor-kitchens/kitchens");
     let scenes = if kitchens.exists() {
         sources::load_layouts(&kitchens, &sources::parse_scene_list("1-3").unwrap()).unwrap()
     } else {

@@ -32,7 +32,7 @@ pub struct EvalArgs {
     /// Policies to evaluate: `random`, `oracle`, `explorer` (comma separated).
     #[arg(long, default_value = "random,oracle")]
     pub policy: String,
-    /// The explorer's weight of the frontier: of one unseen floor or edge cell in view (`sim/src/frontier.rs`).
+    /// The explorer's weight of the frontier: of one unseen floor or edge cell in view (`common/sim/src/frontier.rs`).
     #[arg(long, default_value_t = essg_sim::policy::EXPLORER_FRONTIER)]
     pub frontier: f32,
     /// The oracle and the explorer score each motion by its own gain only, without the best

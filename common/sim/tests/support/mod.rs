@@ -10,11 +10,11 @@ use std::path::{Path, PathBuf};
 /// The shared real kitchens (CI and every developer machine have `../shared` beside the
 /// checkout).
 pub fn kitchens_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ithor-kitchens/kitchens")
 }
 
 pub fn data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ithor-kitchens")
 }
 
 pub fn kitchen(n: u32) -> Scene {

@@ -6,7 +6,7 @@ use std::path::Path;
 
 #[test]
 fn cache_configs_parse_and_match_the_presets() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/cache");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/cache");
     let mut n = 0;
     for e in std::fs::read_dir(&dir).unwrap() {
         let p = e.unwrap().path();
