@@ -13,7 +13,11 @@ pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable");
     // target/<profile>/deps/<test> -> target/<profile>/<name>
     let p = exe.parent().and_then(Path::parent).expect("target folder").join(name);
-    assert!(p.exists(), "{} is missing: build the workspace first: cargo test --release --workspace --no-run (scripts/test.sh does)", p.display());
+    assert!(
+        p.exists(),
+        "{} is missing: build the workspace first: cargo test --release --workspace --no-run (scripts/test.sh does)",
+        p.display()
+    );
     p
 }
 

@@ -12,23 +12,27 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use essg_sim::cache::Cache;
-use essg_sim::env::{World, MAX_ENVS};
-use essg_proto::keys::{ActorId, Keys, RunId};
-use essg_net::{visual_needs, params, PolicyNet};
 use essg_net::rollout::{Actor, ChunkHeader};
+use essg_net::{params, visual_needs, PolicyNet};
+use essg_proto::keys::{ActorId, Keys, RunId};
 use essg_proto::signal::{on_stop, stop_flag};
 use essg_proto::transport::{open_session, ConnectArgs, TransportConfig};
 use essg_proto::wire::{self, ActorSpec, JoinReply, JoinRequest, MsgKind, Weights};
-use std::path::PathBuf;
+use essg_sim::cache::Cache;
+use essg_sim::env::{World, MAX_ENVS};
 use std::collections::VecDeque;
+use std::path::PathBuf;
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 use tch::{nn, Device};
 use zenoh::Wait;
 
 #[derive(Parser, Debug, Clone)]
-#[command(name = "essg-actor", version, about = "Steps a batch of cached ESSG environments with the learner's latest policy and publishes rollout chunks over Zenoh")]
+#[command(
+    name = "essg-actor",
+    version,
+    about = "Steps a batch of cached ESSG environments with the learner's latest policy and publishes rollout chunks over Zenoh"
+)]
 pub struct ActorArgs {
     /// Environments stepped in one batch.
     #[arg(long, default_value_t = 16)]
@@ -93,7 +97,10 @@ fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &ActorId, inst
     let cache = Cache::open(cache_path)?;
     let world = World::new(&cache, spec.env.clone())?;
     let names = essg_sim::sources::parse_scene_list(&spec.train_scenes).map_err(anyhow::Error::msg)?;
-    let pool = names.iter().map(|n| world.scene_index(n).with_context(|| format!("train scene {n} is not in {}", cache_path.display()))).collect::<Result<Vec<_>>>()?;
+    let pool = names
+        .iter()
+        .map(|n| world.scene_index(n).with_context(|| format!("train scene {n} is not in {}", cache_path.display())))
+        .collect::<Result<Vec<_>>>()?;
     let vs = nn::VarStore::new(Device::Cpu);
     let net = PolicyNet::new(&vs.root(), &spec.net, spec.env.action_space, cache.meta.feature_dim as i64);
     let needs = visual_needs(&spec.net, &cache);
@@ -210,7 +217,13 @@ impl Loop<'_> {
     fn send_join(&mut self, hash: String, built: Option<Joined>) -> Result<()> {
         self.attempts += 1;
         let n = self.attempts;
-        let req = JoinRequest { run: self.a.run_id.to_string(), actor: self.id.clone(), host: host_name(), envs: self.a.envs as u32, cache_hash: hash };
+        let req = JoinRequest {
+            run: self.a.run_id.to_string(),
+            actor: self.id.clone(),
+            host: host_name(),
+            envs: self.a.envs as u32,
+            cache_hash: hash,
+        };
         let (tx, done, limit) = (self.tx.clone(), OnDrop(self.tx.clone(), n), self.limit);
         self.session
             .get(self.keys.join())
@@ -219,7 +232,8 @@ impl Loop<'_> {
             .callback(move |reply| {
                 let _keep = &done;
                 let r = match reply.result() {
-                    Ok(sample) => wire::decode::<JoinReply>(MsgKind::JoinReply, &sample.payload().to_bytes(), limit).map_err(|e| format!("join reply: {e}")),
+                    Ok(sample) => wire::decode::<JoinReply>(MsgKind::JoinReply, &sample.payload().to_bytes(), limit)
+                        .map_err(|e| format!("join reply: {e}")),
                     Err(e) => Err(format!("answered with an error: {:?}", e.payload().try_to_string())),
                 };
                 let _ = tx.send(Event::JoinReply(n, r));
@@ -279,10 +293,20 @@ impl Loop<'_> {
         } else {
             let run = &self.a.run_id;
             if self.a.wait_timeout > 0 && now.duration_since(self.waiting_since) > Duration::from_secs(self.a.wait_timeout) {
-                bail!("no learner of run {run} answered within --wait-timeout {} s at {:?}: {}", self.a.wait_timeout, self.connect, link_state(self.session, run));
+                bail!(
+                    "no learner of run {run} answered within --wait-timeout {} s at {:?}: {}",
+                    self.a.wait_timeout,
+                    self.connect,
+                    link_state(self.session, run)
+                );
             }
             if self.logged_wait.is_none_or(|t| now.duration_since(t) > Duration::from_secs(10)) {
-                eprintln!("essg-actor {}: waiting for the learner of run {run} at {:?}: {}", self.id, self.connect, link_state(self.session, run));
+                eprintln!(
+                    "essg-actor {}: waiting for the learner of run {run} at {:?}: {}",
+                    self.id,
+                    self.connect,
+                    link_state(self.session, run)
+                );
                 self.logged_wait = Some(now);
             }
         }
@@ -298,7 +322,8 @@ impl Loop<'_> {
         if !self.learner_up {
             next = next.min(Duration::from_secs(10).saturating_sub(self.logged_wait.map(|t| t.elapsed()).unwrap_or_default()));
             if self.a.wait_timeout > 0 {
-                next = next.min(Duration::from_secs(self.a.wait_timeout).saturating_sub(self.waiting_since.elapsed()) + Duration::from_millis(10));
+                next = next
+                    .min(Duration::from_secs(self.a.wait_timeout).saturating_sub(self.waiting_since.elapsed()) + Duration::from_millis(10));
             }
         } else if self.must_join && self.joining.is_none() {
             next = next.min(self.retry_at.saturating_duration_since(now));
@@ -333,7 +358,13 @@ impl Loop<'_> {
     /// Steps one chunk and publishes it. Events that arrive meanwhile go to `deferred`,
     /// except (asynchronous mode) newer weights of the same stage, swapped in between steps
     /// (the chunk carries its oldest version, so its lag is never understated).
-    fn make_chunk(&mut self, v: u64, rx: &mpsc::Receiver<Event>, deferred: &mut VecDeque<Event>, publisher: &zenoh::pubsub::Publisher<'_>) -> Result<()> {
+    fn make_chunk(
+        &mut self,
+        v: u64,
+        rx: &mpsc::Receiver<Event>,
+        deferred: &mut VecDeque<Event>,
+        publisher: &zenoh::pubsub::Publisher<'_>,
+    ) -> Result<()> {
         let t0 = Instant::now();
         let (synchronous, stage, limit) = (self.synchronous, self.stage, self.limit);
         let (run, id) = (&self.a.run_id, &self.id);
@@ -352,10 +383,12 @@ impl Loop<'_> {
             }
             let Some(bytes) = held.take() else { return };
             match decode_weights(&bytes, limit, run) {
-                Ok(w) if w.learner_instance == *instance && w.stage == stage && swapped.is_some_and(|s| w.version > s) => match params::import(vs, &w.tensors) {
-                    Ok(()) => swapped = Some(w.version),
-                    Err(e) => swap_err = Some(format!("weights version {}: {e}", w.version)),
-                },
+                Ok(w) if w.learner_instance == *instance && w.stage == stage && swapped.is_some_and(|s| w.version > s) => {
+                    match params::import(vs, &w.tensors) {
+                        Ok(()) => swapped = Some(w.version),
+                        Err(e) => swap_err = Some(format!("weights version {}: {e}", w.version)),
+                    }
+                }
                 // Another stage or learner: left for the chunk boundary.
                 Ok(_) => held = Some(bytes),
                 Err(e) => eprintln!("essg-actor {id}: refused a weights message: {e}"),
@@ -412,7 +445,10 @@ pub fn run(a: ActorArgs) -> Result<()> {
         eprintln!("essg-actor {id}: stopped before connecting");
         return Ok(());
     };
-    let zerr = |what: &str| { let w = what.to_string(); move |e: zenoh::Error| anyhow::anyhow!("{w}: {e}") };
+    let zerr = |what: &str| {
+        let w = what.to_string();
+        move |e: zenoh::Error| anyhow::anyhow!("{w}: {e}")
+    };
     let (tx, rx) = mpsc::channel::<Event>();
     let t = tx.clone();
     on_stop(move || {
@@ -437,7 +473,11 @@ pub fn run(a: ActorArgs) -> Result<()> {
         })
         .wait()
         .map_err(zerr("weights subscriber"))?;
-    let publisher = session.declare_publisher(keys.rollout(&id)).congestion_control(zenoh::qos::CongestionControl::Block).wait().map_err(zerr("rollout publisher"))?;
+    let publisher = session
+        .declare_publisher(keys.rollout(&id))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .map_err(zerr("rollout publisher"))?;
 
     let now = Instant::now();
     let mut l = Loop {

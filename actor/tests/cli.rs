@@ -31,7 +31,11 @@ fn bad_arguments_are_refused_by_name() {
 #[test]
 fn sigterm_stops_an_actor_waiting_for_its_learner() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let mut c = actor().args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--id", "lonely"]).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let mut c = actor()
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--id", "lonely"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     // It prints this line once its signal handler is installed.
     let mut err = std::io::BufReader::new(c.stderr.take().unwrap());
     let mut line = String::new();

@@ -6,15 +6,15 @@
 //! paper's 224 px only changes the CNN cost). Uses FloorPlan1-3 of ../shared.
 //! Run: `cargo bench -p essg-learner --bench learner`.
 
-use essg_sim::actions::ActionSpace;
-use essg_sim::cache::{build_cache, Cache, CacheParams};
-use essg_sim::env::{EnvConfig, World};
-use essg_net::{visual_needs, NetConfig, PolicyNet};
-use essg_sim::sources;
 use essg_learner::adam::Adam;
 use essg_learner::config::PpoConfig;
 use essg_learner::rollout::Actor;
 use essg_learner::updates::ppo_update;
+use essg_net::{visual_needs, NetConfig, PolicyNet};
+use essg_sim::actions::ActionSpace;
+use essg_sim::cache::{build_cache, Cache, CacheParams};
+use essg_sim::env::{EnvConfig, World};
+use essg_sim::sources;
 use std::path::Path;
 use std::time::Instant;
 use tch::{nn, Device};
@@ -53,7 +53,15 @@ fn export_block(blk: &essg_learner::rollout::Block, cache: &Cache, needs: essg_n
         ("b".into(), Tensor::from_slice(&[blk.b as i64])),
     ];
     for (p, g) in [("lssg", &o.lssg), ("gssg", &o.gssg)] {
-        for (k, t) in [("node_type", &g.node_type), ("node_feat", &g.node_feat), ("node_graph", &g.node_graph), ("src", &g.src), ("dst", &g.dst), ("rel", &g.rel), ("edge_graph", &g.edge_graph)] {
+        for (k, t) in [
+            ("node_type", &g.node_type),
+            ("node_feat", &g.node_feat),
+            ("node_graph", &g.node_graph),
+            ("src", &g.src),
+            ("dst", &g.dst),
+            ("rel", &g.rel),
+            ("edge_graph", &g.edge_graph),
+        ] {
             named.push((format!("{p}.{k}"), t.shallow_clone()));
         }
     }
@@ -106,7 +114,13 @@ fn main() {
             let file = dir.path().join(format!("block-{name}.safetensors"));
             export_block(&blk, &cache, needs, &file);
             let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/ppo_torch.py");
-            let out = std::process::Command::new(&py).arg(&script).arg(&file).arg(name).arg(threads.to_string()).output().expect("running the PyTorch benchmark");
+            let out = std::process::Command::new(&py)
+                .arg(&script)
+                .arg(&file)
+                .arg(name)
+                .arg(threads.to_string())
+                .output()
+                .expect("running the PyTorch benchmark");
             let text = String::from_utf8_lossy(&out.stdout);
             print!("{text}");
             if let Some(torch_secs) = text.lines().find_map(|l| l.split(": ").nth(1)?.trim_end_matches(" s").parse::<f64>().ok()) {

@@ -117,7 +117,11 @@ pub fn load_named(run: &Path, name: &str) -> Result<Checkpoint, TrainError> {
     let d = run.join("checkpoints").join(name);
     if !d.is_dir() {
         let have = stored::checkpoint_names(&run.join("checkpoints")).unwrap_or_default();
-        return Err(TrainError::mismatch(format!("{}: no such checkpoint (the run has {})", d.display(), if have.is_empty() { "none".into() } else { have.join(", ") })));
+        return Err(TrainError::mismatch(format!(
+            "{}: no such checkpoint (the run has {})",
+            d.display(),
+            if have.is_empty() { "none".into() } else { have.join(", ") }
+        )));
     }
     stored::verify(&d)?;
     load_dir(&d)
@@ -125,7 +129,8 @@ pub fn load_named(run: &Path, name: &str) -> Result<Checkpoint, TrainError> {
 
 fn load_dir(d: &Path) -> Result<Checkpoint, TrainError> {
     let sp = d.join("state.json");
-    let state: TrainerState = serde_json::from_slice(&std::fs::read(&sp).map_err(|e| io(&sp, e))?).map_err(|e| io(&sp, format!("not a trainer state: {e}")))?;
+    let state: TrainerState =
+        serde_json::from_slice(&std::fs::read(&sp).map_err(|e| io(&sp, e))?).map_err(|e| io(&sp, format!("not a trainer state: {e}")))?;
     let read = |f: &str| -> Result<Vec<(String, Tensor)>, TrainError> {
         let p = d.join(f);
         if p.exists() {
@@ -136,7 +141,13 @@ fn load_dir(d: &Path) -> Result<Checkpoint, TrainError> {
     };
     let ap = d.join("actor.msgpack");
     let actor_state = std::fs::read(&ap).map_err(|e| io(&ap, e))?;
-    Ok(Checkpoint { state, actor_state, weights: d.join(stored::WEIGHTS), optim: read("optim.safetensors")?, actor: read("actor.safetensors")? })
+    Ok(Checkpoint {
+        state,
+        actor_state,
+        weights: d.join(stored::WEIGHTS),
+        optim: read("optim.safetensors")?,
+        actor: read("actor.safetensors")?,
+    })
 }
 
 #[cfg(test)]

@@ -3,9 +3,9 @@
 //! reason of any refusal. The resolved config is written into the run folder.
 
 use crate::curriculum::CurriculumConfig;
+use essg_net::NetConfig;
 use essg_sim::env::{EnvConfig, MAX_ENVS};
 use essg_sim::error::ConfigError;
-use essg_net::NetConfig;
 use essg_sim::expert::ExpertConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -173,7 +173,19 @@ pub struct TeacherConfig {
 
 impl Default for TeacherConfig {
     fn default() -> Self {
-        TeacherConfig { kind: "none".into(), coef: 1.0, final_coef: 0.0, decay_blocks: 100, temperature: 0.0, frontier: essg_sim::policy::EXPLORER_FRONTIER as f64, lookahead: true, stop: true, stop_below: None, stop_at: None, clone_blocks: 0 }
+        TeacherConfig {
+            kind: "none".into(),
+            coef: 1.0,
+            final_coef: 0.0,
+            decay_blocks: 100,
+            temperature: 0.0,
+            frontier: essg_sim::policy::EXPLORER_FRONTIER as f64,
+            lookahead: true,
+            stop: true,
+            stop_below: None,
+            stop_at: None,
+            clone_blocks: 0,
+        }
     }
 }
 
@@ -223,7 +235,13 @@ impl TeacherConfig {
             return Err(ConfigError::invalid("teacher.temperature", "must be between 0 and 10"));
         }
         // Both are the explorer's own Stop, labelled only where the Stop head is taught.
-        let set = if self.stop_below.is_some() { Some("teacher.stop_below") } else if self.stop_at.is_some() { Some("teacher.stop_at") } else { None };
+        let set = if self.stop_below.is_some() {
+            Some("teacher.stop_below")
+        } else if self.stop_at.is_some() {
+            Some("teacher.stop_at")
+        } else {
+            None
+        };
         if let Some(key) = set.filter(|_| self.kind != "explorer" || !self.stop) {
             return Err(ConfigError::invalid(key, "is the explorer's Stop: needs kind = \"explorer\" and stop = true"));
         }
@@ -236,10 +254,16 @@ impl TeacherConfig {
             return Err(ConfigError::invalid("teacher.stop_at", format!("{at}: use a step from 1 to 1000")));
         }
         if self.clone_blocks > 0 && !self.enabled() {
-            return Err(ConfigError::invalid("teacher.clone_blocks", "clones a teacher's episodes: set teacher.kind to oracle or explorer"));
+            return Err(ConfigError::invalid(
+                "teacher.clone_blocks",
+                "clones a teacher's episodes: set teacher.kind to oracle or explorer",
+            ));
         }
         if self.clone_blocks > 0 && self.coef <= 0.0 {
-            return Err(ConfigError::invalid("teacher.clone_blocks", "the cloning blocks weigh the imitation by teacher.coef: set it above 0"));
+            return Err(ConfigError::invalid(
+                "teacher.clone_blocks",
+                "the cloning blocks weigh the imitation by teacher.coef: set it above 0",
+            ));
         }
         if self.clone_blocks > 1_000_000 {
             return Err(ConfigError::invalid("teacher.clone_blocks", "must be at most 1000000"));
@@ -523,13 +547,19 @@ impl RunConfig {
         self.teacher.validate()?;
         self.stop.validate()?;
         if self.data.train_procgen > 0 && self.data.procgen > 0 {
-            return Err(inv("data.train_procgen", "adds procedural kitchens to a cache of layouts; this cache is procedural already (data.procgen)"));
+            return Err(inv(
+                "data.train_procgen",
+                "adds procedural kitchens to a cache of layouts; this cache is procedural already (data.procgen)",
+            ));
         }
         if self.data.train_procgen > 10_000 {
             return Err(inv("data.train_procgen", "must be at most 10000"));
         }
         if self.data.train_procgen > 0 && self.distributed.actors != ActorsMode::Local {
-            return Err(inv("data.train_procgen", "the extra training kitchens are drawn by the in-process actor: use distributed.actors = \"local\""));
+            return Err(inv(
+                "data.train_procgen",
+                "the extra training kitchens are drawn by the in-process actor: use distributed.actors = \"local\"",
+            ));
         }
         if self.teacher.enabled() && self.distributed.actors != ActorsMode::Local {
             return Err(inv("teacher.kind", "the oracle teacher labels the in-process actor's states: use distributed.actors = \"local\""));
@@ -549,7 +579,12 @@ impl RunConfig {
         essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r.0))?;
         let eval_scenes = essg_sim::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r.0))?;
         if let Some((key, n)) = self.env.ego.label_leak(&eval_scenes) {
-            return Err(inv(&format!("env.ego.{key}"), &format!("{n} is an evaluation scene (data.eval_scenes): the frontier would read the labels of the scenes it is evaluated on")));
+            return Err(inv(
+                &format!("env.ego.{key}"),
+                &format!(
+                    "{n} is an evaluation scene (data.eval_scenes): the frontier would read the labels of the scenes it is evaluated on"
+                ),
+            ));
         }
         Ok(())
     }

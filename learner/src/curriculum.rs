@@ -52,8 +52,16 @@ impl Default for CurriculumConfig {
     fn default() -> Self {
         // The paper's table; `stages` from its stage table (16 / 48 / 160 / 504 motions).
         CurriculumConfig {
-            enabled: false, min_stage_blocks: 50, window: 50, recent: 10, threshold: 0.02,
-            backstop_blocks: 250, entropy_boost: 2.0, boost_blocks: 20, ema_alpha: 0.2, stages: 4,
+            enabled: false,
+            min_stage_blocks: 50,
+            window: 50,
+            recent: 10,
+            threshold: 0.02,
+            backstop_blocks: 250,
+            entropy_boost: 2.0,
+            boost_blocks: 20,
+            ema_alpha: 0.2,
+            stages: 4,
         }
     }
 }
@@ -206,13 +214,21 @@ impl Curriculum {
     }
 
     /// The stage for the next block (1..=`stages`).
-    pub fn stage(&self) -> u8 { self.stage }
+    pub fn stage(&self) -> u8 {
+        self.stage
+    }
     /// The configuration this curriculum runs with.
-    pub fn config(&self) -> &CurriculumConfig { &self.cfg }
+    pub fn config(&self) -> &CurriculumConfig {
+        &self.cfg
+    }
     /// Blocks ended in the current stage.
-    pub fn blocks_in_stage(&self) -> u32 { self.blocks_in_stage }
+    pub fn blocks_in_stage(&self) -> u32 {
+        self.blocks_in_stage
+    }
     /// All promotions so far, oldest first.
-    pub fn promotions(&self) -> &[Promotion] { &self.promotions }
+    pub fn promotions(&self) -> &[Promotion] {
+        &self.promotions
+    }
 
     /// The entropy coefficient for the next block: `base`, except `k` blocks after a
     /// promotion with `k < boost_blocks`, where it is `base * (boost + (1 - boost) k / boost_blocks)`
@@ -313,11 +329,18 @@ mod tests {
         assert!(d.validate().is_ok());
         type Edit = fn(&mut CurriculumConfig);
         let bad: [(Edit, &str); 12] = [
-            (|c| c.recent = 50, "recent"), (|c| c.recent = 0, "recent"), (|c| c.window = 0, "window"),
-            (|c| c.ema_alpha = 0.0, "ema_alpha"), (|c| c.ema_alpha = 1.5, "ema_alpha"),
-            (|c| c.ema_alpha = f64::NAN, "ema_alpha"), (|c| c.threshold = f64::NAN, "threshold"),
-            (|c| c.threshold = 0.0, "threshold"), (|c| c.stages = 5, "stages"), (|c| c.stages = 0, "stages"),
-            (|c| c.min_stage_blocks = 300, "min_stage_blocks"), (|c| c.entropy_boost = 0.5, "entropy_boost"),
+            (|c| c.recent = 50, "recent"),
+            (|c| c.recent = 0, "recent"),
+            (|c| c.window = 0, "window"),
+            (|c| c.ema_alpha = 0.0, "ema_alpha"),
+            (|c| c.ema_alpha = 1.5, "ema_alpha"),
+            (|c| c.ema_alpha = f64::NAN, "ema_alpha"),
+            (|c| c.threshold = f64::NAN, "threshold"),
+            (|c| c.threshold = 0.0, "threshold"),
+            (|c| c.stages = 5, "stages"),
+            (|c| c.stages = 0, "stages"),
+            (|c| c.min_stage_blocks = 300, "min_stage_blocks"),
+            (|c| c.entropy_boost = 0.5, "entropy_boost"),
         ];
         for (f, key) in bad {
             let mut c = on();
@@ -455,7 +478,11 @@ mod tests {
         for _ in 0..200 {
             let mut pick = |scale: f64| -> f64 {
                 let u = rng.next();
-                if u < 0.3 { specials[(u * 100.0) as usize % specials.len()] } else { (u - 0.5) * scale }
+                if u < 0.3 {
+                    specials[(u * 100.0) as usize % specials.len()]
+                } else {
+                    (u - 0.5) * scale
+                }
             };
             let random = CurriculumConfig {
                 enabled: pick(1.0) > -0.2,
@@ -472,7 +499,8 @@ mod tests {
             let cfg = if pick(1.0) < 0.0 { on() } else { random };
             let mut c = Curriculum::new(cfg.clone());
             for b in 0..400u64 {
-                let s = (pick(1.0) > -0.35).then(|| BlockStats { score: pick(2.0), episode_return: pick(50.0), episode_length: pick(200.0) });
+                let s =
+                    (pick(1.0) > -0.35).then(|| BlockStats { score: pick(2.0), episode_return: pick(50.0), episode_length: pick(200.0) });
                 c.end_block(b, s);
                 let _ = c.entropy_coef(pick(1.0));
                 assert!(c.stage() >= 1 && c.stage() <= cfg.stages.clamp(1, 4));

@@ -26,11 +26,11 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use config::{ActorsMode, Algorithm, RunConfig};
 use curriculum::{BlockStats, Curriculum};
+use essg_net::{visual_needs, PolicyNet};
 use essg_sim::actions::StageMask;
 use essg_sim::cache::{Cache, CacheParams};
 use essg_sim::env::{EpisodeStats, World};
 use essg_sim::eval::{format_table, TableRow};
-use essg_net::{visual_needs, PolicyNet};
 use essg_sim::sources::{self, SceneSource};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -39,7 +39,12 @@ use std::time::Instant;
 use tch::{nn, Device};
 
 #[derive(Parser, Debug)]
-#[command(name = "essg-learner", version, about = "Train an ESSG navigation policy (PPO or REINFORCE) from a config", args_conflicts_with_subcommands = true)]
+#[command(
+    name = "essg-learner",
+    version,
+    about = "Train an ESSG navigation policy (PPO or REINFORCE) from a config",
+    args_conflicts_with_subcommands = true
+)]
 pub struct LearnerArgs {
     #[command(subcommand)]
     pub command: Option<LearnerCommand>,
@@ -161,7 +166,11 @@ pub use block_metrics::{BlockMetrics, METRICS};
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    if n == 0 { f64::NAN } else { s / n as f64 }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
 }
 
 fn block_stats(eps: &[EpisodeStats]) -> Option<BlockStats> {
@@ -175,11 +184,16 @@ fn block_stats(eps: &[EpisodeStats]) -> Option<BlockStats> {
 /// Opens the run's cache, building it first when it does not exist.
 pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
     let d = &cfg.data;
-    let mut params = CacheParams::preset(&d.cache_preset).with_context(|| format!("data.cache_preset {:?}: use paper or small", d.cache_preset))?;
+    let mut params =
+        CacheParams::preset(&d.cache_preset).with_context(|| format!("data.cache_preset {:?}: use paper or small", d.cache_preset))?;
     if let Some(s) = d.image_size {
         params.image_size = s;
     }
-    let source = if d.procgen > 0 { SceneSource::Procedural { count: d.procgen } } else { SceneSource::Layouts { dir: d.kitchens.clone(), scenes: d.scenes.clone(), procedural: d.train_procgen } };
+    let source = if d.procgen > 0 {
+        SceneSource::Procedural { count: d.procgen }
+    } else {
+        SceneSource::Layouts { dir: d.kitchens.clone(), scenes: d.scenes.clone(), procedural: d.train_procgen }
+    };
     if !d.cache.exists() && d.procgen == 0 && d.kitchens.as_os_str().is_empty() {
         bail!("cache {} does not exist and data.kitchens is empty: name the layout folder to build it from (or data.procgen for procedural kitchens)", d.cache.display());
     }
@@ -190,7 +204,8 @@ pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
     };
     // SIGTERM during the build stops it and removes its partial files.
     let stop = essg_proto::signal::stop_flag();
-    let cache = sources::open_or_build(&d.cache, &params, &source, &progress, Some(&stop)).with_context(|| format!("cache {}", d.cache.display()))?;
+    let cache = sources::open_or_build(&d.cache, &params, &source, &progress, Some(&stop))
+        .with_context(|| format!("cache {}", d.cache.display()))?;
     check_cache_params(&cache.meta.params, &params, cfg).with_context(|| format!("cache {}", d.cache.display()))?;
     Ok(cache)
 }
@@ -198,8 +213,12 @@ pub fn prepare_cache(cfg: &RunConfig) -> Result<Cache> {
 /// An existing cache must have the images and lattice the config expects.
 fn check_cache_params(have: &CacheParams, want: &CacheParams, cfg: &RunConfig) -> Result<()> {
     let d = &cfg.data;
-    let l = |p: &CacheParams| format!("{} px images, a {} m lattice with {} headings", p.image_size, p.lattice.resolution, p.lattice.headings);
-    if have.image_size != want.image_size || have.lattice.resolution != want.lattice.resolution || have.lattice.headings != want.lattice.headings {
+    let l =
+        |p: &CacheParams| format!("{} px images, a {} m lattice with {} headings", p.image_size, p.lattice.resolution, p.lattice.headings);
+    if have.image_size != want.image_size
+        || have.lattice.resolution != want.lattice.resolution
+        || have.lattice.headings != want.lattice.headings
+    {
         bail!(
             "it holds {} but the config expects {} (data.cache_preset = {:?}{}): point data.cache at a cache built for this config, delete this one to rebuild it{}",
             l(have),
@@ -216,7 +235,14 @@ fn scene_pool(world: &World, spec: &str, key: &str) -> Result<Vec<usize>> {
     let names = sources::parse_scene_list(spec).map_err(anyhow::Error::msg)?;
     names
         .iter()
-        .map(|n| world.scene_index(n).with_context(|| format!("{key}: scene {n} is not in the cache (it holds {})", world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", "))))
+        .map(|n| {
+            world.scene_index(n).with_context(|| {
+                format!(
+                    "{key}: scene {n} is not in the cache (it holds {})",
+                    world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                )
+            })
+        })
         .collect()
 }
 
@@ -262,7 +288,12 @@ impl Trainer {
         let mut train_pool = scene_pool(&world, &cfg.data.train_scenes, "data.train_scenes")?;
         for i in 0..cfg.data.train_procgen as u64 {
             let n = essg_sim::procgen::proc_name(i);
-            train_pool.push(world.scene_index(&n).with_context(|| format!("data.train_procgen: {n} is not in the cache {} (delete it to rebuild it with the procedural kitchens)", cfg.data.cache.display()))?);
+            train_pool.push(world.scene_index(&n).with_context(|| {
+                format!(
+                    "data.train_procgen: {n} is not in the cache {} (delete it to rebuild it with the procedural kitchens)",
+                    cfg.data.cache.display()
+                )
+            })?);
         }
         let eval_pool = scene_pool(&world, &cfg.data.eval_scenes, "data.eval_scenes")?;
         let netcfg = cfg.net();
@@ -297,7 +328,17 @@ impl Trainer {
             (Some(_), ActorsMode::Local) => {
                 let mut a = rollout::Actor::new(&world, train_pool, cfg.train.envs, cfg.train.seed, &net, needs);
                 if cfg.teacher.enabled() {
-                    a.teacher = Some(rollout::Teacher::new(cfg.env.action_space, cfg.teacher.temperature as f32, cfg.teacher.frontier(), cfg.teacher.lookahead, net.cfg.length_head).teaching_stop(cfg.teacher.stop).stopping(cfg.teacher.stop_rule()));
+                    a.teacher = Some(
+                        rollout::Teacher::new(
+                            cfg.env.action_space,
+                            cfg.teacher.temperature as f32,
+                            cfg.teacher.frontier(),
+                            cfg.teacher.lookahead,
+                            net.cfg.length_head,
+                        )
+                        .teaching_stop(cfg.teacher.stop)
+                        .stopping(cfg.teacher.stop_rule()),
+                    );
                 }
                 actor = Some(a);
             }
@@ -306,7 +347,25 @@ impl Trainer {
                 remote = Some(remote::Remote::start(&cfg, &cache, netcfg.core_layers, netcfg.core_hidden, dir, device, &stop)?);
             }
         }
-        Ok(Trainer { cfg, cache, world, vs, net, adam, curriculum, actor, remote, stop, collected: false, eval_pool, block: 0, env_steps: 0, seconds: 0.0, full_block_steps: None, imitation: None })
+        Ok(Trainer {
+            cfg,
+            cache,
+            world,
+            vs,
+            net,
+            adam,
+            curriculum,
+            actor,
+            remote,
+            stop,
+            collected: false,
+            eval_pool,
+            block: 0,
+            env_steps: 0,
+            seconds: 0.0,
+            full_block_steps: None,
+            imitation: None,
+        })
     }
 
     /// Restores the latest intact checkpoint of `run`.
@@ -382,8 +441,18 @@ impl Trainer {
         let pool = self.train_pool()?;
         let needs = visual_needs(&self.net.cfg, &self.cache);
         let dataset = imitation::dataset_path(&self.cfg.imitation, run_dir);
-        let (report, bc) = imitation::pretrain(&self.cfg, &self.cache, &pool, dataset.as_deref(), &self.vs, self.cache.meta.feature_dim as i64, needs, self.net.device, &mut |l| eprintln!("{l}"))
-            .map_err(anyhow::Error::msg)?;
+        let (report, bc) = imitation::pretrain(
+            &self.cfg,
+            &self.cache,
+            &pool,
+            dataset.as_deref(),
+            &self.vs,
+            self.cache.meta.feature_dim as i64,
+            needs,
+            self.net.device,
+            &mut |l| eprintln!("{l}"),
+        )
+        .map_err(anyhow::Error::msg)?;
         if let Some(dir) = run_dir {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
             let p = dir.join("imitation.json");
@@ -401,7 +470,22 @@ impl Trainer {
     /// [`Trainer::evaluate`], keeping each episode's actions and Node Recall after every step.
     pub fn evaluate_episodes(&self, episodes: usize, seed: u64) -> Result<Vec<essg_sim::eval::FirstEpisode>> {
         let needs = visual_needs(&self.net.cfg, &self.cache);
-        eval::evaluate_episodes(&self.net, &self.world, &self.cache, needs, &self.eval_pool, episodes, self.curriculum.stage(), seed, rollout::Acting { greedy: self.cfg.train.eval_deterministic, temperature: self.cfg.train.eval_temperature as f32, stop: self.cfg.stop.rule_stop() }).map_err(anyhow::Error::msg)
+        eval::evaluate_episodes(
+            &self.net,
+            &self.world,
+            &self.cache,
+            needs,
+            &self.eval_pool,
+            episodes,
+            self.curriculum.stage(),
+            seed,
+            rollout::Acting {
+                greedy: self.cfg.train.eval_deterministic,
+                temperature: self.cfg.train.eval_temperature as f32,
+                stop: self.cfg.stop.rule_stop(),
+            },
+        )
+        .map_err(anyhow::Error::msg)
     }
 
     /// Runs one block: collect, update, curriculum. Returns its metrics (the evaluation's NaN).
@@ -423,16 +507,28 @@ impl Trainer {
         let (base, stats) = match self.cfg.train.algorithm {
             Algorithm::Ppo if cloning => {
                 let tc = self.cfg.teacher.coef_at(self.block);
-                (0.0, updates::clone_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, tc).map_err(anyhow::Error::msg)?)
+                (
+                    0.0,
+                    updates::clone_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, tc)
+                        .map_err(anyhow::Error::msg)?,
+                )
             }
             Algorithm::Ppo => {
                 let ec = self.curriculum.entropy_coef(self.cfg.ppo.entropy_coef);
                 let tc = self.cfg.teacher.coef_at(self.block);
-                (ec, updates::ppo_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, ec, tc).map_err(anyhow::Error::msg)?)
+                (
+                    ec,
+                    updates::ppo_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, ec, tc)
+                        .map_err(anyhow::Error::msg)?,
+                )
             }
             Algorithm::Reinforce => {
                 let ec = self.curriculum.entropy_coef(self.cfg.reinforce.entropy_coef);
-                (ec, updates::reinforce_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.reinforce, ec).map_err(anyhow::Error::msg)?)
+                (
+                    ec,
+                    updates::reinforce_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.reinforce, ec)
+                        .map_err(anyhow::Error::msg)?,
+                )
             }
         };
         let update_secs = t0.elapsed().as_secs_f64() - collect_secs;
@@ -616,12 +712,24 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
         let bound = a.stop_bound.map(|b| essg_sim::stopping::report(&label, &firsts, b)).transpose().map_err(anyhow::Error::msg)?;
         if let Some(path) = &a.curves {
             let signals = if a.stop_signals {
-                Some(essg_sim::stopping::replay_signals(&t.world, t.curriculum.stage(), &firsts, cfg.teacher.frontier as f32, cfg.teacher.lookahead).map_err(anyhow::Error::msg)?)
+                Some(
+                    essg_sim::stopping::replay_signals(
+                        &t.world,
+                        t.curriculum.stage(),
+                        &firsts,
+                        cfg.teacher.frontier as f32,
+                        cfg.teacher.lookahead,
+                    )
+                    .map_err(anyhow::Error::msg)?,
+                )
             } else {
                 None
             };
-            let mut w = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("--curves: cannot create {}", path.display()))?);
-            essg_sim::stopping::write_curves(&mut w, &label, &firsts, signals.as_deref()).with_context(|| format!("--curves: writing {}", path.display()))?;
+            let mut w = std::io::BufWriter::new(
+                std::fs::File::create(path).with_context(|| format!("--curves: cannot create {}", path.display()))?,
+            );
+            essg_sim::stopping::write_curves(&mut w, &label, &firsts, signals.as_deref())
+                .with_context(|| format!("--curves: writing {}", path.display()))?;
         }
         let eps: Vec<EpisodeStats> = firsts.into_iter().map(|e| e.stats).collect();
         let row = TableRow::from_episodes(&label, &eps);
@@ -639,7 +747,8 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     } else if run.join("checkpoints").exists() {
         bail!("{} already holds a run: pass --resume to continue it or choose another --run-dir", run.display());
     }
-    std::fs::write(&saved, toml::to_string(&cfg).context("writing the resolved config")?).with_context(|| format!("writing {}", saved.display()))?;
+    std::fs::write(&saved, toml::to_string(&cfg).context("writing the resolved config")?)
+        .with_context(|| format!("writing {}", saved.display()))?;
     if cfg.imitation.enabled && t.block == 0 && t.imitation.is_none() {
         t.pretrain(Some(&run))?;
     }
@@ -647,7 +756,13 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     let eval_every = cfg.train.eval_every;
     if let Some(r) = &t.remote {
         let n = r.publish_weights(&t.vs, t.block, t.curriculum.stage(), t.block, t.env_steps)?;
-        eprintln!("essg-learner: run {} ({}), weights of {:.1} MiB published as version {}", cfg.distributed.run_id, essg_proto::transport::describe(&cfg.distributed.transport), n as f64 / 1048576.0, t.block);
+        eprintln!(
+            "essg-learner: run {} ({}), weights of {:.1} MiB published as version {}",
+            cfg.distributed.run_id,
+            essg_proto::transport::describe(&cfg.distributed.transport),
+            n as f64 / 1048576.0,
+            t.block
+        );
     }
     if budget_counts_steps(&cfg) && cfg.train.blocks > 0 {
         eprintln!(
@@ -664,7 +779,10 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
         let evaluated = if due {
             let eps = t.evaluate(cfg.train.eval_episodes, cfg.train.seed ^ block)?;
             let row = TableRow::from_episodes(&format!("block {block}"), &eps);
-            eprintln!("eval block {block}: node recall {:.3} ± {:.3}, return {:.3}, length {:.1}", row.node_recall, row.node_recall_std, row.episodic_return, row.episode_length);
+            eprintln!(
+                "eval block {block}: node recall {:.3} ± {:.3}, return {:.3}, length {:.1}",
+                row.node_recall, row.node_recall_std, row.episodic_return, row.episode_length
+            );
             write_eval(&run, block, &row)?;
             Some(row)
         } else {
@@ -693,10 +811,16 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
         );
         if m.teacher_agreement.is_finite() {
             let whose = if m.cloning == 1.0 { " | the teacher's episodes (cloning)" } else { "" };
-            println!("            | imitation {:.3} (floor {:.3}) | teacher agreement {:.3} | collect {:.2} s update {:.2} s{whose}", m.imitation_loss, m.teacher_entropy, m.teacher_agreement, m.collect_seconds, m.update_seconds);
+            println!(
+                "            | imitation {:.3} (floor {:.3}) | teacher agreement {:.3} | collect {:.2} s update {:.2} s{whose}",
+                m.imitation_loss, m.teacher_entropy, m.teacher_agreement, m.collect_seconds, m.update_seconds
+            );
         }
         if t.remote.is_some() {
-            println!("            | actors {} | policy lag {}/{:.2}/{} | dropped chunks {}", m.actors, m.policy_lag_min, m.policy_lag_mean, m.policy_lag_max, m.dropped_chunks);
+            println!(
+                "            | actors {} | policy lag {}/{:.2}/{} | dropped chunks {}",
+                m.actors, m.policy_lag_min, m.policy_lag_mean, m.policy_lag_max, m.dropped_chunks
+            );
         }
         t.block += 1;
         if let Some(r) = &t.remote {

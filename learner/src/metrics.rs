@@ -198,7 +198,11 @@ fn wall_time() -> f64 {
 fn hostname() -> String {
     let raw = fs::read_to_string("/proc/sys/kernel/hostname").or_else(|_| std::env::var("HOSTNAME"));
     let h = raw.unwrap_or_default().trim().replace(|c: char| !c.is_ascii_alphanumeric() && !"-_.".contains(c), "_");
-    if h.is_empty() { "localhost".into() } else { h }
+    if h.is_empty() {
+        "localhost".into()
+    } else {
+        h
+    }
 }
 
 /// Reads a `metrics.csv`: its header fields and every row as f64 (block and env_steps
@@ -438,11 +442,12 @@ mod tests {
     fn event_encoding_known_bytes() {
         let ev = encode_scalar_event(1.5, 3, "a/b", 0.5);
         let want: Vec<u8> = [
-            &[0x09][..], &[0, 0, 0, 0, 0, 0, 0xf8, 0x3f], // wall_time = 1.5
-            &[0x10, 0x03],                                // step = 3
-            &[0x2a, 0x0c, 0x0a, 0x0a],                    // summary{ value{ (len 12, 10)
-            &[0x0a, 0x03, b'a', b'/', b'b'],              // tag = "a/b"
-            &[0x15, 0, 0, 0, 0x3f],                       // simple_value = 0.5f
+            &[0x09][..],
+            &[0, 0, 0, 0, 0, 0, 0xf8, 0x3f], // wall_time = 1.5
+            &[0x10, 0x03],                   // step = 3
+            &[0x2a, 0x0c, 0x0a, 0x0a],       // summary{ value{ (len 12, 10)
+            &[0x0a, 0x03, b'a', b'/', b'b'], // tag = "a/b"
+            &[0x15, 0, 0, 0, 0x3f],          // simple_value = 0.5f
         ]
         .concat();
         assert_eq!(ev, want);
@@ -465,9 +470,8 @@ mod tests {
             assert_eq!(r, &[&[b as f64, (b * 1000) as f64][..], &row(b)].concat());
         }
         assert_eq!(rows.len(), 3);
-        let want: Vec<(i64, String, f32)> = (0..3u64)
-            .flat_map(|b| NAMES.iter().zip(row(b)).map(move |(n, v)| (b as i64, n.to_string(), v as f32)))
-            .collect();
+        let want: Vec<(i64, String, f32)> =
+            (0..3u64).flat_map(|b| NAMES.iter().zip(row(b)).map(move |(n, v)| (b as i64, n.to_string(), v as f32))).collect();
         assert_eq!(read_events(&ev).unwrap(), want);
     }
 

@@ -200,7 +200,15 @@ fn forward(tx: &mpsc::Sender<Event>, make: fn(Query) -> Event) -> impl Fn(Query)
 impl Remote {
     /// Opens the session, declares everything, announces the learner and starts the actors
     /// of `distributed.spawn_actors`.
-    pub fn start(cfg: &RunConfig, cache: &Cache, layers: i64, hidden: i64, run_dir: &Path, device: Device, stop: &Arc<AtomicBool>) -> Result<Remote> {
+    pub fn start(
+        cfg: &RunConfig,
+        cache: &Cache,
+        layers: i64,
+        hidden: i64,
+        run_dir: &Path,
+        device: Device,
+        stop: &Arc<AtomicBool>,
+    ) -> Result<Remote> {
         let d = cfg.distributed.clone();
         let keys = Keys::new(&d.run_id);
         let instance = {
@@ -223,7 +231,11 @@ impl Remote {
         let queued = Arc::new(AtomicUsize::new(0));
         let queryables = vec![
             session.declare_queryable(keys.join()).callback(forward(&tx, Event::Join)).wait().map_err(zerr("join queryable"))?,
-            session.declare_queryable(keys.weights_latest()).callback(forward(&tx, Event::LatestWeights)).wait().map_err(zerr("weights queryable"))?,
+            session
+                .declare_queryable(keys.weights_latest())
+                .callback(forward(&tx, Event::LatestWeights))
+                .wait()
+                .map_err(zerr("weights queryable"))?,
             session.declare_queryable(keys.status()).callback(forward(&tx, Event::Status)).wait().map_err(zerr("status queryable"))?,
         ];
         let mut subscribers = Vec::new();
@@ -296,8 +308,15 @@ impl Remote {
             stopped: false,
             request: None,
         };
-        let event_loop = std::thread::Builder::new().name("transport-loop".into()).spawn(move || lp.run(rx)).context("starting the transport's event loop")?;
-        let publisher = session.declare_publisher(keys.weights()).congestion_control(zenoh::qos::CongestionControl::Block).wait().map_err(zerr("weights publisher"))?;
+        let event_loop = std::thread::Builder::new()
+            .name("transport-loop".into())
+            .spawn(move || lp.run(rx))
+            .context("starting the transport's event loop")?;
+        let publisher = session
+            .declare_publisher(keys.weights())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(zerr("weights publisher"))?;
         // Announced last: an actor that sees the token finds the queryables declared.
         let token = session.liveliness().declare_token(keys.learner_alive()).wait().map_err(zerr("learner liveliness token"))?;
         let mut r = Remote {
@@ -328,14 +347,31 @@ impl Remote {
         if !exe.exists() {
             bail!("distributed.spawn_actors: {} does not exist (build the workspace)", exe.display());
         }
-        let ep = d.transport.listen.first().or(d.transport.connect.first()).context("distributed.spawn_actors needs a listen endpoint")?.replace("0.0.0.0", "127.0.0.1");
+        let ep = d
+            .transport
+            .listen
+            .first()
+            .or(d.transport.connect.first())
+            .context("distributed.spawn_actors needs a listen endpoint")?
+            .replace("0.0.0.0", "127.0.0.1");
         let logs = run_dir.join("actors");
         std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
         for i in 0..d.spawn_actors {
             let id = format!("local-{i}");
             let log = std::fs::File::create(logs.join(format!("{id}.log"))).with_context(|| format!("creating the log of {id}"))?;
             let mut c = Command::new(&exe);
-            c.args(["--connect", &ep, "--mode", &d.transport.mode, "--run-id", d.run_id.as_str(), "--id", &id, "--envs", &d.spawn_envs.to_string()]);
+            c.args([
+                "--connect",
+                &ep,
+                "--mode",
+                &d.transport.mode,
+                "--run-id",
+                d.run_id.as_str(),
+                "--id",
+                &id,
+                "--envs",
+                &d.spawn_envs.to_string(),
+            ]);
             c.arg("--cache").arg(&cfg.data.cache);
             if !d.transport.zenoh_config.is_empty() {
                 c.args(["--zenoh-config", &d.transport.zenoh_config]);
@@ -363,7 +399,14 @@ impl Remote {
     /// Broadcasts the weights of `version` with the stage actors must apply, and keeps them
     /// for the latest-weights queryable.
     pub fn publish_weights(&self, vs: &VarStore, version: u64, stage: u8, block: u64, env_steps: u64) -> Result<usize> {
-        let w = Weights { run: self.cfg.run_id.to_string(), learner_instance: self.instance, version, stage, synchronous: self.cfg.synchronous, tensors: params::export(vs) };
+        let w = Weights {
+            run: self.cfg.run_id.to_string(),
+            learner_instance: self.instance,
+            version,
+            stage,
+            synchronous: self.cfg.synchronous,
+            tensors: params::export(vs),
+        };
         let bytes = wire::encode(MsgKind::Weights, &w, false);
         if bytes.len() as u64 > self.cfg.transport.max_message_bytes() {
             bail!("weights of {} bytes exceed distributed.transport.max_message_mib", bytes.len());
@@ -613,18 +656,35 @@ impl Loop {
             Ok(c) => c,
             Err(e) => return count_drop(st, e.reason(), key, &e.to_string()),
         };
-        let checked = chunk.validate(&ChunkLimits { run: &lim.run, t: lim.t, space: lim.space, state_layers: lim.layers, state_hidden: lim.hidden, poses: &lim.poses, max_envs: MAX_ENVS as u32 });
+        let checked = chunk.validate(&ChunkLimits {
+            run: &lim.run,
+            t: lim.t,
+            space: lim.space,
+            state_layers: lim.layers,
+            state_hidden: lim.hidden,
+            poses: &lim.poses,
+            max_envs: MAX_ENVS as u32,
+        });
         if let Err(e) = checked {
             return count_drop(st, e.reason(), key, &e.to_string());
         }
         if !key.ends_with(&format!("/{}", chunk.actor)) {
-            return count_drop(st, "invalid", key, &format!("chunk of actor {:?} published under another actor's key", chunk.actor.as_str()));
+            return count_drop(
+                st,
+                "invalid",
+                key,
+                &format!("chunk of actor {:?} published under another actor's key", chunk.actor.as_str()),
+            );
         }
         if chunk.learner_instance != lim.instance {
             return count_drop(st, "stale", &chunk.actor, "made for an earlier start of the learner");
         }
         let version = st.version;
-        let lagging = if self.d.synchronous { chunk.policy_version != version } else { chunk.policy_version > version || version - chunk.policy_version > self.d.max_policy_lag };
+        let lagging = if self.d.synchronous {
+            chunk.policy_version != version
+        } else {
+            chunk.policy_version > version || version - chunk.policy_version > self.d.max_policy_lag
+        };
         let Some(a) = st.actors.get_mut(chunk.actor.as_str()).filter(|a| a.joined) else {
             return count_drop(st, "not_joined", &chunk.actor, "the actor has not joined this run");
         };
@@ -709,7 +769,11 @@ impl Loop {
             let all_in = !live.is_empty() && live.iter().all(|a| have.contains(&a.as_str()));
             if (all_in && enough) || (!have.is_empty() && waited.as_secs_f64() > d.block_timeout_s && (!wait || enough)) {
                 if !all_in {
-                    eprintln!("essg-learner: block completed without {:?} after {:.0} s", live.iter().filter(|a| !have.contains(&a.as_str())).collect::<Vec<_>>(), waited.as_secs_f64());
+                    eprintln!(
+                        "essg-learner: block completed without {:?} after {:.0} s",
+                        live.iter().filter(|a| !have.contains(&a.as_str())).collect::<Vec<_>>(),
+                        waited.as_secs_f64()
+                    );
                 }
                 let mut v: Vec<Chunk> = st.pending.drain(..).collect();
                 v.sort_by(|a, b| a.actor.cmp(&b.actor));
@@ -737,7 +801,11 @@ impl Loop {
         };
         let Some(chunks) = chunks else {
             if r.logged.elapsed() > Duration::from_secs(15) {
-                eprintln!("essg-learner: waiting for rollout chunks ({} actors alive and joined, {} chunks pending, min_actors {min})", live.len(), st.pending.len());
+                eprintln!(
+                    "essg-learner: waiting for rollout chunks ({} actors alive and joined, {} chunks pending, min_actors {min})",
+                    live.len(),
+                    st.pending.len()
+                );
                 r.logged = Instant::now();
             }
             return None;
@@ -770,7 +838,9 @@ pub fn query_status(transport: &essg_proto::transport::TransportConfig, run: &Ru
         std::thread::sleep(timeout);
         s2.store(true, Ordering::SeqCst);
     });
-    let session = open_session(transport, &stop).map_err(anyhow::Error::msg)?.with_context(|| format!("could not connect to {:?} within {timeout:?}", transport.connect))?;
+    let session = open_session(transport, &stop)
+        .map_err(anyhow::Error::msg)?
+        .with_context(|| format!("could not connect to {:?} within {timeout:?}", transport.connect))?;
     let t0 = Instant::now();
     while t0.elapsed() < timeout {
         let replies = session.get(keys.status()).timeout(Duration::from_secs(2)).wait().map_err(zerr("status query"))?;

@@ -22,7 +22,13 @@ impl RunLock {
     /// Takes the lock of `run` (the folder must exist), or fails naming who holds it.
     pub fn acquire(run: &Path) -> Result<RunLock> {
         let path = run.join(LOCK_FILE);
-        let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).with_context(|| format!("opening {}", path.display()))?;
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
         match file.try_lock() {
             Ok(()) => {}
             Err(TryLockError::WouldBlock) => {
@@ -39,7 +45,10 @@ impl RunLock {
         }
         let host = std::fs::read_to_string("/proc/sys/kernel/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
         let me = format!("pid {} on {}", std::process::id(), if host.is_empty() { "this host" } else { &host });
-        file.set_len(0).and_then(|_| file.seek(SeekFrom::Start(0))).and_then(|_| file.write_all(me.as_bytes())).with_context(|| format!("writing {}", path.display()))?;
+        file.set_len(0)
+            .and_then(|_| file.seek(SeekFrom::Start(0)))
+            .and_then(|_| file.write_all(me.as_bytes()))
+            .with_context(|| format!("writing {}", path.display()))?;
         Ok(RunLock { _file: file, path })
     }
 }

@@ -236,7 +236,8 @@ pub fn results_markdown(results: &[ScenarioResult], header: &str) -> String {
 
 fn scenario_config(a: &SweepArgs, name: &str) -> Result<(String, PathBuf)> {
     let p = if name.ends_with(".toml") || name.contains('/') { PathBuf::from(name) } else { a.configs.join(format!("{name}.toml")) };
-    let label = p.file_stem().and_then(|s| s.to_str()).map(str::to_string).with_context(|| format!("scenario {name:?}: not a config file name"))?;
+    let label =
+        p.file_stem().and_then(|s| s.to_str()).map(str::to_string).with_context(|| format!("scenario {name:?}: not a config file name"))?;
     if !p.is_file() {
         bail!("scenario {name:?}: no config file {}", p.display());
     }
@@ -252,13 +253,16 @@ pub fn run(a: SweepArgs) -> Result<()> {
     if a.seeds == 0 || a.episodes == 0 {
         bail!("--seeds and --episodes must be at least 1");
     }
-    let scenarios: Vec<(String, PathBuf)> = a.scenarios.split(',').map(str::trim).filter(|s| !s.is_empty()).map(|s| scenario_config(&a, s)).collect::<Result<_>>()?;
+    let scenarios: Vec<(String, PathBuf)> =
+        a.scenarios.split(',').map(str::trim).filter(|s| !s.is_empty()).map(|s| scenario_config(&a, s)).collect::<Result<_>>()?;
     if scenarios.is_empty() {
         bail!("--scenarios names no scenario");
     }
     let stop = essg_proto::signal::stop_flag();
     let (cfg_dir, runs_dir) = (a.out.join("configs"), a.out.join("runs"));
-    std::fs::create_dir_all(&cfg_dir).and_then(|_| std::fs::create_dir_all(&runs_dir)).with_context(|| format!("creating {}", a.out.display()))?;
+    std::fs::create_dir_all(&cfg_dir)
+        .and_then(|_| std::fs::create_dir_all(&runs_dir))
+        .with_context(|| format!("creating {}", a.out.display()))?;
     // Every config is resolved and validated before the first run starts.
     let mut plan = Vec::new();
     for (label, path) in &scenarios {
@@ -281,7 +285,8 @@ pub fn run(a: SweepArgs) -> Result<()> {
         let run_dir = runs_dir.join(&name);
         let done = run_dir.join("final.json");
         if done.exists() {
-            let r: RunResult = serde_json::from_slice(&std::fs::read(&done)?).with_context(|| format!("{}: not a sweep result (delete it to redo the run)", done.display()))?;
+            let r: RunResult = serde_json::from_slice(&std::fs::read(&done)?)
+                .with_context(|| format!("{}: not a sweep result (delete it to redo the run)", done.display()))?;
             println!("sweep [{k}/{total}] {name}: done (node recall {:.3}), skipped", r.row.node_recall);
             results.push(r);
             continue;
@@ -319,7 +324,12 @@ pub fn run(a: SweepArgs) -> Result<()> {
         results.push(r);
     }
     let table = aggregate(&results);
-    std::fs::write(a.out.join("results.json"), serde_json::to_vec_pretty(&serde_json::json!({ "budget": a.budget, "scale": a.scale, "episodes": a.episodes, "scenarios": table, "runs": results }))?)?;
+    std::fs::write(
+        a.out.join("results.json"),
+        serde_json::to_vec_pretty(
+            &serde_json::json!({ "budget": a.budget, "scale": a.scale, "episodes": a.episodes, "scenarios": table, "runs": results }),
+        )?,
+    )?;
     let header = format!(
         "Held-out FloorPlan28-30, {} episodes per scene, final checkpoint of each run; budget {} per run, scale {}, seeds {}-{}.\n`essg-learner sweep --scenarios {} --seeds {} --seed {} --budget {} --scale {} --out {}`",
         a.episodes,
@@ -348,7 +358,15 @@ fn final_evaluation(run_dir: &Path, scenario: &str, seed: u64, episodes: usize, 
     t.resume_from(run_dir, None)?;
     let eps = t.evaluate(episodes, cfg.train.seed ^ 0xe7a1)?;
     let row = TableRow::from_episodes(&format!("{scenario} seed {seed}"), &eps);
-    Ok(RunResult { scenario: scenario.into(), seed, row, blocks: t.block, env_steps: t.env_steps, block_seconds: t.seconds, wall_seconds: wall })
+    Ok(RunResult {
+        scenario: scenario.into(),
+        seed,
+        row,
+        blocks: t.block,
+        env_steps: t.env_steps,
+        block_seconds: t.seconds,
+        wall_seconds: wall,
+    })
 }
 
 /// Draws the curves and path-length figures with `essg-eval plot` when it sits beside this
@@ -428,7 +446,10 @@ mod tests {
         let small = small_scale(s7.clone());
         small.validate().unwrap();
         assert_eq!(small.net(), NetConfig { use_depth: true, stop_prior: s7.net().stop_prior, ..NetConfig::small() });
-        assert_eq!((small.data.cache_preset.as_str(), small.data.cache.file_name().unwrap().to_str().unwrap()), ("small", "ithor-small.lmdb"));
+        assert_eq!(
+            (small.data.cache_preset.as_str(), small.data.cache.file_name().unwrap().to_str().unwrap()),
+            ("small", "ithor-small.lmdb")
+        );
         assert_eq!((small.ppo.lr, small.env.action_space, small.train.algorithm), (s7.ppo.lr, s7.env.action_space, s7.train.algorithm));
         let base = small_scale(RunConfig::load(&dir.join("baseline.toml")).unwrap());
         base.validate().unwrap();

@@ -165,7 +165,14 @@ pub fn objective(score: f64, collision_rate: f64, truncated: f64, length: f64) -
 pub fn objective_curve(metrics_csv: &Path, window: u64) -> Result<(Option<u64>, Vec<(u64, f64)>)> {
     let (header, rows) = read_csv(metrics_csv)?;
     let col = |name: &str| header.iter().position(|h| h == name).with_context(|| format!("{}: no column {name}", metrics_csv.display()));
-    let (b, s, n, ep, tr, cr) = (col("block")?, col("Rollout/score")?, col("Rollout/episode_length")?, col("Rollout/episodes")?, col("Rollout/truncated")?, col("Rollout/collision_rate")?);
+    let (b, s, n, ep, tr, cr) = (
+        col("block")?,
+        col("Rollout/score")?,
+        col("Rollout/episode_length")?,
+        col("Rollout/episodes")?,
+        col("Rollout/truncated")?,
+        col("Rollout/collision_rate")?,
+    );
     let mut out = Vec::new();
     for (i, r) in rows.iter().enumerate() {
         let block = r[b] as u64;
@@ -253,7 +260,12 @@ impl Study {
         if block < s.warmup || self.trials.iter().filter(|t| t.state == TrialState::Complete).count() < s.pruner_startup {
             return None;
         }
-        let others: Vec<f64> = self.trials.iter().filter(|t| t.number != trial && matches!(t.state, TrialState::Complete | TrialState::Pruned)).filter_map(|t| t.at(block)).collect();
+        let others: Vec<f64> = self
+            .trials
+            .iter()
+            .filter(|t| t.number != trial && matches!(t.state, TrialState::Complete | TrialState::Pruned))
+            .filter_map(|t| t.at(block))
+            .collect();
         let p = match s.pruner {
             PrunerKind::Median => 50.0,
             PrunerKind::Percentile => s.percentile,
@@ -407,7 +419,11 @@ fn learner_exe() -> Result<PathBuf> {
     }
     let s = exe.to_string_lossy();
     let p = PathBuf::from(s.strip_suffix(" (deleted)").unwrap_or(&s));
-    if p.exists() { Ok(p) } else { bail!("{}: this essg-learner binary is gone", exe.display()) }
+    if p.exists() {
+        Ok(p)
+    } else {
+        bail!("{}: this essg-learner binary is gone", exe.display())
+    }
 }
 
 /// Waits (up to a minute) until no learner holds `dir`: a killed study's trial may still be
@@ -467,14 +483,16 @@ pub fn run(a: TuneArgs) -> Result<()> {
     // Every parameter must name a key of the config with a value of the same kind.
     for (k, cands) in &space.params {
         for i in 0..cands.len() {
-            trial_config(&base, &space, &BTreeMap::from([(k.clone(), i)]), None).with_context(|| format!("search space {}", a.space.display()))?;
+            trial_config(&base, &space, &BTreeMap::from([(k.clone(), i)]), None)
+                .with_context(|| format!("search space {}", a.space.display()))?;
         }
     }
     let trials_dir = a.out.join("trials");
     std::fs::create_dir_all(&trials_dir).with_context(|| format!("creating {}", trials_dir.display()))?;
     let study_path = a.out.join("study.json");
     let mut study = if study_path.exists() {
-        let s: Study = serde_json::from_slice(&std::fs::read(&study_path)?).with_context(|| format!("{}: not a study file", study_path.display()))?;
+        let s: Study =
+            serde_json::from_slice(&std::fs::read(&study_path)?).with_context(|| format!("{}: not a study file", study_path.display()))?;
         if s.config_hash != config_hash || s.space != space || s.seed != a.seed {
             bail!("{} holds a study of another config, space or seed: continue it with the same --config, --space, --seed and overrides, or choose another --out", a.out.display());
         }
@@ -489,17 +507,36 @@ pub fn run(a: TuneArgs) -> Result<()> {
     let stop = essg_proto::signal::stop_flag();
     let mut running: Vec<Running> = Vec::new();
     let mut forwarded = false;
-    let trial_paths = |n: usize| (trials_dir.join(format!("trial-{n:03}")), trials_dir.join(format!("trial-{n:03}.toml")), trials_dir.join(format!("trial-{n:03}.log")));
+    let trial_paths = |n: usize| {
+        (
+            trials_dir.join(format!("trial-{n:03}")),
+            trials_dir.join(format!("trial-{n:03}.toml")),
+            trials_dir.join(format!("trial-{n:03}.log")),
+        )
+    };
     loop {
         // Fill the free slots: unfinished trials first (a resumed study), then new ones.
         while running.len() < a.jobs && !stop.load(Ordering::SeqCst) {
-            let resumable = study.trials.iter().find(|t| t.state == TrialState::Running && !running.iter().any(|r| r.number == t.number)).map(|t| t.number);
+            let resumable = study
+                .trials
+                .iter()
+                .find(|t| t.state == TrialState::Running && !running.iter().any(|r| r.number == t.number))
+                .map(|t| t.number);
             let number = match resumable {
                 Some(n) => n,
                 None if study.trials.len() < a.trials => {
                     let n = study.trials.len();
                     let params = study.sample(n)?;
-                    study.trials.push(Trial { number: n, params, state: TrialState::Running, value: None, intermediate: Vec::new(), heldout_node_recall: None, seconds: 0.0, note: String::new() });
+                    study.trials.push(Trial {
+                        number: n,
+                        params,
+                        state: TrialState::Running,
+                        value: None,
+                        intermediate: Vec::new(),
+                        heldout_node_recall: None,
+                        seconds: 0.0,
+                        note: String::new(),
+                    });
                     study.save(&study_path)?;
                     n
                 }
@@ -507,11 +544,19 @@ pub fn run(a: TuneArgs) -> Result<()> {
             };
             let (dir, cfg_path, log) = trial_paths(number);
             let params = study.trials[number].params.clone();
-            std::fs::write(&cfg_path, toml::to_string(&trial_config(&base, &study.space, &params, Some((study.space.blocks, a.eval_episodes)))?)?)?;
+            std::fs::write(
+                &cfg_path,
+                toml::to_string(&trial_config(&base, &study.space, &params, Some((study.space.blocks, a.eval_episodes)))?)?,
+            )?;
             wait_for_free(&dir)?;
             let resumed = dir.join("checkpoints").exists();
             let child = spawn_trial(&a, &dir, &cfg_path, &log)?;
-            println!("tune trial {number}: {} [{}] ({})", if resumed { "resumed" } else { "started" }, describe(&study.space, &params), log.display());
+            println!(
+                "tune trial {number}: {} [{}] ({})",
+                if resumed { "resumed" } else { "started" },
+                describe(&study.space, &params),
+                log.display()
+            );
             running.push(Running { number, child, dir, started: Instant::now(), pruned: None });
         }
         if running.is_empty() {
@@ -575,7 +620,10 @@ pub fn run(a: TuneArgs) -> Result<()> {
 
 fn write_results(a: &TuneArgs, base: &RunConfig, study: &Study) -> Result<()> {
     let names: Vec<&String> = study.space.params.keys().collect();
-    let mut csv = format!("trial,state,objective,blocks,heldout_node_recall,seconds,{}\n", names.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(","));
+    let mut csv = format!(
+        "trial,state,objective,blocks,heldout_node_recall,seconds,{}\n",
+        names.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(",")
+    );
     let mut md = format!(
         "Study {}: {} trials of `{}` over `{}` ({} blocks per trial, warmup {}, {} pruner, objective window {} blocks, seed {}).\n\n| trial | state | J | blocks | held-out NR | seconds | {} |\n|---|---|---|---|---|---|{}\n",
         a.out.display(),
@@ -595,30 +643,70 @@ fn write_results(a: &TuneArgs, base: &RunConfig, study: &Study) -> Result<()> {
     );
     let opt = |v: Option<f64>, d: usize| v.map_or(String::new(), |v| format!("{v:.d$}"));
     for t in &study.trials {
-        let vals: Vec<String> = names.iter().map(|k| t.params.get(*k).map_or(String::new(), |&i| study.space.params[*k][i].to_string())).collect();
+        let vals: Vec<String> =
+            names.iter().map(|k| t.params.get(*k).map_or(String::new(), |&i| study.space.params[*k][i].to_string())).collect();
         let blocks = t.intermediate.last().map_or(0, |p| p.0 + 1);
         let state = format!("{:?}", t.state).to_lowercase();
-        csv += &format!("{},{state},{},{blocks},{},{:.1},{}\n", t.number, opt(t.value, 6), opt(t.heldout_node_recall, 4), t.seconds, vals.join(","));
-        md += &format!("| {} | {state} | {} | {blocks} | {} | {:.0} | {} |\n", t.number, opt(t.value, 4), opt(t.heldout_node_recall, 3), t.seconds, vals.join(" | "));
+        csv += &format!(
+            "{},{state},{},{blocks},{},{:.1},{}\n",
+            t.number,
+            opt(t.value, 6),
+            opt(t.heldout_node_recall, 4),
+            t.seconds,
+            vals.join(",")
+        );
+        md += &format!(
+            "| {} | {state} | {} | {blocks} | {} | {:.0} | {} |\n",
+            t.number,
+            opt(t.value, 4),
+            opt(t.heldout_node_recall, 3),
+            t.seconds,
+            vals.join(" | ")
+        );
     }
     std::fs::write(a.out.join("trials.csv"), &csv)?;
     // The best complete trial; on a tie the earliest.
-    let best = study.trials.iter().filter(|t| t.state == TrialState::Complete && t.value.is_some()).fold(None, |b: Option<&Trial>, t| match b {
-        Some(b) if b.value >= t.value => Some(b),
-        _ => Some(t),
-    });
+    let best =
+        study.trials.iter().filter(|t| t.state == TrialState::Complete && t.value.is_some()).fold(None, |b: Option<&Trial>, t| match b {
+            Some(b) if b.value >= t.value => Some(b),
+            _ => Some(t),
+        });
     if let Some(b) = best {
         let cfg = trial_config(base, &study.space, &b.params, None)?;
-        let text = format!("# The best trial ({}, J {:.4}) of the study in {}: {} with {}.\n{}", b.number, b.value.unwrap_or(f64::NAN), a.out.display(), a.config.display(), describe(&study.space, &b.params), toml::to_string(&cfg)?);
+        let text = format!(
+            "# The best trial ({}, J {:.4}) of the study in {}: {} with {}.\n{}",
+            b.number,
+            b.value.unwrap_or(f64::NAN),
+            a.out.display(),
+            a.config.display(),
+            describe(&study.space, &b.params),
+            toml::to_string(&cfg)?
+        );
         std::fs::write(a.out.join("best.toml"), text)?;
-        md += &format!("\nBest: trial {} (J {:.4}): {}; its config is `{}`.\n", b.number, b.value.unwrap_or(f64::NAN), describe(&study.space, &b.params), a.out.join("best.toml").display());
+        md += &format!(
+            "\nBest: trial {} (J {:.4}): {}; its config is `{}`.\n",
+            b.number,
+            b.value.unwrap_or(f64::NAN),
+            describe(&study.space, &b.params),
+            a.out.join("best.toml").display()
+        );
     } else {
         md += "\nNo trial completed.\n";
     }
     std::fs::write(a.out.join("trials.md"), &md)?;
     print!("{md}");
     let svg = a.out.join("trials.svg");
-    crate::sweep::eval_plot(&["plot".into(), "trials".into(), "--csv".into(), a.out.join("trials.csv").display().to_string(), "--out".into(), svg.display().to_string()], &svg);
+    crate::sweep::eval_plot(
+        &[
+            "plot".into(),
+            "trials".into(),
+            "--csv".into(),
+            a.out.join("trials.csv").display().to_string(),
+            "--out".into(),
+            svg.display().to_string(),
+        ],
+        &svg,
+    );
     Ok(())
 }
 
@@ -635,7 +723,10 @@ mod tests {
             pruner_startup: 2,
             sampler_startup: 2,
             window: 3,
-            params: BTreeMap::from([("ppo.lr".to_string(), vec![toml::Value::Float(1e-4), toml::Value::Float(5e-4)]), ("ppo.clip".to_string(), vec![toml::Value::Float(0.1), toml::Value::Float(0.2), toml::Value::Float(0.3)])]),
+            params: BTreeMap::from([
+                ("ppo.lr".to_string(), vec![toml::Value::Float(1e-4), toml::Value::Float(5e-4)]),
+                ("ppo.clip".to_string(), vec![toml::Value::Float(0.1), toml::Value::Float(0.2), toml::Value::Float(0.3)]),
+            ]),
         }
     }
 
@@ -670,7 +761,12 @@ mod tests {
 
     #[test]
     fn the_pruner_waits_for_its_warmup_and_startup_then_cuts_below_the_median() {
-        let mut s = Study { config_hash: String::new(), space: space(PrunerKind::Median), seed: 1, trials: vec![trial(0, TrialState::Complete, &[0.1, 0.2, 0.3, 0.4])] };
+        let mut s = Study {
+            config_hash: String::new(),
+            space: space(PrunerKind::Median),
+            seed: 1,
+            trials: vec![trial(0, TrialState::Complete, &[0.1, 0.2, 0.3, 0.4])],
+        };
         // One complete trial: below the startup of two, nothing is cut.
         assert_eq!(s.prunes(9, 3, -1.0), None);
         s.trials.push(trial(1, TrialState::Pruned, &[0.1, 0.2, 0.5, 0.6]));
@@ -736,7 +832,8 @@ mod tests {
             let base = RunConfig::load(&dir.join(format!("{config}.toml"))).unwrap();
             for (k, c) in &s.params {
                 for i in 0..c.len() {
-                    trial_config(&base, &s, &BTreeMap::from([(k.clone(), i)]), Some((s.blocks, 10))).unwrap_or_else(|e| panic!("{space} {k}[{i}]: {e:#}"));
+                    trial_config(&base, &s, &BTreeMap::from([(k.clone(), i)]), Some((s.blocks, 10)))
+                        .unwrap_or_else(|e| panic!("{space} {k}[{i}]: {e:#}"));
                 }
             }
         }

@@ -17,12 +17,12 @@
 //! the clipped surrogate and the entropy bonus (the actions are the teacher's, so there is
 //! no ratio to take); the critic and the collision head are fitted as in PPO.
 
-use crate::error::TrainError;
 use crate::adam::Adam;
 use crate::config::{PpoConfig, ReinforceConfig};
+use crate::error::TrainError;
 use essg_net::rollout::{action_indices, head_masks, Block};
-use essg_sim::cache::Cache;
 use essg_net::{masked_entropy, masked_log_softmax, ObsTensors, Outputs, PolicyNet, StepObs, VisualNeeds, VisualSource};
+use essg_sim::cache::Cache;
 use serde::Serialize;
 use tch::{nn::VarStore, Kind, Reduction, Tensor};
 
@@ -58,7 +58,16 @@ pub fn gae(blk: &Block, values: &[f32], gamma: f64, lambda: f64) -> (Vec<f32>, V
 /// [`gae`] over time-major arrays (row `s * b + e`): `dones` ends an episode (Stop or the
 /// step budget), `bootstrap` is V of the state after the last row.
 #[allow(clippy::too_many_arguments)]
-pub fn gae_steps(t: usize, b: usize, rewards: &[f32], dones: &[bool], bootstrap: &[f32], values: &[f32], gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+pub fn gae_steps(
+    t: usize,
+    b: usize,
+    rewards: &[f32],
+    dones: &[bool],
+    bootstrap: &[f32],
+    values: &[f32],
+    gamma: f64,
+    lambda: f64,
+) -> (Vec<f32>, Vec<f32>) {
     let mut adv = vec![0f32; t * b];
     for e in 0..b {
         let mut next_adv = 0.0f64;
@@ -214,7 +223,17 @@ fn block_inputs(net: &PolicyNet, blk: &Block, cache: &Cache, needs: VisualNeeds)
 /// One PPO phase over the block; with teacher labels in the block and `teacher_coef` > 0
 /// the loss adds `teacher_coef` times their negative log-probability.
 #[allow(clippy::too_many_arguments)]
-pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64, teacher_coef: f64) -> Result<UpdateStats, TrainError> {
+pub fn ppo_update(
+    net: &PolicyNet,
+    vs: &VarStore,
+    adam: &mut Adam,
+    blk: &Block,
+    cache: &Cache,
+    needs: VisualNeeds,
+    cfg: &PpoConfig,
+    entropy_coef: f64,
+    teacher_coef: f64,
+) -> Result<UpdateStats, TrainError> {
     phase(net, vs, adam, blk, cache, needs, cfg, entropy_coef, teacher_coef, false)
 }
 
@@ -225,13 +244,33 @@ pub fn ppo_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, 
 /// surrogate nor the entropy bonus. `teacher_agreement` is then the share of states where
 /// the policy's own draw (`Block::sampled`) was the teacher's action.
 #[allow(clippy::too_many_arguments)]
-pub fn clone_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, coef: f64) -> Result<UpdateStats, TrainError> {
+pub fn clone_update(
+    net: &PolicyNet,
+    vs: &VarStore,
+    adam: &mut Adam,
+    blk: &Block,
+    cache: &Cache,
+    needs: VisualNeeds,
+    cfg: &PpoConfig,
+    coef: f64,
+) -> Result<UpdateStats, TrainError> {
     phase(net, vs, adam, blk, cache, needs, cfg, 0.0, coef, true)
 }
 
 /// PPO's phase (`cloning = false`) or the behaviour cloning's (`true`, see `clone_update`).
 #[allow(clippy::too_many_arguments)]
-fn phase(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &PpoConfig, entropy_coef: f64, teacher_coef: f64, cloning: bool) -> Result<UpdateStats, TrainError> {
+fn phase(
+    net: &PolicyNet,
+    vs: &VarStore,
+    adam: &mut Adam,
+    blk: &Block,
+    cache: &Cache,
+    needs: VisualNeeds,
+    cfg: &PpoConfig,
+    entropy_coef: f64,
+    teacher_coef: f64,
+    cloning: bool,
+) -> Result<UpdateStats, TrainError> {
     let dev = net.device;
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
@@ -248,26 +287,36 @@ fn phase(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &C
         Ok((Vec::try_from(&lp)?, values))
     })?;
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
-    let mut stats = UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, teacher_entropy: f64::NAN, ..UpdateStats::default() };
+    let mut stats =
+        UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, teacher_entropy: f64::NAN, ..UpdateStats::default() };
     let widths = net.cfg.head_widths(net.space);
     let width: usize = widths.iter().sum();
-    let taught = blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
+    let taught =
+        blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
     if cloning && !taught {
         return Err(TrainError::from("behaviour cloning: the block holds no teacher labels"));
     }
     if taught {
         // In a cloning block the actions are the teacher's: compare the policy's own draws.
         let own = if cloning && blk.sampled.len() == blk.teacher.len() { &blk.sampled } else { &blk.actions };
-        stats.teacher_agreement = own.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
+        stats.teacher_agreement =
+            own.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
         stats.teacher_entropy = target_entropy(&blk.teacher, &blk.teacher_targets, &widths, net.per_rotation());
     }
-    let groups: Vec<Vec<usize>> = (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();
-    let replays: Vec<Replay> = if cfg.minibatches == 1 { vec![full] } else { groups.iter().map(|g| Replay::new(blk, g, blk.visual_source(cache), needs, dev)).collect::<Result<_, _>>()? };
+    let groups: Vec<Vec<usize>> =
+        (0..cfg.minibatches).map(|g| all.iter().copied().filter(|e| e % cfg.minibatches == g).collect()).collect();
+    let replays: Vec<Replay> = if cfg.minibatches == 1 {
+        vec![full]
+    } else {
+        groups.iter().map(|g| Replay::new(blk, g, blk.visual_source(cache), needs, dev)).collect::<Result<_, _>>()?
+    };
     let ret_all = Tensor::from_slice(&ret);
     let var_ret = ret_all.var(false).double_value(&[]);
     'epochs: for epoch in 0..cfg.epochs {
         for rp in &replays {
-            let acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.actions[k]).collect::<Vec<_>>())).view([-1, heads]).to_device(dev);
+            let acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.actions[k]).collect::<Vec<_>>()))
+                .view([-1, heads])
+                .to_device(dev);
             let out = rp.forward(net)?;
             let (logp, ent) = logp_weighted_entropy(&out, &acts, &masks, cfg.stop_entropy);
             let old_lp = rp.gather(&old_logp, dev);
@@ -295,8 +344,11 @@ fn phase(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &C
                 &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef
             };
             if taught && teacher_coef > 0.0 {
-                let t_acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.teacher[k]).collect::<Vec<_>>())).view([-1, heads]).to_device(dev);
-                let targets: Vec<f32> = rp.rows.iter().flat_map(|&k| blk.teacher_targets[k * width..(k + 1) * width].iter().copied()).collect();
+                let t_acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.teacher[k]).collect::<Vec<_>>()))
+                    .view([-1, heads])
+                    .to_device(dev);
+                let targets: Vec<f32> =
+                    rp.rows.iter().flat_map(|&k| blk.teacher_targets[k * width..(k + 1) * width].iter().copied()).collect();
                 let targets = Tensor::from_slice(&targets).view([-1, width as i64]).to_device(dev);
                 let imitation = soft_cross_entropy(&out, &t_acts, &targets, &masks).mean(Kind::Float);
                 stats.imitation_loss = imitation.double_value(&[]);
@@ -358,7 +410,14 @@ fn target_entropy(actions: &[essg_sim::actions::Action], targets: &[f32], widths
     let mut total = 0.0;
     for (a, row) in actions.iter().zip(targets.chunks(width)) {
         let mut off = 0;
-        let blocks: Vec<f64> = widths.iter().map(|&w| { let v = h(&row[off..off + w]); off += w; v }).collect();
+        let blocks: Vec<f64> = widths
+            .iter()
+            .map(|&w| {
+                let v = h(&row[off..off + w]);
+                off += w;
+                v
+            })
+            .collect();
         let stop = matches!(a, essg_sim::actions::Action::Multi { stop: true, .. });
         total += match blocks.len() {
             3 if stop => blocks[2],
@@ -379,7 +438,16 @@ fn same_action(a: essg_sim::actions::Action, b: essg_sim::actions::Action) -> bo
 }
 
 /// One REINFORCE step over the block.
-pub fn reinforce_update(net: &PolicyNet, vs: &VarStore, adam: &mut Adam, blk: &Block, cache: &Cache, needs: VisualNeeds, cfg: &ReinforceConfig, entropy_coef: f64) -> Result<UpdateStats, TrainError> {
+pub fn reinforce_update(
+    net: &PolicyNet,
+    vs: &VarStore,
+    adam: &mut Adam,
+    blk: &Block,
+    cache: &Cache,
+    needs: VisualNeeds,
+    cfg: &ReinforceConfig,
+    entropy_coef: f64,
+) -> Result<UpdateStats, TrainError> {
     let dev = net.device;
     let (masks, rp, acts) = block_inputs(net, blk, cache, needs)?;
     let out = rp.forward(net)?;
@@ -459,7 +527,11 @@ mod tests {
     /// MH outputs of `m` rows with a length head per rotation (`[m, 24 * 21]`).
     fn per_rotation_outputs(m: i64) -> Outputs {
         let dev = Device::Cpu;
-        let logits = vec![Tensor::randn([m, 24], (Kind::Float, dev)), Tensor::randn([m, 24 * 21], (Kind::Float, dev)) * 2.0, Tensor::randn([m, 2], (Kind::Float, dev))];
+        let logits = vec![
+            Tensor::randn([m, 24], (Kind::Float, dev)),
+            Tensor::randn([m, 24 * 21], (Kind::Float, dev)) * 2.0,
+            Tensor::randn([m, 2], (Kind::Float, dev)),
+        ];
         Outputs { logits, value: Tensor::zeros([m], (Kind::Float, dev)), collision: None, per_rotation: true }
     }
 
@@ -484,7 +556,10 @@ mod tests {
             let h_len = -(cond.exp() * &cond).sum(Kind::Float).double_value(&[]);
             let h_rot = -(lp0.get(row).exp() * lp0.get(row)).sum(Kind::Float).double_value(&[]);
             let h_stop = -(lp2.get(row).exp() * lp2.get(row)).sum(Kind::Float).double_value(&[]);
-            assert!((ent.double_value(&[row]) - (h_rot + h_len + h_stop)).abs() < 1e-4, "row {row}: the length entropy given the taken rotation");
+            assert!(
+                (ent.double_value(&[row]) - (h_rot + h_len + h_stop)).abs() < 1e-4,
+                "row {row}: the length entropy given the taken rotation"
+            );
         }
         // The same length under two rotations has two probabilities: the heads are not independent.
         assert!((rows.double_value(&[0, 4, 9]) - rows.double_value(&[0, 17, 9])).abs() > 1e-6);
@@ -505,9 +580,15 @@ mod tests {
         let ce = soft_cross_entropy(&out, &teacher, &targets, &all_admissible());
         // Directly: -sum q(r, l) log(p(r) p(l | r)) - log p(no stop).
         let joint = out.logits[0].log_softmax(-1, Kind::Float).unsqueeze(2) + out.logits[1].view([m, 24, 21]).log_softmax(-1, Kind::Float);
-        let want = -(q.view([m, 24, 21]) * joint).sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) - out.logits[2].log_softmax(-1, Kind::Float).select(1, 0);
+        let want = -(q.view([m, 24, 21]) * joint).sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float)
+            - out.logits[2].log_softmax(-1, Kind::Float).select(1, 0);
         for k in 0..m {
-            assert!((ce.double_value(&[k]) - want.double_value(&[k])).abs() < 1e-4, "row {k}: {} against {}", ce.double_value(&[k]), want.double_value(&[k]));
+            assert!(
+                (ce.double_value(&[k]) - want.double_value(&[k])).abs() < 1e-4,
+                "row {k}: {} against {}",
+                ce.double_value(&[k]),
+                want.double_value(&[k])
+            );
         }
     }
 }

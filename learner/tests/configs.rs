@@ -56,7 +56,11 @@ fn every_run_config_parses_and_validates() {
         assert_eq!(c.imitation.enabled, name == "baseline" || name == "s0", "{name}");
         if c.imitation.enabled {
             let il = &c.imitation;
-            assert_eq!((il.max_steps, il.window, il.lr, il.class_weighting, il.beam_width, il.horizon), (80, 8, 1e-4, true, 4, 2), "{name}");
+            assert_eq!(
+                (il.max_steps, il.window, il.lr, il.class_weighting, il.beam_width, il.horizon),
+                (80, 8, 1e-4, true, 4, 2),
+                "{name}"
+            );
         }
     }
     let mh = RunConfig::load(&dir.join("mh.toml")).unwrap();
@@ -177,7 +181,14 @@ fn the_evaluation_s_stop_rule_is_read_and_checked() {
 /// `final_coef` counts the blocks after them.
 #[test]
 fn the_imitation_decay_starts_after_the_cloning_blocks() {
-    let t = essg_learner::config::TeacherConfig { kind: "oracle".into(), coef: 10.0, final_coef: 1.0, decay_blocks: 90, clone_blocks: 20, ..Default::default() };
+    let t = essg_learner::config::TeacherConfig {
+        kind: "oracle".into(),
+        coef: 10.0,
+        final_coef: 1.0,
+        decay_blocks: 90,
+        clone_blocks: 20,
+        ..Default::default()
+    };
     assert!(t.clones(0) && t.clones(19) && !t.clones(20));
     assert_eq!((t.coef_at(0), t.coef_at(20), t.coef_at(65), t.coef_at(110), t.coef_at(500)), (10.0, 10.0, 5.5, 1.0, 1.0));
     let off = essg_learner::config::TeacherConfig { clone_blocks: 0, ..t.clone() };

@@ -140,7 +140,10 @@ fn keeping_all_gives_rl_the_whole_cloned_policy() {
         assert!(w.equal(&bcw[name]), "{name} is not the cloned tensor");
     }
     let trained: Vec<&String> = now.keys().filter(|n| !now[*n].equal(&init[*n])).collect();
-    assert!(trained.iter().any(|n| n.starts_with("core")) && trained.iter().any(|n| n.starts_with("heads.")), "the core and the SH head come from cloning: {trained:?}");
+    assert!(
+        trained.iter().any(|n| n.starts_with("core")) && trained.iter().any(|n| n.starts_with("heads.")),
+        "the core and the SH head come from cloning: {trained:?}"
+    );
     let mut bad = config(dir.path(), 3, 1);
     bad.imitation.keep = "heads".into();
     let e = bad.validate().unwrap_err().to_string();
@@ -161,8 +164,7 @@ fn a_run_pretrains_once_and_resume_does_not_repeat_it() {
     };
     essg_learner::run(args(&[])).unwrap();
     assert!(run.join("imitation.json").exists());
-    let state: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(run.join("checkpoints/ckpt-000000/state.json")).unwrap()).unwrap();
+    let state: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("checkpoints/ckpt-000000/state.json")).unwrap()).unwrap();
     assert_eq!(state["imitation"]["done"], true, "{state}");
     std::fs::remove_file(run.join("imitation.json")).unwrap();
     essg_learner::run(args(&["--resume", "--blocks", "2"])).unwrap();
@@ -230,19 +232,30 @@ fn the_stored_dataset_round_trips_and_is_loaded_instead_of_regenerated() {
     // The pretraining's path: the existing file is loaded, not regenerated.
     lines.clear();
     let (again, loaded) = imitation::obtain_dataset(&t.cfg, &t.cache, &pool, Some(&path), &mut |l| lines.push(l.to_string())).unwrap();
-    assert!(loaded && lines.iter().any(|l| l.contains("loaded the stored dataset")) && !lines.iter().any(|l| l.starts_with("imitation: generated")), "{lines:?}");
+    assert!(
+        loaded
+            && lines.iter().any(|l| l.contains("loaded the stored dataset"))
+            && !lines.iter().any(|l| l.starts_with("imitation: generated")),
+        "{lines:?}"
+    );
     assert_same_demos(&generated, &again);
     // Other generation parameters: refused, naming what differs.
     let mut other = t.cfg.clone();
     other.imitation.trajectories_per_scene = 3;
     other.imitation.beam_width = 2;
     let e = imitation::obtain_dataset(&other, &t.cache, &pool, Some(&path), &mut |_| {}).err().expect("refused").to_string();
-    assert!(e.contains(&path.display().to_string()) && e.contains("imitation.trajectories_per_scene: file 2, run 3") && e.contains("imitation.beam_width: file 4, run 2"), "{e}");
+    assert!(
+        e.contains(&path.display().to_string())
+            && e.contains("imitation.trajectories_per_scene: file 2, run 3")
+            && e.contains("imitation.beam_width: file 4, run 2"),
+        "{e}"
+    );
     let mut other = t.cfg.clone();
     other.train.seed += 1;
     let e = imitation::load_dataset(&path, &t.cache, &other, &pool, imitation::dataset_seed(&other)).err().expect("refused").to_string();
     assert!(e.contains("seed (from train.seed)"), "{e}");
-    let e = imitation::load_dataset(&path, &t.cache, &t.cfg, &pool[..1], imitation::dataset_seed(&t.cfg)).err().expect("refused").to_string();
+    let e =
+        imitation::load_dataset(&path, &t.cache, &t.cfg, &pool[..1], imitation::dataset_seed(&t.cfg)).err().expect("refused").to_string();
     assert!(e.contains("scenes (data.train_scenes)"), "{e}");
     // `[imitation] dataset` overrides the run folder's file.
     let mut cfg = t.cfg.imitation.clone();
@@ -263,7 +276,10 @@ fn the_loader_refuses_truncated_corrupted_foreign_and_mismatched_files() {
     let bad = dir.path().join("bad.bin");
     let refuse = |t: &essg_learner::Trainer, bytes: &[u8], reason: &str| {
         std::fs::write(&bad, bytes).unwrap();
-        let e = imitation::load_dataset(&bad, &t.cache, &t.cfg, &pool, seed).err().unwrap_or_else(|| panic!("accepted a file that should fail with {reason:?}")).to_string();
+        let e = imitation::load_dataset(&bad, &t.cache, &t.cfg, &pool, seed)
+            .err()
+            .unwrap_or_else(|| panic!("accepted a file that should fail with {reason:?}"))
+            .to_string();
         assert!(e.contains(&bad.display().to_string()) && e.contains(reason), "expected {reason:?}: {e}");
         eprintln!("refused: {e}");
     };

@@ -3,11 +3,11 @@
 //! FloorPlan28-30 clearly above the uniform random policy on the same scenes and start poses;
 //! so does a short run of the recipe (MH) against the random MH policy.
 
+use essg_learner::config::RunConfig;
+use essg_learner::Trainer;
 use essg_sim::actions::ActionSpace;
 use essg_sim::env::{Env, EnvConfig, World};
 use essg_sim::policy::random_action;
-use essg_learner::config::RunConfig;
-use essg_learner::Trainer;
 use rand::SeedableRng;
 use std::path::Path;
 use std::sync::Arc;
@@ -125,9 +125,22 @@ fn a_motion_prior_starts_the_student_at_the_explorer() {
         t.train_block().unwrap().0
     };
     let (plain, prior) = (first_block(0.0), first_block(1000.0));
-    eprintln!("first block, plain / net.motion_prior = 1000: collisions {:.3} / {:.3}, teacher agreement {:.3} / {:.3}, score {:.3} / {:.3}", plain.collision_rate, prior.collision_rate, plain.teacher_agreement, prior.teacher_agreement, plain.score, prior.score);
-    assert!(prior.collision_rate < 0.1 && plain.collision_rate > 0.3, "collisions: plain {:.3}, prior {:.3}", plain.collision_rate, prior.collision_rate);
-    assert!(prior.teacher_agreement > 5.0 * plain.teacher_agreement.max(0.002), "agreement: plain {:.3}, prior {:.3}", plain.teacher_agreement, prior.teacher_agreement);
+    eprintln!(
+        "first block, plain / net.motion_prior = 1000: collisions {:.3} / {:.3}, teacher agreement {:.3} / {:.3}, score {:.3} / {:.3}",
+        plain.collision_rate, prior.collision_rate, plain.teacher_agreement, prior.teacher_agreement, plain.score, prior.score
+    );
+    assert!(
+        prior.collision_rate < 0.1 && plain.collision_rate > 0.3,
+        "collisions: plain {:.3}, prior {:.3}",
+        plain.collision_rate,
+        prior.collision_rate
+    );
+    assert!(
+        prior.teacher_agreement > 5.0 * plain.teacher_agreement.max(0.002),
+        "agreement: plain {:.3}, prior {:.3}",
+        plain.teacher_agreement,
+        prior.teacher_agreement
+    );
     assert!(prior.score > plain.score + 0.05, "training score: plain {:.3}, prior {:.3}", plain.score, prior.score);
 }
 
@@ -167,9 +180,20 @@ fn cloning_the_oracle_gives_the_whole_policy_its_start() {
         first.score, first.truncated, first.imitation_loss, last.imitation_loss
     );
     assert!(rows.iter().all(|m| m.cloning == 1.0) && own.cloning == 0.0, "the cloning blocks, then the policy's own");
-    assert!(first.score > 0.9 && first.truncated < 0.2, "the cloning blocks run the oracle's episodes: score {:.3}, truncated {:.3}", first.score, first.truncated);
-    assert!(first.policy_loss.is_nan() && first.entropy_coef == 0.0 && own.policy_loss.is_finite(), "no policy-gradient term while cloning, PPO's after");
+    assert!(
+        first.score > 0.9 && first.truncated < 0.2,
+        "the cloning blocks run the oracle's episodes: score {:.3}, truncated {:.3}",
+        first.score,
+        first.truncated
+    );
+    assert!(
+        first.policy_loss.is_nan() && first.entropy_coef == 0.0 && own.policy_loss.is_finite(),
+        "no policy-gradient term while cloning, PPO's after"
+    );
     assert!(last.imitation_loss < first.imitation_loss - 0.5, "imitation loss {:.3} -> {:.3}", first.imitation_loss, last.imitation_loss);
     assert!(cloned > fresh + 0.02, "held out after cloning {cloned:.3}, fresh {fresh:.3}");
-    assert!(cloned_truncated < 0.5 && fresh_truncated > 0.8, "the cloned Stop head: truncated {cloned_truncated:.3} against the fresh policy's {fresh_truncated:.3}");
+    assert!(
+        cloned_truncated < 0.5 && fresh_truncated > 0.8,
+        "the cloned Stop head: truncated {cloned_truncated:.3} against the fresh policy's {fresh_truncated:.3}"
+    );
 }

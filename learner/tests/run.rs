@@ -84,10 +84,22 @@ fn resumed_runs_continue_exactly() {
     // On training scenes, with the walks' curves and the explorer's signals: one line per
     // episode; a held-out scene is refused there.
     let curves = dir.path().join("curves.jsonl");
-    let out = learner(&["--run-dir", a.to_str().unwrap(), "--eval-only", "--episodes", "2", "--scenes", "1,2", "--curves", curves.to_str().unwrap(), "--stop-signals"]);
+    let out = learner(&[
+        "--run-dir",
+        a.to_str().unwrap(),
+        "--eval-only",
+        "--episodes",
+        "2",
+        "--scenes",
+        "1,2",
+        "--curves",
+        curves.to_str().unwrap(),
+        "--stop-signals",
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("on training scenes 1,2"));
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&curves).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> =
+        std::fs::read_to_string(&curves).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 4);
     assert_eq!(lines.iter().filter(|e| e["scene"] == "FloorPlan2").count(), 2);
     for e in &lines {
@@ -135,7 +147,10 @@ fn a_second_learner_on_a_live_run_folder_is_refused() {
     }
     let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap(), "--resume"]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("in use by another essg-learner") && err.contains(&format!("pid {}", first.id())), "{err}");
+    assert!(
+        !out.status.success() && err.contains("in use by another essg-learner") && err.contains(&format!("pid {}", first.id())),
+        "{err}"
+    );
     // A killed holder leaves no lock behind: the run resumes from its checkpoint.
     first.kill().unwrap();
     first.wait().unwrap();
@@ -155,7 +170,8 @@ fn a_damaged_checkpoint_falls_back_to_the_newest_intact_one() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let ck = run.join("checkpoints");
     let newest = std::fs::read_to_string(ck.join("LATEST")).unwrap().trim().to_string();
-    let mut all: Vec<String> = std::fs::read_dir(&ck).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).filter(|n| n.starts_with("ckpt-")).collect();
+    let mut all: Vec<String> =
+        std::fs::read_dir(&ck).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).filter(|n| n.starts_with("ckpt-")).collect();
     all.sort();
     assert_eq!(all.len(), 2, "{all:?}");
     let older = all[0].clone();
@@ -196,10 +212,33 @@ fn sweep_skips_finished_runs_and_resumes_unfinished_ones() {
     let dir = tempfile::tempdir().unwrap();
     let a = config(dir.path(), 1);
     let b = dir.path().join("sh16.toml");
-    std::fs::write(&b, std::fs::read_to_string(&a).unwrap().replace("action_space = \"mh\"", "action_space = \"sh16\"").replace("enabled = true", "enabled = false")).unwrap();
+    std::fs::write(
+        &b,
+        std::fs::read_to_string(&a)
+            .unwrap()
+            .replace("action_space = \"mh\"", "action_space = \"sh16\"")
+            .replace("enabled = true", "enabled = false"),
+    )
+    .unwrap();
     let out = dir.path().join("sweep");
     let scenarios = format!("{},{}", a.display(), b.display());
-    let sweep = || learner(&["sweep", "--scenarios", &scenarios, "--seeds", "2", "--seed", "3", "--budget", "blocks:2", "--episodes", "1", "--out", out.to_str().unwrap()]);
+    let sweep = || {
+        learner(&[
+            "sweep",
+            "--scenarios",
+            &scenarios,
+            "--seeds",
+            "2",
+            "--seed",
+            "3",
+            "--budget",
+            "blocks:2",
+            "--episodes",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
     let first = sweep();
     let text = String::from_utf8_lossy(&first.stdout).to_string();
     assert!(first.status.success(), "{text}\n{}", String::from_utf8_lossy(&first.stderr));
@@ -266,7 +305,11 @@ fn sigterm_during_the_cache_build_leaves_no_partial_cache() {
     std::io::Read::read_to_string(&mut err, &mut text).unwrap();
     assert!(t0.elapsed() < std::time::Duration::from_secs(30), "the build went on after SIGTERM");
     assert!(!st.success() && text.contains("stopped by a signal"), "{st}: {text}");
-    assert!(!cache.with_extension("partial").exists() && !cache.exists(), "files left behind: {:?}", std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect::<Vec<_>>());
+    assert!(
+        !cache.with_extension("partial").exists() && !cache.exists(),
+        "files left behind: {:?}",
+        std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect::<Vec<_>>()
+    );
 }
 
 extern "C" {
@@ -288,7 +331,22 @@ fn a_killed_tune_study_resumes_with_the_same_trial_history() {
     )
     .unwrap();
     let args = |out: &Path| -> Vec<String> {
-        ["tune", "--config", cfg.to_str().unwrap(), "--space", space.to_str().unwrap(), "--trials", "4", "--eval-episodes", "1", "--out", out.to_str().unwrap()].iter().map(|s| s.to_string()).collect()
+        [
+            "tune",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--space",
+            space.to_str().unwrap(),
+            "--trials",
+            "4",
+            "--eval-episodes",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
     };
     let study = |out: &Path| -> serde_json::Value { serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap() };
     // What a study that runs through gives.
@@ -299,7 +357,9 @@ fn a_killed_tune_study_resumes_with_the_same_trial_history() {
     let trials = reference["trials"].as_array().unwrap();
     assert_eq!(trials.len(), 4);
     assert!(trials.iter().all(|t| t["state"] != "running" && t["state"] != "failed"), "{reference:#}");
-    assert!(trials.iter().any(|t| t["state"] == "complete" && t["value"].as_f64().is_some() && t["heldout_node_recall"].as_f64().is_some()));
+    assert!(trials
+        .iter()
+        .any(|t| t["state"] == "complete" && t["value"].as_f64().is_some() && t["heldout_node_recall"].as_f64().is_some()));
     let csv = std::fs::read_to_string(whole.join("trials.csv")).unwrap();
     assert_eq!(csv.lines().count(), 5, "{csv}");
     assert!(csv.lines().next().unwrap().ends_with("ppo.entropy_coef,ppo.lr"), "{csv}");
@@ -309,10 +369,18 @@ fn a_killed_tune_study_resumes_with_the_same_trial_history() {
     assert_eq!(best["train"]["blocks"].as_integer(), Some(1), "the best config keeps the base config's budget");
     // The same study, killed while its third trial trains, then continued.
     let cut = dir.path().join("cut");
-    let mut c = Command::new(env!("CARGO_BIN_EXE_essg-learner")).args(args(&cut)).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let mut c = Command::new(env!("CARGO_BIN_EXE_essg-learner"))
+        .args(args(&cut))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
     let t0 = std::time::Instant::now();
     loop {
-        let n = std::fs::read(cut.join("study.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok()).map_or(0, |s| s["trials"].as_array().unwrap().len());
+        let n = std::fs::read(cut.join("study.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .map_or(0, |s| s["trials"].as_array().unwrap().len());
         if n >= 3 && cut.join("trials/trial-002/metrics.csv").exists() {
             break;
         }
@@ -327,14 +395,23 @@ fn a_killed_tune_study_resumes_with_the_same_trial_history() {
     assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(text.contains("continuing") && text.contains("tune trial 2: resumed"), "{text}");
     let strip = |s: serde_json::Value| -> Vec<serde_json::Value> {
-        s["trials"].as_array().unwrap().iter().map(|t| serde_json::json!([t["params"], t["state"], t["value"], t["intermediate"], t["heldout_node_recall"]])).collect()
+        s["trials"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| serde_json::json!([t["params"], t["state"], t["value"], t["intermediate"], t["heldout_node_recall"]]))
+            .collect()
     };
     assert_eq!(strip(study(&cut)), strip(reference));
     // Another seed on the same folder is refused.
     let mut other = args(&cut);
     other.extend(["--seed".into(), "9".into()]);
     let o = Command::new(env!("CARGO_BIN_EXE_essg-learner")).args(other).output().unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("another config, space or seed"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("another config, space or seed"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// A cache whose images are not the size the config expects is refused, naming both sizes
@@ -354,7 +431,14 @@ fn a_cache_of_another_image_size_is_refused() {
     let c = cfg("");
     let out = learner(&["--config", c.to_str().unwrap(), "--run-dir", dir.path().join("a").to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("cache16.lmdb") && err.contains("16 px") && err.contains("32 px") && err.contains("data.image_size = 16"), "{err}");
+    assert!(
+        !out.status.success()
+            && err.contains("cache16.lmdb")
+            && err.contains("16 px")
+            && err.contains("32 px")
+            && err.contains("data.image_size = 16"),
+        "{err}"
+    );
     let c = cfg("image_size = 16\n");
     let out = learner(&["--config", c.to_str().unwrap(), "--run-dir", dir.path().join("b").to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -11,16 +11,16 @@
 //! This bench re-runs itself as the publisher and subscriber processes (ESSG_BENCH_CHILD).
 //! Run: `cargo bench -p essg-tests --bench distributed` (after building the workspace).
 
+use essg_learner::config::{ActorsMode, RunConfig};
+use essg_learner::remote::Remote;
+use essg_net::rollout::{Actor, ChunkHeader};
+use essg_net::{params, visual_needs, NetConfig, PolicyNet};
+use essg_proto::keys::{ActorId, Keys};
+use essg_proto::transport::TransportConfig;
+use essg_proto::wire::{self, Chunk, Encoding, JoinRequest, MsgKind, Weights};
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::{build_cache, Cache, CacheParams};
 use essg_sim::env::{EnvConfig, World};
-use essg_proto::keys::{ActorId, Keys};
-use essg_net::{visual_needs, params, NetConfig, PolicyNet};
-use essg_net::rollout::{Actor, ChunkHeader};
-use essg_proto::transport::TransportConfig;
-use essg_proto::wire::{self, Chunk, Encoding, JoinRequest, MsgKind, Weights};
-use essg_learner::config::{ActorsMode, RunConfig};
-use essg_learner::remote::Remote;
 use essg_tests::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -87,7 +87,13 @@ fn flood_child(ep: &str, id: &str, file: &Path, n: u64) {
     let s = client(ep);
     let keys = Keys::new(&RUN.parse::<essg_proto::keys::RunId>().unwrap());
     let _tok = s.liveliness().declare_token(keys.actor_alive(&id)).wait().unwrap();
-    let req = JoinRequest { run: RUN.into(), actor: id.clone(), host: "bench".into(), envs: template.b, cache_hash: cache.meta.content_hash.clone() };
+    let req = JoinRequest {
+        run: RUN.into(),
+        actor: id.clone(),
+        host: "bench".into(),
+        envs: template.b,
+        cache_hash: cache.meta.content_hash.clone(),
+    };
     let instance = loop {
         let r = s.get(keys.join()).payload(wire::encode(MsgKind::JoinRequest, &req, false)).timeout(Duration::from_secs(2)).wait().unwrap();
         if let Ok(reply) = r.recv() {
@@ -157,7 +163,8 @@ fn ingest(chunk_file: &Path, chunk: &Chunk, procs: usize) -> f64 {
     let port = free_port();
     let cfg = remote_config(&cache_p, port, "small", ActionSpace::Sh16);
     let nc = cfg.net();
-    let r = Remote::start(&cfg, cache, nc.core_layers, nc.core_hidden, &work_dir(), Device::Cpu, &Arc::new(AtomicBool::new(false))).unwrap();
+    let r =
+        Remote::start(&cfg, cache, nc.core_layers, nc.core_hidden, &work_dir(), Device::Cpu, &Arc::new(AtomicBool::new(false))).unwrap();
     let per = 150u64;
     let ep = format!("tcp/127.0.0.1:{port}");
     let dir = work_dir();
@@ -196,7 +203,8 @@ fn broadcast(preset: &str) -> (f64, f64) {
     let port = free_port();
     let cfg = remote_config(&cache_p, port, preset, ActionSpace::Mh);
     let nc = cfg.net();
-    let r = Remote::start(&cfg, cache, nc.core_layers, nc.core_hidden, &work_dir(), Device::Cpu, &Arc::new(AtomicBool::new(false))).unwrap();
+    let r =
+        Remote::start(&cfg, cache, nc.core_layers, nc.core_hidden, &work_dir(), Device::Cpu, &Arc::new(AtomicBool::new(false))).unwrap();
     let ep = format!("tcp/127.0.0.1:{port}");
     let acks = client(&ep);
     let sub = acks.declare_subscriber("bench/ack").wait().unwrap();

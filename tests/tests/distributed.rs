@@ -119,7 +119,8 @@ fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
     };
     let _ = z.close().wait();
     assert_eq!(st["run"], "e2e");
-    let alive: Vec<&str> = st["actors"].as_array().unwrap().iter().filter(|a| a["alive"] == true).map(|a| a["id"].as_str().unwrap()).collect();
+    let alive: Vec<&str> =
+        st["actors"].as_array().unwrap().iter().filter(|a| a["alive"] == true).map(|a| a["id"].as_str().unwrap()).collect();
     assert_eq!(alive, vec!["a1", "a2"], "{st}");
     assert!(st["actors"][0]["steps_per_s"].as_f64().unwrap() > 0.0);
 
@@ -150,7 +151,9 @@ fn two_actors_feed_the_learner_and_foreign_messages_are_counted() {
 #[test]
 fn min_actors_is_held_after_the_first_block_when_told_to_wait() {
     let Loopback { dir, cache, ep, cfg, run } = loopback(2);
-    let text = std::fs::read_to_string(&cfg).unwrap().replace("min_actors = 2", "min_actors = 2\nbelow_min_actors = \"wait\"\nmin_actors_timeout_s = 8");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("min_actors = 2", "min_actors = 2\nbelow_min_actors = \"wait\"\nmin_actors_timeout_s = 8");
     std::fs::write(&cfg, text).unwrap();
     let mut l = Proc::spawn("learner", learner(dir.path(), &cfg, &run, &["--blocks", "30"]), dir.path());
     l.wait_for("published as version 0", Duration::from_secs(60));
@@ -192,7 +195,11 @@ fn an_actor_with_another_cache_is_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let cache = cache_path();
     let other = dir.path().join("other.lmdb");
-    let st = Command::new(bin("essg-cache")).args(["build", "--procgen", "4", "--seed", "9", "--preset", "small", "--out"]).arg(&other).output().unwrap();
+    let st = Command::new(bin("essg-cache"))
+        .args(["build", "--procgen", "4", "--seed", "9", "--preset", "small", "--out"])
+        .arg(&other)
+        .output()
+        .unwrap();
     assert!(st.status.success());
     let port = free_port();
     let ep = format!("tcp/127.0.0.1:{port}");

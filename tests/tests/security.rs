@@ -35,7 +35,10 @@ fn make_certs_with(dir: &Path, args: &[&str]) {
 /// The password of `user` in the credentials file.
 fn password(certs: &Path, user: &str) -> String {
     let text = std::fs::read_to_string(certs.join("credentials.txt")).expect("credentials.txt");
-    text.lines().find_map(|l| l.strip_prefix(&format!("{user}:"))).unwrap_or_else(|| panic!("no user {user} in credentials.txt")).to_string()
+    text.lines()
+        .find_map(|l| l.strip_prefix(&format!("{user}:")))
+        .unwrap_or_else(|| panic!("no user {user} in credentials.txt"))
+        .to_string()
 }
 
 /// A secured router on a free loopback port: certificates made into a temporary folder,
@@ -85,7 +88,8 @@ impl Secured {
 
     /// A session of `user` that must open.
     fn open(&self, user: &str) -> zenoh::Session {
-        open_within(self.config(user, &[]), Duration::from_secs(30)).unwrap_or_else(|e| panic!("the {user} session did not open: {e}\nrouter:\n{}", self.router.output()))
+        open_within(self.config(user, &[]), Duration::from_secs(30))
+            .unwrap_or_else(|e| panic!("the {user} session did not open: {e}\nrouter:\n{}", self.router.output()))
     }
 }
 
@@ -105,7 +109,10 @@ fn subscribe(s: &zenoh::Session, k: &str) -> Sub {
 }
 
 fn put(s: &zenoh::Session, k: &str, payload: &str) {
-    s.put(k.to_string(), payload.to_string()).congestion_control(zenoh::qos::CongestionControl::Block).wait().expect("put returns Ok (the router drops what is denied)");
+    s.put(k.to_string(), payload.to_string())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .expect("put returns Ok (the router drops what is denied)");
 }
 
 fn text(s: &zenoh::sample::Sample) -> String {
@@ -118,7 +125,8 @@ fn text(s: &zenoh::sample::Sample) -> String {
 /// only sends once the router has told it of a matching subscriber, so this also checks
 /// that the access control passes that declaration on.
 fn put_until_received(s: &zenoh::Session, k: &str, payload: &str, sub: &Sub, what: &str) -> Vec<String> {
-    let publisher = s.declare_publisher(k.to_string()).congestion_control(zenoh::qos::CongestionControl::Block).wait().expect("declare_publisher");
+    let publisher =
+        s.declare_publisher(k.to_string()).congestion_control(zenoh::qos::CongestionControl::Block).wait().expect("declare_publisher");
     let t0 = Instant::now();
     let mut seen = Vec::new();
     while t0.elapsed() < Duration::from_secs(30) {
@@ -172,7 +180,8 @@ fn drain(sub: &Sub) -> Vec<String> {
 /// The payloads of all replies to a get on `k` (3 s timeout).
 fn get(s: &zenoh::Session, k: &str) -> Vec<String> {
     // No consolidation: every reply counts, a forged one must not hide behind a genuine one.
-    let replies = s.get(k.to_string()).consolidation(zenoh::query::ConsolidationMode::None).timeout(Duration::from_secs(3)).wait().expect("get");
+    let replies =
+        s.get(k.to_string()).consolidation(zenoh::query::ConsolidationMode::None).timeout(Duration::from_secs(3)).wait().expect("get");
     let mut out = Vec::new();
     while let Ok(r) = replies.recv() {
         if let Ok(sample) = r.result() {
@@ -213,24 +222,35 @@ fn deploy_configs_load_and_make_certs_is_idempotent() {
     let certs = dir.path().join("certs");
     make_certs(&certs);
     let snapshot = |d: &Path| {
-        let mut v: Vec<(String, Vec<u8>)> =
-            std::fs::read_dir(d).expect("certs").map(|e| e.expect("entry").path()).map(|p| (p.file_name().unwrap().to_string_lossy().to_string(), std::fs::read(&p).expect("read"))).collect();
+        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(d)
+            .expect("certs")
+            .map(|e| e.expect("entry").path())
+            .map(|p| (p.file_name().unwrap().to_string_lossy().to_string(), std::fs::read(&p).expect("read")))
+            .collect();
         v.sort();
         v
     };
     let first = snapshot(&certs);
     make_certs(&certs);
     assert_eq!(first, snapshot(&certs), "a second make-certs.sh run changed files");
-    for f in ["ca.pem", "router.pem", "router-key.pem", "credentials.txt", "router.json5", "learner.json5", "actor.json5", "monitor.json5"] {
+    for f in ["ca.pem", "router.pem", "router-key.pem", "credentials.txt", "router.json5", "learner.json5", "actor.json5", "monitor.json5"]
+    {
         assert!(certs.join(f).exists(), "make-certs.sh did not make {f}");
     }
     for u in ["learner", "actor", "monitor"] {
         assert!(password(&certs, u).len() >= 16, "weak or missing password for {u}");
         let cfg = std::fs::read_to_string(certs.join(format!("{u}.json5"))).expect("config");
-        assert!(cfg.contains(&format!("password: \"{}\"", password(&certs, u))) && !cfg.contains("\"@"), "{u}.json5 was not rendered:\n{cfg}");
+        assert!(
+            cfg.contains(&format!("password: \"{}\"", password(&certs, u))) && !cfg.contains("\"@"),
+            "{u}.json5 was not rendered:\n{cfg}"
+        );
     }
     // The server certificate names the router as clients reach it.
-    let o = Command::new("openssl").args(["x509", "-noout", "-ext", "subjectAltName", "-in"]).arg(certs.join("router.pem")).output().expect("openssl");
+    let o = Command::new("openssl")
+        .args(["x509", "-noout", "-ext", "subjectAltName", "-in"])
+        .arg(certs.join("router.pem"))
+        .output()
+        .expect("openssl");
     let san = String::from_utf8_lossy(&o.stdout);
     for n in ["DNS:router", "DNS:localhost", "IP Address:127.0.0.1"] {
         assert!(san.contains(n), "router.pem lacks {n}: {san}");
@@ -432,7 +452,8 @@ fn learner_and_actor_train_through_the_secured_router() {
     let r = Secured::start();
     let cache = r.dir.path().join("small.lmdb");
     build_small_cache(&cache);
-    let extra = format!("mode = \"client\"\nconnect = [\"{}\"]\nzenoh_config = \"{}\"", r.endpoint(), r.certs.join("learner.json5").display());
+    let extra =
+        format!("mode = \"client\"\nconnect = [\"{}\"]\nzenoh_config = \"{}\"", r.endpoint(), r.certs.join("learner.json5").display());
     let cfg = small_config(r.dir.path(), &cache, "", &extra);
     // Clients listen on nothing.
     let text = std::fs::read_to_string(&cfg).expect("config").replace("listen = [\"\"]", "listen = []");
@@ -454,7 +475,8 @@ fn learner_and_actor_train_through_the_secured_router() {
     assert!(out.contains("held-out evaluation after 2 blocks"), "the learner did not finish 2 blocks:\n{out}");
     let (_, rows) = essg_tests::metrics(&run);
     assert_eq!(rows.len(), 2, "metrics.csv rows");
-    let dist: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("distributed.json")).expect("distributed.json")).expect("json");
+    let dist: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("distributed.json")).expect("distributed.json")).expect("json");
     assert!(dist["chunks_accepted"].as_u64().unwrap_or(0) >= 2, "chunks accepted: {dist}");
     assert!(actor.output().contains("joined run e2e"), "actor:\n{}", actor.output());
     actor.signal(libc::SIGTERM);

@@ -29,7 +29,10 @@ fn median_ms(mut f: impl FnMut()) -> f64 {
 
 fn main() {
     let vs = nn::VarStore::new(Device::Cpu);
-    let (l1, l2) = (nn::linear(vs.root() / "l1", 6, SCORER_HIDDEN, Default::default()), nn::linear(vs.root() / "l2", SCORER_HIDDEN, 1, Default::default()));
+    let (l1, l2) = (
+        nn::linear(vs.root() / "l1", 6, SCORER_HIDDEN, Default::default()),
+        nn::linear(vs.root() / "l2", SCORER_HIDDEN, 1, Default::default()),
+    );
     let f = Tensor::rand([640, 504, 6], (Kind::Float, Device::Cpu));
     for threads in [1, 2] {
         tch::set_num_threads(threads);

@@ -18,8 +18,8 @@ pub mod params;
 pub mod rollout;
 pub mod stored;
 
+pub use error::NetError;
 pub use essg_sim::netconfig::NetConfig;
 pub use essg_sim::obs::{observe, visual_needs, CarriedImages, PoseImages, StepObs, VisualNeeds, VisualSource};
 pub use model::{masked_entropy, masked_log_softmax, Encoded, Outputs, PolicyNet};
-pub use error::NetError;
 pub use obs::ObsTensors;

@@ -27,7 +27,8 @@ pub fn keep_freed_tensors() {
         unsafe {
             // mallopt returns 1 on success; on failure glibc keeps its defaults, which are
             // only slower.
-            let ok = libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1;
+            let ok =
+                libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1;
             if !ok {
                 tracing::warn!(target: "essg_net", "mallopt refused the allocator thresholds; freed tensors go back to the kernel");
             }

@@ -13,12 +13,12 @@
 //! Parameters live under stable names (`rgb`, `depth`, `lssg`, `gssg`, `core`, `heads`, ...)
 //! so actor and learner load the same checkpoints.
 
-use essg_sim::netconfig::{CoreKind, LengthHead, NetConfig};
+use crate::error::NetError;
 use crate::graph::GraphEncoder;
 use crate::obs::ObsTensors;
-use crate::error::NetError;
 use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
 use essg_sim::affordance::{explorer_weights, MOTIONS};
+use essg_sim::netconfig::{CoreKind, LengthHead, NetConfig};
 use tch::{nn, nn::Module, nn::RNN, Device, Kind, Tensor};
 
 enum RgbEncoder {
@@ -199,12 +199,18 @@ impl PolicyNet {
                 RgbEncoder::Features(nn::linear(p / "rgb" / "head", rgb_features, c.rgb_dim, Default::default()))
             } else {
                 let last = c.rgb_convs.last().map_or(3, |l| l[0]);
-                RgbEncoder::Cnn(conv_stack(&(p / "rgb"), 3, &c.rgb_convs), nn::linear(p / "rgb" / "out", last, c.rgb_dim, Default::default()))
+                RgbEncoder::Cnn(
+                    conv_stack(&(p / "rgb"), 3, &c.rgb_convs),
+                    nn::linear(p / "rgb" / "out", last, c.rgb_dim, Default::default()),
+                )
             }
         });
         let depth = c.use_depth.then(|| {
             let last = c.depth_convs.last().map_or(1, |l| l[0]);
-            (conv_stack(&(p / "depth"), 1, &c.depth_convs), nn::linear(p / "depth" / "out", last * c.depth_columns.max(1), c.depth_dim, Default::default()))
+            (
+                conv_stack(&(p / "depth"), 1, &c.depth_convs),
+                nn::linear(p / "depth" / "out", last * c.depth_columns.max(1), c.depth_dim, Default::default()),
+            )
         });
         let collision = c.use_depth.then(|| Mlp2::new(&(p / "collision"), c.depth_dim, c.collision_hidden, 1));
         let act_emb = match space {
@@ -214,7 +220,12 @@ impl PolicyNet {
             ],
             _ => vec![nn::embedding(p / "action" / "single", space.head_sizes()[0] as i64 + 1, c.action_dim, Default::default())],
         };
-        let heads: Vec<Mlp2> = c.head_widths(space).iter().enumerate().map(|(i, &n)| Mlp2::new(&(p / "heads" / format!("h{i}")), c.core_hidden, c.head_hidden, n as i64)).collect();
+        let heads: Vec<Mlp2> = c
+            .head_widths(space)
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| Mlp2::new(&(p / "heads" / format!("h{i}")), c.core_hidden, c.head_hidden, n as i64))
+            .collect();
         if space == ActionSpace::Mh {
             // Stop head prior: logits (0, ln(p / (1 - p))) with a near-zero output layer.
             let out = &heads[2].1;
@@ -229,9 +240,23 @@ impl PolicyNet {
             });
         }
         let core = match c.core {
-            CoreKind::Lstm => Core::Lstm(nn::lstm(p / "core", c.state_dim(), c.core_hidden, nn::RNNConfig { num_layers: c.core_layers, batch_first: true, ..Default::default() })),
+            CoreKind::Lstm => Core::Lstm(nn::lstm(
+                p / "core",
+                c.state_dim(),
+                c.core_hidden,
+                nn::RNNConfig { num_layers: c.core_layers, batch_first: true, ..Default::default() },
+            )),
             CoreKind::Mlp => Core::Mlp(
-                (0..c.core_layers).map(|i| nn::linear(p / "core" / format!("l{i}"), if i == 0 { c.state_dim() } else { c.core_hidden }, c.core_hidden, Default::default())).collect(),
+                (0..c.core_layers)
+                    .map(|i| {
+                        nn::linear(
+                            p / "core" / format!("l{i}"),
+                            if i == 0 { c.state_dim() } else { c.core_hidden },
+                            c.core_hidden,
+                            Default::default(),
+                        )
+                    })
+                    .collect(),
             ),
         };
         PolicyNet {
@@ -300,7 +325,9 @@ impl PolicyNet {
             (Some(RgbEncoder::Cnn(..)), ..) => return bad("the network reads RGB images; the cache stores none"),
         };
         let depth_feat = match (&self.depth, &o.depth) {
-            (Some((convs, out)), Some(d)) => Some(out.forward(&run_convs_columns(convs, &(d.clamp(0.0, 10.0) / 10.0), self.cfg.depth_columns)).relu()),
+            (Some((convs, out)), Some(d)) => {
+                Some(out.forward(&run_convs_columns(convs, &(d.clamp(0.0, 10.0) / 10.0), self.cfg.depth_columns)).relu())
+            }
             (Some(_), None) => return bad("the network reads depth images; the cache stores none"),
             (None, _) => None,
         };
@@ -321,7 +348,13 @@ impl PolicyNet {
                 }
                 Some(l.forward(&e.narrow(1, 0, k)).relu())
             }
-            (Some(_), Some(e)) => return Err(NetError::Inputs(format!("the network reads {} egocentric inputs, the observations carry {}", self.cfg.ego_inputs, e.size()[1]))),
+            (Some(_), Some(e)) => {
+                return Err(NetError::Inputs(format!(
+                    "the network reads {} egocentric inputs, the observations carry {}",
+                    self.cfg.ego_inputs,
+                    e.size()[1]
+                )))
+            }
             (Some(_), None) => return bad("the network reads egocentric inputs ([env.ego]); the observations carry none"),
             (None, Some(_)) => return bad("the observations carry egocentric inputs the network does not read"),
             (None, None) => None,
@@ -347,7 +380,15 @@ impl PolicyNet {
     /// Runs the core over `t` steps of `b` envs (inputs time-major: row `k * b + e` is step
     /// `k` of env `e`) from `state`, zeroing the state of an env before a step whose
     /// `starts[k * b + e]` is 1 (a new episode). Returns the head outputs and the final state.
-    pub fn core(&self, enc: &Encoded, stagnation: &Tensor, starts: &Tensor, t: i64, b: i64, state: &(Tensor, Tensor)) -> (Outputs, (Tensor, Tensor)) {
+    pub fn core(
+        &self,
+        enc: &Encoded,
+        stagnation: &Tensor,
+        starts: &Tensor,
+        t: i64,
+        b: i64,
+        state: &(Tensor, Tensor),
+    ) -> (Outputs, (Tensor, Tensor)) {
         let x = Tensor::cat(&[enc.partial.shallow_clone(), self.stag.forward(stagnation)], 1);
         let lstm = match &self.core {
             Core::Lstm(l) => l,
@@ -383,7 +424,8 @@ impl PolicyNet {
             let f = &if self.cfg.motion_norm { relative_to_best(f) } else { f.shallow_clone() };
             // Joint logits J[r, l] = length head + motion score; the rotation head adds the
             // log-sum over lengths, so p(r) p(l | r) is softmax(rotation head + J) jointly.
-            let score = ms.mlp_scores(f) + (f * ms.weights.forward(&z).unsqueeze(1)).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+            let score =
+                ms.mlp_scores(f) + (f * ms.weights.forward(&z).unsqueeze(1)).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
             let joint = &logits[1] + score;
             let m = joint.size()[0];
             logits[0] = &logits[0] + joint.view([m, MH_ROTATIONS as i64, MH_LENGTHS as i64]).logsumexp([-1i64].as_slice(), false);
@@ -459,7 +501,11 @@ mod tests {
     fn the_scorer_in_pieces_scores_and_learns_as_in_one() {
         let vs = nn::VarStore::new(Device::Cpu);
         let mlp = Mlp2::new(&(vs.root() / "m"), 5, 32, 1);
-        let scorer = MotionScorer { mlp, weights: nn::linear(vs.root() / "w", 4, 5, Default::default()), stop: nn::linear(vs.root() / "s", 5, 2, Default::default()) };
+        let scorer = MotionScorer {
+            mlp,
+            weights: nn::linear(vs.root() / "w", 4, 5, Default::default()),
+            stop: nn::linear(vs.root() / "s", 5, 2, Default::default()),
+        };
         // Two full pieces and a partial one.
         let m = 2 * SCORER_ROWS + 37;
         let f = Tensor::randn([m, MOTIONS as i64, 5], (Kind::Float, Device::Cpu));

@@ -52,12 +52,16 @@ impl ObsTensors {
         let stag: Vec<f32> = steps.iter().flat_map(|st| st.stagnation).collect();
         let ego_len = steps.first().map_or(0, |st| st.ego.len());
         if steps.iter().any(|st| st.ego.len() != ego_len) {
-            return Err(CacheError::Corrupt { file: "<observations>".into(), problem: "steps with egocentric inputs of different lengths".into() });
+            return Err(CacheError::Corrupt {
+                file: "<observations>".into(),
+                problem: "steps with egocentric inputs of different lengths".into(),
+            });
         }
         let ego: Vec<f32> = steps.iter().flat_map(|st| st.ego.iter().copied()).collect();
         Ok(ObsTensors {
             n: ni,
-            rgb_features: (needs.rgb_features > 0).then(|| Tensor::from_slice(&feats).view([ni, needs.rgb_features as i64]).to_device(device)),
+            rgb_features: (needs.rgb_features > 0)
+                .then(|| Tensor::from_slice(&feats).view([ni, needs.rgb_features as i64]).to_device(device)),
             rgb_images: needs.rgb_images.then(|| {
                 Tensor::from_slice(&rgb).view([ni, si, si, 3]).permute([0, 3, 1, 2]).to_kind(Kind::Float).to_device(device) / 255.0
             }),
@@ -70,4 +74,3 @@ impl ObsTensors {
         })
     }
 }
-

@@ -1,8 +1,8 @@
 //! The network's parameters as named f32 tensors for the wire (weights broadcast), in name
 //! order, and loading them back into a `VarStore` with every name and shape checked.
 
-use essg_proto::wire::NamedTensor;
 use crate::error::NetError;
+use essg_proto::wire::NamedTensor;
 use tch::{nn::VarStore, Device, Kind, Tensor};
 
 /// Every variable of `vs`, sorted by name.
@@ -28,7 +28,9 @@ pub fn import(vs: &VarStore, tensors: &[NamedTensor]) -> Result<(), NetError> {
     }
     let mut staged = Vec::with_capacity(tensors.len());
     for t in tensors {
-        let var = vars.get(&t.name).ok_or_else(|| NetError::Weights(format!("the weights hold tensor {:?}, which this network does not have", t.name)))?;
+        let var = vars
+            .get(&t.name)
+            .ok_or_else(|| NetError::Weights(format!("the weights hold tensor {:?}, which this network does not have", t.name)))?;
         if var.size() != t.shape {
             return Err(NetError::Weights(format!("tensor {:?} of shape {:?}, this network's is {:?}", t.name, t.shape, var.size())));
         }

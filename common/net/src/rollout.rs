@@ -6,18 +6,18 @@
 //! rollout chunk of the wire (`Block::to_chunk`); the learner puts the chunks of several
 //! actors side by side into one block (`Block::from_chunks`).
 
-use essg_sim::actions::{Action, ActionSpace, StageMask, MH_LENGTHS};
-use essg_sim::netconfig::LengthHead;
-use essg_sim::cache::Cache;
-use essg_sim::env::{env_seed, Env, EpisodeStats, World};
 use crate::{NetError, ObsTensors, Outputs, PolicyNet};
-use essg_sim::obs::{self, CarriedImages, PoseImages, StepObs, VisualNeeds, VisualSource};
 use essg_proto::wire::{flag, Chunk, Encoding};
+use essg_sim::actions::{Action, ActionSpace, StageMask, MH_LENGTHS};
+use essg_sim::cache::Cache;
+use essg_sim::coverage::ReachTables;
+use essg_sim::env::{env_seed, Env, EpisodeStats, World};
+use essg_sim::netconfig::LengthHead;
+use essg_sim::obs::{self, CarriedImages, PoseImages, StepObs, VisualNeeds, VisualSource};
+use essg_sim::policy::{Oracle, StopRule};
 use essg_sim::stagnation::{Stagnation, StagnationParams};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use essg_sim::coverage::ReachTables;
-use essg_sim::policy::{Oracle, StopRule};
 use rayon::prelude::*;
 use std::sync::Arc;
 use tch::{Device, Kind, Tensor};
@@ -104,7 +104,14 @@ impl Block {
 
     /// The block as a rollout chunk; `Full` copies the stored inputs of every visited pose
     /// out of `cache`.
-    pub fn to_chunk(&self, h: &ChunkHeader<'_>, encoding: Encoding, cache: &Cache, needs: VisualNeeds, steps_per_s: f32) -> Result<Chunk, NetError> {
+    pub fn to_chunk(
+        &self,
+        h: &ChunkHeader<'_>,
+        encoding: Encoding,
+        cache: &Cache,
+        needs: VisualNeeds,
+        steps_per_s: f32,
+    ) -> Result<Chunk, NetError> {
         let n = self.t * self.b;
         let flags = (0..n)
             .map(|k| {
@@ -295,7 +302,17 @@ impl Teacher {
     /// `frontier`: the explorer's weight (`None`: the oracle); `lookahead`: whether it
     /// looks a second step ahead.
     pub fn new(space: ActionSpace, temperature: f32, frontier: Option<f32>, lookahead: bool, length_head: LengthHead) -> Teacher {
-        Teacher { space, tables: None, oracles: Vec::new(), temperature, frontier, lookahead, length_head, stop: true, stop_rule: StopRule::default() }
+        Teacher {
+            space,
+            tables: None,
+            oracles: Vec::new(),
+            temperature,
+            frontier,
+            lookahead,
+            length_head,
+            stop: true,
+            stop_rule: StopRule::default(),
+        }
     }
 
     /// With `false`, leaves the MH Stop head out of the targets (`[teacher] stop`).
@@ -319,8 +336,12 @@ impl Teacher {
     /// instead of counting it again (`Oracle::act_given`).
     pub fn label(&mut self, envs: &[Env], worth: &[Vec<f32>], stage: u8) -> (Vec<Action>, Vec<f32>) {
         let shared = envs.first().map(|e| e.world().reach_tables(self.space, stage));
-        if let Some(tables) = shared.filter(|t| !self.tables.as_ref().is_some_and(|o| Arc::ptr_eq(t, o)) || self.oracles.len() != envs.len()) {
-            self.oracles = (0..envs.len()).map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead).with_stop(self.stop_rule)).collect();
+        if let Some(tables) =
+            shared.filter(|t| !self.tables.as_ref().is_some_and(|o| Arc::ptr_eq(t, o)) || self.oracles.len() != envs.len())
+        {
+            self.oracles = (0..envs.len())
+                .map(|_| Oracle::planner(Arc::clone(&tables), self.frontier).with_lookahead(self.lookahead).with_stop(self.stop_rule))
+                .collect();
             self.tables = Some(tables);
         }
         let space = self.space;
@@ -357,10 +378,23 @@ impl Teacher {
 /// heads' widths (`LengthHead::head_widths`): with a `per_rotation` MH length head its block
 /// is the joint over (rotation, length), rotation-major (`24 x 21`), so its cross entropy
 /// with `p(length | rotation)` completes the joint's.
-pub fn soft_targets(space: ActionSpace, action: Action, scores: &[(Action, f32, bool)], temperature: f32, length_head: LengthHead) -> Vec<f32> {
+pub fn soft_targets(
+    space: ActionSpace,
+    action: Action,
+    scores: &[(Action, f32, bool)],
+    temperature: f32,
+    length_head: LengthHead,
+) -> Vec<f32> {
     let sizes = length_head.head_widths(space);
     let joint = sizes != space.head_sizes();
-    let offsets: Vec<usize> = sizes.iter().scan(0, |o, &n| { let v = *o; *o += n; Some(v) }).collect();
+    let offsets: Vec<usize> = sizes
+        .iter()
+        .scan(0, |o, &n| {
+            let v = *o;
+            *o += n;
+            Some(v)
+        })
+        .collect();
     let mut out = vec![0f32; sizes.iter().sum()];
     let one_hot = |out: &mut [f32], a: Action, w: f32| {
         let idx = action_indices(&[a]);
@@ -439,7 +473,13 @@ impl Actor {
     /// `commit` updates the trackers and the stored GSSG embeddings (false for look-ahead).
     /// With them, each row's frontier worth of its motions' end views (`obs::observe_with_worth`).
     #[allow(clippy::type_complexity)]
-    fn observe_rows(&mut self, net: &PolicyNet, cache: &Cache, rows: &[usize], commit: bool) -> Result<(Vec<StepObs>, Vec<Vec<f32>>, ObsTensors, crate::Encoded), NetError> {
+    fn observe_rows(
+        &mut self,
+        net: &PolicyNet,
+        cache: &Cache,
+        rows: &[usize],
+        commit: bool,
+    ) -> Result<(Vec<StepObs>, Vec<Vec<f32>>, ObsTensors, crate::Encoded), NetError> {
         // In parallel over the envs: the per-motion inputs (`[env.ego] motions`) cost a
         // few hundred view cones per env.
         let envs = &self.envs;
@@ -563,11 +603,25 @@ impl Actor {
 
     /// As [`Actor::collect`], calling `between_steps` after every step but the last: a
     /// remote actor swaps newer weights into `net`'s variables there (asynchronous mode).
-    pub fn collect_with(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, NetError> {
+    pub fn collect_with(
+        &mut self,
+        net: &PolicyNet,
+        cache: &Cache,
+        t: usize,
+        stage: u8,
+        between_steps: &mut dyn FnMut(),
+    ) -> Result<Block, NetError> {
         tch::no_grad(|| self.collect_inner(net, cache, t, stage, between_steps))
     }
 
-    fn collect_inner(&mut self, net: &PolicyNet, cache: &Cache, t: usize, stage: u8, between_steps: &mut dyn FnMut()) -> Result<Block, NetError> {
+    fn collect_inner(
+        &mut self,
+        net: &PolicyNet,
+        cache: &Cache,
+        t: usize,
+        stage: u8,
+        between_steps: &mut dyn FnMut(),
+    ) -> Result<Block, NetError> {
         let b = self.envs.len();
         let space = net.space;
         let masks = head_masks(space, stage, self.device);
@@ -679,7 +733,11 @@ impl Actor {
         let lacks = |k: &str| NetError::ActorState(format!("checkpoint lacks the recurrent state {k}"));
         let (h, c) = (find("h").ok_or_else(|| lacks("h"))?, find("c").ok_or_else(|| lacks("c"))?);
         if h.size() != self.state.0.size() {
-            return Err(NetError::ActorState(format!("recurrent state of shape {:?}, the network needs {:?}", h.size(), self.state.0.size())));
+            return Err(NetError::ActorState(format!(
+                "recurrent state of shape {:?}, the network needs {:?}",
+                h.size(),
+                self.state.0.size()
+            )));
         }
         self.state = (h, c);
         self.prev_gssg = match find("prev_gssg") {
@@ -738,14 +796,28 @@ impl<'a> LearnedBatch<'a> {
     /// `n` envs on `scene` at curriculum `stage`, seeded with `seed` as every evaluated
     /// policy's envs are (`essg_sim::eval::ReferenceBatch`), sampling seeded from it too.
     #[allow(clippy::too_many_arguments)]
-    pub fn new(world: &Arc<World>, cache: &'a Cache, net: &'a PolicyNet, needs: VisualNeeds, scene: usize, n: usize, stage: u8, seed: u64, acting: Acting) -> LearnedBatch<'a> {
+    pub fn new(
+        world: &Arc<World>,
+        cache: &'a Cache,
+        net: &'a PolicyNet,
+        needs: VisualNeeds,
+        scene: usize,
+        n: usize,
+        stage: u8,
+        seed: u64,
+        acting: Acting,
+    ) -> LearnedBatch<'a> {
         let mut actor = Actor::with_envs(world, essg_sim::eval::batch_envs(world, scene, n, stage, seed), seed, net, needs);
         actor.greedy = acting.greedy;
         actor.temperature = acting.temperature;
         let stoppers = match acting.stop {
             Some(r) => {
                 let tables = world.reach_tables(world.cfg.action_space, stage);
-                (0..n).map(|_| essg_sim::policy::Oracle::explorer(Arc::clone(&tables), r.frontier).with_lookahead(r.lookahead).with_stop(r.rule)).collect()
+                (0..n)
+                    .map(|_| {
+                        essg_sim::policy::Oracle::explorer(Arc::clone(&tables), r.frontier).with_lookahead(r.lookahead).with_stop(r.rule)
+                    })
+                    .collect()
             }
             None => Vec::new(),
         };
@@ -780,7 +852,17 @@ impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
 /// `net` (`LearnedBatch` in the one evaluation loop), as the held-out evaluation and the
 /// trajectory maps run it.
 #[allow(clippy::too_many_arguments)]
-pub fn first_episodes(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, episodes: usize, stage: u8, seed: u64, acting: Acting) -> Result<Vec<FirstEpisode>, NetError> {
+pub fn first_episodes(
+    world: &Arc<World>,
+    cache: &Cache,
+    net: &PolicyNet,
+    needs: VisualNeeds,
+    scene: usize,
+    episodes: usize,
+    stage: u8,
+    seed: u64,
+    acting: Acting,
+) -> Result<Vec<FirstEpisode>, NetError> {
     essg_sim::eval::first_episodes(&mut LearnedBatch::new(world, cache, net, needs, scene, episodes, stage, seed, acting))
 }
 

@@ -50,7 +50,11 @@ pub fn is_checkpoint_name(name: &str) -> bool {
 
 /// The checkpoint folders of `dir`, oldest first.
 pub fn checkpoint_names(dir: &Path) -> Result<Vec<String>, NetError> {
-    let mut all: Vec<String> = std::fs::read_dir(dir).map_err(|e| file_err(dir, e))?.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| is_checkpoint_name(n)).collect();
+    let mut all: Vec<String> = std::fs::read_dir(dir)
+        .map_err(|e| file_err(dir, e))?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| is_checkpoint_name(n))
+        .collect();
     all.sort();
     Ok(all)
 }
@@ -63,7 +67,11 @@ fn digest(p: &Path) -> Result<(u64, String), NetError> {
 /// Writes `MANIFEST.json` over every file of the folder `d`.
 pub fn write_manifest(d: &Path) -> Result<(), NetError> {
     let mut files = serde_json::Map::new();
-    let mut entries: Vec<String> = std::fs::read_dir(d).map_err(|e| file_err(d, e))?.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| n != MANIFEST).collect();
+    let mut entries: Vec<String> = std::fs::read_dir(d)
+        .map_err(|e| file_err(d, e))?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n != MANIFEST)
+        .collect();
     entries.sort();
     for n in entries {
         let (size, hash) = digest(&d.join(&n))?;
@@ -84,7 +92,11 @@ pub fn verify(d: &Path) -> Result<(), NetError> {
         let p = d.join(n);
         let (size, hash) = digest(&p).map_err(|e| NetError::Damaged(format!("{e} (listed in the manifest)")))?;
         if Some(size) != want["size"].as_u64() {
-            return Err(NetError::Damaged(format!("{}: {size} bytes, the manifest says {} (truncated or replaced)", p.display(), want["size"])));
+            return Err(NetError::Damaged(format!(
+                "{}: {size} bytes, the manifest says {} (truncated or replaced)",
+                p.display(),
+                want["size"]
+            )));
         }
         if Some(hash.as_str()) != want["blake3"].as_str() {
             return Err(NetError::Damaged(format!("{}: checksum differs from the manifest (the file is corrupted)", p.display())));
@@ -140,10 +152,15 @@ impl StoredPolicy {
     pub fn load_latest(run: &Path, device: Device, warn: &mut dyn FnMut(&str)) -> Result<StoredPolicy, NetError> {
         let dir = latest_intact(run, warn)?;
         let cp = dir.join(CARD);
-        let bytes = std::fs::read(&cp).map_err(|e| file_err(&cp, format!("{e} (a checkpoint written before policy cards: resume the run for one block to write one)")))?;
+        let bytes = std::fs::read(&cp).map_err(|e| {
+            file_err(&cp, format!("{e} (a checkpoint written before policy cards: resume the run for one block to write one)"))
+        })?;
         let card: PolicyCard = serde_json::from_slice(&bytes).map_err(|e| file_err(&cp, format!("not a policy card: {e}")))?;
         if !card.cache.exists() {
-            return Err(file_err(&cp, format!("the run's cache {} does not exist (a relative path is read from the current folder)", card.cache.display())));
+            return Err(file_err(
+                &cp,
+                format!("the run's cache {} does not exist (a relative path is read from the current folder)", card.cache.display()),
+            ));
         }
         let cache = Cache::open(&card.cache)?;
         let world = World::new(&cache, card.env.clone()).map_err(|e| file_err(&cp, e))?;
@@ -159,7 +176,11 @@ impl StoredPolicy {
         let names = essg_sim::sources::parse_scene_list(&self.card.eval_scenes).map_err(|e| NetError::Inputs(e.to_string()))?;
         names
             .iter()
-            .map(|n| self.world.scene_index(n).ok_or_else(|| NetError::Inputs(format!("held-out scene {n} is not in the cache {}", self.card.cache.display()))))
+            .map(|n| {
+                self.world
+                    .scene_index(n)
+                    .ok_or_else(|| NetError::Inputs(format!("held-out scene {n} is not in the cache {}", self.card.cache.display())))
+            })
             .collect()
     }
 }

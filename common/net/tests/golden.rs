@@ -72,7 +72,8 @@ fn lstm_core_matches_pytorch() {
     let mut vs = nn::VarStore::new(Device::Cpu);
     let lstm = nn::lstm(vs.root() / "l", 10, 8, nn::RNNConfig { num_layers: 2, batch_first: true, ..Default::default() });
     load_weights(&mut vs);
-    let (y, st) = tch::no_grad(|| lstm.seq_init(&f["in.lstm_x"], &nn::LSTMState((f["in.lstm_h0"].shallow_clone(), f["in.lstm_c0"].shallow_clone()))));
+    let (y, st) =
+        tch::no_grad(|| lstm.seq_init(&f["in.lstm_x"], &nn::LSTMState((f["in.lstm_h0"].shallow_clone(), f["in.lstm_c0"].shallow_clone()))));
     close(&y, &f["out.lstm_y"], "LSTM outputs");
     close(&st.0 .0, &f["out.lstm_h"], "LSTM h");
     close(&st.0 .1, &f["out.lstm_c"], "LSTM c");

@@ -3,10 +3,10 @@
 
 use crate::support;
 
+use essg_net::{self as net, NetConfig, ObsTensors, PolicyNet};
 use essg_sim::actions::{ActionSpace, StageMask};
 use essg_sim::cache::Cache;
 use essg_sim::env::{BatchEnv, EnvConfig, World};
-use essg_net::{self as net, NetConfig, ObsTensors, PolicyNet};
 use essg_sim::obs;
 use std::sync::{Arc, OnceLock};
 use tch::{nn, nn::OptimizerConfig, Device, Kind, Tensor};
@@ -66,7 +66,10 @@ fn forward_shapes_and_masked_distributions() {
     assert!(p.iter().all(|s| (s - 1.0).abs() < 1e-5));
     let masked_p: f64 = logp.exp().masked_select(&rmask.logical_not()).sum(Kind::Double).double_value(&[]);
     assert_eq!(masked_p, 0.0);
-    let uniform = net::masked_entropy(&net::masked_log_softmax(&Tensor::zeros([1, 24], (Kind::Float, Device::Cpu)), &rmask.get(0).unsqueeze(0)), &rmask.get(0).unsqueeze(0));
+    let uniform = net::masked_entropy(
+        &net::masked_log_softmax(&Tensor::zeros([1, 24], (Kind::Float, Device::Cpu)), &rmask.get(0).unsqueeze(0)),
+        &rmask.get(0).unsqueeze(0),
+    );
     assert!((uniform.double_value(&[0]) - (8f64).ln()).abs() < 1e-5);
 }
 
@@ -85,13 +88,21 @@ fn one_update_changes_every_trainable_part() {
     let refs: Vec<&net::StepObs> = st.iter().collect();
     let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
     assert!(o.gssg.num_edges > 0 && o.lssg.num_edges > 0, "real views carry edges");
-    let indeg = Tensor::zeros([o.gssg.node_type.size()[0]], (Kind::Float, Device::Cpu)).index_add(0, &o.gssg.dst, &Tensor::ones([o.gssg.num_edges], (Kind::Float, Device::Cpu)));
+    let indeg = Tensor::zeros([o.gssg.node_type.size()[0]], (Kind::Float, Device::Cpu)).index_add(
+        0,
+        &o.gssg.dst,
+        &Tensor::ones([o.gssg.num_edges], (Kind::Float, Device::Cpu)),
+    );
     eprintln!("gssg nodes {} edges {} max in-degree {}", o.gssg.node_type.size()[0], o.gssg.num_edges, indeg.max().double_value(&[]));
     let mut opt = nn::Adam::default().build(&vs, 1e-3).unwrap();
     let enc = netw.encode(&o).unwrap();
     let starts = Tensor::zeros([12], (Kind::Int64, Device::Cpu));
     let (out, _) = netw.core(&enc, &o.stagnation, &starts, 4, 3, &netw.zero_state(3));
-    let loss = out.logits.iter().map(|l| l.log_softmax(-1, Kind::Float).select(1, 0).mean(Kind::Float)).fold(out.value.pow_tensor_scalar(2).mean(Kind::Float), |a, b| a - b)
+    let loss = out
+        .logits
+        .iter()
+        .map(|l| l.log_softmax(-1, Kind::Float).select(1, 0).mean(Kind::Float))
+        .fold(out.value.pow_tensor_scalar(2).mean(Kind::Float), |a, b| a - b)
         + out.collision.unwrap().pow_tensor_scalar(2).mean(Kind::Float);
     opt.zero_grad();
     loss.backward();
@@ -165,7 +176,8 @@ fn a_learned_policy_is_evaluated_from_the_reference_policies_start_poses() {
     use essg_sim::eval::ReferenceBatch;
     let (_vs, netw, world, needs) = fresh_mh_policy(6, 8);
     let learned = first_episodes(&world, cache(), &netw, needs, 0, 5, 4, 21, Acting::SAMPLED).unwrap();
-    let random = essg_sim::eval::first_episodes(&mut ReferenceBatch::new(&world, 0, 5, 4, 21, "random", Default::default()).unwrap()).unwrap();
+    let random =
+        essg_sim::eval::first_episodes(&mut ReferenceBatch::new(&world, 0, 5, 4, 21, "random", Default::default()).unwrap()).unwrap();
     assert_eq!(learned.iter().map(|f| f.start).collect::<Vec<_>>(), random.iter().map(|f| f.start).collect::<Vec<_>>());
     for f in &learned {
         assert_eq!(f.actions.len() as u32, f.stats.length);
@@ -187,7 +199,8 @@ fn a_per_rotation_length_head_draws_the_length_given_the_rotation() {
     let st = steps(ActionSpace::Mh, 2, 2);
     let refs: Vec<&net::StepObs> = st.iter().collect();
     let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
-    let out = netw.core(&netw.encode(&o).unwrap(), &o.stagnation, &Tensor::zeros([4], (Kind::Int64, Device::Cpu)), 2, 2, &netw.zero_state(2)).0;
+    let out =
+        netw.core(&netw.encode(&o).unwrap(), &o.stagnation, &Tensor::zeros([4], (Kind::Int64, Device::Cpu)), 2, 2, &netw.zero_state(2)).0;
     assert_eq!(out.logits[1].size(), [4, 24 * 21]);
     assert_eq!(cfg.head_widths(ActionSpace::Mh), vec![24, 24 * 21, 2]);
     // Each rotation's row all but forces one length, (rotation * 5) mod 21.
@@ -200,10 +213,14 @@ fn a_per_rotation_length_head_draws_the_length_given_the_rotation() {
     });
     let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 6, ..EnvConfig::default() }).unwrap();
     let eps = first_episodes(&world, cache(), &netw, obs::visual_needs(&cfg, cache()), 0, 8, 4, 13, Acting::SAMPLED).unwrap();
-    let moves: Vec<(u8, u8)> = eps.iter().flat_map(|f| f.actions.iter()).filter_map(|a| match *a {
-        essg_sim::actions::Action::Multi { rotation, length, stop: false } => Some((rotation, length)),
-        _ => None,
-    }).collect();
+    let moves: Vec<(u8, u8)> = eps
+        .iter()
+        .flat_map(|f| f.actions.iter())
+        .filter_map(|a| match *a {
+            essg_sim::actions::Action::Multi { rotation, length, stop: false } => Some((rotation, length)),
+            _ => None,
+        })
+        .collect();
     assert!(moves.len() >= 20, "{} moves", moves.len());
     assert!(moves.iter().all(|&(r, l)| l as usize == pick(r)), "every length is its rotation's: {moves:?}");
     let rotations: std::collections::BTreeSet<u8> = moves.iter().map(|m| m.0).collect();
@@ -230,7 +247,8 @@ fn a_teacher_that_does_not_teach_stop_leaves_the_stop_targets_out() {
     use essg_sim::netconfig::LengthHead;
     let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
     let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
-    let label = |stop: bool| Teacher::new(ActionSpace::Mh, 0.0, None, true, LengthHead::Independent).teaching_stop(stop).label(&b.envs, &[], 4);
+    let label =
+        |stop: bool| Teacher::new(ActionSpace::Mh, 0.0, None, true, LengthHead::Independent).teaching_stop(stop).label(&b.envs, &[], 4);
     let ((acts, full), (acts_no, no_stop)) = (label(true), label(false));
     assert_eq!(acts, acts_no, "the teacher's actions do not change");
     let width = full.len() / acts.len();
@@ -252,7 +270,11 @@ fn the_explorer_teacher_labels_stop_below_its_threshold() {
     use essg_sim::policy::EXPLORER_FRONTIER;
     let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
     let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
-    let label = |t: Option<f32>| Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent).stopping(essg_sim::policy::StopRule::below(t)).label(&b.envs, &[], 4);
+    let label = |t: Option<f32>| {
+        Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent)
+            .stopping(essg_sim::policy::StopRule::below(t))
+            .label(&b.envs, &[], 4)
+    };
     let (walks, _) = label(None);
     assert!(walks.iter().all(|&a| a != ActionSpace::Mh.stop()), "without a threshold the explorer walks on");
     let (stops, targets) = label(Some(1e9));
@@ -263,7 +285,8 @@ fn the_explorer_teacher_labels_stop_below_its_threshold() {
     }
     // `[teacher] stop_at`: Stop as step 3, so from the third state on (two steps taken).
     let mut b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
-    let mut clock = Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent).stopping(essg_sim::policy::StopRule { at: Some(3), ..Default::default() });
+    let mut clock = Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent)
+        .stopping(essg_sim::policy::StopRule { at: Some(3), ..Default::default() });
     for step in 0..3 {
         let (acts, targets) = clock.label(&b.envs, &[], 4);
         let want = if step == 2 { [0.0, 1.0] } else { [1.0, 0.0] };
@@ -327,7 +350,8 @@ fn the_explorer_s_stop_rule_ends_a_learned_policy_s_episodes_where_its_signals_s
     use essg_sim::policy::StopRule;
     let (_vs, netw, world, needs) = fresh_mh_policy(7, 30);
     let rule = |rule: StopRule| Some(RuleStop { rule, frontier: essg_sim::policy::EXPLORER_FRONTIER, lookahead: true });
-    let run = |stop: Option<RuleStop>| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 13, Acting { stop, ..Acting::SAMPLED }).unwrap();
+    let run =
+        |stop: Option<RuleStop>| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 13, Acting { stop, ..Acting::SAMPLED }).unwrap();
     let free = run(None);
     // The same walk up to the Stop: the explorer changes no sampling.
     let same_walk = |ruled: &[essg_sim::eval::FirstEpisode], want: &dyn Fn(usize) -> usize| {
@@ -347,7 +371,9 @@ fn the_explorer_s_stop_rule_ends_a_learned_policy_s_episodes_where_its_signals_s
     best.sort_by(f32::total_cmp);
     let below = best[best.len() / 3];
     assert!(below > 0.0, "the walks' scores: {best:?}");
-    let first = |k: usize| signals[k].iter().position(|x| x.explorer.best < below).map_or(free[k].actions.len(), |t| (t + 1).min(free[k].actions.len()));
+    let first = |k: usize| {
+        signals[k].iter().position(|x| x.explorer.best < below).map_or(free[k].actions.len(), |t| (t + 1).min(free[k].actions.len()))
+    };
     assert!((0..free.len()).any(|k| first(k) < free[k].actions.len()), "the threshold stops some walk early");
     same_walk(&run(rule(StopRule::below(Some(below)))), &first);
 }

@@ -4,12 +4,12 @@
 
 use crate::support;
 
+use essg_net::rollout::{Actor, Block, ChunkHeader};
+use essg_net::{params, visual_needs, NetConfig, ObsTensors, PolicyNet, StepObs};
+use essg_proto::wire::{self, Chunk, ChunkLimits, Encoding, MsgKind, Weights, WireError};
 use essg_sim::actions::{Action, ActionSpace};
 use essg_sim::cache::Cache;
 use essg_sim::env::{EnvConfig, World};
-use essg_net::{visual_needs, params, NetConfig, ObsTensors, PolicyNet, StepObs};
-use essg_net::rollout::{Actor, Block, ChunkHeader};
-use essg_proto::wire::{self, Chunk, ChunkLimits, Encoding, MsgKind, Weights, WireError};
 use proptest::prelude::*;
 use std::sync::OnceLock;
 use tch::{nn, Device, Tensor};
@@ -59,7 +59,15 @@ fn chunk(enc: Encoding) -> Chunk {
 
 fn limits<'a>(poses: &'a [usize]) -> ChunkLimits<'a> {
     let c = &fx().net.cfg;
-    ChunkLimits { run: "r1", t: 45, space: ActionSpace::Sh16, state_layers: c.core_layers as u32, state_hidden: c.core_hidden as u32, poses, max_envs: 64 }
+    ChunkLimits {
+        run: "r1",
+        t: 45,
+        space: ActionSpace::Sh16,
+        state_layers: c.core_layers as u32,
+        state_hidden: c.core_hidden as u32,
+        poses,
+        max_envs: 64,
+    }
 }
 
 fn poses() -> Vec<usize> {
@@ -86,7 +94,17 @@ fn assert_same_obs(a: &ObsTensors, b: &ObsTensors) {
     assert!(opt(&a.rgb_features, &b.rgb_features), "features differ");
     assert!(same(&a.prev_action, &b.prev_action) && same(&a.stagnation, &b.stagnation), "action or stagnation inputs differ");
     for (x, y) in [(&a.lssg, &b.lssg), (&a.gssg, &b.gssg)] {
-        assert!(same(&x.node_type, &y.node_type) && same(&x.node_feat, &y.node_feat) && same(&x.node_graph, &y.node_graph) && same(&x.src, &y.src) && same(&x.dst, &y.dst) && same(&x.rel, &y.rel) && same(&x.edge_graph, &y.edge_graph) && x.rel_offsets == y.rel_offsets, "graph batch differs");
+        assert!(
+            same(&x.node_type, &y.node_type)
+                && same(&x.node_feat, &y.node_feat)
+                && same(&x.node_graph, &y.node_graph)
+                && same(&x.src, &y.src)
+                && same(&x.dst, &y.dst)
+                && same(&x.rel, &y.rel)
+                && same(&x.edge_graph, &y.edge_graph)
+                && x.rel_offsets == y.rel_offsets,
+            "graph batch differs"
+        );
     }
 }
 
@@ -108,7 +126,10 @@ fn chunks_round_trip_and_the_learner_rebuilds_the_actors_observations_bit_for_bi
         // Full: read from the chunk's pixels alone, with no cache behind them.
         assert_same_obs(&actor_view, &obs_tensors(&blk, &f.cache));
         assert!(same(&blk.h0.0, &f.block.h0.0) && same(&blk.h0.1, &f.block.h0.1));
-        assert_eq!((blk.actions.clone(), blk.logp.clone(), blk.rewards.clone(), blk.dones.clone(), blk.starts.clone()), (f.block.actions.clone(), f.block.logp.clone(), f.block.rewards.clone(), f.block.dones.clone(), f.block.starts.clone()));
+        assert_eq!(
+            (blk.actions.clone(), blk.logp.clone(), blk.rewards.clone(), blk.dones.clone(), blk.starts.clone()),
+            (f.block.actions.clone(), f.block.logp.clone(), f.block.rewards.clone(), f.block.dones.clone(), f.block.starts.clone())
+        );
         assert_eq!(blk.bootstrap, f.block.bootstrap);
         assert_eq!(blk.episodes.len(), f.block.episodes.len());
     }
@@ -175,12 +196,28 @@ fn chunks_with_bad_contents_are_refused_with_the_reason() {
         ("invalid", Box::new(|c| c.obs[2].pose = 1_000_000)),
         ("invalid", Box::new(|c| c.obs[2].scene = 7)),
         ("invalid", Box::new(|c| c.rewards[1] = f32::NAN)),
-        ("invalid", Box::new(|c| { c.logp.pop(); })),
+        (
+            "invalid",
+            Box::new(|c| {
+                c.logp.pop();
+            }),
+        ),
         ("invalid", Box::new(|c| c.state_shape[2] += 1)),
-        ("invalid", Box::new(|c| { c.h0.pop(); })),
+        (
+            "invalid",
+            Box::new(|c| {
+                c.h0.pop();
+            }),
+        ),
         ("invalid", Box::new(|c| c.flags[0] = 0x80)),
         ("invalid", Box::new(|c| c.stage = 0)),
-        ("invalid", Box::new(|c| { let e = c.episodes.first().expect("the fixture finishes episodes").1.clone(); c.episodes.push((99, e)); })),
+        (
+            "invalid",
+            Box::new(|c| {
+                let e = c.episodes.first().expect("the fixture finishes episodes").1.clone();
+                c.episodes.push((99, e));
+            }),
+        ),
         ("invalid", Box::new(|c| c.obs[0].gssg.edges.push((0, 200, 1)))),
         ("invalid", Box::new(|c| c.obs[0].lssg.nodes.push((9999, [0.0; 4])))),
         ("invalid", Box::new(|c| c.encoding = Encoding::Full)),

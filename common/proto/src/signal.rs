@@ -101,7 +101,8 @@ mod tests {
         unsafe {
             libc::raise(libc::SIGTERM);
         }
-        let mut got = vec![rx.recv_timeout(Duration::from_secs(5)).expect("first"), rx.recv_timeout(Duration::from_secs(5)).expect("second")];
+        let mut got =
+            vec![rx.recv_timeout(Duration::from_secs(5)).expect("first"), rx.recv_timeout(Duration::from_secs(5)).expect("second")];
         got.sort();
         assert_eq!(got, [1, 2]);
         assert!(flag.load(Ordering::SeqCst));

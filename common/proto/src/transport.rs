@@ -132,7 +132,9 @@ impl TransportConfig {
                 }
             }
         }
-        let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| TransportError::Config(format!("zenoh config {k} = {v}: {e}")));
+        let set = |c: &mut zenoh::Config, k: &str, v: String| {
+            c.insert_json5(k, &v).map_err(|e| TransportError::Config(format!("zenoh config {k} = {v}: {e}")))
+        };
         set(&mut c, "mode", json(&self.mode[..]))?;
         if !self.connect.is_empty() || self.zenoh_config.is_empty() {
             set(&mut c, "connect/endpoints", json(&self.connect))?;

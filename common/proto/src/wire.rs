@@ -7,12 +7,12 @@
 //! then each message checks its own contents (`validate`). Every refusal is a [`WireError`]
 //! with a short reason label that the learner counts.
 
+use crate::keys::ActorId;
 use essg_sim::actions::{Action, ActionSpace};
 use essg_sim::env::EpisodeStats;
 use essg_sim::obs::{PoseImages, StepObs};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
-use crate::keys::ActorId;
 
 /// Version of the messages of this module; a peer speaking another one is refused.
 pub const PROTOCOL_VERSION: u16 = 1;
@@ -260,7 +260,9 @@ fn finite(name: &str, v: &[f32]) -> Result<(), WireError> {
 
 fn check_graph(name: &str, g: &essg_sim::obs::GraphObs) -> Result<(), WireError> {
     let n = g.nodes.len();
-    if let Some((t, _)) = g.nodes.iter().find(|(t, f)| *t as usize >= essg_sim::vocab::OBJECT_TYPES.len() || f.iter().any(|x| !x.is_finite())) {
+    if let Some((t, _)) =
+        g.nodes.iter().find(|(t, f)| *t as usize >= essg_sim::vocab::OBJECT_TYPES.len() || f.iter().any(|x| !x.is_finite()))
+    {
         return Err(WireError::Invalid(format!("{name} node of type {t} is outside the vocabulary or not finite")));
     }
     if let Some(e) = g.edges.iter().find(|e| e.0 as usize >= n || e.1 as usize >= n || e.2 as usize >= essg_sim::vocab::Relation::COUNT) {
@@ -305,13 +307,23 @@ impl Chunk {
         }
         let [l, b, h] = self.state_shape;
         if l != lim.state_layers || b != self.b || h != lim.state_hidden {
-            return bad(format!("recurrent state of shape {:?}, the network needs [{}, {}, {}]", self.state_shape, lim.state_layers, self.b, lim.state_hidden));
+            return bad(format!(
+                "recurrent state of shape {:?}, the network needs [{}, {}, {}]",
+                self.state_shape, lim.state_layers, self.b, lim.state_hidden
+            ));
         }
         let sn = (l * b * h) as usize;
         if self.h0.len() != sn || self.c0.len() != sn {
             return bad(format!("recurrent state of {} / {} values for shape {:?}", self.h0.len(), self.c0.len(), self.state_shape));
         }
-        for (name, v) in [("logp", &self.logp), ("values", &self.values), ("rewards", &self.rewards), ("bootstrap", &self.bootstrap), ("h0", &self.h0), ("c0", &self.c0)] {
+        for (name, v) in [
+            ("logp", &self.logp),
+            ("values", &self.values),
+            ("rewards", &self.rewards),
+            ("bootstrap", &self.bootstrap),
+            ("h0", &self.h0),
+            ("c0", &self.c0),
+        ] {
             finite(name, v)?;
         }
         if !self.steps_per_s.is_finite() {

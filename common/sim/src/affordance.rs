@@ -34,12 +34,14 @@
 //! to the network per motion, so that its length head can weigh them (`net.motion_inputs`)
 //! instead of having to compute ray casts and view cones out of a flattened map.
 
+use crate::actions::ActionSpace;
 use crate::actions::{Action, MH_LENGTHS, MH_ROTATIONS};
 use crate::coverage::Reach;
 use crate::env::{Env, EnvScene};
 use crate::frontier::SceneView;
-use crate::actions::ActionSpace;
-use crate::policy::{look_set, lookahead, view_gain, walk_keys, walk_target, Oracle, ViewMemo, COLLISION_COST, EXPLORER_FRONTIER, LOOKAHEAD, WORTH};
+use crate::policy::{
+    look_set, lookahead, view_gain, walk_keys, walk_target, Oracle, ViewMemo, COLLISION_COST, EXPLORER_FRONTIER, LOOKAHEAD, WORTH,
+};
 use std::collections::HashMap;
 use std::sync::OnceLock;
 
@@ -192,10 +194,7 @@ fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView) -> Vec<usiz
     let Some(target) = walk_target(s, reach, env.position(), env.heading(), gain) else { return Vec::new() };
     let Some(keys) = walk_keys(env, s, reach, &motions, target) else { return Vec::new() };
     let Some(least) = keys.iter().map(|k| k.1).min() else { return Vec::new() };
-    keys.iter()
-        .filter(|k| k.1 == least)
-        .filter_map(|k| motion_index(k.0))
-        .collect()
+    keys.iter().filter(|k| k.1 == least).filter_map(|k| motion_index(k.0)).collect()
 }
 
 /// Visibility gain toward tau of a view from `(p, h)`, over the objects already seen (the

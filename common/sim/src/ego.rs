@@ -159,7 +159,10 @@ impl EgoConfig {
             return Err(ConfigError::invalid("ego.view_distance", format!("{} m: use (0, 10] m", self.view_distance)));
         }
         if self.coarse_cells != 0 && (self.coarse_cells % 2 == 0 || !(3..=63).contains(&self.coarse_cells)) {
-            return Err(ConfigError::invalid("ego.coarse_cells", format!("{}: use 0 (none) or an odd number from 3 to 63", self.coarse_cells)));
+            return Err(ConfigError::invalid(
+                "ego.coarse_cells",
+                format!("{}: use 0 (none) or an odd number from 3 to 63", self.coarse_cells),
+            ));
         }
         if self.walk && !self.motions {
             return Err(ConfigError::invalid("ego.walk", "is a per-motion input: needs motions = true"));
@@ -190,13 +193,18 @@ impl EgoConfig {
         if let Some(p) = self.sight.iter().find(|p| !(**p > 0.0 && **p <= 1.0)) {
             return Err(ConfigError::invalid("ego.sight", format!("{p}: each band's share lies in (0, 1]")));
         }
-        for (key, list) in [("ego.prior_scenes", &self.prior_scenes), ("ego.sight_scenes", &self.sight_scenes), ("ego.near_scenes", &self.near_scenes)] {
+        for (key, list) in
+            [("ego.prior_scenes", &self.prior_scenes), ("ego.sight_scenes", &self.sight_scenes), ("ego.near_scenes", &self.near_scenes)]
+        {
             if !list.trim().is_empty() {
                 crate::sources::parse_scene_list(list).map_err(|e| ConfigError::invalid(key, e.0))?;
             }
         }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
-            return Err(ConfigError::invalid("ego.coarse_cell", format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell)));
+            return Err(ConfigError::invalid(
+                "ego.coarse_cell",
+                format!("{} m: use from `cell` ({} m) to 8 m", self.coarse_cell, self.cell),
+            ));
         }
         Ok(())
     }
@@ -227,12 +235,23 @@ impl EgoConfig {
 
     /// Length of the egocentric vector of a step (0 when off).
     pub fn len(&self) -> usize {
-        if self.enabled { (self.map_cells * self.map_cells + self.coarse_cells * self.coarse_cells) * MAP_CHANNELS + SCALARS + self.clock + self.motion_len() } else { 0 }
+        if self.enabled {
+            (self.map_cells * self.map_cells + self.coarse_cells * self.coarse_cells) * MAP_CHANNELS
+                + SCALARS
+                + self.clock
+                + self.motion_len()
+        } else {
+            0
+        }
     }
 
     /// Length of the per-motion block at the end of the egocentric vector (0 when off).
     pub fn motion_len(&self) -> usize {
-        if self.enabled && self.motions { crate::affordance::motion_inputs(self.extras()) } else { 0 }
+        if self.enabled && self.motions {
+            crate::affordance::motion_inputs(self.extras())
+        } else {
+            0
+        }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -350,7 +369,17 @@ impl EgoMemory {
     /// motion_len()` values): `nodes` are the GSSG's (box centre x, z, remaining deficit) of
     /// nodes below tau; `steps` the steps taken of a budget of `max_steps`.
     #[allow(clippy::too_many_arguments)]
-    pub fn features(&self, cfg: &EgoConfig, space: &FreeSpace, x: f32, z: f32, heading_deg: f32, nodes: &[(f32, f32, f32)], steps: u32, max_steps: u32) -> Vec<f32> {
+    pub fn features(
+        &self,
+        cfg: &EgoConfig,
+        space: &FreeSpace,
+        x: f32,
+        z: f32,
+        heading_deg: f32,
+        nodes: &[(f32, f32, f32)],
+        steps: u32,
+        max_steps: u32,
+    ) -> Vec<f32> {
         // The per-motion block (`motions`) is appended by the caller.
         let mut out = vec![0f32; cfg.len() - cfg.motion_len()];
         let fine = cfg.map_cells * cfg.map_cells * MAP_CHANNELS;
@@ -364,7 +393,17 @@ impl EgoMemory {
             // centred on the agent, which stands at a fine cell's centre on the lattice).
             let sub = ((cfg.coarse_cell / cfg.cell).round() as usize).max(1) | 1;
             let coarse = cfg.coarse_cells * cfg.coarse_cells * MAP_CHANNELS;
-            Self::map_into(&win, &mut out[fine..fine + coarse], cfg, space, (x, z, heading_deg), nodes, cfg.coarse_cells, cfg.coarse_cell, sub);
+            Self::map_into(
+                &win,
+                &mut out[fine..fine + coarse],
+                cfg,
+                space,
+                (x, z, heading_deg),
+                nodes,
+                cfg.coarse_cells,
+                cfg.coarse_cell,
+                sub,
+            );
         }
         let k = out.len() - SCALARS - cfg.clock;
         out[k] = steps as f32 / max_steps as f32;
@@ -381,7 +420,17 @@ impl EgoMemory {
     /// seen and blocked, and visited; channel 3 the deficit of the nodes in the cell
     /// (summed, at most 1).
     #[allow(clippy::too_many_arguments)]
-    fn map_into(win: &CellWindow, out: &mut [f32], cfg: &EgoConfig, space: &FreeSpace, pose: (f32, f32, f32), nodes: &[(f32, f32, f32)], n: usize, size: f32, sub: usize) {
+    fn map_into(
+        win: &CellWindow,
+        out: &mut [f32],
+        cfg: &EgoConfig,
+        space: &FreeSpace,
+        pose: (f32, f32, f32),
+        nodes: &[(f32, f32, f32)],
+        n: usize,
+        size: f32,
+        sub: usize,
+    ) {
         let (x, z, heading_deg) = pose;
         let c = (n / 2) as f32;
         let ((fx, fz), (rx, rz)) = frame(heading_deg);

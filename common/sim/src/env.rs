@@ -65,11 +65,17 @@ impl EnvConfig {
         if self.reward.deadline >= self.max_steps {
             return Err(ConfigError::invalid(
                 "env.reward.deadline",
-                format!("{} is not below the step budget (max_steps {}), so it would never charge a step", self.reward.deadline, self.max_steps),
+                format!(
+                    "{} is not below the step budget (max_steps {}), so it would never charge a step",
+                    self.reward.deadline, self.max_steps
+                ),
             ));
         }
         if self.ego.enabled && self.ego.motions && self.action_space != ActionSpace::Mh {
-            return Err(ConfigError::invalid("env.ego.motions", format!("the per-motion inputs are the MH motions; the action space is {}", self.action_space.name())));
+            return Err(ConfigError::invalid(
+                "env.ego.motions",
+                format!("the per-motion inputs are the MH motions; the action space is {}", self.action_space.name()),
+            ));
         }
         self.reward.validate().map_err(wrap)
     }
@@ -107,15 +113,22 @@ pub struct EnvScene {
 impl EnvScene {
     pub fn new(c: &CachedScene, graph: &GraphParams) -> EnvScene {
         let objs = &c.record.scene.objects;
-        let local = c.sightings.iter().map(|s| (s.object as u16, graph.soft_visibility(s.distance, objs[s.object as usize].max_extent()))).collect();
+        let local = c
+            .sightings
+            .iter()
+            .map(|s| (s.object as u16, graph.soft_visibility(s.distance, objs[s.object as usize].max_extent())))
+            .collect();
         EnvScene {
             name: c.name().to_string(),
             space: c.record.space.clone(),
             n_objects: objs.len(),
-            objects: objs.iter().map(|o| {
-                let c = o.bbox.center();
-                (o.kind.0, [c.x, c.y, c.z])
-            }).collect(),
+            objects: objs
+                .iter()
+                .map(|o| {
+                    let c = o.bbox.center();
+                    (o.kind.0, [c.x, c.y, c.z])
+                })
+                .collect(),
             gt_nodes: c.record.gt_nodes.clone(),
             gt_edges: c.record.gt_edges.clone(),
             n_gt_edges: c.record.gt_edges.len(),
@@ -210,7 +223,12 @@ impl World {
 
 /// The indices of the scenes `names` (for the config key `key`), each of which must be there.
 fn scene_indices(scenes: &[EnvScene], names: &[String], key: &str) -> Result<Vec<usize>, ConfigError> {
-    names.iter().map(|n| scenes.iter().position(|s| &s.name == n).ok_or_else(|| ConfigError::invalid(key, format!("scene {n} is not in the cache")))).collect()
+    names
+        .iter()
+        .map(|n| {
+            scenes.iter().position(|s| &s.name == n).ok_or_else(|| ConfigError::invalid(key, format!("scene {n} is not in the cache")))
+        })
+        .collect()
 }
 
 /// What one step did.
@@ -360,7 +378,10 @@ impl Env {
     pub fn step(&mut self, action: Action) -> Result<StepInfo, EnvError> {
         let world = Arc::clone(&self.world);
         let cfg = &world.cfg;
-        let cmd = cfg.action_space.decode(action).ok_or_else(|| EnvError::ForeignAction { action: format!("{action:?}"), space: cfg.action_space.name() })?;
+        let cmd = cfg
+            .action_space
+            .decode(action)
+            .ok_or_else(|| EnvError::ForeignAction { action: format!("{action:?}"), space: cfg.action_space.name() })?;
         if !cmd.stop && !cfg.action_space.admissible(action, &self.mask) {
             return Err(EnvError::NotAdmissible { action: format!("{action:?}"), stage: self.stage });
         }
@@ -413,7 +434,13 @@ impl Env {
         let potential = self.current_potential();
         let events = match cfg.reward.kind {
             RewardKind::Paper => ev.reward(&cfg.reward),
-            RewardKind::Recall => cfg.reward.recall_events(self.t, info.collided, info.stopped, !info.stopped && self.t >= cfg.max_steps, self.graph_ref().node_recall()),
+            RewardKind::Recall => cfg.reward.recall_events(
+                self.t,
+                info.collided,
+                info.stopped,
+                !info.stopped && self.t >= cfg.max_steps,
+                self.graph_ref().node_recall(),
+            ),
         };
         info.reward = potential - self.potential + events;
         self.potential = potential;

@@ -8,12 +8,12 @@
 //! poses, so the rows of a table are paired.
 
 use crate::actions::Action;
-use crate::error::{ConfigError, EnvError, SceneListError};
 use crate::env::{env_seed, Env, EpisodeStats, World};
+use crate::error::{ConfigError, EnvError, SceneListError};
 use crate::policy::Reference;
-use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;
+use std::sync::Arc;
 
 /// Mean and population standard deviation of a sample (0, 0 when empty).
 pub fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -73,7 +73,16 @@ pub fn format_table(rows: &[TableRow]) -> String {
         let _ = writeln!(
             s,
             "{:<24} {:>8} {:>7.3} ± {:<5.3} {:>9.3} {:>8.1} {:>9.3} {:>8.2} {:>8.3} {:>8.3}",
-            r.label, r.episodes, r.node_recall, r.node_recall_std, r.episodic_return, r.episode_length, r.move_success_rate, r.path_length, r.edge_recall, r.stop_rate
+            r.label,
+            r.episodes,
+            r.node_recall,
+            r.node_recall_std,
+            r.episodic_return,
+            r.episode_length,
+            r.move_success_rate,
+            r.path_length,
+            r.edge_recall,
+            r.stop_rate
         );
     }
     s
@@ -83,7 +92,14 @@ pub fn format_table(rows: &[TableRow]) -> String {
 pub fn heldout_scenes(world: &World, names: &[String]) -> Result<Vec<usize>, SceneListError> {
     names
         .iter()
-        .map(|n| world.scene_index(n).ok_or_else(|| SceneListError(format!("scene {n} is not in the cache (it holds {})", world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")))))
+        .map(|n| {
+            world.scene_index(n).ok_or_else(|| {
+                SceneListError(format!(
+                    "scene {n} is not in the cache (it holds {})",
+                    world.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                ))
+            })
+        })
         .collect()
 }
 
@@ -190,9 +206,20 @@ pub struct ReferenceBatch {
 
 impl ReferenceBatch {
     /// `opts` say how the oracle and the explorer plan (the random policy ignores them).
-    pub fn new(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64, policy: &str, opts: crate::policy::PlannerOpts) -> Result<ReferenceBatch, ConfigError> {
+    pub fn new(
+        world: &Arc<World>,
+        scene: usize,
+        n: usize,
+        stage: u8,
+        seed: u64,
+        policy: &str,
+        opts: crate::policy::PlannerOpts,
+    ) -> Result<ReferenceBatch, ConfigError> {
         if scene >= world.scenes.len() {
-            return Err(ConfigError::invalid("scene", format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len())));
+            return Err(ConfigError::invalid(
+                "scene",
+                format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len()),
+            ));
         }
         let tables = world.reach_tables(world.cfg.action_space, stage);
         let policies = (0..n).map(|i| Reference::new(policy, &tables, env_seed(seed ^ 0x5eed, i), opts)).collect::<Result<_, _>>()?;

@@ -25,9 +25,9 @@
 //!    coverage, the stagnating tail after the last discovery is cut and Stop appended.
 //!    Trajectories that reach neither are rejected (the dataset draws another start).
 
-use crate::error::ConfigError;
 use crate::actions::{Action, ActionSpace};
 use crate::env::{Env, EnvScene, World};
+use crate::error::ConfigError;
 use crate::freespace::NO_POSITION;
 use crate::kinematics;
 use rand::Rng;
@@ -309,7 +309,12 @@ fn reverse_motion_graph(world: &World, scene: usize, residue: u16) -> (Vec<u32>,
     let hs = s.space.headings;
     let step = (hs / 8).max(1);
     let n = s.space.num_positions() * 8;
-    let motions: Vec<(f32, u16)> = ActionSpace::Sh16.motions(4).iter().filter_map(|&a| cfg.action_space.decode(a)).map(|c| (c.length, c.rotation_deg / (360 / hs))).collect();
+    let motions: Vec<(f32, u16)> = ActionSpace::Sh16
+        .motions(4)
+        .iter()
+        .filter_map(|&a| cfg.action_space.decode(a))
+        .map(|c| (c.length, c.rotation_deg / (360 / hs)))
+        .collect();
     let mut edges: Vec<(u32, u32)> = Vec::with_capacity(n * motions.len());
     for p in 0..s.space.num_positions() as u32 {
         for k in 0..8u16 {
@@ -342,10 +347,16 @@ fn reverse_motion_graph(world: &World, scene: usize, residue: u16) -> (Vec<u32>,
 impl Expert {
     pub fn new(world: Arc<World>, cfg: ExpertConfig) -> Result<Expert, ConfigError> {
         if world.cfg.action_space != ActionSpace::Sh16 {
-            return Err(ConfigError::invalid("env.action_space", format!("the expert plans SH16 actions, the world has {}", world.cfg.action_space.name())));
+            return Err(ConfigError::invalid(
+                "env.action_space",
+                format!("the expert plans SH16 actions, the world has {}", world.cfg.action_space.name()),
+            ));
         }
         if world.cfg.max_steps < cfg.max_steps {
-            return Err(ConfigError::invalid("imitation.max_steps", format!("the world's step budget {} is below the expert's {}", world.cfg.max_steps, cfg.max_steps)));
+            return Err(ConfigError::invalid(
+                "imitation.max_steps",
+                format!("the world's step budget {} is below the expert's {}", world.cfg.max_steps, cfg.max_steps),
+            ));
         }
         if cfg.beam_width == 0 || cfg.horizon == 0 || cfg.horizon > 3 {
             return Err(ConfigError::invalid("imitation.beam_width", "beam_width must be >= 1 and horizon in 1..=3"));
@@ -417,7 +428,8 @@ impl Expert {
         // Forward drops the edge (c-1, c), backward the edge (c, c+1): drop the longer.
         let prev = d[tour[(c + n - 1) % n]][tour[c]];
         let next = d[tour[c]][tour[(c + 1) % n]];
-        let order: Vec<usize> = if prev >= next { (0..n).map(|k| tour[(c + k) % n]).collect() } else { (0..n).map(|k| tour[(c + n - k) % n]).collect() };
+        let order: Vec<usize> =
+            if prev >= next { (0..n).map(|k| tour[(c + k) % n]).collect() } else { (0..n).map(|k| tour[(c + n - k) % n]).collect() };
         (order.into_iter().map(|k| vps[k]).collect(), covered)
     }
 
@@ -460,8 +472,15 @@ impl Expert {
         let prog = match target {
             Some(t) => {
                 let hs = s.space.headings;
-                let (d0, d1) = (self.target_dist(t, before.position(), before.heading(), hs), self.target_dist(t, after.position(), after.heading(), hs));
-                if d0.is_finite() && d1.is_finite() { d0 - d1 } else { 0.0 }
+                let (d0, d1) = (
+                    self.target_dist(t, before.position(), before.heading(), hs),
+                    self.target_dist(t, after.position(), after.heading(), hs),
+                );
+                if d0.is_finite() && d1.is_finite() {
+                    d0 - d1
+                } else {
+                    0.0
+                }
             }
             None => 0.0,
         };
@@ -573,7 +592,8 @@ impl Expert {
             // Advance past served, unreachable or overdue targets.
             loop {
                 if let Some(t) = &target {
-                    let served = self.remaining_gain(env, t.pos, t.heading) < 1e-3 || (env.position() == t.pos && env.heading() == t.heading);
+                    let served =
+                        self.remaining_gain(env, t.pos, t.heading) < 1e-3 || (env.position() == t.pos && env.heading() == t.heading);
                     let overdue = target_steps > t.budget;
                     let reachable = self.target_dist(t, env.position(), env.heading(), s.space.headings).is_finite();
                     if !(served || overdue || !reachable) {
@@ -659,7 +679,8 @@ mod tests {
         // Four corners of a unit square, listed so that nearest neighbour from 0 is fine but
         // a crossing order would be longer.
         let pts = [(0.0f32, 0.0f32), (1.0, 1.0), (1.0, 0.0), (0.0, 1.0)];
-        let d: Vec<Vec<f32>> = pts.iter().map(|a| pts.iter().map(|b| ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()).collect()).collect();
+        let d: Vec<Vec<f32>> =
+            pts.iter().map(|a| pts.iter().map(|b| ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()).collect()).collect();
         let t = tsp_tour(&d);
         let len: f32 = (0..4).map(|i| d[t[i]][t[(i + 1) % 4]]).sum();
         assert!((len - 4.0).abs() < 1e-4, "tour {t:?} of length {len}");

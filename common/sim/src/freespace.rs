@@ -10,8 +10,8 @@
 //! that grid points that are multiples of the resolution are lattice points) keeps the
 //! lattice points that fall in free space.
 
-use crate::error::RecordError;
 use crate::error::ConfigError;
+use crate::error::RecordError;
 use crate::geom::Aabb;
 use crate::scene::Scene;
 use serde::{Deserialize, Serialize};
@@ -89,8 +89,7 @@ impl FreeSpace {
     pub fn build(scene: &Scene, p: &LatticeParams) -> FreeSpace {
         let g = scene.grid_size;
         let h = g / 2.0;
-        let cells: HashSet<(i64, i64)> =
-            scene.reachable.iter().map(|&(x, z)| ((x / g).round() as i64, (z / g).round() as i64)).collect();
+        let cells: HashSet<(i64, i64)> = scene.reachable.iter().map(|&(x, z)| ((x / g).round() as i64, (z / g).round() as i64)).collect();
         let mut rects: Vec<Aabb> = Vec::with_capacity(cells.len());
         for &(x, z) in &scene.reachable {
             let (kx, kz) = ((x / g).round() as i64, (z / g).round() as i64);

@@ -184,7 +184,21 @@ impl SceneView {
             hi = (hi.0.max(i + r), hi.1.max(j + r));
         }
         let size = ((hi.0 - lo.0 + 1).max(0), (hi.1 - lo.1 + 1).max(0));
-        let mut v = SceneView { cell, cones: view_cones(s, cell, view, &cfg.sight), learned: Vec::new(), origin: lo, size, value: Vec::new(), normal: Vec::new(), bin: Vec::new(), near: (cfg.near_worth, cfg.near_cells as i32), near_kinds: Vec::new(), nested: cfg.sight_nested, table: std::sync::OnceLock::new(), reachable: std::sync::OnceLock::new() };
+        let mut v = SceneView {
+            cell,
+            cones: view_cones(s, cell, view, &cfg.sight),
+            learned: Vec::new(),
+            origin: lo,
+            size,
+            value: Vec::new(),
+            normal: Vec::new(),
+            bin: Vec::new(),
+            near: (cfg.near_worth, cfg.near_cells as i32),
+            near_kinds: Vec::new(),
+            nested: cfg.sight_nested,
+            table: std::sync::OnceLock::new(),
+            reachable: std::sync::OnceLock::new(),
+        };
         let n = (size.0 * size.1) as usize;
         let mut floor = vec![false; n];
         for &k in &keys {
@@ -427,7 +441,9 @@ impl From<StoredShown> for Shown {
     fn from(s: StoredShown) -> Shown {
         match s {
             StoredShown::Shares(v) => Shown { unshown: v, ..Shown::default() },
-            StoredShown::Flags(v) => Shown { unshown: v.into_iter().map(|shown| if shown { 0.0 } else { 1.0 }).collect(), ..Shown::default() },
+            StoredShown::Flags(v) => {
+                Shown { unshown: v.into_iter().map(|shown| if shown { 0.0 } else { 1.0 }).collect(), ..Shown::default() }
+            }
         }
     }
 }
@@ -624,10 +640,20 @@ mod tests {
     /// restored from its stored form (which has no kept products until its next view).
     #[test]
     fn the_views_table_and_the_kept_worths_give_the_counted_sums_to_the_last_bit() {
-        let bands = EgoConfig { enabled: true, motions: true, floor_worth: 0.0, deep_worth: 0.05, sight: vec![0.32, 0.72, 0.91], near_worth: 2.0, near_cells: 2, ..EgoConfig::default() };
+        let bands = EgoConfig {
+            enabled: true,
+            motions: true,
+            floor_worth: 0.0,
+            deep_worth: 0.05,
+            sight: vec![0.32, 0.72, 0.91],
+            near_worth: 2.0,
+            near_cells: 2,
+            ..EgoConfig::default()
+        };
         let learnt = EgoConfig { sight_scenes: "2".into(), near_scenes: "2".into(), ..bands.clone() };
         for ego in [bands, learnt] {
-            let (_dir, w) = crate::test_world::real_kitchens(&[2, 28], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
+            let (_dir, w) =
+                crate::test_world::real_kitchens(&[2, 28], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
             for (scene, s) in w.scenes.iter().enumerate() {
                 let view = &w.views[scene];
                 let mut cells = 0;
@@ -654,11 +680,17 @@ mod tests {
                     assert_eq!(&restored, shown);
                     for pos in (0..s.space.num_positions() as u32).step_by(3) {
                         for h in (0..s.space.headings).step_by(2) {
-                            let counted: f32 = view.sights_counted(s, pos, h).map(|(k, p)| shown.worth(view, k) * shown.unshown(k) * p).sum();
-                            assert_eq!(shown.unseen_worth(view, s, pos, h).to_bits(), counted.to_bits(), "scene {scene}, step {step}, pose ({pos}, {h})");
+                            let counted: f32 =
+                                view.sights_counted(s, pos, h).map(|(k, p)| shown.worth(view, k) * shown.unshown(k) * p).sum();
+                            assert_eq!(
+                                shown.unseen_worth(view, s, pos, h).to_bits(),
+                                counted.to_bits(),
+                                "scene {scene}, step {step}, pose ({pos}, {h})"
+                            );
                             nonzero += (counted > 0.0) as usize;
                             assert_eq!(restored.unseen_worth(view, s, pos, h).to_bits(), counted.to_bits());
-                            let bare_counted: f32 = view.sights_counted(s, pos, h).map(|(k, p)| bare.worth(view, k) * bare.unshown(k) * p).sum();
+                            let bare_counted: f32 =
+                                view.sights_counted(s, pos, h).map(|(k, p)| bare.worth(view, k) * bare.unshown(k) * p).sum();
                             assert_eq!(bare.unseen_worth(view, s, pos, h).to_bits(), bare_counted.to_bits());
                         }
                     }

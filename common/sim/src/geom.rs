@@ -69,12 +69,7 @@ impl Aabb {
         self.max - self.min
     }
     pub fn contains(&self, p: Vec3) -> bool {
-        p.x >= self.min.x
-            && p.x <= self.max.x
-            && p.y >= self.min.y
-            && p.y <= self.max.y
-            && p.z >= self.min.z
-            && p.z <= self.max.z
+        p.x >= self.min.x && p.x <= self.max.x && p.y >= self.min.y && p.y <= self.max.y && p.z >= self.min.z && p.z <= self.max.z
     }
     /// Whether the point's floor projection lies inside the box's footprint.
     pub fn contains_xz(&self, x: f32, z: f32) -> bool {

@@ -208,7 +208,11 @@ impl GlobalGraph {
 
     /// Node Recall: discovered ground-truth nodes over all ground-truth nodes.
     pub fn node_recall(&self) -> f32 {
-        if self.n_gt_nodes == 0 { 0.0 } else { self.n_discovered as f32 / self.n_gt_nodes as f32 }
+        if self.n_gt_nodes == 0 {
+            0.0
+        } else {
+            self.n_discovered as f32 / self.n_gt_nodes as f32
+        }
     }
 
     /// Mean over ground-truth nodes of `min(g, tau) / tau`: how far the nodes are toward
@@ -223,12 +227,20 @@ impl GlobalGraph {
 
     /// Edge recall: ground-truth edges seen over all ground-truth edges.
     pub fn edge_recall(&self) -> f32 {
-        if self.n_gt_edges == 0 { 0.0 } else { self.n_edges_seen as f32 / self.n_gt_edges as f32 }
+        if self.n_gt_edges == 0 {
+            0.0
+        } else {
+            self.n_edges_seen as f32 / self.n_gt_edges as f32
+        }
     }
 
     /// `P_node`: mean global soft visibility over the GSSG's nodes (0 while empty).
     pub fn mean_visibility(&self) -> f32 {
-        if self.n_seen == 0 { 0.0 } else { (self.sum_g / self.n_seen as f64) as f32 }
+        if self.n_seen == 0 {
+            0.0
+        } else {
+            (self.sum_g / self.n_seen as f64) as f32
+        }
     }
 
     /// Whether edge `e` of the ground-truth table is in the GSSG.

@@ -82,7 +82,14 @@ impl Imagined {
     /// Each object the view from `(pos, h)` would add to, among those `counts` admits, with
     /// its global visibility after the view and its gain toward tau (the environment's
     /// aggregation and redundancy rules, after the imagined views before it).
-    fn sightings<'a>(&'a self, env: &'a Env, s: &'a EnvScene, pos: u32, h: u16, counts: &'a impl Fn(u32) -> bool) -> impl Iterator<Item = (u16, f32, f32)> + 'a {
+    fn sightings<'a>(
+        &'a self,
+        env: &'a Env,
+        s: &'a EnvScene,
+        pos: u32,
+        h: u16,
+        counts: &'a impl Fn(u32) -> bool,
+    ) -> impl Iterator<Item = (u16, f32, f32)> + 'a {
         let cfg = &env.world().cfg.graph;
         let g = env.graph();
         s.local(s.pose(pos, h)).iter().filter_map(move |&(o, l)| {
@@ -115,11 +122,25 @@ impl Imagined {
 /// step; it ends early where no motion is worth [`WORTH`]. `shown` is the explorer's
 /// memory, `weight` its frontier weight, `counts` the objects whose gains count.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn value(env: &Env, s: &EnvScene, reach: &Reach, look: &[Action], shown: &Shown, weight: f32, first: (u32, u16), collided: bool, discount: f32, horizon: u32, counts: impl Fn(u32) -> bool) -> f32 {
+pub(crate) fn value(
+    env: &Env,
+    s: &EnvScene,
+    reach: &Reach,
+    look: &[Action],
+    shown: &Shown,
+    weight: f32,
+    first: (u32, u16),
+    collided: bool,
+    discount: f32,
+    horizon: u32,
+    counts: impl Fn(u32) -> bool,
+) -> f32 {
     let view = &env.world().views[env.scene()];
     let cost = |c: bool| if c { COLLISION_COST } else { 0.0 };
     let mut im = Imagined { shown: shown.clone(), g: Vec::new(), observed: Vec::new() };
-    let worth = |im: &Imagined, p: u32, h: u16| weight * im.shown.unseen_worth(view, s, p, h) + im.sightings(env, s, p, h, &counts).map(|x| x.2).sum::<f32>();
+    let worth = |im: &Imagined, p: u32, h: u16| {
+        weight * im.shown.unseen_worth(view, s, p, h) + im.sightings(env, s, p, h, &counts).map(|x| x.2).sum::<f32>()
+    };
     let mut total = worth(&im, first.0, first.1) - cost(collided);
     im.view(env, s, first.0, first.1, &counts);
     let (mut pose, mut w) = (first, 1.0f32);
@@ -151,7 +172,16 @@ mod tests {
     #[test]
     fn a_rollout_is_parsed_and_its_ranges_are_checked() {
         assert_eq!(Rollout::parse("8, 6, 0.8"), Ok(Rollout { candidates: 8, horizon: 6, discount: 0.8 }));
-        for (bad, says) in [("8,6", "CANDIDATES,HORIZON,DISCOUNT"), ("0,6,0.8", "candidates"), ("8,0,0.8", "horizon"), ("8,21,0.8", "horizon"), ("8,6,0", "discount"), ("8,6,1.5", "discount"), ("x,6,0.8", "count of candidates"), ("8,6,nan", "discount")] {
+        for (bad, says) in [
+            ("8,6", "CANDIDATES,HORIZON,DISCOUNT"),
+            ("0,6,0.8", "candidates"),
+            ("8,0,0.8", "horizon"),
+            ("8,21,0.8", "horizon"),
+            ("8,6,0", "discount"),
+            ("8,6,1.5", "discount"),
+            ("x,6,0.8", "count of candidates"),
+            ("8,6,nan", "discount"),
+        ] {
             let e = Rollout::parse(bad).unwrap_err();
             assert!(e.contains(says), "{bad}: {e}");
         }

@@ -38,15 +38,7 @@ pub struct Motion {
 /// Applies a translation of `length` metres along the current heading, then a rotation of
 /// `turn` heading steps. `pos` must be a free lattice position.
 #[inline]
-pub fn apply(
-    space: &FreeSpace,
-    mode: KinematicsMode,
-    substep: f32,
-    pos: u32,
-    heading: u16,
-    length: f32,
-    turn: u16,
-) -> Motion {
+pub fn apply(space: &FreeSpace, mode: KinematicsMode, substep: f32, pos: u32, heading: u16, length: f32, turn: u16) -> Motion {
     let new_heading = (heading + turn) % space.headings;
     if length <= 0.0 {
         return Motion { pos, heading: new_heading, actual_dist: 0.0, blocked: false };

@@ -23,11 +23,19 @@ pub struct Counts {
 impl Counts {
     pub fn precision(&self) -> f64 {
         let d = self.true_pos + self.false_pos;
-        if d == 0 { 1.0 } else { self.true_pos as f64 / d as f64 }
+        if d == 0 {
+            1.0
+        } else {
+            self.true_pos as f64 / d as f64
+        }
     }
     pub fn recall(&self) -> f64 {
         let d = self.true_pos + self.false_neg;
-        if d == 0 { 1.0 } else { self.true_pos as f64 / d as f64 }
+        if d == 0 {
+            1.0
+        } else {
+            self.true_pos as f64 / d as f64
+        }
     }
     pub fn add(&mut self, o: Counts) {
         self.true_pos += o.true_pos;
@@ -79,7 +87,8 @@ pub fn read_interactions(path: &Path) -> Result<HashMap<String, Vec<InteractionS
         #[serde(rename = "target_objectId_v5", default)]
         target: Option<String>,
     }
-    let raw: Vec<Raw> = serde_json::from_str(&text).map_err(|e| LayoutError::Malformed { file: path.to_path_buf(), message: e.to_string() })?;
+    let raw: Vec<Raw> =
+        serde_json::from_str(&text).map_err(|e| LayoutError::Malformed { file: path.to_path_buf(), message: e.to_string() })?;
     let mut out: HashMap<String, Vec<InteractionSample>> = HashMap::new();
     for r in raw {
         out.entry(r.scene.clone()).or_default().push(InteractionSample {
@@ -100,9 +109,8 @@ pub fn read_interactions(path: &Path) -> Result<HashMap<String, Vec<InteractionS
 pub fn check_scene(scene: &Scene, lattice: &LatticeParams, view: &ViewParams, extra: &[InteractionSample]) -> SceneCheck {
     let space = FreeSpace::build(scene, lattice);
     let model = VisibilityModel::new(scene, &space, view);
-    let visible_from = |p: &AgentPose| -> Vec<u32> {
-        model.visible(&model.camera(p.x, p.z, p.rotation, p.horizon)).iter().map(|s| s.object).collect()
-    };
+    let visible_from =
+        |p: &AgentPose| -> Vec<u32> { model.visible(&model.camera(p.x, p.z, p.rotation, p.horizon)).iter().map(|s| s.object).collect() };
     let at_start = match (&scene.labels.visible_at_start, &scene.agent_start) {
         (Some(truth), Some(start)) => {
             let pred = visible_from(&AgentPose { horizon: 0.0, ..*start });

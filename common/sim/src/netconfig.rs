@@ -211,7 +211,12 @@ impl NetConfig {
     /// Width of the concatenated state vector fed to the core.
     pub fn state_dim(&self) -> i64 {
         let on = |b: bool, d: i64| if b { d } else { 0 };
-        on(self.use_rgb, self.rgb_dim) + on(self.use_depth, self.depth_dim) + self.action_dim + self.stagnation_dim + on(self.use_graphs, 2 * self.graph_dim) + on(self.ego_inputs > 0, self.ego_dim)
+        on(self.use_rgb, self.rgb_dim)
+            + on(self.use_depth, self.depth_dim)
+            + self.action_dim
+            + self.stagnation_dim
+            + on(self.use_graphs, 2 * self.graph_dim)
+            + on(self.ego_inputs > 0, self.ego_dim)
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -250,7 +255,10 @@ impl NetConfig {
                 return Err(ConfigError::invalid("net.motion_inputs", format!("{}: the per-motion block has {plain} inputs ({walk} with the walk, {ahead} with the look-ahead too), within the egocentric ones ({})", self.motion_inputs, self.ego_inputs)));
             }
             if self.length_head != LengthHead::PerRotation {
-                return Err(ConfigError::invalid("net.length_head", "the per-motion inputs ([env.ego] motions) score (rotation, length) pairs: use \"per_rotation\""));
+                return Err(ConfigError::invalid(
+                    "net.length_head",
+                    "the per-motion inputs ([env.ego] motions) score (rotation, length) pairs: use \"per_rotation\"",
+                ));
             }
         }
         if self.motion_norm && self.motion_inputs == 0 {
@@ -323,7 +331,9 @@ mod tests {
         }
         use crate::affordance::{motion_inputs, Extras};
         for n5 in [motion_inputs(Extras::walk(true)) as i64, motion_inputs(Extras { walk: true, ahead: true }) as i64] {
-            NetConfig { length_head: LengthHead::PerRotation, ego_inputs: 487 + n5, motion_inputs: n5, ..motions.clone() }.validate().unwrap();
+            NetConfig { length_head: LengthHead::PerRotation, ego_inputs: 487 + n5, motion_inputs: n5, ..motions.clone() }
+                .validate()
+                .unwrap();
         }
         let short = NetConfig { length_head: LengthHead::PerRotation, motion_inputs: n - 4, ..motions };
         assert_eq!(short.validate().unwrap_err().key(), "net.motion_inputs");

@@ -93,7 +93,11 @@ pub fn observe_with_worth(env: &Env) -> (StepObs, Vec<f32>) {
     let mut worth = Vec::new();
     let ego_vec = if ego.enabled {
         let tau = world.cfg.graph.tau;
-        let below: Vec<(f32, f32, f32)> = g.nodes().filter(|&(o, v)| v < tau && g.is_gt_node(o)).map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v)).collect();
+        let below: Vec<(f32, f32, f32)> = g
+            .nodes()
+            .filter(|&(o, v)| v < tau && g.is_gt_node(o))
+            .map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v))
+            .collect();
         let mut v = env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps(), world.cfg.max_steps);
         if ego.motions {
             let (inputs, w) = crate::affordance::motion_terms(env, &world.motion_reach().get(world, env.scene()), ego.extras());
@@ -167,7 +171,10 @@ pub struct CarriedImages {
 
 impl CarriedImages {
     fn get(&self, scene: usize, pose: u32) -> Result<&PoseImages, CacheError> {
-        self.poses.get(&(scene as u16, pose)).ok_or_else(|| CacheError::Corrupt { file: "<rollout chunk>".into(), problem: format!("the chunk carries no images of pose {scene}/{pose}") })
+        self.poses.get(&(scene as u16, pose)).ok_or_else(|| CacheError::Corrupt {
+            file: "<rollout chunk>".into(),
+            problem: format!("the chunk carries no images of pose {scene}/{pose}"),
+        })
     }
 }
 
@@ -210,6 +217,10 @@ pub struct VisualNeeds {
 /// Which visual inputs a network of this config needs from a cache.
 pub fn visual_needs(cfg: &crate::netconfig::NetConfig, cache: &Cache) -> VisualNeeds {
     let rgb = cfg.use_rgb;
-    VisualNeeds { rgb_features: if rgb { cache.meta.feature_dim as usize } else { 0 }, rgb_images: rgb && cache.meta.feature_dim == 0, depth: cfg.use_depth, graphs: cfg.use_graphs }
+    VisualNeeds {
+        rgb_features: if rgb { cache.meta.feature_dim as usize } else { 0 },
+        rgb_images: rgb && cache.meta.feature_dim == 0,
+        depth: cfg.use_depth,
+        graphs: cfg.use_graphs,
+    }
 }
-

@@ -39,10 +39,10 @@
 
 use crate::actions::{Action, ActionSpace};
 use crate::coverage::{Coverage, Reach, ReachTables};
+use crate::env::{Env, EnvScene};
 use crate::error::ConfigError;
 use crate::frontier::Shown;
 use crate::imagine::Rollout;
-use crate::env::{Env, EnvScene};
 use crate::kinematics;
 use rand::Rng;
 use std::sync::Arc;
@@ -127,7 +127,10 @@ impl StopRule {
             return Err(ConfigError::invalid(key("rise"), format!("{}: use 0 to 20", self.rise)));
         }
         if self.below.is_none() && (self.rate.is_some() || self.left.is_some() || self.rise != 0.0) {
-            return Err(ConfigError::invalid(key("below"), "is needed: the rate, its rise and the worth left are exceptions to the score threshold"));
+            return Err(ConfigError::invalid(
+                key("below"),
+                "is needed: the rate, its rise and the worth left are exceptions to the score threshold",
+            ));
         }
         if self.at == Some(0) {
             return Err(ConfigError::invalid(key("at"), "0: an episode's Stop is its step 1 at the earliest"));
@@ -156,8 +159,15 @@ impl Reference {
         Ok(match name {
             "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
             "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None).with_lookahead(opts.lookahead))),
-            "explorer" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_rollout(opts.rollout).with_stop(opts.stop))),
-            other => return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", ")))),
+            "explorer" => Reference::Planner(Box::new(
+                Oracle::planner(Arc::clone(tables), Some(opts.frontier))
+                    .with_lookahead(opts.lookahead)
+                    .with_rollout(opts.rollout)
+                    .with_stop(opts.stop),
+            )),
+            other => {
+                return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", "))))
+            }
         })
     }
 
@@ -238,7 +248,22 @@ impl Oracle {
         let (space, stage) = (tables.space, tables.stage);
         let motions = space.motions(stage);
         let look = look_set(space, &motions);
-        Oracle { motions, look, scratch: Vec::new(), reach: tables, episode: None, useful: Vec::new(), target: None, last_change: (0, 0), last_scores: Vec::new(), explore: None, lookahead: true, rollout: None, stop: StopRule::default(), last_best: None }
+        Oracle {
+            motions,
+            look,
+            scratch: Vec::new(),
+            reach: tables,
+            episode: None,
+            useful: Vec::new(),
+            target: None,
+            last_change: (0, 0),
+            last_scores: Vec::new(),
+            explore: None,
+            lookahead: true,
+            rollout: None,
+            stop: StopRule::default(),
+            last_best: None,
+        }
     }
 
     /// The explorer: the planner on what the agent has observed, `frontier` per unseen
@@ -446,14 +471,25 @@ impl Oracle {
                 None => {
                     let known = worth.and_then(|w| crate::affordance::motion_index(a).and_then(|m| w.get(m)).copied());
                     let g1 = self.gain_from(env, s, &[(p1, h1)], known);
-                    let known_ahead = worth.filter(|w| w.len() == 2 * crate::affordance::MOTIONS).and_then(|w| crate::affordance::motion_index(a).map(|m| w[crate::affordance::MOTIONS + m]));
+                    let known_ahead = worth
+                        .filter(|w| w.len() == 2 * crate::affordance::MOTIONS)
+                        .and_then(|w| crate::affordance::motion_index(a).map(|m| w[crate::affordance::MOTIONS + m]));
                     let ahead = match (left > 1 && self.lookahead, known_ahead) {
                         (false, _) => 0.0,
                         (true, Some(x)) => x,
                         (true, None) => {
                             let this = &*self;
                             let (memo, gains) = memo.get_or_insert_with(|| (ViewMemo::new(s), ViewMemo::new(s)));
-                            lookahead(env, s, &reach, &look, (p1, h1), &mut |p, hh| memo.get(s, p, hh, || this.frontier(env, s, p, hh)), gains, |o| this.counts(env, o))
+                            lookahead(
+                                env,
+                                s,
+                                &reach,
+                                &look,
+                                (p1, h1),
+                                &mut |p, hh| memo.get(s, p, hh, || this.frontier(env, s, p, hh)),
+                                gains,
+                                |o| this.counts(env, o),
+                            )
                         }
                     };
                     seen.insert((p1, h1), (g1, ahead));
@@ -539,7 +575,17 @@ impl Oracle {
     /// whose imagined roll-out (`imagine::value`, at most `left` views) is worth most; ties
     /// keep the order of the scores.
     #[allow(clippy::too_many_arguments)]
-    fn rolled_out(&self, env: &Env, s: &EnvScene, reach: &Reach, look: &[Action], r: &Rollout, shown: &Shown, weight: f32, left: u32) -> Action {
+    fn rolled_out(
+        &self,
+        env: &Env,
+        s: &EnvScene,
+        reach: &Reach,
+        look: &[Action],
+        r: &Rollout,
+        shown: &Shown,
+        weight: f32,
+        left: u32,
+    ) -> Action {
         let (pos, h) = (env.position(), env.heading());
         let mut order: Vec<usize> = (0..self.last_scores.len()).collect();
         // A stable sort: equal scores keep their order.
@@ -553,7 +599,9 @@ impl Oracle {
                 continue;
             }
             poses.push((p1, h1));
-            let v = crate::imagine::value(env, s, reach, look, shown, weight, (p1, h1), col, r.discount, r.horizon.min(left.max(1)), |o| self.counts(env, o));
+            let v = crate::imagine::value(env, s, reach, look, shown, weight, (p1, h1), col, r.discount, r.horizon.min(left.max(1)), |o| {
+                self.counts(env, o)
+            });
             if best.map_or(true, |(b, _)| v > b) {
                 best = Some((v, a));
             }
@@ -647,7 +695,11 @@ pub(crate) fn lookahead(
 
 /// What the best of the second steps (end pose, collided) adds: its view's `frontier` term
 /// plus its `gain`, less its collision cost; at least 0.
-fn best_second(seconds: impl Iterator<Item = (u32, u16, bool)>, frontier: &mut impl FnMut(u32, u16) -> f32, mut gain: impl FnMut(u32, u16) -> f32) -> f32 {
+fn best_second(
+    seconds: impl Iterator<Item = (u32, u16, bool)>,
+    frontier: &mut impl FnMut(u32, u16) -> f32,
+    mut gain: impl FnMut(u32, u16) -> f32,
+) -> f32 {
     let mut ahead = 0.0f32;
     for (p2, h2, col2) in seconds {
         // The second move pays its collision too, as it will when it is the first:
@@ -821,7 +873,8 @@ mod tests {
     #[test]
     fn remembered_second_gains_give_the_look_ahead_to_the_last_bit() {
         let ego = EgoConfig { enabled: true, motions: true, walk: true, ahead: true, ..EgoConfig::default() };
-        let (_dir, w) = crate::test_world::real_kitchens(&[2, 28, 30], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
+        let (_dir, w) =
+            crate::test_world::real_kitchens(&[2, 28, 30], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
         let space = ActionSpace::Mh;
         let motions = space.motions(4);
         let look = look_set(space, &motions);

@@ -98,7 +98,10 @@ pub fn bins(size: (i32, i32), floor: &[bool]) -> Vec<u8> {
             }
             // Chebyshev distance to the floor, up to DISTANCES (deeper counts as that).
             let dist = (1..DISTANCES).find(|&r| (-r..=r).any(|da| (-r..=r).any(|db| is_floor(a + da, b + db)))).unwrap_or(DISTANCES);
-            let neighbours = (-1..=1).flat_map(|da| (-1..=1).map(move |db| (da, db))).filter(|&(da, db)| (da, db) != (0, 0) && is_floor(a + da, b + db)).count() as u32;
+            let neighbours = (-1..=1)
+                .flat_map(|da| (-1..=1).map(move |db| (da, db)))
+                .filter(|&(da, db)| (da, db) != (0, 0) && is_floor(a + da, b + db))
+                .count() as u32;
             let rays = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
                 .iter()
                 .filter(|&&(da, db)| (1..=RAY_CELLS).any(|t| is_floor(a + t * da, b + t * db)))
@@ -173,7 +176,11 @@ impl ObjectPrior {
                 n += self.cells[b];
             }
         }
-        if n == 0 { 0.0 } else { (w / n as f64) as f32 }
+        if n == 0 {
+            0.0
+        } else {
+            (w / n as f64) as f32
+        }
     }
 }
 
@@ -376,7 +383,8 @@ impl NearPrior {
             let nodes: Vec<(u32, (i32, i32))> = s.gt_nodes.iter().map(|&o| (o, cell(o))).collect();
             for o in 0..s.n_objects as u32 {
                 let (i, j) = cell(o);
-                let around = nodes.iter().filter(|&&(q, (a, b))| q != o && (a - i).abs() <= near_cells && (b - j).abs() <= near_cells).count();
+                let around =
+                    nodes.iter().filter(|&&(q, (a, b))| q != o && (a - i).abs() <= near_cells && (b - j).abs() <= near_cells).count();
                 let kind = s.objects[o as usize].0 as usize;
                 if per.len() <= kind {
                     per.resize(kind + 1, (0.0, 0.0));
@@ -387,10 +395,8 @@ impl NearPrior {
         }
         let (n, sum) = per.iter().fold((0.0, 0.0), |a, x| (a.0 + x.0, a.1 + x.1));
         let mean = if n > 0.0 { sum / n } else { 0.0 };
-        let weights = per
-            .iter()
-            .map(|&(k, m)| if mean > 0.0 { ((m + NEAR_SHRINK * mean) / (k + NEAR_SHRINK) / mean) as f32 } else { 1.0 })
-            .collect();
+        let weights =
+            per.iter().map(|&(k, m)| if mean > 0.0 { ((m + NEAR_SHRINK * mean) / (k + NEAR_SHRINK) / mean) as f32 } else { 1.0 }).collect();
         NearPrior { weights, objects: n as usize, mean }
     }
 

@@ -99,7 +99,9 @@ fn check_range<T: PartialOrd + std::fmt::Debug>(field: &str, r: [T; 2], lo: T, h
 }
 
 fn check_value(field: &str, v: f32, lo: f32, hi: f32) -> Result<(), ConfigError> {
-    (v >= lo && v <= hi).then_some(()).ok_or_else(|| ConfigError::invalid(format!("procgen.{field}"), format!("{v}: must lie in [{lo}, {hi}]")))
+    (v >= lo && v <= hi)
+        .then_some(())
+        .ok_or_else(|| ConfigError::invalid(format!("procgen.{field}"), format!("{v}: must lie in [{lo}, {hi}]")))
 }
 
 impl ProcgenConfig {
@@ -169,7 +171,9 @@ pub fn generate_named(cfg: &ProcgenConfig, seed: u64, name: &str) -> Scene {
         let ok = b.build();
         let scene = b.finish(name);
         let cells = scene.reachable.len();
-        if ok && cells >= MIN_REACHABLE && (cells <= MAX_REACHABLE || attempt >= ATTEMPTS / 2) { return scene; }
+        if ok && cells >= MIN_REACHABLE && (cells <= MAX_REACHABLE || attempt >= ATTEMPTS / 2) {
+            return scene;
+        }
         last = Some(scene);
     }
     last.expect("ATTEMPTS > 0")
@@ -179,7 +183,15 @@ pub fn generate_named(cfg: &ProcgenConfig, seed: u64, name: &str) -> Scene {
 
 /// Where a small object may lie (the index into the weights of a [`Small`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Recep { Counter = 0, Table, Fridge, Sink, Cabinet, Drawer, Burner }
+enum Recep {
+    Counter = 0,
+    Table,
+    Fridge,
+    Sink,
+    Cabinet,
+    Drawer,
+    Burner,
+}
 const RECEPS: [Recep; 7] = [Recep::Counter, Recep::Table, Recep::Fridge, Recep::Sink, Recep::Cabinet, Recep::Drawer, Recep::Burner];
 
 /// A small object type: median box size over the 120 iTHOR scenes
@@ -226,8 +238,26 @@ const SMALL: &[Small] = &[
 /// Receptacle and openable types (FloorPlan1-30 flags); every `SMALL` type but `HousePlant`
 /// is pickupable.
 const RECEPTACLES: &[&str] = &[
-    "Floor", "CounterTop", "Cabinet", "Drawer", "Fridge", "Microwave", "CoffeeMachine", "Toaster", "StoveBurner",
-    "SinkBasin", "DiningTable", "Stool", "Chair", "GarbageCan", "Bowl", "Cup", "Mug", "Pan", "Plate", "Pot",
+    "Floor",
+    "CounterTop",
+    "Cabinet",
+    "Drawer",
+    "Fridge",
+    "Microwave",
+    "CoffeeMachine",
+    "Toaster",
+    "StoveBurner",
+    "SinkBasin",
+    "DiningTable",
+    "Stool",
+    "Chair",
+    "GarbageCan",
+    "Bowl",
+    "Cup",
+    "Mug",
+    "Pan",
+    "Plate",
+    "Pot",
 ];
 const OPENABLE: &[&str] = &["Cabinet", "Drawer", "Fridge", "Microwave", "Kettle", "Book"];
 
@@ -235,29 +265,62 @@ const OPENABLE: &[&str] = &["Cabinet", "Drawer", "Fridge", "Microwave", "Kettle"
 
 /// A floor footprint `[x0, x1] x [z0, z1]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct R { x0: f32, z0: f32, x1: f32, z1: f32 }
-
-impl R {
-    fn new(x0: f32, z0: f32, sx: f32, sz: f32) -> R { R { x0, z0, x1: x0 + sx, z1: z0 + sz } }
-    fn grow(self, m: f32) -> R { R { x0: self.x0 - m, z0: self.z0 - m, x1: self.x1 + m, z1: self.z1 + m } }
-    fn overlaps(&self, o: &R) -> bool { self.x0 < o.x1 && o.x0 < self.x1 && self.z0 < o.z1 && o.z0 < self.z1 }
-    fn inside(&self, o: &R) -> bool { self.x0 >= o.x0 && self.z0 >= o.z0 && self.x1 <= o.x1 && self.z1 <= o.z1 }
-    fn boxed(self, y0: f32, y1: f32) -> Aabb { Aabb { min: Vec3::new(self.x0, y0, self.z0), max: Vec3::new(self.x1, y1, self.z1) } }
+struct R {
+    x0: f32,
+    z0: f32,
+    x1: f32,
+    z1: f32,
 }
 
-fn foot(b: &Aabb) -> R { R { x0: b.min.x, z0: b.min.z, x1: b.max.x, z1: b.max.z } }
+impl R {
+    fn new(x0: f32, z0: f32, sx: f32, sz: f32) -> R {
+        R { x0, z0, x1: x0 + sx, z1: z0 + sz }
+    }
+    fn grow(self, m: f32) -> R {
+        R { x0: self.x0 - m, z0: self.z0 - m, x1: self.x1 + m, z1: self.z1 + m }
+    }
+    fn overlaps(&self, o: &R) -> bool {
+        self.x0 < o.x1 && o.x0 < self.x1 && self.z0 < o.z1 && o.z0 < self.z1
+    }
+    fn inside(&self, o: &R) -> bool {
+        self.x0 >= o.x0 && self.z0 >= o.z0 && self.x1 <= o.x1 && self.z1 <= o.z1
+    }
+    fn boxed(self, y0: f32, y1: f32) -> Aabb {
+        Aabb { min: Vec3::new(self.x0, y0, self.z0), max: Vec3::new(self.x1, y1, self.z1) }
+    }
+}
+
+fn foot(b: &Aabb) -> R {
+    R { x0: b.min.x, z0: b.min.z, x1: b.max.x, z1: b.max.z }
+}
 
 /// Rounds to a multiple of 1/1024 m, where box centre and size arithmetic in f32 is exact.
-fn q(v: f32) -> f32 { (v * 1024.0).round() / 1024.0 }
-fn qbox(b: &Aabb) -> Aabb { Aabb { min: Vec3::new(q(b.min.x), q(b.min.y), q(b.min.z)), max: Vec3::new(q(b.max.x), q(b.max.y), q(b.max.z)) } }
+fn q(v: f32) -> f32 {
+    (v * 1024.0).round() / 1024.0
+}
+fn qbox(b: &Aabb) -> Aabb {
+    Aabb { min: Vec3::new(q(b.min.x), q(b.min.y), q(b.min.z)), max: Vec3::new(q(b.max.x), q(b.max.y), q(b.max.z)) }
+}
 
 /// The room. Walls are numbered in order around it: 0 at z = z0, 1 at x = x1, 2 at z = z1,
 /// 3 at x = x0. A wall frame has `u` along the wall (its `u = len` end is the
 /// corner with the next wall's `u = 0`) and `v` from the wall into the room.
-struct Room { x0: f32, z0: f32, x1: f32, z1: f32, h: f32 }
+struct Room {
+    x0: f32,
+    z0: f32,
+    x1: f32,
+    z1: f32,
+    h: f32,
+}
 
 impl Room {
-    fn len(&self, w: usize) -> f32 { if w & 1 == 0 { self.x1 - self.x0 } else { self.z1 - self.z0 } }
+    fn len(&self, w: usize) -> f32 {
+        if w & 1 == 0 {
+            self.x1 - self.x0
+        } else {
+            self.z1 - self.z0
+        }
+    }
     /// The footprint of `[u0, u1] x [v0, v1]` in wall `w`'s frame.
     fn rect(&self, w: usize, u0: f32, u1: f32, v0: f32, v1: f32) -> R {
         let pt = |u: f32, v: f32| match w % 4 {
@@ -269,16 +332,31 @@ impl Room {
         let ((ax, az), (bx, bz)) = (pt(u0, v0), pt(u1, v1));
         R { x0: ax.min(bx), z0: az.min(bz), x1: ax.max(bx), z1: az.max(bz) }
     }
-    fn floor(&self) -> R { R { x0: self.x0, z0: self.z0, x1: self.x1, z1: self.z1 } }
+    fn floor(&self) -> R {
+        R { x0: self.x0, z0: self.z0, x1: self.x1, z1: self.z1 }
+    }
 }
 
 /// A counter run along a wall over `[u0, u1]`; `[c0, c1]` leaves out a corner square it
 /// shares with the next run (nothing faces the room there).
-struct Run { wall: usize, u0: f32, u1: f32, c0: f32, c1: f32 }
+struct Run {
+    wall: usize,
+    u0: f32,
+    u1: f32,
+    c0: f32,
+    c1: f32,
+}
 
 /// A place for small objects: `rect` at height `y`, for objects up to `max_h` tall; `back` is
 /// `(wall, u0, u1, v0)` for counters along a wall, where appliances stand at the back.
-struct Surf { parent: usize, kind: Recep, rect: R, y: f32, max_h: f32, back: Option<(usize, f32, f32, f32)> }
+struct Surf {
+    parent: usize,
+    kind: Recep,
+    rect: R,
+    y: f32,
+    max_h: f32,
+    back: Option<(usize, f32, f32, f32)>,
+}
 
 struct Builder<'a> {
     cfg: &'a ProcgenConfig,
@@ -307,34 +385,64 @@ struct Builder<'a> {
 impl<'a> Builder<'a> {
     fn new(cfg: &'a ProcgenConfig, mut rng: Pcg64, bare: bool) -> Self {
         let mut u = |a: f32, b: f32| if b > a { rng.gen_range(a..b) } else { a };
-        let (w, d, h) = (q(u(cfg.room_x[0], cfg.room_x[1])), q(u(cfg.room_z[0], cfg.room_z[1])), q(u(cfg.room_height[0], cfg.room_height[1])));
+        let (w, d, h) =
+            (q(u(cfg.room_x[0], cfg.room_x[1])), q(u(cfg.room_z[0], cfg.room_z[1])), q(u(cfg.room_height[0], cfg.room_height[1])));
         let (x0, z0) = (q(-w / 2.0 + u(-0.6, 0.6)), q(-d / 2.0 + u(-0.6, 0.6)));
         let (yc, dc, ub) = (u(0.90, 0.95), u(0.60, 0.66), u(1.45, 1.62).min(h - 0.85));
         let room = Room { x0, z0, x1: x0 + w, z1: z0 + d, h };
         Builder {
-            cfg, rng, bare, room, yc, dc, ub,
-            objs: Vec::new(), blocked: Vec::new(), content: Vec::new(), surfs: Vec::new(), runs: Vec::new(),
-            fridge: R::new(0.0, 0.0, 0.0, 0.0), windows: Vec::new(), stove: (0, 0.0, 0.0), built_in_microwave: false,
+            cfg,
+            rng,
+            bare,
+            room,
+            yc,
+            dc,
+            ub,
+            objs: Vec::new(),
+            blocked: Vec::new(),
+            content: Vec::new(),
+            surfs: Vec::new(),
+            runs: Vec::new(),
+            fridge: R::new(0.0, 0.0, 0.0, 0.0),
+            windows: Vec::new(),
+            stove: (0, 0.0, 0.0),
+            built_in_microwave: false,
         }
     }
 
-    fn u(&mut self, a: f32, b: f32) -> f32 { if b > a { self.rng.gen_range(a..b) } else { a } }
-    fn p(&mut self, prob: f32) -> bool { self.rng.gen_bool(prob.clamp(0.0, 1.0) as f64) }
+    fn u(&mut self, a: f32, b: f32) -> f32 {
+        if b > a {
+            self.rng.gen_range(a..b)
+        } else {
+            a
+        }
+    }
+    fn p(&mut self, prob: f32) -> bool {
+        self.rng.gen_bool(prob.clamp(0.0, 1.0) as f64)
+    }
     fn add(&mut self, kind: &'static str, bbox: Aabb, parent: Option<usize>) -> usize {
         self.objs.push((kind, bbox, parent));
         self.objs.len() - 1
     }
-    fn surf(&mut self, parent: usize, kind: Recep, rect: R, y: f32, max_h: f32) { self.surfs.push(Surf { parent, kind, rect, y, max_h, back: None }) }
+    fn surf(&mut self, parent: usize, kind: Recep, rect: R, y: f32, max_h: f32) {
+        self.surfs.push(Surf { parent, kind, rect, y, max_h, back: None })
+    }
     /// Adds a floor-standing object (parent Floor) and blocks its footprint.
     fn stand(&mut self, kind: &'static str, r: R, h: f32) -> usize {
         self.blocked.push(r);
         self.add(kind, r.boxed(0.0, h), Some(0))
     }
-    fn area(&self) -> f32 { self.room.len(0) * self.room.len(1) }
+    fn area(&self) -> f32 {
+        self.room.len(0) * self.room.len(1)
+    }
     /// Whether footprint `r` is in the room and `gap` away from everything on the floor.
-    fn free(&self, r: &R, gap: f32) -> bool { r.inside(&self.room.floor()) && !self.blocked.iter().any(|b| b.grow(gap).overlaps(r)) }
+    fn free(&self, r: &R, gap: f32) -> bool {
+        r.inside(&self.room.floor()) && !self.blocked.iter().any(|b| b.grow(gap).overlaps(r))
+    }
     /// Whether box `b` intersects nothing placed on counters, walls or in receptacles.
-    fn clear(&self, b: &Aabb) -> bool { !self.content.iter().any(|c| c.overlap_volume(b) > 1e-7) }
+    fn clear(&self, b: &Aabb) -> bool {
+        !self.content.iter().any(|c| c.overlap_volume(b) > 1e-7)
+    }
     /// Columns of about `width` metres filling `[a, b]`, 1 cm apart.
     fn columns(a: f32, b: f32, width: f32) -> Vec<(f32, f32)> {
         let n = ((b - a) / width).round().max(1.0) as usize;
@@ -348,7 +456,9 @@ impl<'a> Builder<'a> {
         let mut ok = self.counters();
         let n = self.rng.gen_range(self.cfg.windows[0]..=self.cfg.windows[1]) as usize;
         for _ in 0..60 {
-            if self.windows.len() >= n { break; }
+            if self.windows.len() >= n {
+                break;
+            }
             let w = self.rng.gen_range(0..4usize);
             let len = self.room.len(w);
             let ww = self.u(0.8, 1.5).min(len - 0.4);
@@ -357,15 +467,23 @@ impl<'a> Builder<'a> {
         }
         self.upper_cabinets();
         let (island, table) = (self.cfg.island_prob * self.area() / 20.0, self.cfg.table_prob * self.area() / 20.0);
-        if !self.bare && self.p(island) { self.island(); }
-        if !self.bare && self.p(table) { self.table(); }
+        if !self.bare && self.p(island) {
+            self.island();
+        }
+        if !self.bare && self.p(table) {
+            self.table();
+        }
         self.garbage_can();
         self.light_switch();
-        if !self.built_in_microwave { ok &= self.appliance("Microwave", [0.61, 0.35, 0.40]); }
+        if !self.built_in_microwave {
+            ok &= self.appliance("Microwave", [0.61, 0.35, 0.40]);
+        }
         ok &= self.appliance("CoffeeMachine", [0.44, 0.44, 0.45]);
         ok &= self.appliance("Toaster", [0.33, 0.21, 0.22]);
         for s in SMALL {
-            if self.p(s.3 * if s.3 < 1.0 { self.cfg.optional_object_rate } else { 1.0 }) { ok &= self.small(s) || s.3 < 1.0; }
+            if self.p(s.3 * if s.3 < 1.0 { self.cfg.optional_object_rate } else { 1.0 }) {
+                ok &= self.small(s) || s.3 < 1.0;
+            }
         }
         ok
     }
@@ -405,7 +523,9 @@ impl<'a> Builder<'a> {
                 };
                 let short_end = if owns_end && gap[w] > 0.0 { len - margin[w] * 0.8 } else { len };
                 let mut u1 = if owns_end { short_end } else { (len - margin[w]).min(u0 + target[w] + if i == 0 { sw + 0.6 } else { 0.0 }) };
-                if u1 - u0 < if i == 0 { sw + 0.7 } else { 0.8 } { u1 = short_end; }
+                if u1 - u0 < if i == 0 { sw + 0.7 } else { 0.8 } {
+                    u1 = short_end;
+                }
                 let c1 = if owns_end && gap[w] == 0.0 { u1 - self.dc } else { u1 };
                 total += u1 - u0;
                 runs.push(Run { wall: w, u0, u1, c0: u0, c1 });
@@ -466,7 +586,9 @@ impl<'a> Builder<'a> {
             let top = self.add("CounterTop", rect.boxed(yc - 0.02, yc), None);
             let back = Some((w, a + 0.03, b - 0.03, 0.03));
             self.surfs.push(Surf { parent: top, kind: Recep::Counter, rect: rect.grow(-0.03), y: yc, max_h: self.ub - yc - 0.03, back });
-            if sink_seg != Some(j) { continue; }
+            if sink_seg != Some(j) {
+                continue;
+            }
             // Real Sink boxes reach 0.13-0.34 m below the top, SinkBasin 0.12-0.14 m deep.
             let (su, v0, sb) = (self.u(ca + 0.1, cb - 0.1 - sink_w), self.u(0.08, 0.12), yc - self.u(0.18, 0.24));
             let sr = self.room.rect(w, su, su + sink_w, v0, v0 + sink_d);
@@ -503,7 +625,9 @@ impl<'a> Builder<'a> {
                         }
                     },
                 };
-                for (kind, y0, y1) in bands { self.storage(kind, r, y0, y1); }
+                for (kind, y0, y1) in bands {
+                    self.storage(kind, r, y0, y1);
+                }
             }
         }
         sink.is_some()
@@ -526,7 +650,9 @@ impl<'a> Builder<'a> {
         let y0 = self.content.iter().filter(|c| foot(c).overlaps(&r) && c.max.y < 1.4).fold(low, |y, c| y.max(c.max.y + 0.02));
         let y1 = self.u(2.05, 2.3).min(self.room.h - 0.1);
         let b = r.boxed(y0, y1);
-        if clash || self.fridge.grow(0.05).overlaps(&r) || y1 - y0 < 0.6 || !self.clear(&b) { return false; }
+        if clash || self.fridge.grow(0.05).overlaps(&r) || y1 - y0 < 0.6 || !self.clear(&b) {
+            return false;
+        }
         self.add("Window", b, None);
         self.content.push(b);
         self.windows.push((w, u0, u1));
@@ -537,10 +663,14 @@ impl<'a> Builder<'a> {
     fn upper_cabinets(&mut self) {
         let (uh, ud) = (self.u(0.65, 0.78).min(self.room.h - 0.05 - self.ub), self.u(0.30, 0.36));
         for i in 0..self.runs.len() {
-            if !self.p(self.cfg.upper_cabinet_prob) || uh < 0.3 { continue; }
+            if !self.p(self.cfg.upper_cabinet_prob) || uh < 0.3 {
+                continue;
+            }
             let (w, u0, u1) = (self.runs[i].wall, self.runs[i].u0, self.runs[i].u1);
             let mut cuts: Vec<(f32, f32)> = self.windows.iter().filter(|x| x.0 == w).map(|x| (x.1 - 0.05, x.2 + 0.05)).collect();
-            if self.stove.0 == w { cuts.push((self.stove.1, self.stove.2)); }
+            if self.stove.0 == w {
+                cuts.push((self.stove.1, self.stove.2));
+            }
             cuts.sort_by(|a, b| a.0.total_cmp(&b.0));
             let (mut spans, mut at) = (Vec::new(), u0);
             for (a, b) in cuts {
@@ -567,7 +697,9 @@ impl<'a> Builder<'a> {
         let f = self.room.floor().grow(-0.9);
         for _ in 0..40 {
             let r = R::new(self.u(f.x0, f.x1 - sx), self.u(f.z0, f.z1 - sz), sx, sz);
-            if !r.inside(&f) || !self.free(&r, 0.9) { continue; }
+            if !r.inside(&f) || !self.free(&r, 0.9) {
+                continue;
+            }
             self.blocked.push(r);
             let top = self.add("CounterTop", r.boxed(self.yc - 0.02, self.yc), None);
             self.surf(top, Recep::Counter, r.grow(-0.03), self.yc, 1.0);
@@ -580,7 +712,9 @@ impl<'a> Builder<'a> {
             for j in 0..n {
                 let a = len * (j as f32 + 0.5) / n as f32 - ss / 2.0;
                 let sr = if along_x { R::new(r.x0 + a, r.z1 + 0.05, ss, ss) } else { R::new(r.x1 + 0.05, r.z0 + a, ss, ss) };
-                if self.free(&sr, 0.02) { self.stand("Stool", sr, sh); }
+                if self.free(&sr, 0.02) {
+                    self.stand("Stool", sr, sh);
+                }
             }
             return;
         }
@@ -592,7 +726,9 @@ impl<'a> Builder<'a> {
         let f = self.room.floor().grow(-0.05);
         for _ in 0..60 {
             let r = R::new(self.u(f.x0, f.x1 - sx), self.u(f.z0, f.z1 - sz), sx, sz);
-            if !r.inside(&f) || !self.free(&r, 0.75) { continue; }
+            if !r.inside(&f) || !self.free(&r, 0.75) {
+                continue;
+            }
             let t = self.stand("DiningTable", r, th);
             self.surf(t, Recep::Table, r.grow(-0.03), th, 1.0);
             let chairs = self.p(0.5);
@@ -641,7 +777,9 @@ impl<'a> Builder<'a> {
             let u0 = self.u(0.1, self.room.len(w) - 0.2);
             let r = self.room.rect(w, u0, u0 + 0.1, 0.0, 0.04);
             b = r.boxed(y0, y0 + 0.15);
-            if self.clear(&b) && !self.fridge.grow(0.05).overlaps(&r) { break; }
+            if self.clear(&b) && !self.fridge.grow(0.05).overlaps(&r) {
+                break;
+            }
         }
         self.add("LightSwitch", b, None);
         self.content.push(b);
@@ -679,7 +817,9 @@ impl<'a> Builder<'a> {
     fn small(&mut self, s: &Small) -> bool {
         let k = self.u(0.9, 1.1);
         let mut size = s.1.map(|v| v * k);
-        if self.p(0.5) { size.swap(0, 2); }
+        if self.p(0.5) {
+            size.swap(0, 2);
+        }
         for round in 0..4 {
             let weight = |r: Recep| if round < 3 { s.2[r as usize] as u32 } else { 1 };
             let kinds: Vec<Recep> = RECEPS.into_iter().filter(|&r| weight(r) > 0 && self.surfs.iter().any(|x| x.kind == r)).collect();
@@ -689,7 +829,9 @@ impl<'a> Builder<'a> {
             for &i in cands.iter().take(8) {
                 let Surf { parent, rect, y, max_h, .. } = self.surfs[i];
                 let narrow = size[0] > rect.x1 - rect.x0 || size[2] > rect.z1 - rect.z0;
-                if size[1] > max_h || (narrow && kind != Recep::Burner) { continue; }
+                if size[1] > max_h || (narrow && kind != Recep::Burner) {
+                    continue;
+                }
                 for _ in 0..15 {
                     let r = if kind == Recep::Burner {
                         // Centred on the burner, like the real pans and pots.
@@ -719,7 +861,9 @@ impl<'a> Builder<'a> {
         for ix in cell(rm.x0, rm.x1) {
             for iz in cell(rm.z0, rm.z1) {
                 let (x, z) = (ix as f32 * GRID_SIZE, iz as f32 * GRID_SIZE);
-                if !blocked.iter().any(|b| x > b.x0 && x < b.x1 && z > b.z0 && z < b.z1) { free.insert((ix, iz)); }
+                if !blocked.iter().any(|b| x > b.x0 && x < b.x1 && z > b.z0 && z < b.z1) {
+                    free.insert((ix, iz));
+                }
             }
         }
         // The largest 4-connected component (ties go to the first in grid order).
@@ -727,15 +871,21 @@ impl<'a> Builder<'a> {
         cells.sort_unstable();
         let (mut seen, mut best) = (HashSet::new(), Vec::new());
         for &c in &cells {
-            if !seen.insert(c) { continue; }
+            if !seen.insert(c) {
+                continue;
+            }
             let (mut comp, mut stack) = (Vec::new(), vec![c]);
             while let Some((x, z)) = stack.pop() {
                 comp.push((x, z));
                 for n in [(x + 1, z), (x - 1, z), (x, z + 1), (x, z - 1)] {
-                    if free.contains(&n) && seen.insert(n) { stack.push(n); }
+                    if free.contains(&n) && seen.insert(n) {
+                        stack.push(n);
+                    }
                 }
             }
-            if comp.len() > best.len() { best = comp; }
+            if comp.len() > best.len() {
+                best = comp;
+            }
         }
         best.sort_unstable();
         let reachable: Vec<(f32, f32)> = best.iter().map(|&(x, z)| (x as f32 * GRID_SIZE, z as f32 * GRID_SIZE)).collect();
@@ -755,7 +905,9 @@ impl<'a> Builder<'a> {
                     "SinkBasin" if x == c.x => format!("{last}|SinkBasin"),
                     _ => format!("{kind}|{x:+06.2}|{:+06.2}|{:+06.2}", bbox.min.y, c.z),
                 };
-                if used.insert(id.clone()) { break id; }
+                if used.insert(id.clone()) {
+                    break id;
+                }
                 x += 0.01;
             };
             last = id.clone();
@@ -863,7 +1015,11 @@ mod tests {
             check(&s, &cfg);
             let (c, tag, b) = (counts(&s), &s.name, s.bounds.size());
             let n = |t: &str| c.get(t).copied().unwrap_or(0);
-            assert_eq!([n("Fridge"), n("StoveBurner"), n("StoveKnob"), n("LightSwitch"), n("Floor"), n("GarbageCan")], [1, 4, 4, 1, 1, 1], "{tag}");
+            assert_eq!(
+                [n("Fridge"), n("StoveBurner"), n("StoveKnob"), n("LightSwitch"), n("Floor"), n("GarbageCan")],
+                [1, 4, 4, 1, 1, 1],
+                "{tag}"
+            );
             assert_eq!([n("Sink"), n("SinkBasin"), n("Faucet"), n("Microwave"), n("CoffeeMachine"), n("Toaster")], [1; 6], "{tag}");
             assert!(n("CounterTop") >= 1 && n("Window") >= 1 && n("Cabinet") >= 2, "{tag}");
             SMALL.iter().filter(|t| t.3 == 1.0).for_each(|t| assert_eq!(n(t.0), 1, "{tag}: {}", t.0));
@@ -881,7 +1037,14 @@ mod tests {
             ProcgenConfig { room_x: [9.0, 10.0], room_z: [9.0, 10.0], room_height: [3.8, 4.0], island_prob: 1.0, table_prob: 1.0, ..d() },
             ProcgenConfig { counter_walls: [1, 1], room_x: [3.0, 4.0], room_z: [3.0, 4.0], windows: [0, 0], ..d() },
             ProcgenConfig { counter_walls: [3, 3], seats: [4, 4], windows: [3, 3], island_prob: 1.0, table_prob: 1.0, ..d() },
-            ProcgenConfig { seats: [0, 0], upper_cabinet_prob: 0.0, optional_object_rate: 3.0, agent_radius: 0.35, wall_clearance: 0.35, ..d() },
+            ProcgenConfig {
+                seats: [0, 0],
+                upper_cabinet_prob: 0.0,
+                optional_object_rate: 3.0,
+                agent_radius: 0.35,
+                wall_clearance: 0.35,
+                ..d()
+            },
             ProcgenConfig { optional_object_rate: 0.0, agent_radius: 0.1, wall_clearance: 0.1, upper_cabinet_prob: 1.0, ..d() },
             ProcgenConfig { room_x: [3.0, 3.0], room_z: [3.0, 3.0], counter_walls: [3, 3], wall_clearance: 1.0, ..d() },
         ];

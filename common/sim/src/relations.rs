@@ -20,8 +20,20 @@ use crate::vocab::Relation;
 pub type Edge = (u32, u32, Relation);
 
 const SUPPORTERS: &[&str] = &[
-    "Floor", "Wall", "CounterTop", "Cabinet", "Drawer", "Fridge", "Sink", "Shelf", "SideTable", "DiningTable", "Chair",
-    "ShelvingUnit", "StoveBurner", "Stool",
+    "Floor",
+    "Wall",
+    "CounterTop",
+    "Cabinet",
+    "Drawer",
+    "Fridge",
+    "Sink",
+    "Shelf",
+    "SideTable",
+    "DiningTable",
+    "Chair",
+    "ShelvingUnit",
+    "StoveBurner",
+    "Stool",
 ];
 const SUPPORT_GAP: (f32, f32) = (-0.03, 0.05);
 const PLACEMENT_MAX_GAP: f32 = 0.3;

@@ -36,11 +36,7 @@ pub fn type_colour(t: u16) -> [u8; 3] {
 
 impl Renderer {
     pub fn new(scene: &Scene, model: &VisibilityModel) -> Renderer {
-        let boxes = model
-            .occluders()
-            .iter()
-            .map(|&(i, b)| (b, type_colour(scene.objects[i as usize].kind.0)))
-            .collect();
+        let boxes = model.occluders().iter().map(|&(i, b)| (b, type_colour(scene.objects[i as usize].kind.0))).collect();
         let mut room = scene.bounds;
         room.min.y = scene.floor_y;
         Renderer { boxes, room }

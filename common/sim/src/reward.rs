@@ -150,7 +150,9 @@ impl RewardParams {
 
     /// The potential `S_t`.
     pub fn potential(&self, node_recall: f32, mean_vis: f32, edge_recall: f32, diversity: u32, t: u32) -> f32 {
-        self.lambda_node * (node_recall + self.lambda_p * mean_vis) + edge_recall + self.lambda_p * self.p_edge
+        self.lambda_node * (node_recall + self.lambda_p * mean_vis)
+            + edge_recall
+            + self.lambda_p * self.p_edge
             + self.lambda_d * diversity as f32
             - self.rho * t as f32
     }

@@ -48,7 +48,16 @@ pub struct StopConfig {
 
 impl Default for StopConfig {
     fn default() -> Self {
-        StopConfig { rule: "policy".into(), frontier: EXPLORER_FRONTIER as f64, lookahead: true, below: None, rate: None, rise: 0.0, left: None, at: None }
+        StopConfig {
+            rule: "policy".into(),
+            frontier: EXPLORER_FRONTIER as f64,
+            lookahead: true,
+            below: None,
+            rate: None,
+            rise: 0.0,
+            left: None,
+            at: None,
+        }
     }
 }
 
@@ -56,7 +65,13 @@ impl StopConfig {
     /// The explorer's rule, `None` with `rule = "policy"`.
     pub fn rule_stop(&self) -> Option<RuleStop> {
         (self.rule == "explorer").then(|| RuleStop {
-            rule: StopRule { below: self.below.map(|x| x as f32), rate: self.rate.map(|x| x as f32), rise: self.rise as f32, left: self.left.map(|x| x as f32), at: self.at },
+            rule: StopRule {
+                below: self.below.map(|x| x as f32),
+                rate: self.rate.map(|x| x as f32),
+                rise: self.rise as f32,
+                left: self.left.map(|x| x as f32),
+                at: self.at,
+            },
             frontier: self.frontier as f32,
             lookahead: self.lookahead,
         })
@@ -66,7 +81,10 @@ impl StopConfig {
         match self.rule.as_str() {
             "policy" => {
                 if self.below.is_some() || self.rate.is_some() || self.left.is_some() || self.at.is_some() || self.rise != 0.0 {
-                    return Err(ConfigError::invalid("stop.rule", "\"policy\" ends episodes by the Stop head alone: set rule = \"explorer\" for below, rate, rise, left or at"));
+                    return Err(ConfigError::invalid(
+                        "stop.rule",
+                        "\"policy\" ends episodes by the Stop head alone: set rule = \"explorer\" for below, rate, rise, left or at",
+                    ));
                 }
             }
             "explorer" => {
@@ -74,7 +92,10 @@ impl StopConfig {
                     return Err(ConfigError::invalid("stop.frontier", "must be between 0 and 1"));
                 }
                 if self.below.is_none() && self.at.is_none() {
-                    return Err(ConfigError::invalid("stop.rule", "\"explorer\" needs below or at: without either the explorer stops only where no reachable pose adds anything"));
+                    return Err(ConfigError::invalid(
+                        "stop.rule",
+                        "\"explorer\" needs below or at: without either the explorer stops only where no reachable pose adds anything",
+                    ));
                 }
                 let r = self.rule_stop().expect("the explorer's rule");
                 r.rule.validate(|f| format!("stop.{f}"))?;
@@ -105,10 +126,16 @@ mod tests {
     fn a_run_config_s_stop_table_is_read_checked_and_defaults_to_the_stop_head() {
         let none = of_run_config("preset = \"small\"\n[train]\nblocks = 3\n").unwrap();
         assert_eq!((none.rule.as_str(), none.rule_stop()), ("policy", None));
-        let r = of_run_config("[train]\nblocks = 3\n[stop]\nrule = \"explorer\"\nbelow = 0.01\nleft = 200.0\n").unwrap().rule_stop().unwrap();
+        let r =
+            of_run_config("[train]\nblocks = 3\n[stop]\nrule = \"explorer\"\nbelow = 0.01\nleft = 200.0\n").unwrap().rule_stop().unwrap();
         assert_eq!(r.rule, StopRule { below: Some(0.01), left: Some(200.0), ..StopRule::default() });
         assert_eq!((r.frontier, r.lookahead), (EXPLORER_FRONTIER, true));
-        for (bad, key) in [("[stop]\nrule = \"explorer\"\n", "stop.rule"), ("[stop]\nrule = \"explorer\"\nat = 0\n", "stop.at"), ("[stop]\nrul = \"policy\"\n", "stop"), ("[stop\n", "config.toml")] {
+        for (bad, key) in [
+            ("[stop]\nrule = \"explorer\"\n", "stop.rule"),
+            ("[stop]\nrule = \"explorer\"\nat = 0\n", "stop.at"),
+            ("[stop]\nrul = \"policy\"\n", "stop"),
+            ("[stop\n", "config.toml"),
+        ] {
             let e = of_run_config(bad).unwrap_err().to_string();
             assert!(e.contains(key), "{bad:?}: {e}");
         }

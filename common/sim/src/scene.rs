@@ -98,8 +98,7 @@ impl Scene {
 
     /// Loads a layout file of the shared iTHOR kitchen schema.
     pub fn load(path: &Path) -> Result<Scene, LayoutError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| LayoutError::Io { file: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| LayoutError::Io { file: path.to_path_buf(), source })?;
         Scene::from_json_str(&text, path)
     }
 
@@ -310,11 +309,7 @@ impl RawLayout {
             return Err(invalid("the layout has no objects".into()));
         }
 
-        let floor_y = objects
-            .iter()
-            .filter(|o| o.kind.is("Floor"))
-            .map(|o| o.bbox.max.y)
-            .fold(f32::NAN, f32::max);
+        let floor_y = objects.iter().filter(|o| o.kind.is("Floor")).map(|o| o.bbox.max.y).fold(f32::NAN, f32::max);
         let bounds = match &self.scene_bounds {
             Some(b) => {
                 let (c, s): (Vec3, Vec3) = ((&b.center).into(), (&b.size).into());
@@ -371,36 +366,19 @@ impl RawLayout {
         }
         for p in &self.alfred_openable_interaction_poses {
             if let Some(&object) = p.object.as_ref().and_then(|id| index.get(id)) {
-                labels.interactions.push(LabelledPose {
-                    pose: AgentPose { x: p.x, z: p.z, rotation: p.rotation, horizon: p.horizon },
-                    object,
-                });
+                labels
+                    .interactions
+                    .push(LabelledPose { pose: AgentPose { x: p.x, z: p.z, rotation: p.rotation, horizon: p.horizon }, object });
             }
         }
 
-        Ok(Scene {
-            name: self.scene,
-            grid_size: self.grid_size,
-            bounds,
-            floor_y,
-            agent_y,
-            objects,
-            reachable,
-            agent_start,
-            labels,
-            notes,
-        })
+        Ok(Scene { name: self.scene, grid_size: self.grid_size, bounds, floor_y, agent_y, objects, reachable, agent_start, labels, notes })
     }
 }
 
 /// Keeps the largest 4-connected component of the reachable grid; smaller components of
 /// at most [`MAX_STRAY_COMPONENT`] cells are dropped with a note, larger ones are an error.
-fn main_component(
-    cells: &[(f32, f32)],
-    grid: f32,
-    file: &Path,
-    notes: &mut Vec<String>,
-) -> Result<Vec<(f32, f32)>, LayoutError> {
+fn main_component(cells: &[(f32, f32)], grid: f32, file: &Path, notes: &mut Vec<String>) -> Result<Vec<(f32, f32)>, LayoutError> {
     let key = |c: (f32, f32)| ((c.0 / grid).round() as i64, (c.1 / grid).round() as i64);
     let mut at: HashMap<(i64, i64), usize> = HashMap::new();
     for (i, &c) in cells.iter().enumerate() {
@@ -435,20 +413,13 @@ fn main_component(
     if others.iter().any(|&s| s > MAX_STRAY_COMPONENT) {
         let mut all = sizes.clone();
         all.sort_unstable_by(|a, b| b.cmp(a));
-        return Err(LayoutError::DisconnectedReachable {
-            file: PathBuf::from(file),
-            sizes: all,
-            max_stray: MAX_STRAY_COMPONENT,
-        });
+        return Err(LayoutError::DisconnectedReachable { file: PathBuf::from(file), sizes: all, max_stray: MAX_STRAY_COMPONENT });
     }
     let dropped: usize = others.iter().sum();
     if dropped > 0 {
         notes.push(format!("dropped {dropped} stray reachable cells not connected to the main area"));
     }
-    Ok((0..cells.len())
-        .filter(|&i| comp[i] == main && at.get(&key(cells[i])) == Some(&i))
-        .map(|i| cells[i])
-        .collect())
+    Ok((0..cells.len()).filter(|&i| comp[i] == main && at.get(&key(cells[i])) == Some(&i)).map(|i| cells[i]).collect())
 }
 
 #[cfg(test)]

@@ -4,8 +4,8 @@
 //! Scene lists are written as ranges of FloorPlan numbers (`1-27`, `28-30`, `1,5,9-12`) or
 //! as explicit names (`FloorPlan28,Proc0003`).
 
-use crate::error::SceneListError;
 use crate::cache::{Cache, CacheParams, Progress};
+use crate::error::SceneListError;
 use crate::error::{CacheError, LayoutError};
 use crate::procgen::{self, ProcgenConfig};
 use crate::scene::Scene;
@@ -71,7 +71,8 @@ impl SceneSource {
             SceneSource::Procedural { count } => Ok(procedural(&ProcgenConfig::default(), *count, 0)),
             SceneSource::Layouts { dir, scenes, procedural: extra } => {
                 let names = parse_scene_list(scenes).map_err(|e| CacheError::Build(e.to_string()))?;
-                let mut v = load_layouts(dir, &names).map_err(|e| CacheError::Build(format!("layouts of {scenes:?} in {}: {e}", dir.display())))?;
+                let mut v =
+                    load_layouts(dir, &names).map_err(|e| CacheError::Build(format!("layouts of {scenes:?} in {}: {e}", dir.display())))?;
                 v.extend(procedural(&ProcgenConfig::default(), *extra, 0));
                 Ok(v)
             }
@@ -82,7 +83,9 @@ impl SceneSource {
         match self {
             SceneSource::Procedural { count } => format!("{count} procedural kitchens"),
             SceneSource::Layouts { dir, scenes, procedural: 0 } => format!("scenes {scenes} from {}", dir.display()),
-            SceneSource::Layouts { dir, scenes, procedural } => format!("scenes {scenes} from {} and {procedural} procedural kitchens", dir.display()),
+            SceneSource::Layouts { dir, scenes, procedural } => {
+                format!("scenes {scenes} from {} and {procedural} procedural kitchens", dir.display())
+            }
         }
     }
 }
@@ -90,7 +93,13 @@ impl SceneSource {
 /// Opens the cache at `path`, building it first from `source` with `params` when it does not
 /// exist (`progress` sees the build; [`ensure_built`]).
 /// With `stop`, a build gives up when it is raised and leaves no partial files.
-pub fn open_or_build(path: &Path, params: &CacheParams, source: &SceneSource, progress: &(dyn Fn(Progress) + Sync), stop: Option<&AtomicBool>) -> Result<Cache, CacheError> {
+pub fn open_or_build(
+    path: &Path,
+    params: &CacheParams,
+    source: &SceneSource,
+    progress: &(dyn Fn(Progress) + Sync),
+    stop: Option<&AtomicBool>,
+) -> Result<Cache, CacheError> {
     ensure_built(path, params, source, progress, stop)?;
     Cache::open(path)
 }
@@ -98,7 +107,13 @@ pub fn open_or_build(path: &Path, params: &CacheParams, source: &SceneSource, pr
 /// Builds the cache at `path` from `source` with `params` unless it exists. A process that
 /// finds another one building it waits for that build and builds nothing
 /// (`cache::build::lock_build`).
-pub fn ensure_built(path: &Path, params: &CacheParams, source: &SceneSource, progress: &(dyn Fn(Progress) + Sync), stop: Option<&AtomicBool>) -> Result<(), CacheError> {
+pub fn ensure_built(
+    path: &Path,
+    params: &CacheParams,
+    source: &SceneSource,
+    progress: &(dyn Fn(Progress) + Sync),
+    stop: Option<&AtomicBool>,
+) -> Result<(), CacheError> {
     if path.exists() {
         return Ok(());
     }

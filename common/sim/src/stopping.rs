@@ -98,7 +98,8 @@ pub fn bound(eps: &[Vec<Ending>], budget: f64) -> Option<StopBound> {
         return None;
     }
     let n = eps.len();
-    let allowed = ((budget * n as f64 + 1e-9).floor() as usize).min(eps.iter().map(|e| e.iter().map(|x| x.length as usize).max().unwrap_or(0)).sum());
+    let allowed =
+        ((budget * n as f64 + 1e-9).floor() as usize).min(eps.iter().map(|e| e.iter().map(|x| x.length as usize).max().unwrap_or(0)).sum());
     // best[t]: the most total Node Recall of the episodes so far with total length t.
     let mut best = vec![f64::NEG_INFINITY; allowed + 1];
     best[0] = 0.0;
@@ -131,7 +132,15 @@ pub fn bound(eps: &[Vec<Ending>], budget: f64) -> Option<StopBound> {
         total -= e[k].length as usize;
     }
     let (at_step_node_recall, at_step_length) = at_step(eps, budget.floor() as u32)?;
-    Some(StopBound { budget, node_recall: value / n as f64, length: length as f64 / n as f64, stopped: stops as f64 / n as f64, price: price(eps, allowed as u64), at_step_node_recall, at_step_length })
+    Some(StopBound {
+        budget,
+        node_recall: value / n as f64,
+        length: length as f64 / n as f64,
+        stopped: stops as f64 / n as f64,
+        price: price(eps, allowed as u64),
+        at_step_node_recall,
+        at_step_length,
+    })
 }
 
 /// The least price per step at which every episode's best trade (`choose`) fits a total of
@@ -168,7 +177,8 @@ pub fn at_step(eps: &[Vec<Ending>], step: u32) -> Option<(f64, f64)> {
     let mut nr = 0.0;
     let mut len = 0.0;
     for e in eps {
-        let best = e.iter().filter(|x| x.length <= step).max_by(|a, b| a.length.cmp(&b.length).then(a.node_recall.total_cmp(&b.node_recall)))?;
+        let best =
+            e.iter().filter(|x| x.length <= step).max_by(|a, b| a.length.cmp(&b.length).then(a.node_recall.total_cmp(&b.node_recall)))?;
         nr += best.node_recall as f64;
         len += best.length as f64;
     }
@@ -193,7 +203,8 @@ pub fn report(label: &str, eps: &[FirstEpisode], budget: f64) -> Result<(String,
             all.len()
         ));
     }
-    let b = bound(&all, budget).ok_or_else(|| format!("--stop-bound {budget}: needs episodes with a step each and a mean length of at least one step"))?;
+    let b = bound(&all, budget)
+        .ok_or_else(|| format!("--stop-bound {budget}: needs episodes with a step each and a mean length of at least one step"))?;
     let line = format!(
         "stop bound {label}: ended where it pays within a mean of {budget} steps: node recall {:.3} after {:.1} steps ({:.0} % by Stop, price {:.4} per step); every episode ended as step {}: {:.3} after {:.1}",
         b.node_recall,
@@ -223,7 +234,13 @@ pub struct StateSignals {
 /// `frontier`, the world's frontier) acting at every state to keep its memory of the views
 /// and reading its `StopSignals` there, before the episode's own action is taken. The
 /// environment is deterministic: a replay that does not end as the episode did is an error.
-pub fn replay_signals(world: &Arc<World>, stage: u8, eps: &[FirstEpisode], frontier: f32, lookahead: bool) -> Result<Vec<Vec<StateSignals>>, String> {
+pub fn replay_signals(
+    world: &Arc<World>,
+    stage: u8,
+    eps: &[FirstEpisode],
+    frontier: f32,
+    lookahead: bool,
+) -> Result<Vec<Vec<StateSignals>>, String> {
     let tables = world.reach_tables(world.cfg.action_space, stage);
     let tau = world.cfg.graph.tau;
     let mut out = Vec::with_capacity(eps.len());
@@ -238,7 +255,8 @@ pub fn replay_signals(world: &Arc<World>, stage: u8, eps: &[FirstEpisode], front
         for (t, &act) in e.actions.iter().enumerate() {
             explorer.act(&env);
             let g = env.graph();
-            let (seen, deficit) = (0..objects).filter(|&o| g.is_seen(o)).fold((0, 0.0), |(n, d), o| (n + 1, d + (tau - g.g[o as usize]).max(0.0)));
+            let (seen, deficit) =
+                (0..objects).filter(|&o| g.is_seen(o)).fold((0, 0.0), |(n, d), o| (n + 1, d + (tau - g.g[o as usize]).max(0.0)));
             let explorer = explorer.stop_signals(&env).ok_or("the explorer has no frontier")?;
             sig.push(StateSignals { explorer, seen, deficit });
             let info = env.step(act).map_err(|e| format!("replaying episode {i}, step {}: {e}", t + 1))?;
@@ -259,7 +277,12 @@ pub fn replay_signals(world: &Arc<World>, stage: u8, eps: &[FirstEpisode], front
 /// start pose, length, whether it ended by Stop, and its Node Recall after every step
 /// (`recall[t]` after `t` steps).
 /// With `signals` (`replay_signals`, one list per episode), each line also holds them.
-pub fn write_curves(w: &mut impl std::io::Write, label: &str, eps: &[FirstEpisode], signals: Option<&[Vec<StateSignals>]>) -> std::io::Result<()> {
+pub fn write_curves(
+    w: &mut impl std::io::Write,
+    label: &str,
+    eps: &[FirstEpisode],
+    signals: Option<&[Vec<StateSignals>]>,
+) -> std::io::Result<()> {
     let mut index = std::collections::HashMap::<&str, usize>::new();
     for (i, e) in eps.iter().enumerate() {
         let k = index.entry(e.stats.scene.as_str()).or_insert(0);
@@ -289,7 +312,10 @@ mod tests {
     #[test]
     fn endings_are_stops_at_each_step_and_a_truncated_episodes_own_end() {
         let e = endings(&[0.1, 0.3, 0.5], false);
-        assert_eq!(e, vec![Ending { length: 1, node_recall: 0.1 }, Ending { length: 2, node_recall: 0.3 }, Ending { length: 2, node_recall: 0.5 }]);
+        assert_eq!(
+            e,
+            vec![Ending { length: 1, node_recall: 0.1 }, Ending { length: 2, node_recall: 0.3 }, Ending { length: 2, node_recall: 0.5 }]
+        );
         assert!(is_stop(&e, 1) && !is_stop(&e, 2));
         let s = endings(&[0.1, 0.3, 0.3], true);
         assert_eq!(s.len(), 2);

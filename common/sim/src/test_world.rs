@@ -12,7 +12,10 @@ use std::sync::Arc;
 pub(crate) fn real_kitchens(kitchens: &[u32], cfg: EnvConfig) -> (tempfile::TempDir, Arc<World>) {
     let dir = tempfile::tempdir().unwrap();
     let layouts = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ithor-kitchens/kitchens");
-    let scenes: Vec<Scene> = kitchens.iter().map(|n| Scene::load(&layouts.join(format!("FloorPlan{n}.json"))).expect("the shared kitchens beside the checkout")).collect();
+    let scenes: Vec<Scene> = kitchens
+        .iter()
+        .map(|n| Scene::load(&layouts.join(format!("FloorPlan{n}.json"))).expect("the shared kitchens beside the checkout"))
+        .collect();
     let mut p = CacheParams::small();
     p.image_size = 0;
     let path = dir.path().join("kitchens.lmdb");

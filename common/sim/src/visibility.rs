@@ -21,8 +21,8 @@
 //! Its agreement with the simulator's own labels is measured by `essg-cache check-visibility`
 //! and held by a test.
 
-use crate::error::ConfigError;
 use crate::camera::Camera;
+use crate::error::ConfigError;
 use crate::freespace::FreeSpace;
 use crate::geom::{inverse_dir, Aabb, Vec3};
 use crate::scene::Scene;
@@ -57,7 +57,14 @@ pub enum DistanceMetric {
 
 impl Default for ViewParams {
     fn default() -> Self {
-        ViewParams { hfov: 90.0, visibility_distance: 1.5, horizon: 0.0, point_spacing: 0.4, frame_slab: 0.05, distance_metric: DistanceMetric::Horizontal }
+        ViewParams {
+            hfov: 90.0,
+            visibility_distance: 1.5,
+            horizon: 0.0,
+            point_spacing: 0.4,
+            frame_slab: 0.05,
+            distance_metric: DistanceMetric::Horizontal,
+        }
     }
 }
 
@@ -175,9 +182,11 @@ impl VisibilityModel {
             let closed = |c: &crate::scene::SceneObject| c.openable && !c.is_open && c.kind.is_any(CONTAINERS);
             let hidden = anc.iter().any(|&a| closed(&scene.objects[a as usize]))
                 || (o.pickupable
-                    && scene.objects.iter().enumerate().any(|(j, q)| {
-                        j != i && closed(q) && q.bbox.volume() > vol && b.overlap_volume(&q.bbox) >= 0.8 * vol
-                    }));
+                    && scene
+                        .objects
+                        .iter()
+                        .enumerate()
+                        .any(|(j, q)| j != i && closed(q) && q.bbox.volume() > vol && b.overlap_volume(&q.bbox) >= 0.8 * vol));
             let front = if o.kind.is_any(FRONT_ONLY) { front_face(&b, space) } else { None };
             let points = surface_points(&b, params.point_spacing, front);
             objs.push(ObjGeom { points, front, exempt, hidden, center: b.center(), bbox: b });

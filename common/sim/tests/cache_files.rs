@@ -77,8 +77,10 @@ fn corrupted_records_fail_verification() {
     // Walls are (170, 170, 160) shaded by 0.75 (x-facing) or 0.88 (z-facing).
     let walls = [[127u8, 127, 120], [149, 149, 140]];
     // Damage every such run (LMDB keeps stale copies of pages; some runs are live).
-    let runs: Vec<usize> =
-        (0..bytes.len().saturating_sub(12)).filter(|&i| walls.iter().any(|c| bytes[i..i + 12].chunks(3).all(|p| p == c))).step_by(7).collect();
+    let runs: Vec<usize> = (0..bytes.len().saturating_sub(12))
+        .filter(|&i| walls.iter().any(|c| bytes[i..i + 12].chunks(3).all(|p| p == c)))
+        .step_by(7)
+        .collect();
     assert!(!runs.is_empty(), "an RGB run of wall colour");
     let mut f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
     for at in runs {

@@ -121,7 +121,8 @@ fn the_recall_reward_pays_progress_and_charges_time_collisions_and_what_stop_lea
     // is charged what is left as a Stop is, so stopping saves the step costs it skips.
     for budget_left in [false, true] {
         let r = RewardParams { budget_left, ..reward.clone() };
-        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 3, reward: r.clone(), ..EnvConfig::default() }).unwrap();
+        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 3, reward: r.clone(), ..EnvConfig::default() })
+            .unwrap();
         let mut e = Env::new(Arc::clone(&w), vec![0], 1);
         let idle = Action::Multi { rotation: 1, length: 0, stop: false };
         let mut last = None;
@@ -145,8 +146,16 @@ fn the_recall_reward_pays_progress_and_charges_time_collisions_and_what_stop_lea
 #[test]
 fn a_deadline_charges_the_steps_after_it_and_the_budget_s_end_what_is_left() {
     use essg_sim::reward::{RewardKind, RewardParams};
-    let reward = RewardParams { kind: RewardKind::Recall, step_cost: 0.005, budget_left: true, deadline: 6, late_cost: 0.2, ..RewardParams::default() };
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 10, reward: reward.clone(), ..EnvConfig::default() }).unwrap();
+    let reward = RewardParams {
+        kind: RewardKind::Recall,
+        step_cost: 0.005,
+        budget_left: true,
+        deadline: 6,
+        late_cost: 0.2,
+        ..RewardParams::default()
+    };
+    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 10, reward: reward.clone(), ..EnvConfig::default() })
+        .unwrap();
     let tau = w.cfg.graph.tau;
     let potential = |e: &Env| reward.recall_potential(e.graph().node_recall(), e.graph().progress(tau));
     // Steps 1-6 cost step_cost, steps 7-10 late_cost; the 10th is also charged what is left.
@@ -182,7 +191,9 @@ fn a_deadline_charges_the_steps_after_it_and_the_budget_s_end_what_is_left() {
     }
     // Refused: a deadline at or past the budget, one with no late cost above the step cost,
     // one on the paper's reward.
-    let bad = |r: RewardParams, max_steps: u32| EnvConfig { action_space: ActionSpace::Mh, max_steps, reward: r, ..EnvConfig::default() }.validate().unwrap_err().to_string();
+    let bad = |r: RewardParams, max_steps: u32| {
+        EnvConfig { action_space: ActionSpace::Mh, max_steps, reward: r, ..EnvConfig::default() }.validate().unwrap_err().to_string()
+    };
     assert!(bad(reward.clone(), 6).contains("env.reward.deadline"), "{}", bad(reward.clone(), 6));
     let e = bad(RewardParams { late_cost: 0.005, ..reward.clone() }, 10);
     assert!(e.contains("late_cost"), "{e}");
@@ -261,9 +272,21 @@ fn oracle_ends_its_episodes_by_stop() {
             while !el.step(ol.act(&el)).unwrap().done {}
             while !es.step(os.act(&es)).unwrap().done {}
             let (l, s) = (el.episode_stats(), es.episode_stats());
-            assert!(l.stopped && !l.truncated, "{}: the oracle ran to the 400-step budget ({} steps, recall {:.3})", l.scene, l.length, l.node_recall);
+            assert!(
+                l.stopped && !l.truncated,
+                "{}: the oracle ran to the 400-step budget ({} steps, recall {:.3})",
+                l.scene,
+                l.length,
+                l.node_recall
+            );
             assert!(l.length < 150, "{}: {} steps", l.scene, l.length);
-            assert!(l.node_recall + 1e-6 >= s.node_recall, "{}: {:.3} with 400 steps, {:.3} with 40", l.scene, l.node_recall, s.node_recall);
+            assert!(
+                l.node_recall + 1e-6 >= s.node_recall,
+                "{}: {:.3} with 400 steps, {:.3} with 40",
+                l.scene,
+                l.node_recall,
+                s.node_recall
+            );
             let found = el.graph().n_discovered;
             assert!(found as usize <= cov.n_coverable(), "{}: discovered {found}, coverable {}", l.scene, cov.n_coverable());
             assert!(cov.node_recall_ceiling() >= l.node_recall - 1e-6);
@@ -330,7 +353,12 @@ fn the_explorer_acts_on_what_it_has_seen_only() {
         b.reset();
         assert_eq!(o.act(&b), ActionSpace::Mh.stop(), "the oracle stops when the ground truth holds nothing");
     }
-    assert!(recall_explorer > recall_random + 0.3, "explorer {:.3} against random {:.3} (sums over 9 episodes)", recall_explorer, recall_random);
+    assert!(
+        recall_explorer > recall_random + 0.3,
+        "explorer {:.3} against random {:.3} (sums over 9 episodes)",
+        recall_explorer,
+        recall_random
+    );
 }
 
 /// The one evaluation loop: every env of a batch runs to the end of its first episode (Stop
@@ -340,7 +368,8 @@ fn the_explorer_acts_on_what_it_has_seen_only() {
 fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared_starts() {
     use essg_sim::eval::{first_episodes, ReferenceBatch};
     let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 12, ..EnvConfig::default() }).unwrap();
-    let run = |policy: &str, seed: u64| first_episodes(&mut ReferenceBatch::new(&w, 1, 6, 4, seed, policy, Default::default()).unwrap()).unwrap();
+    let run =
+        |policy: &str, seed: u64| first_episodes(&mut ReferenceBatch::new(&w, 1, 6, 4, seed, policy, Default::default()).unwrap()).unwrap();
     let (random, oracle) = (run("random", 3), run("oracle", 3));
     assert_eq!(random.len(), 6);
     let starts = |v: &[essg_sim::eval::FirstEpisode]| v.iter().map(|f| f.start).collect::<Vec<_>>();
@@ -358,7 +387,10 @@ fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared
         }
         assert_eq!(e.episode_stats().node_recall, f.stats.node_recall, "the actions replay to the same recall");
     }
-    assert!(oracle.iter().map(|f| f.stats.node_recall).sum::<f32>() > random.iter().map(|f| f.stats.node_recall).sum::<f32>(), "the oracle beats random on the same starts");
+    assert!(
+        oracle.iter().map(|f| f.stats.node_recall).sum::<f32>() > random.iter().map(|f| f.stats.node_recall).sum::<f32>(),
+        "the oracle beats random on the same starts"
+    );
 }
 
 /// `[env.ego] motions`: each motion's inputs say what taking it does, as stepping the env
@@ -452,7 +484,10 @@ fn the_room_s_edges_are_shown_from_in_front_only() {
         let facing = |dx: f32, dz: f32| {
             (0..s.space.headings)
                 .max_by(|&a, &b| {
-                    let d = |h: u16| essg_sim::geom::heading_xz(s.space.heading_deg(h)).0 * dx + essg_sim::geom::heading_xz(s.space.heading_deg(h)).1 * dz;
+                    let d = |h: u16| {
+                        essg_sim::geom::heading_xz(s.space.heading_deg(h)).0 * dx
+                            + essg_sim::geom::heading_xz(s.space.heading_deg(h)).1 * dz
+                    };
                     d(a).total_cmp(&d(b))
                 })
                 .unwrap()
@@ -548,7 +583,10 @@ fn the_frontier_s_worths_are_the_config_s() {
         let fresh = Shown::default();
         let sum: f32 = b.shown(s, p, h).map(|k| b.value(k)).sum();
         assert_eq!(fresh.unseen_worth(b, s, p, h), sum);
-        assert!(fresh.unseen_worth(a, s, p, h) > fresh.unseen_worth(b, s, p, h), "the start's own floor is worth something only by default");
+        assert!(
+            fresh.unseen_worth(a, s, p, h) > fresh.unseen_worth(b, s, p, h),
+            "the start's own floor is worth something only by default"
+        );
     }
     assert!(floors > 100 && edges > 100 && deeps > 100, "each class is present ({floors}, {edges}, {deeps})");
     // The explorer follows the worths: its first episode on a kitchen differs.
@@ -639,7 +677,10 @@ fn the_two_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
     assert_eq!(EgoConfig { walk: true, ..ego }.motion_len(), 504 * 6);
     assert_eq!(explorer_weights(features_per_motion(extras))[5], essg_sim::policy::LOOKAHEAD);
     let (greedy, scored, ahead_pays, last) = explorer_scores_from_inputs(true, extras);
-    assert!(greedy > 30 && scored > 10_000 && ahead_pays > 1000, "{greedy} greedy choices, {scored} motions scored, {ahead_pays} with a look-ahead worth something");
+    assert!(
+        greedy > 30 && scored > 10_000 && ahead_pays > 1000,
+        "{greedy} greedy choices, {scored} motions scored, {ahead_pays} with a look-ahead worth something"
+    );
     assert!(last > 0, "an episode reached its last step");
 }
 
@@ -652,10 +693,21 @@ fn the_frontier_s_sight_shares_a_cell_between_views() {
     use essg_sim::ego::EgoConfig;
     use essg_sim::frontier::{sight_share, Shown};
     let sight = vec![0.32, 0.72, 0.91];
-    assert_eq!((sight_share(&sight, 1.5, 0.1), sight_share(&sight, 1.5, 0.7), sight_share(&sight, 1.5, 1.4), sight_share(&sight, 1.5, 1.6)), (0.32, 0.72, 0.91, 0.91));
+    assert_eq!(
+        (sight_share(&sight, 1.5, 0.1), sight_share(&sight, 1.5, 0.7), sight_share(&sight, 1.5, 1.4), sight_share(&sight, 1.5, 1.6)),
+        (0.32, 0.72, 0.91, 0.91)
+    );
     assert_eq!(sight_share(&[], 1.5, 0.7), 1.0);
     let plain = world(ActionSpace::Mh);
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: EgoConfig { sight: sight.clone(), ..EgoConfig::default() }, ..EnvConfig::default() }).unwrap();
+    let w = World::new(
+        cache(),
+        EnvConfig {
+            action_space: ActionSpace::Mh,
+            ego: EgoConfig { sight: sight.clone(), ..EgoConfig::default() },
+            ..EnvConfig::default()
+        },
+    )
+    .unwrap();
     let (mut checked, mut bands) = (0, [0usize; 3]);
     for si in 0..w.scenes.len() {
         let (a, b) = (&plain.views[si], &w.views[si]);
@@ -697,7 +749,12 @@ fn the_frontier_s_sight_shares_a_cell_between_views() {
 }
 
 /// The actions of one episode of the explorer with Stop rule `rule` on `scene` (seed 5).
-fn explorer_episode(w: &Arc<World>, tables: &Arc<essg_sim::coverage::ReachTables>, scene: usize, rule: essg_sim::policy::StopRule) -> Vec<Action> {
+fn explorer_episode(
+    w: &Arc<World>,
+    tables: &Arc<essg_sim::coverage::ReachTables>,
+    scene: usize,
+    rule: essg_sim::policy::StopRule,
+) -> Vec<Action> {
     let mut e = Env::new(Arc::clone(w), vec![scene], 5);
     let mut x = Oracle::explorer(Arc::clone(tables), essg_sim::policy::EXPLORER_FRONTIER).with_stop(rule);
     e.reset();
@@ -756,9 +813,16 @@ fn the_explorer_stops_by_its_clock_its_walk_s_rate_and_what_is_left() {
         assert_eq!(clock.len(), 7, "scene {scene}: Stop as step 7");
         assert_eq!(clock[6], stop);
         assert_eq!(&clock[..6], &free[..6], "scene {scene}: the same walk until the clock's Stop");
-        assert_eq!(run(scene, StopRule { below: always, rate: Some(1e9), ..StopRule::default() }), vec![stop], "no walk reaches a rate of 1e9");
+        assert_eq!(
+            run(scene, StopRule { below: always, rate: Some(1e9), ..StopRule::default() }),
+            vec![stop],
+            "no walk reaches a rate of 1e9"
+        );
         assert_eq!(run(scene, StopRule { below: always, left: Some(1e9), ..StopRule::default() }), vec![stop], "no kitchen holds 1e9 left");
-        for rule in [StopRule { below: always, rate: Some(1e-6), ..StopRule::default() }, StopRule { below: always, left: Some(1e-3), ..StopRule::default() }] {
+        for rule in [
+            StopRule { below: always, rate: Some(1e-6), ..StopRule::default() },
+            StopRule { below: always, left: Some(1e-3), ..StopRule::default() },
+        ] {
             let walked = run(scene, rule);
             assert!(walked.len() > 3 && walked[0] != stop, "scene {scene}: {rule:?} walks on at first, {} steps", walked.len());
         }
@@ -851,7 +915,10 @@ fn nested_sight_keeps_the_largest_share_a_view_has_shown() {
             pairs += 1;
         }
     }
-    assert!(pairs > 50 && excess > 10 && differs > 10, "{pairs} pairs of views, {excess} with a cell shown better the second time, {differs} worth another sum than without nesting");
+    assert!(
+        pairs > 50 && excess > 10 && differs > 10,
+        "{pairs} pairs of views, {excess} with a cell shown better the second time, {differs} worth another sum than without nesting"
+    );
     let err = EgoConfig { sight_nested: true, ..EgoConfig::default() }.validate().unwrap_err().to_string();
     assert!(err.contains("ego.sight_nested"), "{err}");
 }
@@ -994,7 +1061,8 @@ fn the_frontier_learns_its_worths_and_its_sight_from_the_prior_scenes() {
     let mut total = 0.0f32;
     for (k, share) in v.sights(s, p, h) {
         let (ci, cj) = v.cell_of(k);
-        let band = sight_band(s.space.heading_deg(h), (ci - i) as f32 * v.cell(), (cj - j) as f32 * v.cell()).expect("in the model's sector");
+        let band =
+            sight_band(s.space.heading_deg(h), (ci - i) as f32 * v.cell(), (cj - j) as f32 * v.cell()).expect("in the model's sector");
         assert_eq!(share, m.share(band, facing_band(v.normal(k), ci - i, cj - j)));
         total += v.value(k) * share;
     }
@@ -1005,7 +1073,10 @@ fn the_frontier_learns_its_worths_and_its_sight_from_the_prior_scenes() {
     for key in ["prior_scenes", "sight_scenes"] {
         let mut ego = EgoConfig::default();
         *(if key == "prior_scenes" { &mut ego.prior_scenes } else { &mut ego.sight_scenes }) = "1,FloorPlan99".into();
-        let err = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).err().expect("refused").to_string();
+        let err = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() })
+            .err()
+            .expect("refused")
+            .to_string();
         assert!(err.contains(&format!("ego.{key}")) && err.contains("FloorPlan99"), "{err}");
     }
 }
@@ -1020,7 +1091,9 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
     use essg_sim::ego::EgoConfig;
     use essg_sim::frontier::Shown;
     let ego = |near_worth: f32| EgoConfig { enabled: true, motions: true, near_worth, near_cells: 1, ..EgoConfig::default() };
-    let mk = |near_worth: f32| World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_worth), ..EnvConfig::default() }).unwrap();
+    let mk = |near_worth: f32| {
+        World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_worth), ..EnvConfig::default() }).unwrap()
+    };
     let (plain, w) = (mk(0.0), mk(2.0));
     let mut e = Env::new(Arc::clone(&w), vec![0], 3);
     let motions = ActionSpace::Mh.motions(4);
@@ -1032,7 +1105,8 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
         }
     }
     let (s, view) = (&w.scenes[e.scene()], &w.views[e.scene()]);
-    let seen: Vec<(i32, i32)> = e.graph().nodes().map(|(o, _)| view.key_at(s.objects[o as usize].1[0], s.objects[o as usize].1[2])).collect();
+    let seen: Vec<(i32, i32)> =
+        e.graph().nodes().map(|(o, _)| view.key_at(s.objects[o as usize].1[0], s.objects[o as usize].1[2])).collect();
     let near = |k: usize| {
         let (i, j) = view.cell_of(k);
         seen.iter().filter(|&&(a, b)| (a - i).abs() <= 1 && (b - j).abs() <= 1).count() as f32
@@ -1049,7 +1123,15 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
             assert!((got - want).abs() < 1e-3 * want.max(1.0), "pose ({p}, {h}): {got} against {want}");
             let base = bare.unseen_worth(view, s, p, h);
             assert!(got >= base);
-            assert!((base - plain.views[e.scene()].sights(s, p, h).map(|(k, q)| plain.views[e.scene()].value(k) * mem.unshown(k) * q).sum::<f32>()).abs() < 1e-3);
+            assert!(
+                (base
+                    - plain.views[e.scene()]
+                        .sights(s, p, h)
+                        .map(|(k, q)| plain.views[e.scene()].value(k) * mem.unshown(k) * q)
+                        .sum::<f32>())
+                .abs()
+                    < 1e-3
+            );
             raised += (got > base + 1e-3) as usize;
             checked += 1;
         }
@@ -1061,7 +1143,15 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
     assert_eq!(essg_sim::obs::observe(&r).ego, essg_sim::obs::observe(&e).ego);
     // The explorer follows it.
     let explorer = |near_worth: f32| {
-        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: EgoConfig { near_worth, floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() }, ..EnvConfig::default() }).unwrap();
+        let w = World::new(
+            cache(),
+            EnvConfig {
+                action_space: ActionSpace::Mh,
+                ego: EgoConfig { near_worth, floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() },
+                ..EnvConfig::default()
+            },
+        )
+        .unwrap();
         explorer_path(&w)
     };
     assert_ne!(explorer(0.0), explorer(2.0), "the explorer reads what seen objects add");
@@ -1080,8 +1170,18 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
 fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
     use essg_sim::ego::EgoConfig;
     use essg_sim::prior::NEAR_SHRINK;
-    let ego = |near_scenes: &str| EgoConfig { enabled: true, motions: true, near_worth: 2.0, near_cells: 1, near_scenes: near_scenes.into(), floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() };
-    let mk = |near_scenes: &str| World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_scenes), ..EnvConfig::default() });
+    let ego = |near_scenes: &str| EgoConfig {
+        enabled: true,
+        motions: true,
+        near_worth: 2.0,
+        near_cells: 1,
+        near_scenes: near_scenes.into(),
+        floor_worth: 0.0,
+        deep_worth: 0.05,
+        ..EgoConfig::default()
+    };
+    let mk =
+        |near_scenes: &str| World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_scenes), ..EnvConfig::default() });
     let (plain, w) = (mk("").unwrap(), mk("1,2").unwrap());
     assert!(plain.near.is_none());
     let prior = w.near.as_ref().expect("near weights");
@@ -1093,7 +1193,16 @@ fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
         let cell = |o: u32| v.key_at(s.objects[o as usize].1[0], s.objects[o as usize].1[2]);
         for o in 0..s.n_objects as u32 {
             let (a, b) = cell(o);
-            let around = s.gt_nodes.iter().filter(|&&q| q != o && { let (x, y) = cell(q); (x - a).abs() <= 1 && (y - b).abs() <= 1 }).count();
+            let around = s
+                .gt_nodes
+                .iter()
+                .filter(|&&q| {
+                    q != o && {
+                        let (x, y) = cell(q);
+                        (x - a).abs() <= 1 && (y - b).abs() <= 1
+                    }
+                })
+                .count();
             let e = per.entry(s.objects[o as usize].0).or_default();
             e.0 += 1.0;
             e.1 += around as f64;
@@ -1105,7 +1214,11 @@ fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
     assert!((prior.mean() - mean).abs() < 1e-9 && mean > 1.0, "{} nodes around an object, by hand {mean}", prior.mean());
     for (&kind, &(k, m)) in &per {
         let want = (m + NEAR_SHRINK * mean) / (k + NEAR_SHRINK) / mean;
-        assert!((prior.weights()[kind as usize] as f64 - want).abs() < 1e-5, "kind {kind}: {} against {want}", prior.weights()[kind as usize]);
+        assert!(
+            (prior.weights()[kind as usize] as f64 - want).abs() < 1e-5,
+            "kind {kind}: {} against {want}",
+            prior.weights()[kind as usize]
+        );
     }
     let weighs = |name: &str| w.views[0].near_weight(essg_sim::vocab::ObjectType::from_name(name).unwrap().0);
     assert!(weighs("StoveKnob") > 1.0 && weighs("Fridge") < 1.0, "knobs {} and a fridge {}", weighs("StoveKnob"), weighs("Fridge"));
@@ -1121,26 +1234,36 @@ fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
         }
     }
     let (s, view) = (&w.scenes[e.scene()], &w.views[e.scene()]);
-    let seen: Vec<((i32, i32), f32)> = e.graph().nodes().map(|(o, _)| {
-        let (kind, c) = s.objects[o as usize];
-        (view.key_at(c[0], c[2]), view.near_weight(kind))
-    }).collect();
+    let seen: Vec<((i32, i32), f32)> = e
+        .graph()
+        .nodes()
+        .map(|(o, _)| {
+            let (kind, c) = s.objects[o as usize];
+            (view.key_at(c[0], c[2]), view.near_weight(kind))
+        })
+        .collect();
     let mem = &e.ego_memory().shown;
     let mut differs = false;
     for p in (0..s.space.num_positions() as u32).step_by(2) {
         for h in (0..s.space.headings).step_by(4) {
-            let want: f32 = view.sights(s, p, h).map(|(k, q)| {
-                let (i, j) = view.cell_of(k);
-                let near: f32 = seen.iter().filter(|((a, b), _)| (a - i).abs() <= 1 && (b - j).abs() <= 1).map(|x| x.1).sum();
-                view.value(k) * (1.0 + 2.0 * near) * mem.unshown(k) * q
-            }).sum();
+            let want: f32 = view
+                .sights(s, p, h)
+                .map(|(k, q)| {
+                    let (i, j) = view.cell_of(k);
+                    let near: f32 = seen.iter().filter(|((a, b), _)| (a - i).abs() <= 1 && (b - j).abs() <= 1).map(|x| x.1).sum();
+                    view.value(k) * (1.0 + 2.0 * near) * mem.unshown(k) * q
+                })
+                .sum();
             let got = mem.unseen_worth(view, s, p, h);
             assert!((got - want).abs() < 1e-3 * want.max(1.0), "pose ({p}, {h}): {got} against {want}");
-            let unweighed: f32 = view.sights(s, p, h).map(|(k, q)| {
-                let (i, j) = view.cell_of(k);
-                let near = seen.iter().filter(|((a, b), _)| (a - i).abs() <= 1 && (b - j).abs() <= 1).count() as f32;
-                view.value(k) * (1.0 + 2.0 * near) * mem.unshown(k) * q
-            }).sum();
+            let unweighed: f32 = view
+                .sights(s, p, h)
+                .map(|(k, q)| {
+                    let (i, j) = view.cell_of(k);
+                    let near = seen.iter().filter(|((a, b), _)| (a - i).abs() <= 1 && (b - j).abs() <= 1).count() as f32;
+                    view.value(k) * (1.0 + 2.0 * near) * mem.unshown(k) * q
+                })
+                .sum();
             differs |= (got - unweighed).abs() > 1e-3;
         }
     }

@@ -38,7 +38,14 @@ fn expert_tours_end_with_stop_and_cover_a_real_kitchen() {
                 }
                 assert!((env.episode_stats().node_recall - t.coverage).abs() < 1e-6);
             }
-            eprintln!("scene {scene} start ({p}, {h}): {:?}, {} actions, {} viewpoints, coverage {:.3} of coverable {:.3}", t.ending, t.actions.len(), t.viewpoints, t.coverage, t.coverable);
+            eprintln!(
+                "scene {scene} start ({p}, {h}): {:?}, {} actions, {} viewpoints, coverage {:.3} of coverable {:.3}",
+                t.ending,
+                t.actions.len(),
+                t.viewpoints,
+                t.coverage,
+                t.coverable
+            );
             cov += t.coverage;
             coverable += t.coverable;
             len += t.actions.len();
@@ -46,7 +53,10 @@ fn expert_tours_end_with_stop_and_cover_a_real_kitchen() {
         }
     }
     let (cov, coverable) = (cov / n as f32, coverable / n as f32);
-    eprintln!("expert: {accepted}/{n} accepted, mean coverage {cov:.3} (coverable {coverable:.3}), mean length {:.1}", len as f32 / n as f32);
+    eprintln!(
+        "expert: {accepted}/{n} accepted, mean coverage {cov:.3} (coverable {coverable:.3}), mean length {:.1}",
+        len as f32 / n as f32
+    );
     assert!(accepted >= 8, "{accepted}/{n} trajectories accepted");
     assert!(cov >= 0.8, "mean node recall {cov:.3}");
     assert!(cov >= 0.9 * coverable, "mean node recall {cov:.3} of coverable {coverable:.3}");
@@ -72,13 +82,26 @@ fn expert_on_the_paper_lattice() {
         for _ in 0..5 {
             let (p, h) = sample_start(&world, scene, &mut rng).unwrap();
             let t = expert.run(&mut env, scene, p, h);
-            eprintln!("{} start ({p}, {h}): {:?}, {} actions, {} viewpoints, coverage {:.3} of coverable {:.3}", world.scenes[scene].name, t.ending, t.actions.len(), t.viewpoints, t.coverage, t.coverable);
+            eprintln!(
+                "{} start ({p}, {h}): {:?}, {} actions, {} viewpoints, coverage {:.3} of coverable {:.3}",
+                world.scenes[scene].name,
+                t.ending,
+                t.actions.len(),
+                t.viewpoints,
+                t.coverage,
+                t.coverable
+            );
             acc += t.accepted() as usize;
             cov += t.coverage;
             len += t.actions.len();
             n += 1;
         }
     }
-    eprintln!("paper lattice: {acc}/{n} accepted, mean coverage {:.3}, mean length {:.1}, {:.1} s", cov / n as f32, len as f32 / n as f32, t0.elapsed().as_secs_f64());
+    eprintln!(
+        "paper lattice: {acc}/{n} accepted, mean coverage {:.3}, mean length {:.1}, {:.1} s",
+        cov / n as f32,
+        len as f32 / n as f32,
+        t0.elapsed().as_secs_f64()
+    );
     assert!(acc >= 12 && cov / n as f32 >= 0.8);
 }

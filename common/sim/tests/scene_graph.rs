@@ -102,9 +102,21 @@ fn relations_on_real_kitchens() {
             }
         }
         // Things rest on counters in every kitchen, and the faucet is attached to the sink.
-        assert!(e.iter().any(|&(a, b, r)| r == Relation::SupportedBy && name(b) == "CounterTop" && name(a) != "CounterTop"), "{}: nothing on a counter", s.name);
+        assert!(
+            e.iter().any(|&(a, b, r)| r == Relation::SupportedBy && name(b) == "CounterTop" && name(a) != "CounterTop"),
+            "{}: nothing on a counter",
+            s.name
+        );
     }
-    for r in [Relation::SupportedBy, Relation::On, Relation::SittingOn, Relation::CloseBy, Relation::AttachOn, Relation::PartOf, Relation::ConnectsTo] {
+    for r in [
+        Relation::SupportedBy,
+        Relation::On,
+        Relation::SittingOn,
+        Relation::CloseBy,
+        Relation::AttachOn,
+        Relation::PartOf,
+        Relation::ConnectsTo,
+    ] {
         assert!(families.contains(&r), "relation {} never fires on the real kitchens", r.name());
     }
 }

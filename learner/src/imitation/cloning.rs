@@ -2,12 +2,12 @@
 //! recurrent state, class-weighted cross entropy, Adam; the stagnation inputs recomputed with
 //! the current weights; and what is kept afterwards (the encoder tensors, or every tensor).
 
-use crate::error::TrainError;
 use super::Demo;
 use crate::adam::Adam;
 use crate::config::ImitationConfig;
-use essg_sim::cache::Cache;
+use crate::error::TrainError;
 use essg_net::{ObsTensors, PolicyNet, StepObs, VisualNeeds};
+use essg_sim::cache::Cache;
 use essg_sim::stagnation::{Stagnation, StagnationParams};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -26,7 +26,13 @@ pub fn class_weights(counts: &[usize]) -> Vec<f32> {
 
 /// Recomputes every demonstration's stagnation inputs with the network's current GSSG
 /// encoder (the rollout's rule: `Delta = 1` at the episode start).
-pub fn refresh_stagnation(net: &PolicyNet, demos: &mut [Demo], cache: &Cache, needs: VisualNeeds, p: &StagnationParams) -> Result<(), TrainError> {
+pub fn refresh_stagnation(
+    net: &PolicyNet,
+    demos: &mut [Demo],
+    cache: &Cache,
+    needs: VisualNeeds,
+    p: &StagnationParams,
+) -> Result<(), TrainError> {
     tch::no_grad(|| {
         let mut i = 0;
         while i < demos.len() {
@@ -107,7 +113,13 @@ fn batch(demos: &[Demo], win: &[(usize, usize)], w: usize, cache: &Cache, needs:
     }
     let obs = ObsTensors::build(&refs, cache, needs, device)?;
     let starts: Vec<i64> = (0..w * b).map(|r| (r < b) as i64).collect();
-    Ok(Batch { obs, starts: Tensor::from_slice(&starts).to_device(device), targets: Tensor::from_slice(&targets).to_device(device), t: w as i64, b: b as i64 })
+    Ok(Batch {
+        obs,
+        starts: Tensor::from_slice(&starts).to_device(device),
+        targets: Tensor::from_slice(&targets).to_device(device),
+        t: w as i64,
+        b: b as i64,
+    })
 }
 
 fn forward(net: &PolicyNet, bt: &Batch) -> Result<Tensor, TrainError> {
@@ -121,7 +133,15 @@ fn ce(logits: &Tensor, targets: &Tensor, weights: Option<&Tensor>) -> Tensor {
 }
 
 /// Loss and accuracies of the network on all windows (no gradient).
-pub fn evaluate(net: &PolicyNet, demos: &[Demo], cache: &Cache, needs: VisualNeeds, w: usize, bsz: usize, weights: Option<&Tensor>) -> Result<BcStats, TrainError> {
+pub fn evaluate(
+    net: &PolicyNet,
+    demos: &[Demo],
+    cache: &Cache,
+    needs: VisualNeeds,
+    w: usize,
+    bsz: usize,
+    weights: Option<&Tensor>,
+) -> Result<BcStats, TrainError> {
     tch::no_grad(|| {
         let win = windows(demos, w);
         let mut hit = [0usize; 16];
@@ -185,11 +205,20 @@ pub fn behaviour_cloning(
             let valid = bt.targets.ge(0);
             let v = valid.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]);
             loss_sum += loss.double_value(&[]) * v as f64;
-            hit += (logits.argmax(-1, false).eq_tensor(&bt.targets).logical_and(&valid)).to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]);
+            hit += (logits.argmax(-1, false).eq_tensor(&bt.targets).logical_and(&valid))
+                .to_kind(Kind::Int64)
+                .sum(Kind::Int64)
+                .int64_value(&[]);
             n += v;
             steps += 1;
         }
-        let e = EpochStats { epoch, loss: loss_sum / n.max(1) as f64, accuracy: hit as f64 / n.max(1) as f64, steps, seconds: t0.elapsed().as_secs_f64() };
+        let e = EpochStats {
+            epoch,
+            loss: loss_sum / n.max(1) as f64,
+            accuracy: hit as f64 / n.max(1) as f64,
+            steps,
+            seconds: t0.elapsed().as_secs_f64(),
+        };
         log(&e);
         out.push(e);
     }

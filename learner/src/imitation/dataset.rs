@@ -4,15 +4,15 @@
 //! with the reason when foreign, truncated, corrupted, or made on another cache or with
 //! other parameters. See the module header of `imitation` for the rules.
 
-use crate::error::TrainError;
 use crate::config::{ImitationConfig, RunConfig};
+use crate::error::TrainError;
+use essg_net::StepObs;
 use essg_sim::actions::{Action, ActionSpace};
 use essg_sim::cache::Cache;
 use essg_sim::env::{Env, World};
 use essg_sim::expert::{sample_start, Ending, Expert, ExpertConfig};
 use essg_sim::graph::GraphParams;
 use essg_sim::kinematics::KinematicsMode;
-use essg_net::StepObs;
 use essg_sim::obs;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -172,7 +172,9 @@ pub fn generation_params(cache: &Cache, cfg: &RunConfig, pool: &[usize], seed: u
     let il = &cfg.imitation;
     let scenes = pool
         .iter()
-        .map(|&i| cache.scenes.get(i).map(|s| s.name().to_string()).ok_or_else(|| format!("imitation: scene index {i} is not in the cache")))
+        .map(|&i| {
+            cache.scenes.get(i).map(|s| s.name().to_string()).ok_or_else(|| format!("imitation: scene index {i} is not in the cache"))
+        })
         .collect::<Result<_, _>>()?;
     Ok(GenerationParams {
         seed,
@@ -224,12 +226,23 @@ pub fn encode_dataset(data: &Dataset, cache: &Cache, cfg: &RunConfig, pool: &[us
         .demos
         .iter()
         .map(|d| {
-            let scene = cache.scenes.get(d.scene).ok_or_else(|| format!("imitation: demo scene index {} is not in the cache", d.scene))?.name().to_string();
+            let scene = cache
+                .scenes
+                .get(d.scene)
+                .ok_or_else(|| format!("imitation: demo scene index {} is not in the cache", d.scene))?
+                .name()
+                .to_string();
             let samples = d
                 .actions
                 .iter()
                 .enumerate()
-                .map(|(t, &a)| u8::try_from(a).ok().filter(|&a| a < 16).map(|a| (t as u32, a)).ok_or_else(|| format!("imitation: action {a} is not an SH16 action")))
+                .map(|(t, &a)| {
+                    u8::try_from(a)
+                        .ok()
+                        .filter(|&a| a < 16)
+                        .map(|a| (t as u32, a))
+                        .ok_or_else(|| format!("imitation: action {a} is not an SH16 action"))
+                })
                 .collect::<Result<_, _>>()?;
             Ok(StoredTrajectory { scene, start_pos: d.start.0, start_heading: d.start.1, ending: d.ending, coverage: d.coverage, samples })
         })
@@ -336,11 +349,23 @@ pub fn load_dataset(path: &Path, cache: &Cache, cfg: &RunConfig, pool: &[usize],
     let mut env = Env::new(Arc::clone(&world), pool.to_vec(), seed);
     let mut demos = Vec::with_capacity(stored.trajectories.len());
     for (k, t) in stored.trajectories.iter().enumerate() {
-        let bad = |why: String| TrainError::mismatch(format!("{f}: trajectory {k} ({} from position {} heading {}): {why}", t.scene, t.start_pos, t.start_heading));
-        let scene = world.scene_index(&t.scene).filter(|i| pool.contains(i)).ok_or_else(|| bad("the scene is not one of the training scenes".into()))?;
+        let bad = |why: String| {
+            TrainError::mismatch(format!(
+                "{f}: trajectory {k} ({} from position {} heading {}): {why}",
+                t.scene, t.start_pos, t.start_heading
+            ))
+        };
+        let scene = world
+            .scene_index(&t.scene)
+            .filter(|i| pool.contains(i))
+            .ok_or_else(|| bad("the scene is not one of the training scenes".into()))?;
         let s = &world.scenes[scene];
         if t.start_pos as usize >= s.space.num_positions() || t.start_heading >= s.space.headings {
-            return Err(bad(format!("the start pose is outside the scene ({} positions, {} headings)", s.space.num_positions(), s.space.headings)));
+            return Err(bad(format!(
+                "the start pose is outside the scene ({} positions, {} headings)",
+                s.space.num_positions(),
+                s.space.headings
+            )));
         }
         if t.samples.is_empty() || t.samples.last().map(|&(_, a)| a) != Some(0) {
             return Err(bad("the trajectory does not end with Stop".into()));
@@ -376,22 +401,36 @@ pub fn load_dataset(path: &Path, cache: &Cache, cfg: &RunConfig, pool: &[usize],
 /// Header checks and decoding of a stored dataset's bytes.
 fn decode_dataset(bytes: &[u8]) -> Result<StoredDataset, TrainError> {
     if bytes.len() < DATASET_MAGIC.len() || bytes[..DATASET_MAGIC.len()] != DATASET_MAGIC {
-        return Err(TrainError::mismatch(format!("not an essg IL dataset (the file does not start with {:?})", String::from_utf8_lossy(&DATASET_MAGIC))));
+        return Err(TrainError::mismatch(format!(
+            "not an essg IL dataset (the file does not start with {:?})",
+            String::from_utf8_lossy(&DATASET_MAGIC)
+        )));
     }
     if bytes.len() < HEADER_LEN {
-        return Err(TrainError::mismatch(format!("truncated IL dataset: {} bytes, shorter than the {HEADER_LEN}-byte header", bytes.len())));
+        return Err(TrainError::mismatch(format!(
+            "truncated IL dataset: {} bytes, shorter than the {HEADER_LEN}-byte header",
+            bytes.len()
+        )));
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
     if version != DATASET_VERSION {
-        return Err(TrainError::mismatch(format!("IL dataset format version {version}, this build reads version {DATASET_VERSION}: delete the file to regenerate it")));
+        return Err(TrainError::mismatch(format!(
+            "IL dataset format version {version}, this build reads version {DATASET_VERSION}: delete the file to regenerate it"
+        )));
     }
     let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
     let body = &bytes[HEADER_LEN..];
     if (body.len() as u64) < len {
-        return Err(TrainError::mismatch(format!("truncated IL dataset: the header announces {len} body bytes, the file holds {}", body.len())));
+        return Err(TrainError::mismatch(format!(
+            "truncated IL dataset: the header announces {len} body bytes, the file holds {}",
+            body.len()
+        )));
     }
     if body.len() as u64 != len {
-        return Err(TrainError::mismatch(format!("corrupted IL dataset: the header announces {len} body bytes, the file holds {}", body.len())));
+        return Err(TrainError::mismatch(format!(
+            "corrupted IL dataset: the header announces {len} body bytes, the file holds {}",
+            body.len()
+        )));
     }
     if blake3::hash(body).as_bytes() != &bytes[20..HEADER_LEN] {
         return Err("corrupted IL dataset: the BLAKE3 checksum of the body does not match the header".into());

@@ -53,10 +53,10 @@ mod dataset;
 pub use cloning::*;
 pub use dataset::*;
 
-use crate::error::TrainError;
 use crate::config::RunConfig;
-use essg_sim::cache::Cache;
+use crate::error::TrainError;
 use essg_net::{PolicyNet, VisualNeeds};
+use essg_sim::cache::Cache;
 use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
@@ -108,7 +108,13 @@ pub fn dataset_seed(cfg: &RunConfig) -> u64 {
 /// The dataset of the pretraining: loaded from `path` when that file exists (it must match
 /// the cache and the generation parameters), else generated and, with a `path`, written
 /// there. Returns the dataset and whether it was loaded.
-pub fn obtain_dataset(cfg: &RunConfig, cache: &Cache, pool: &[usize], path: Option<&Path>, log: &mut dyn FnMut(&str)) -> Result<(Dataset, bool), TrainError> {
+pub fn obtain_dataset(
+    cfg: &RunConfig,
+    cache: &Cache,
+    pool: &[usize],
+    path: Option<&Path>,
+    log: &mut dyn FnMut(&str),
+) -> Result<(Dataset, bool), TrainError> {
     let seed = dataset_seed(cfg);
     if let Some(p) = path.filter(|p| p.exists()) {
         let t0 = Instant::now();
@@ -164,10 +170,17 @@ pub fn pretrain(
     let wt = il.class_weighting.then(|| Tensor::from_slice(&cw).to_device(device));
     refresh_stagnation(&net, &mut data.demos, cache, needs, &cfg.env.stagnation)?;
     let initial = evaluate(&net, &data.demos, cache, needs, il.window, il.batch, wt.as_ref())?;
-    log(&format!("imitation: before training loss {:.4}, accuracy {:.3}, balanced accuracy {:.3}", initial.loss, initial.accuracy, initial.balanced_accuracy));
-    let epochs = behaviour_cloning(&net, &bc_vs, &mut data.demos, cache, needs, il, &cfg.env.stagnation, wt.as_ref(), seed ^ 0xbc, &mut |e| {
-        log(&format!("imitation: epoch {:>3} | loss {:.4} | accuracy {:.3} | {} steps | {:.1} s", e.epoch, e.loss, e.accuracy, e.steps, e.seconds))
-    })?;
+    log(&format!(
+        "imitation: before training loss {:.4}, accuracy {:.3}, balanced accuracy {:.3}",
+        initial.loss, initial.accuracy, initial.balanced_accuracy
+    ));
+    let epochs =
+        behaviour_cloning(&net, &bc_vs, &mut data.demos, cache, needs, il, &cfg.env.stagnation, wt.as_ref(), seed ^ 0xbc, &mut |e| {
+            log(&format!(
+                "imitation: epoch {:>3} | loss {:.4} | accuracy {:.3} | {} steps | {:.1} s",
+                e.epoch, e.loss, e.accuracy, e.steps, e.seconds
+            ))
+        })?;
     let fin = evaluate(&net, &data.demos, cache, needs, il.window, il.batch, wt.as_ref())?;
     let total: usize = data.stats.class_counts.iter().sum();
     let majority_share = *data.stats.class_counts.iter().max().unwrap_or(&0) as f64 / total.max(1) as f64;
@@ -185,7 +198,11 @@ pub fn pretrain(
     if il.keeps_all() {
         log(&format!("imitation: kept the whole cloned policy ({} tensors, imitation.keep = \"all\")", kept.len()));
     } else {
-        log(&format!("imitation: kept {} encoder tensors; core, heads, value and collision ({} tensors) stay at their initialisation", kept.len(), others));
+        log(&format!(
+            "imitation: kept {} encoder tensors; core, heads, value and collision ({} tensors) stay at their initialisation",
+            kept.len(),
+            others
+        ));
     }
     let report = ImitationReport {
         generation: data.stats,

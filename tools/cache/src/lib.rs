@@ -172,7 +172,8 @@ pub fn run(cli: Cli) -> Result<()> {
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             for s in sources::procedural(&ProcgenConfig::default(), count, seed) {
                 let p = out.join(format!("{}.json", s.name));
-                std::fs::write(&p, serde_json::to_string_pretty(&s.to_layout_json())?).with_context(|| format!("writing {}", p.display()))?;
+                std::fs::write(&p, serde_json::to_string_pretty(&s.to_layout_json())?)
+                    .with_context(|| format!("writing {}", p.display()))?;
             }
             println!("wrote {count} procedural kitchens to {}", out.display());
             Ok(())
@@ -221,18 +222,27 @@ fn build(a: BuildArgs) -> Result<()> {
     let backbone = load_backbone(a.backbone.as_deref())?;
     let scenes = a.source.load()?;
     let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(0) };
-    bar.set_style(ProgressStyle::with_template("{msg:>14} [{bar:40}] {pos}/{len} poses {per_sec} eta {eta}").unwrap().progress_chars("=> "));
+    bar.set_style(
+        ProgressStyle::with_template("{msg:>14} [{bar:40}] {pos}/{len} poses {per_sec} eta {eta}").unwrap().progress_chars("=> "),
+    );
     let scene_name = Mutex::new(String::new());
     let t0 = std::time::Instant::now();
-    let meta = build_cache_with(&a.out, &scenes, &params, backbone.as_deref(), &|p| match p {
-        Progress::Scene { name, poses, .. } => {
-            bar.set_length(poses as u64);
-            bar.set_position(0);
-            bar.set_message(name.clone());
-            *scene_name.lock().unwrap() = name;
-        }
-        Progress::Poses(n) => bar.inc(n as u64),
-    }, None)?;
+    let meta = build_cache_with(
+        &a.out,
+        &scenes,
+        &params,
+        backbone.as_deref(),
+        &|p| match p {
+            Progress::Scene { name, poses, .. } => {
+                bar.set_length(poses as u64);
+                bar.set_position(0);
+                bar.set_message(name.clone());
+                *scene_name.lock().unwrap() = name;
+            }
+            Progress::Poses(n) => bar.inc(n as u64),
+        },
+        None,
+    )?;
     bar.finish_and_clear();
     let poses: usize = meta.scenes.iter().map(|s| s.poses).sum();
     println!(
@@ -273,7 +283,10 @@ fn inspect(path: &PathBuf, json: bool) -> Result<()> {
         m.params.view.visibility_distance,
         m.params.view.horizon
     );
-    println!("{:<14} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9} {:>8}", "scene", "objects", "positions", "poses", "gt nodes", "gt edges", "free m2", "build s");
+    println!(
+        "{:<14} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9} {:>8}",
+        "scene", "objects", "positions", "poses", "gt nodes", "gt edges", "free m2", "build s"
+    );
     for s in &m.scenes {
         println!(
             "{:<14} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9.2} {:>8.2}",
@@ -336,7 +349,8 @@ fn visible(a: VisibleArgs) -> Result<()> {
                 if line.trim().is_empty() {
                     continue;
                 }
-                let q: PoseQuery = serde_json::from_str(&line).with_context(|| format!("line {}: expected {{\"scene\",\"x\",\"z\",\"rot\"}}", i + 1))?;
+                let q: PoseQuery =
+                    serde_json::from_str(&line).with_context(|| format!("line {}: expected {{\"scene\",\"x\",\"z\",\"rot\"}}", i + 1))?;
                 writeln!(out, "{}", answer(&q)?)?;
             }
         }
@@ -348,7 +362,8 @@ fn visible(a: VisibleArgs) -> Result<()> {
 fn check_visibility(a: CheckArgs) -> Result<()> {
     let names = sources::parse_scene_list(&a.scenes).map_err(anyhow::Error::msg)?;
     let scenes = sources::load_layouts(&a.kitchens, &names)?;
-    let inter = if a.interactions.exists() { labels::read_interactions(&a.interactions).map_err(anyhow::Error::msg)? } else { Default::default() };
+    let inter =
+        if a.interactions.exists() { labels::read_interactions(&a.interactions).map_err(anyhow::Error::msg)? } else { Default::default() };
     let params = CacheParams::paper();
     let checks: Vec<labels::SceneCheck> = scenes
         .iter()

@@ -36,7 +36,8 @@ fn build_inspect_verify_and_query() {
     assert!(out.status.success() && String::from_utf8_lossy(&out.stdout).contains("ok"));
 
     // One pose from arguments: FloorPlan1's start looks at the fridge.
-    let out = bin().arg("visible").arg(&cache).args(["--scene", "FloorPlan1", "--x", "-1.0", "--z", "1.0", "--rot", "270"]).output().unwrap();
+    let out =
+        bin().arg("visible").arg(&cache).args(["--scene", "FloorPlan1", "--x", "-1.0", "--z", "1.0", "--rot", "270"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let ids: Vec<&str> = v["visible"].as_array().unwrap().iter().map(|o| o["id"].as_str().unwrap()).collect();
@@ -48,7 +49,9 @@ fn build_inspect_verify_and_query() {
         .stdin
         .take()
         .unwrap()
-        .write_all(b"{\"scene\":\"FloorPlan1\",\"x\":-1.0,\"z\":1.0,\"rot\":270}\n{\"scene\":\"FloorPlan28\",\"x\":-1.5,\"z\":-1.5,\"rot\":180}\n")
+        .write_all(
+            b"{\"scene\":\"FloorPlan1\",\"x\":-1.0,\"z\":1.0,\"rot\":270}\n{\"scene\":\"FloorPlan28\",\"x\":-1.5,\"z\":-1.5,\"rot\":180}\n",
+        )
         .unwrap();
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success());
@@ -73,7 +76,15 @@ fn bad_layouts_are_refused_with_the_file_and_the_problem() {
     let good = std::fs::read_to_string(kitchens().join("FloorPlan2.json")).unwrap();
     let cases = [
         ("FloorPlan901", good[..good.len() / 3].to_string(), "truncated"),
-        ("FloorPlan902", good.replacen("\"objectType\": \"Apple\"", "\"objectType\": \"Unicorn\"", 1).replacen("\"objectType\":\"Apple\"", "\"objectType\":\"Unicorn\"", 1), "Unicorn"),
+        (
+            "FloorPlan902",
+            good.replacen("\"objectType\": \"Apple\"", "\"objectType\": \"Unicorn\"", 1).replacen(
+                "\"objectType\":\"Apple\"",
+                "\"objectType\":\"Unicorn\"",
+                1,
+            ),
+            "Unicorn",
+        ),
         ("FloorPlan903", "{\"scene\": 3}".to_string(), "not valid JSON or misses a field"),
     ];
     for (name, text, needle) in cases {

@@ -77,12 +77,22 @@ pub struct CeilingReport {
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    if n == 0 { f64::NAN } else { s / n as f64 }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
 }
 
 /// Measures the ceiling and the oracle on the held-out scenes.
 pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
-    let budgets: Vec<u32> = a.budgets.split(',').map(str::trim).filter(|b| !b.is_empty()).map(|b| b.parse::<u32>().map_err(|_| anyhow::anyhow!("--budgets: {b:?} is not a step count"))).collect::<Result<_>>()?;
+    let budgets: Vec<u32> = a
+        .budgets
+        .split(',')
+        .map(str::trim)
+        .filter(|b| !b.is_empty())
+        .map(|b| b.parse::<u32>().map_err(|_| anyhow::anyhow!("--budgets: {b:?} is not a step count")))
+        .collect::<Result<_>>()?;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -94,13 +104,21 @@ pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
     for (k, &si) in scenes.iter().enumerate() {
         let s = &world.scenes[si];
         let reach = Reach::build(&world, si, world.cfg.action_space, stage);
-        let covs: Vec<Coverage> = essg_sim::eval::start_poses(&world, si, a.episodes, stage, essg_sim::eval::scene_seed(seed, k)).into_iter().map(|(p, h)| Coverage::of_start(&world, &reach, p, h)).collect();
+        let covs: Vec<Coverage> = essg_sim::eval::start_poses(&world, si, a.episodes, stage, essg_sim::eval::scene_seed(seed, k))
+            .into_iter()
+            .map(|(p, h)| Coverage::of_start(&world, &reach, p, h))
+            .collect();
         let mut missing: BTreeMap<u32, MissingNode> = BTreeMap::new();
         for c in &covs {
             for (o, why) in c.uncoverable() {
                 missing
                     .entry(o)
-                    .or_insert_with(|| MissingNode { object: o, kind: ObjectType(s.objects[o as usize].0).name().to_string(), starts: 0, why })
+                    .or_insert_with(|| MissingNode {
+                        object: o,
+                        kind: ObjectType(s.objects[o as usize].0).name().to_string(),
+                        starts: 0,
+                        why,
+                    })
                     .starts += 1;
             }
         }
@@ -133,14 +151,19 @@ pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
                 })
                 .collect();
             if let Some(r) = rows.iter().find(|r| r.1 > 1.0 + 1e-9) {
-                bail!("{}: the oracle discovered more nodes than the coverable set holds ({:.3} of it): the coverage model is wrong", sc.scene, r.1);
+                bail!(
+                    "{}: the oracle discovered more nodes than the coverable set holds ({:.3} of it): the coverage model is wrong",
+                    sc.scene,
+                    r.1
+                );
             }
             sc.oracle.push(figure(steps, &rows));
             per_budget[b].extend(rows);
         }
     }
     let oracle = budgets.iter().zip(&per_budget).map(|(&s, rows)| figure(s, rows)).collect();
-    let ceiling = out.iter().map(|s| s.ceiling_node_recall * s.starts as f64).sum::<f64>() / out.iter().map(|s| s.starts).sum::<usize>() as f64;
+    let ceiling =
+        out.iter().map(|s| s.ceiling_node_recall * s.starts as f64).sum::<f64>() / out.iter().map(|s| s.starts).sum::<usize>() as f64;
     Ok(CeilingReport { scenes: out, ceiling_node_recall: ceiling, oracle })
 }
 
@@ -170,7 +193,18 @@ pub fn format(r: &CeilingReport) -> String {
         l
     };
     for sc in &r.scenes {
-        let _ = writeln!(s, "{}", row(&sc.scene, sc.starts, sc.gt_nodes.to_string(), format!("{:.0}/{}", sc.reachable_positions, sc.positions), sc.ceiling_node_recall, &sc.oracle));
+        let _ = writeln!(
+            s,
+            "{}",
+            row(
+                &sc.scene,
+                sc.starts,
+                sc.gt_nodes.to_string(),
+                format!("{:.0}/{}", sc.reachable_positions, sc.positions),
+                sc.ceiling_node_recall,
+                &sc.oracle
+            )
+        );
     }
     let total: usize = r.scenes.iter().map(|x| x.starts).sum();
     let _ = writeln!(s, "{}", row("all", total, String::new(), String::new(), r.ceiling_node_recall, &r.oracle));
@@ -180,8 +214,12 @@ pub fn format(r: &CeilingReport) -> String {
         for m in &sc.missing {
             none = false;
             let why = match &m.why {
-                Uncoverable::Unreachable { positions_seeing } => format!("every pose that sees it is out of reach ({positions_seeing} positions see it)"),
-                Uncoverable::BelowTau { positions, best } => format!("seen from {positions} reachable positions, best global visibility {best:.3} < tau"),
+                Uncoverable::Unreachable { positions_seeing } => {
+                    format!("every pose that sees it is out of reach ({positions_seeing} positions see it)")
+                }
+                Uncoverable::BelowTau { positions, best } => {
+                    format!("seen from {positions} reachable positions, best global visibility {best:.3} < tau")
+                }
             };
             let _ = writeln!(s, "  {} object {} ({}), {} of {} starts: {why}", sc.scene, m.object, m.kind, m.starts, sc.starts);
         }

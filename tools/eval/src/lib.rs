@@ -16,14 +16,19 @@ use essg_sim::actions::ActionSpace;
 use essg_sim::cache::Cache;
 use essg_sim::env::{EnvConfig, EpisodeStats, World};
 use essg_sim::eval::{first_episodes, format_table, scene_seed, FirstEpisode, ReferenceBatch, TableRow};
-use essg_sim::stopping::{self, StopBound};
 use essg_sim::kinematics::KinematicsMode;
 use essg_sim::sources;
+use essg_sim::stopping::{self, StopBound};
 use std::path::PathBuf;
 use std::sync::Arc;
 
 #[derive(Parser, Debug)]
-#[command(name = "essg-eval", version, about = "Evaluate reference policies on held-out cached scenes (the paper's final-table columns)", args_conflicts_with_subcommands = true)]
+#[command(
+    name = "essg-eval",
+    version,
+    about = "Evaluate reference policies on held-out cached scenes (the paper's final-table columns)",
+    args_conflicts_with_subcommands = true
+)]
 pub struct EvalArgs {
     #[command(subcommand)]
     pub command: Option<EvalCommand>,
@@ -212,67 +217,79 @@ impl WorldArgs {
     /// Opens the cache (building the embedded default at `default_cache` when `cache` is
     /// `None` and it is missing) and prepares the world and its held-out scenes.
     pub fn open(&self) -> Result<(Arc<World>, Cache, Vec<usize>)> {
-        let (cache, default_cache, procgen, action_space, reference_kinematics, heldout) =
-            (self.cache.as_deref(), &self.default_cache, self.procgen, &self.action_space, self.reference_kinematics, self.heldout.as_deref());
-    let space = ActionSpace::parse(action_space).with_context(|| format!("unknown action space {action_space:?} (sh16, sh504, mh)"))?;
-    let path = match cache {
-        Some(p) => p.to_path_buf(),
-        None => default_cache.to_path_buf(),
-    };
-    let cache = if cache.is_none() {
-        sources::open_or_build(&path, &essg_sim::cache::CacheParams::small(), &sources::SceneSource::Procedural { count: procgen }, &|_| {}, None)?
-    } else {
-        Cache::open(&path)?
-    };
-    let cfg = EnvConfig {
-        action_space: space,
-        kinematics: if reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
-        max_steps: self.max_steps.unwrap_or(EnvConfig::default().max_steps),
-        ego: essg_sim::ego::EgoConfig {
-            floor_worth: self.frontier_floor,
-            deep_worth: self.frontier_deep,
-            sight: self.frontier_sight.clone(),
-            prior_scenes: self.frontier_prior.clone().unwrap_or_default(),
-            sight_scenes: self.frontier_sight_from.clone().unwrap_or_default(),
-            near_worth: self.frontier_near,
-            near_cells: self.frontier_near_cells,
-            near_scenes: self.frontier_near_from.clone().unwrap_or_default(),
-            view_distance: self.frontier_view,
-            sight_nested: self.frontier_nested,
-            ..Default::default()
-        },
-        ..EnvConfig::default()
-    };
-    cfg.validate()?;
-    let mut world = World::new(&cache, cfg)?;
-    if self.frontier_labels {
-        let w = Arc::get_mut(&mut world).context("the world is shared before its views are labelled")?;
-        for (s, v) in w.scenes.iter().zip(w.views.iter_mut()) {
-            v.apply_labels(s);
-        }
-    }
-    let names: Vec<String> = match heldout {
-        Some(s) => sources::parse_scene_list(s).map_err(anyhow::Error::msg)?,
-        None => {
-            let paper = sources::parse_scene_list(sources::HELDOUT_SCENES).unwrap();
-            if paper.iter().all(|n| world.scene_index(n).is_some()) {
-                paper
-            } else {
-                world.scenes.iter().rev().take(3).rev().map(|s| s.name.clone()).collect()
+        let (cache, default_cache, procgen, action_space, reference_kinematics, heldout) = (
+            self.cache.as_deref(),
+            &self.default_cache,
+            self.procgen,
+            &self.action_space,
+            self.reference_kinematics,
+            self.heldout.as_deref(),
+        );
+        let space = ActionSpace::parse(action_space).with_context(|| format!("unknown action space {action_space:?} (sh16, sh504, mh)"))?;
+        let path = match cache {
+            Some(p) => p.to_path_buf(),
+            None => default_cache.to_path_buf(),
+        };
+        let cache = if cache.is_none() {
+            sources::open_or_build(
+                &path,
+                &essg_sim::cache::CacheParams::small(),
+                &sources::SceneSource::Procedural { count: procgen },
+                &|_| {},
+                None,
+            )?
+        } else {
+            Cache::open(&path)?
+        };
+        let cfg = EnvConfig {
+            action_space: space,
+            kinematics: if reference_kinematics { KinematicsMode::Reference } else { KinematicsMode::Continuous },
+            max_steps: self.max_steps.unwrap_or(EnvConfig::default().max_steps),
+            ego: essg_sim::ego::EgoConfig {
+                floor_worth: self.frontier_floor,
+                deep_worth: self.frontier_deep,
+                sight: self.frontier_sight.clone(),
+                prior_scenes: self.frontier_prior.clone().unwrap_or_default(),
+                sight_scenes: self.frontier_sight_from.clone().unwrap_or_default(),
+                near_worth: self.frontier_near,
+                near_cells: self.frontier_near_cells,
+                near_scenes: self.frontier_near_from.clone().unwrap_or_default(),
+                view_distance: self.frontier_view,
+                sight_nested: self.frontier_nested,
+                ..Default::default()
+            },
+            ..EnvConfig::default()
+        };
+        cfg.validate()?;
+        let mut world = World::new(&cache, cfg)?;
+        if self.frontier_labels {
+            let w = Arc::get_mut(&mut world).context("the world is shared before its views are labelled")?;
+            for (s, v) in w.scenes.iter().zip(w.views.iter_mut()) {
+                v.apply_labels(s);
             }
         }
-    };
-    let scenes = essg_sim::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
-    if let Some((key, n)) = world.cfg.ego.label_leak(&names) {
-        let flag = match key {
-            "prior_scenes" => "--frontier-prior",
-            "sight_scenes" => "--frontier-sight-from",
-            "near_scenes" => "--frontier-near-from",
-            other => other,
+        let names: Vec<String> = match heldout {
+            Some(s) => sources::parse_scene_list(s).map_err(anyhow::Error::msg)?,
+            None => {
+                let paper = sources::parse_scene_list(sources::HELDOUT_SCENES).unwrap();
+                if paper.iter().all(|n| world.scene_index(n).is_some()) {
+                    paper
+                } else {
+                    world.scenes.iter().rev().take(3).rev().map(|s| s.name.clone()).collect()
+                }
+            }
         };
-        bail!("{flag}: {n} is a held-out scene: the frontier would read the labels it is evaluated on");
-    }
-    Ok((world, cache, scenes))
+        let scenes = essg_sim::eval::heldout_scenes(&world, &names).map_err(anyhow::Error::msg)?;
+        if let Some((key, n)) = world.cfg.ego.label_leak(&names) {
+            let flag = match key {
+                "prior_scenes" => "--frontier-prior",
+                "sight_scenes" => "--frontier-sight-from",
+                "near_scenes" => "--frontier-near-from",
+                other => other,
+            };
+            bail!("{flag}: {n} is a held-out scene: the frontier would read the labels it is evaluated on");
+        }
+        Ok((world, cache, scenes))
     }
 }
 
@@ -280,12 +297,28 @@ impl WorldArgs {
 /// stats: the first episode of each of `episodes` envs per scene, in the one evaluation
 /// loop and from the same start poses as a learned policy evaluated with the same seed.
 /// `opts` say how the oracle and the explorer plan (the random policy ignores them).
-pub fn evaluate(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, opts: essg_sim::policy::PlannerOpts) -> Result<Vec<EpisodeStats>> {
+pub fn evaluate(
+    world: &Arc<World>,
+    scenes: &[usize],
+    policy: &str,
+    stage: u8,
+    episodes: usize,
+    seed: u64,
+    opts: essg_sim::policy::PlannerOpts,
+) -> Result<Vec<EpisodeStats>> {
     Ok(evaluate_episodes(world, scenes, policy, stage, episodes, seed, opts)?.into_iter().map(|f| f.stats).collect())
 }
 
 /// [`evaluate`], keeping each episode's start, actions and Node Recall after every step.
-pub fn evaluate_episodes(world: &Arc<World>, scenes: &[usize], policy: &str, stage: u8, episodes: usize, seed: u64, opts: essg_sim::policy::PlannerOpts) -> Result<Vec<FirstEpisode>> {
+pub fn evaluate_episodes(
+    world: &Arc<World>,
+    scenes: &[usize],
+    policy: &str,
+    stage: u8,
+    episodes: usize,
+    seed: u64,
+    opts: essg_sim::policy::PlannerOpts,
+) -> Result<Vec<FirstEpisode>> {
     let mut out = Vec::new();
     for (k, &si) in scenes.iter().enumerate() {
         let mut batch = ReferenceBatch::new(world, si, episodes, stage, scene_seed(seed, k), policy, opts)?;
@@ -297,7 +330,10 @@ pub fn evaluate_episodes(world: &Arc<World>, scenes: &[usize], policy: &str, sta
 /// What the explorer's object prior learned: the mean worth of each class of cells in its
 /// scenes, and the range over the edge bins.
 pub fn prior_line(p: &essg_sim::prior::ObjectPrior, scenes: &str) -> String {
-    let edges: Vec<f32> = (0..essg_sim::prior::BINS as u8).filter(|&b| essg_sim::prior::class(b) == 1 && p.cells[b as usize] > 0).map(|b| p.worth(b)).collect();
+    let edges: Vec<f32> = (0..essg_sim::prior::BINS as u8)
+        .filter(|&b| essg_sim::prior::class(b) == 1 && p.cells[b as usize] > 0)
+        .map(|b| p.worth(b))
+        .collect();
     let (lo, hi) = edges.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &w| (l.min(w), h.max(w)));
     format!(
         "object prior from {scenes} ({} cells, {} nodes): worth of a floor cell {:.3}, an edge cell {:.3} ({:.3} to {:.3} by shape), a deep cell {:.3}",
@@ -314,7 +350,13 @@ pub fn prior_line(p: &essg_sim::prior::ObjectPrior, scenes: &str) -> String {
 /// What the kinds' near weights learnt from `scenes` say: the mean number of nodes around an
 /// object there, and the kinds that weigh least and most.
 pub fn near_line(n: &essg_sim::prior::NearPrior, scenes: &str) -> String {
-    let mut kinds: Vec<(f32, &str)> = n.weights().iter().enumerate().filter_map(|(k, &w)| essg_sim::vocab::OBJECT_TYPES.get(k).map(|name| (w, *name))).filter(|x| x.0 != 1.0).collect();
+    let mut kinds: Vec<(f32, &str)> = n
+        .weights()
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &w)| essg_sim::vocab::OBJECT_TYPES.get(k).map(|name| (w, *name)))
+        .filter(|x| x.0 != 1.0)
+        .collect();
     kinds.sort_by(|a, b| a.0.total_cmp(&b.0));
     let show = |v: &[(f32, &str)]| v.iter().map(|(w, k)| format!("{k} {w:.2}")).collect::<Vec<_>>().join(", ");
     let lo = &kinds[..kinds.len().min(4)];
@@ -351,17 +393,38 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let mut rows = Vec::new();
     let mut bounds = Vec::new();
     let mut curves = match &a.curves {
-        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).with_context(|| format!("--curves: cannot create {}", p.display()))?)),
+        Some(p) => {
+            Some(std::io::BufWriter::new(std::fs::File::create(p).with_context(|| format!("--curves: cannot create {}", p.display()))?))
+        }
         None => None,
     };
-    let stop = essg_sim::policy::StopRule { below: a.explorer_stop, rate: a.explorer_stop_rate, rise: a.explorer_stop_rise, left: a.explorer_stop_left, at: a.explorer_stop_at };
+    let stop = essg_sim::policy::StopRule {
+        below: a.explorer_stop,
+        rate: a.explorer_stop_rate,
+        rise: a.explorer_stop_rise,
+        left: a.explorer_stop_left,
+        at: a.explorer_stop_at,
+    };
     stop.validate(|f| if f == "below" { "--explorer-stop".into() } else { format!("--explorer-stop-{f}") }).map_err(anyhow::Error::msg)?;
     for p in a.policy.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let eps = evaluate_episodes(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout, stop })?;
+        let eps = evaluate_episodes(
+            &world,
+            &scenes,
+            p,
+            a.world.stage,
+            a.episodes,
+            a.world.seed,
+            essg_sim::policy::PlannerOpts { frontier: a.frontier, lookahead: !a.no_lookahead, rollout: a.rollout, stop },
+        )?;
         let label = format!("{p} ({})", space.name());
         if let Some(w) = curves.as_mut() {
-            let signals = if a.stop_signals { Some(stopping::replay_signals(&world, a.world.stage, &eps, a.frontier, !a.no_lookahead).map_err(anyhow::Error::msg)?) } else { None };
-            stopping::write_curves(w, &label, &eps, signals.as_deref()).with_context(|| format!("--curves: writing {}", a.curves.as_ref().map(|p| p.display().to_string()).unwrap_or_default()))?;
+            let signals = if a.stop_signals {
+                Some(stopping::replay_signals(&world, a.world.stage, &eps, a.frontier, !a.no_lookahead).map_err(anyhow::Error::msg)?)
+            } else {
+                None
+            };
+            stopping::write_curves(w, &label, &eps, signals.as_deref())
+                .with_context(|| format!("--curves: writing {}", a.curves.as_ref().map(|p| p.display().to_string()).unwrap_or_default()))?;
         }
         if let Some(budget) = a.stop_bound {
             bounds.push(stopping::report(&label, &eps, budget).map_err(anyhow::Error::msg)?);
@@ -370,7 +433,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
     }
     if a.json {
         let bounds: Vec<&StopBound> = bounds.iter().map(|b| &b.1).collect();
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"cache": path, "scenes": names, "rows": rows, "stop_bounds": bounds}))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({"cache": path, "scenes": names, "rows": rows, "stop_bounds": bounds}))?
+        );
     } else {
         println!("held-out scenes: {} ({} episodes each), cache {}", names.join(", "), a.episodes, path.display());
         if let Some(p) = &world.prior {

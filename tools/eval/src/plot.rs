@@ -12,10 +12,10 @@
 //! - `trials`: a hyperparameter study's objective J per trial (`essg-learner tune`'s
 //!   `trials.csv`), complete and pruned trials apart, with the best complete J so far.
 
-use crate::WorldArgs;
 use crate::runs::Run;
 use crate::stats::MeanCi;
 use crate::traj::{Seen, Trajectory};
+use crate::WorldArgs;
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Args, Subcommand};
 use essg_sim::cache::Cache;
@@ -183,7 +183,8 @@ pub fn run(c: PlotCommand) -> Result<()> {
             for p in &a.rows {
                 let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
                 let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-                let rows: Vec<TableRow> = serde_json::from_value(v.get("rows").cloned().unwrap_or(v)).with_context(|| format!("{}: rows", p.display()))?;
+                let rows: Vec<TableRow> =
+                    serde_json::from_value(v.get("rows").cloned().unwrap_or(v)).with_context(|| format!("{}: rows", p.display()))?;
                 points.extend(rows.into_iter().map(|r| ScatterPoint { group: r.label.clone(), text: r.label.clone(), row: r }));
             }
             if let Some(pols) = &a.reference {
@@ -228,7 +229,8 @@ fn learned_trajectories(a: &TrajArgs) -> Result<()> {
     if !dir.join("checkpoints").is_dir() {
         bail!("{}: not a run folder (no checkpoints/)", dir.display());
     }
-    let p = essg_net::stored::StoredPolicy::load_latest(dir, tch::Device::Cpu, &mut |w| eprintln!("essg-eval: warning: {w}")).with_context(|| format!("loading the latest checkpoint of {}", dir.display()))?;
+    let p = essg_net::stored::StoredPolicy::load_latest(dir, tch::Device::Cpu, &mut |w| eprintln!("essg-eval: warning: {w}"))
+        .with_context(|| format!("loading the latest checkpoint of {}", dir.display()))?;
     let scene = match &a.scene {
         Some(n) => p.world.scene_index(n).with_context(|| format!("scene {n} is not in the run's cache {}", p.cache.path.display()))?,
         None => *p.eval_scenes()?.first().context("the run has no held-out scene (data.eval_scenes)")?,
@@ -242,7 +244,12 @@ fn learned_trajectories(a: &TrajArgs) -> Result<()> {
         Err(_) => None,
     };
     let trajs = crate::traj::learned(&p.world, &p.cache, &p.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy, stop)?;
-    let name = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf()).file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
+    let name = dir
+        .canonicalize()
+        .unwrap_or_else(|_| dir.to_path_buf())
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| dir.display().to_string());
     let title = format!(
         "{} — {name} block {} ({}, stage {stage}, {})",
         p.world.scenes[scene].name,
@@ -261,7 +268,10 @@ pub fn load_groups(runs: &[Vec<PathBuf>], labels: &[String]) -> Result<Vec<(Stri
     runs.iter()
         .enumerate()
         .map(|(i, dirs)| {
-            let label = labels.get(i).cloned().unwrap_or_else(|| dirs[0].file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| format!("group {i}")));
+            let label = labels
+                .get(i)
+                .cloned()
+                .unwrap_or_else(|| dirs[0].file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| format!("group {i}")));
             let rs = dirs.iter().map(|d| Run::load(d)).collect::<Result<Vec<Run>>>()?;
             Ok((label, rs))
         })
@@ -287,8 +297,18 @@ fn colour(i: usize) -> RGBColor {
 }
 
 /// The legend of a panel, in the figures' one style.
-fn legend<'a, CT: plotters::coord::CoordTranslate>(chart: &mut ChartContext<'a, SVGBackend<'a>, CT>, at: SeriesLabelPosition) -> Result<()> {
-    chart.configure_series_labels().position(at).background_style(WHITE.mix(0.85)).border_style(BLACK.mix(0.4)).label_font(("sans-serif", 13)).draw().map_err(e)
+fn legend<'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, SVGBackend<'a>, CT>,
+    at: SeriesLabelPosition,
+) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .position(at)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(e)
 }
 
 fn e<E: std::fmt::Display>(err: E) -> anyhow::Error {
@@ -391,7 +411,8 @@ pub fn curves_svg_x(groups: &[(String, Vec<Run>)], metrics: &[String], seconds: 
             let n_max = c.iter().map(|(_, ci)| ci.n).max().unwrap_or(0);
             let s = chart.draw_series(LineSeries::new(line.clone(), col.stroke_width(2))).map_err(e)?;
             if pi == 0 {
-                s.label(format!("{label} (n={n_max})")).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2)));
+                s.label(format!("{label} (n={n_max})"))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2)));
             }
             chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, col.filled()))).map_err(e)?;
         }
@@ -437,7 +458,8 @@ pub fn paths_svg(points: &[ScatterPoint], out: &Path) -> Result<()> {
     let ys: [(&str, Getter); 2] = [("Node Recall", |r| r.node_recall), ("Episode Length", |r| r.episode_length)];
     for (pi, (panel, (name, get))) in panels.iter().zip(ys).enumerate() {
         let vals: Vec<f64> = points.iter().map(|p| get(&p.row)).collect();
-        let (y0, y1) = range(vals.iter().copied().fold(f64::INFINITY, f64::min).min(0.0), vals.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+        let (y0, y1) =
+            range(vals.iter().copied().fold(f64::INFINITY, f64::min).min(0.0), vals.iter().copied().fold(f64::NEG_INFINITY, f64::max));
         let mut chart = ChartBuilder::on(panel)
             .caption(format!("Path Length vs {name}"), ("sans-serif", 18))
             .margin(12)
@@ -451,7 +473,9 @@ pub fn paths_svg(points: &[ScatterPoint], out: &Path) -> Result<()> {
             let mine: Vec<&ScatterPoint> = points.iter().filter(|p| p.group == *g).collect();
             let s = chart
                 .draw_series(mine.iter().map(|p| {
-                    EmptyElement::at((p.row.path_length, get(&p.row))) + Circle::new((0, 0), 5, col.filled()) + Text::new(p.text.clone(), (7, -12), ("sans-serif", 11))
+                    EmptyElement::at((p.row.path_length, get(&p.row)))
+                        + Circle::new((0, 0), 5, col.filled())
+                        + Text::new(p.text.clone(), (7, -12), ("sans-serif", 11))
                 }))
                 .map_err(e)?;
             if pi == 0 {
@@ -470,7 +494,12 @@ pub fn read_trials(csv: &Path) -> Result<Vec<(u64, String, f64)>> {
     let text = std::fs::read_to_string(csv).with_context(|| format!("reading {}", csv.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().with_context(|| format!("{}: empty", csv.display()))?.split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).with_context(|| format!("{}: no column {n} (not a trials.csv of essg-learner tune)", csv.display()));
+    let col = |n: &str| {
+        header
+            .iter()
+            .position(|h| *h == n)
+            .with_context(|| format!("{}: no column {n} (not a trials.csv of essg-learner tune)", csv.display()))
+    };
     let (t, st, j) = (col("trial")?, col("state")?, col("objective")?);
     let mut out = Vec::new();
     for (i, l) in lines.enumerate() {
@@ -494,7 +523,8 @@ pub fn trials_svg(trials: &[(u64, String, f64)], out: &Path) -> Result<()> {
     let root = SVGBackend::new(out, (720, 440)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let n = trials.iter().map(|t| t.0).max().unwrap_or(0) as f64;
-    let (y0, y1) = range(trials.iter().map(|t| t.2).fold(f64::INFINITY, f64::min), trials.iter().map(|t| t.2).fold(f64::NEG_INFINITY, f64::max));
+    let (y0, y1) =
+        range(trials.iter().map(|t| t.2).fold(f64::INFINITY, f64::min), trials.iter().map(|t| t.2).fold(f64::NEG_INFINITY, f64::max));
     let mut chart = ChartBuilder::on(&root)
         .caption("Objective J per trial", ("sans-serif", 18))
         .margin(12)
@@ -532,7 +562,11 @@ pub fn trials_svg(trials: &[(u64, String, f64)], out: &Path) -> Result<()> {
     }
     if !line.is_empty() {
         line.push((n + 0.5, best));
-        chart.draw_series(LineSeries::new(line, BLACK.stroke_width(1))).map_err(e)?.label("best complete so far").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
+        chart
+            .draw_series(LineSeries::new(line, BLACK.stroke_width(1)))
+            .map_err(e)?
+            .label("best complete so far")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
     }
     legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present().map_err(e)
@@ -567,7 +601,14 @@ pub fn free_runs(space: &essg_sim::freespace::FreeSpace, cell: f32) -> Vec<(f32,
 /// glimpsed, red ground-truth nodes no episode saw, grey outline the rest), per episode its
 /// path (a polyline), a heading triangle at each pose, a ring at the start and crosses at
 /// collisions; the legend gives each episode's length, Node Recall and path length.
-pub fn trajectories_svg(cache: &Cache, world: &essg_sim::env::World, scene: usize, trajs: &[Trajectory], title: &str, out: &Path) -> Result<()> {
+pub fn trajectories_svg(
+    cache: &Cache,
+    world: &essg_sim::env::World,
+    scene: usize,
+    trajs: &[Trajectory],
+    title: &str,
+    out: &Path,
+) -> Result<()> {
     mkparent(out)?;
     let space = &world.scenes[scene].space;
     let record = &cache.scenes[scene].record;
@@ -604,7 +645,11 @@ pub fn trajectories_svg(cache: &Cache, world: &essg_sim::env::World, scene: usiz
     let free = RGBColor(228, 228, 228);
     let cell = space.fine_cell.max(0.05);
     chart
-        .draw_series(free_runs(space, cell).into_iter().map(|(a, b, c, d)| Rectangle::new([(a as f64, c as f64), (b as f64, d as f64)], free.filled())))
+        .draw_series(
+            free_runs(space, cell)
+                .into_iter()
+                .map(|(a, b, c, d)| Rectangle::new([(a as f64, c as f64), (b as f64, d as f64)], free.filled())),
+        )
         .map_err(e)?;
     // Object state over all shown episodes: the best any of them reached.
     let rank = |s: Seen| match s {
@@ -613,7 +658,8 @@ pub fn trajectories_svg(cache: &Cache, world: &essg_sim::env::World, scene: usiz
         Seen::Missed => 1,
         Seen::Other => 0,
     };
-    let state: Vec<Seen> = (0..objs.len()).map(|o| trajs.iter().map(|t| t.objects[o]).max_by_key(|&s| rank(s)).unwrap_or(Seen::Other)).collect();
+    let state: Vec<Seen> =
+        (0..objs.len()).map(|o| trajs.iter().map(|t| t.objects[o]).max_by_key(|&s| rank(s)).unwrap_or(Seen::Other)).collect();
     let style = |s: Seen| -> (RGBColor, f64) {
         match s {
             Seen::Discovered => (RGBColor(44, 160, 44), 0.35),
@@ -651,12 +697,25 @@ pub fn trajectories_svg(cache: &Cache, world: &essg_sim::env::World, scene: usiz
                 let (nx, nz) = (-dz, dx);
                 let back = 0.35 * arrow;
                 let wing = 0.4 * arrow;
-                Polygon::new(vec![(cx + dx * arrow, cz + dz * arrow), (cx - dx * back + nx * wing, cz - dz * back + nz * wing), (cx - dx * back - nx * wing, cz - dz * back - nz * wing)], col.filled())
+                Polygon::new(
+                    vec![
+                        (cx + dx * arrow, cz + dz * arrow),
+                        (cx - dx * back + nx * wing, cz - dz * back + nz * wing),
+                        (cx - dx * back - nx * wing, cz - dz * back - nz * wing),
+                    ],
+                    col.filled(),
+                )
             }))
             .map_err(e)?;
         chart.draw_series(std::iter::once(Circle::new(pts[0], 7, col.stroke_width(2)))).map_err(e)?;
         chart
-            .draw_series(t.collided.iter().enumerate().filter(|(_, &c)| c).map(|(i, _)| Cross::new(pts[i + 1], 5, RGBColor(214, 39, 40).stroke_width(2))))
+            .draw_series(
+                t.collided
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &c)| c)
+                    .map(|(i, _)| Cross::new(pts[i + 1], 5, RGBColor(214, 39, 40).stroke_width(2))),
+            )
             .map_err(e)?;
     }
     // Legend: one line per episode, and the object colours.
@@ -667,12 +726,24 @@ pub fn trajectories_svg(cache: &Cache, world: &essg_sim::env::World, scene: usiz
         bottom.draw(&Rectangle::new([(lab_w as i32, y + 4), (lab_w as i32 + 18, y + 8)], col.filled())).map_err(e)?;
         let s = &t.stats;
         let end = if s.stopped { "stop" } else { "truncated" };
-        let text = format!("episode {}: length {} ({end}), Node Recall {:.2}, path {:.2} m, {} collisions", k + 1, s.length, s.node_recall, s.path_length, s.collisions);
+        let text = format!(
+            "episode {}: length {} ({end}), Node Recall {:.2}, path {:.2} m, {} collisions",
+            k + 1,
+            s.length,
+            s.node_recall,
+            s.path_length,
+            s.collisions
+        );
         bottom.draw(&Text::new(text, (lab_w as i32 + 26, y), font.clone())).map_err(e)?;
     }
     let y = 8 + 22 * trajs.len() as i32;
     let mut x = lab_w as i32;
-    for (s, name) in [(Seen::Discovered, "discovered"), (Seen::Glimpsed, "seen below tau"), (Seen::Missed, "missed GT node"), (Seen::Other, "other object")] {
+    for (s, name) in [
+        (Seen::Discovered, "discovered"),
+        (Seen::Glimpsed, "seen below tau"),
+        (Seen::Missed, "missed GT node"),
+        (Seen::Other, "other object"),
+    ] {
         let (c, a) = style(s);
         bottom.draw(&Rectangle::new([(x, y), (x + 14, y + 12)], c.mix(a.max(0.05)).filled())).map_err(e)?;
         bottom.draw(&Rectangle::new([(x, y), (x + 14, y + 12)], c.stroke_width(1))).map_err(e)?;

@@ -37,7 +37,8 @@ impl Metrics {
             if cells.len() != cols.len() {
                 bail!("{what}: line {}: {} fields, the header has {}", i + 1, cells.len(), cols.len());
             }
-            let int = |s: &str, k: &str| s.trim().parse::<u64>().with_context(|| format!("{what}: line {}: {k} {s:?} is not an integer", i + 1));
+            let int =
+                |s: &str, k: &str| s.trim().parse::<u64>().with_context(|| format!("{what}: line {}: {k} {s:?} is not an integer", i + 1));
             m.blocks.push(int(cells[0], "block")?);
             m.env_steps.push(int(cells[1], "env_steps")?);
             let vals = cells[2..]

@@ -4,12 +4,12 @@
 //! any replayed action sequence, and what the episode saw of each object.
 
 use anyhow::{bail, Result};
+use essg_net::rollout::{first_episodes, Acting};
+use essg_net::{PolicyNet, VisualNeeds};
 use essg_sim::actions::Action;
 use essg_sim::cache::Cache;
 use essg_sim::env::{Env, EpisodeStats, World};
 use essg_sim::eval::{FirstEpisode, ReferenceBatch};
-use essg_net::{PolicyNet, VisualNeeds};
-use essg_net::rollout::{first_episodes, Acting};
 use std::sync::Arc;
 
 /// What an episode's GSSG holds of an object at its end.
@@ -76,7 +76,14 @@ fn objects_of(env: &Env) -> Vec<Seen> {
 
 /// Steps `env` (whose episode has just started) to the end with `policy`, recording it.
 fn record(env: &mut Env, policy: &mut dyn FnMut(&Env) -> Action) -> Result<Trajectory> {
-    let mut t = Trajectory { scene: env.scene(), poses: vec![pose_of(env)], collided: Vec::new(), actions: Vec::new(), objects: Vec::new(), stats: env.episode_stats() };
+    let mut t = Trajectory {
+        scene: env.scene(),
+        poses: vec![pose_of(env)],
+        collided: Vec::new(),
+        actions: Vec::new(),
+        objects: Vec::new(),
+        stats: env.episode_stats(),
+    };
     loop {
         let a = policy(env);
         let info = env.step(a).map_err(anyhow::Error::msg)?;
@@ -125,7 +132,18 @@ pub fn replay(world: &Arc<World>, scene: usize, pos: u32, heading: u16, stage: u
 /// A replay that does not end as the actor's episode did is an error (the environment must
 /// be deterministic).
 #[allow(clippy::too_many_arguments)]
-pub fn learned(world: &Arc<World>, cache: &Cache, net: &PolicyNet, needs: VisualNeeds, scene: usize, stage: u8, episodes: usize, seed: u64, greedy: bool, stop: Option<essg_net::rollout::RuleStop>) -> Result<Vec<Trajectory>> {
+pub fn learned(
+    world: &Arc<World>,
+    cache: &Cache,
+    net: &PolicyNet,
+    needs: VisualNeeds,
+    scene: usize,
+    stage: u8,
+    episodes: usize,
+    seed: u64,
+    greedy: bool,
+    stop: Option<essg_net::rollout::RuleStop>,
+) -> Result<Vec<Trajectory>> {
     let acting = Acting { greedy, stop, ..Acting::SAMPLED };
     let firsts = first_episodes(world, cache, net, needs, scene, episodes, stage, seed, acting).map_err(anyhow::Error::msg)?;
     replayed(world, scene, stage, &firsts)
@@ -139,7 +157,11 @@ fn replayed(world: &Arc<World>, scene: usize, stage: u8, firsts: &[FirstEpisode]
         let (pos, heading) = f.start;
         let t = replay(world, scene, pos, heading, stage, &f.actions)?;
         let want = &f.stats;
-        if t.actions.len() != f.actions.len() || t.stats.length != want.length || t.stats.node_recall != want.node_recall || t.stats.stopped != want.stopped {
+        if t.actions.len() != f.actions.len()
+            || t.stats.length != want.length
+            || t.stats.node_recall != want.node_recall
+            || t.stats.stopped != want.stopped
+        {
             bail!(
                 "replaying episode {e} diverged from the evaluation loop's (length {} vs {}, node recall {} vs {})",
                 t.stats.length,

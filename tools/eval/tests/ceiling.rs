@@ -65,7 +65,9 @@ fn ceiling_bounds_the_oracle_and_ends_with_its_figure() {
 fn the_stop_bound_lies_between_the_clock_and_the_whole_walk() {
     let d = tempfile::tempdir().unwrap();
     let cache = tiny_cache(d.path());
-    let run = |extra: &[&str]| bin().arg("--cache").arg(&cache).args(["--policy", "explorer,random", "--episodes", "4"]).args(extra).output().unwrap();
+    let run = |extra: &[&str]| {
+        bin().arg("--cache").arg(&cache).args(["--policy", "explorer,random", "--episodes", "4"]).args(extra).output().unwrap()
+    };
     let json = run(&["--stop-bound", "12", "--json"]);
     assert!(json.status.success(), "{}", String::from_utf8_lossy(&json.stderr));
     let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();

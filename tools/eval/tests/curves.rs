@@ -16,12 +16,19 @@ fn the_curves_hold_every_episode_s_recall_and_the_explorer_s_signals() {
     build_cache(&cache, &essg_sim::sources::procedural(&ProcgenConfig::default(), 4, 0), &params, &|_| {}).unwrap();
     let curves = d.path().join("curves.jsonl");
     let run = |extra: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_essg-eval")).arg("--cache").arg(&cache).args(["--policy", "explorer", "--episodes", "3", "--max-steps", "12", "--json", "--stop-bound", "6"]).args(extra).output().unwrap()
+        Command::new(env!("CARGO_BIN_EXE_essg-eval"))
+            .arg("--cache")
+            .arg(&cache)
+            .args(["--policy", "explorer", "--episodes", "3", "--max-steps", "12", "--json", "--stop-bound", "6"])
+            .args(extra)
+            .output()
+            .unwrap()
     };
     let out = run(&["--curves", curves.to_str().unwrap(), "--stop-signals"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&curves).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> =
+        std::fs::read_to_string(&curves).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 9, "three held-out scenes, three episodes each");
     let mut at6 = 0.0;
     for (i, e) in lines.iter().enumerate() {
@@ -54,5 +61,9 @@ fn the_curves_hold_every_episode_s_recall_and_the_explorer_s_signals() {
     assert!(!alone.status.success() && String::from_utf8_lossy(&alone.stderr).contains("--curves"));
     let nowhere = run(&["--curves", "/nonexistent-dir/c.jsonl"]);
     assert!(!nowhere.status.success());
-    assert!(String::from_utf8_lossy(&nowhere.stderr).contains("--curves: cannot create /nonexistent-dir/c.jsonl"), "{}", String::from_utf8_lossy(&nowhere.stderr));
+    assert!(
+        String::from_utf8_lossy(&nowhere.stderr).contains("--curves: cannot create /nonexistent-dir/c.jsonl"),
+        "{}",
+        String::from_utf8_lossy(&nowhere.stderr)
+    );
 }

@@ -27,7 +27,15 @@ fn the_learned_frontier_reads_only_the_scenes_it_is_given() {
     let mut params = CacheParams::small();
     params.image_size = 0;
     build_cache(&cache, &essg_sim::sources::procedural(&ProcgenConfig::default(), 4, 0), &params, &|_| {}).unwrap();
-    let run = |extra: &[&str]| bin().args(["--cache"]).arg(&cache).args(["--policy", "explorer", "--episodes", "2", "--max-steps", "15"]).args(extra).output().unwrap();
+    let run = |extra: &[&str]| {
+        bin()
+            .args(["--cache"])
+            .arg(&cache)
+            .args(["--policy", "explorer", "--episodes", "2", "--max-steps", "15"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
     // The last three scenes are held out: Proc0000 is the only one left to learn from.
     let learned = run(&["--frontier-prior", "Proc0000", "--frontier-sight-from", "Proc0000"]);
     assert!(learned.status.success(), "{}", String::from_utf8_lossy(&learned.stderr));
@@ -62,7 +70,11 @@ fn the_learned_frontier_reads_only_the_scenes_it_is_given() {
     assert!((0.0..=1.0).contains(&node_recall(&out)));
     let refused = run(&["--frontier-near", "2", "--frontier-near-from", "Proc0000,Proc0003"]);
     assert!(!refused.status.success());
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("--frontier-near-from: Proc0003 is a held-out scene"), "{}", String::from_utf8_lossy(&refused.stderr));
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("--frontier-near-from: Proc0003 is a held-out scene"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
     let rolled = run(&["--rollout", "4,5,0.8"]);
     assert!(rolled.status.success(), "{}", String::from_utf8_lossy(&rolled.stderr));
     assert!(node_recall(&String::from_utf8(rolled.stdout).unwrap()) > 0.0);

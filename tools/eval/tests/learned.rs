@@ -63,7 +63,8 @@ enabled = true
     )
     .unwrap();
     let run = dir.join("tiny-run");
-    let args = essg_learner::LearnerArgs::parse_from(["essg-learner", "--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()]);
+    let args =
+        essg_learner::LearnerArgs::parse_from(["essg-learner", "--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()]);
     essg_learner::run(args).unwrap();
     assert!(run.join("config.toml").exists() && run.join("checkpoints/LATEST").exists());
     run
@@ -84,7 +85,10 @@ fn learned_checkpoint_map_has_a_path_per_episode() {
     for greedy in [false, true] {
         let out = d.path().join(format!("learned-{greedy}.svg"));
         let mut cmd = bin();
-        cmd.args(["plot", "trajectories", "--run"]).arg(&run).args(["--scene", "Proc0002", "--episodes", "3", "--seed", "5", "--out"]).arg(&out);
+        cmd.args(["plot", "trajectories", "--run"])
+            .arg(&run)
+            .args(["--scene", "Proc0002", "--episodes", "3", "--seed", "5", "--out"])
+            .arg(&out);
         if greedy {
             cmd.arg("--greedy");
         }
@@ -116,7 +120,13 @@ fn learned_checkpoint_map_has_a_path_per_episode() {
     let with = |at: u32| plain.replace("rule = \"policy\"", &format!("rule = \"explorer\"\nat = {at}"));
     std::fs::write(&toml_path, with(2)).unwrap();
     let out = d.path().join("learned-stop.svg");
-    let o = bin().args(["plot", "trajectories", "--run"]).arg(&run).args(["--scene", "Proc0002", "--episodes", "3", "--seed", "5", "--out"]).arg(&out).output().unwrap();
+    let o = bin()
+        .args(["plot", "trajectories", "--run"])
+        .arg(&run)
+        .args(["--scene", "Proc0002", "--episodes", "3", "--seed", "5", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = std::fs::read_to_string(&out).unwrap();
     assert!(text.contains("length 1 ") || text.contains("length 2 "), "episodes of at most 2 steps");
@@ -129,7 +139,15 @@ fn learned_checkpoint_map_has_a_path_per_episode() {
     std::fs::write(&toml_path, plain).unwrap();
     // --policy with --run, --greedy without it, and a folder without a run are refused.
     let out = d.path().join("x.svg");
-    assert!(!bin().args(["plot", "trajectories", "--run"]).arg(&run).args(["--policy", "oracle", "--out"]).arg(&out).output().unwrap().status.success());
+    assert!(!bin()
+        .args(["plot", "trajectories", "--run"])
+        .arg(&run)
+        .args(["--policy", "oracle", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap()
+        .status
+        .success());
     assert!(!bin().args(["plot", "trajectories", "--greedy", "--out"]).arg(&out).output().unwrap().status.success());
     let o = bin().args(["plot", "trajectories", "--run"]).arg(d.path()).args(["--out"]).arg(&out).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not a run folder"));

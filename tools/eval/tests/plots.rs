@@ -2,10 +2,10 @@
 //! from synthetic run folders and a tiny procedural cache; the CI arithmetic against known
 //! values.
 
-use essg_sim::cache::{build_cache, CacheParams};
-use essg_sim::procgen::ProcgenConfig;
 use essg_eval::runs::{aggregate, Metrics, Run};
 use essg_eval::stats::{mean_ci95, t975};
+use essg_sim::cache::{build_cache, CacheParams};
+use essg_sim::procgen::ProcgenConfig;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -63,7 +63,15 @@ fn write_run(dir: &Path, blocks: u64, eval_every: u64, offset: f64) {
         let ev = b % eval_every == 0;
         let (nr, ret) = (0.1 + 0.05 * b as f64 + offset, 0.2 + 0.1 * b as f64 + offset);
         let cell = |v: f64| if ev { format!("{v}") } else { String::new() };
-        csv.push_str(&format!("{b},{},{},{},{},{},{}\n", 100 * (b + 1), 0.2 + offset, 0.3, 0.6 + 0.01 * b as f64 + offset, cell(nr), cell(ret)));
+        csv.push_str(&format!(
+            "{b},{},{},{},{},{},{}\n",
+            100 * (b + 1),
+            0.2 + offset,
+            0.3,
+            0.6 + 0.01 * b as f64 + offset,
+            cell(nr),
+            cell(ret)
+        ));
         if ev {
             jsonl.push_str(&format!("{}\n", row(b, &format!("block {b}"))));
         }
@@ -155,7 +163,8 @@ fn curves_svg_has_a_band_and_line_per_label_and_panel() {
     assert!(svg.text.contains("Node Recall (held-out)"));
 
     // Mismatched labels and unknown metrics are refused.
-    let bad = bin().args(["plot", "curves", "--runs"]).arg(&single).args(["--label", "x", "--label", "y", "--out"]).arg(&out).output().unwrap();
+    let bad =
+        bin().args(["plot", "curves", "--runs"]).arg(&single).args(["--label", "x", "--label", "y", "--out"]).arg(&out).output().unwrap();
     assert!(!bad.status.success());
     let bad = bin().args(["plot", "curves", "--metrics", "Nope/x", "--runs"]).arg(&single).args(["--out"]).arg(&out).output().unwrap();
     assert!(!bad.status.success());
@@ -177,7 +186,15 @@ fn paths_svg_has_a_labelled_point_per_run_and_row() {
     )
     .unwrap();
     let out = d.path().join("paths.svg");
-    let st = bin().args(["plot", "paths", "--runs"]).args(&runs).args(["--label", "PPO", "--rows"]).arg(&rows).arg("--out").arg(&out).status().unwrap();
+    let st = bin()
+        .args(["plot", "paths", "--runs"])
+        .args(&runs)
+        .args(["--label", "PPO", "--rows"])
+        .arg(&rows)
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .unwrap();
     assert!(st.success());
     let svg = Svg::load(&out);
     // Two panels of 3 points each, and a legend circle per group (PPO, random).
@@ -210,7 +227,10 @@ fn trajectories_svg_draws_paths_headings_and_objects() {
         let svg = Svg::load(&out);
         // The same episodes through the library: a path per episode, a heading triangle
         // per pose (start included), a start ring per episode.
-        let (world, c, _) = essg_eval::WorldArgs { cache: Some(cache.clone()), procgen: 0, heldout: Some("Proc0001".into()), ..Default::default() }.open().unwrap();
+        let (world, c, _) =
+            essg_eval::WorldArgs { cache: Some(cache.clone()), procgen: 0, heldout: Some("Proc0001".into()), ..Default::default() }
+                .open()
+                .unwrap();
         let s = world.scene_index("Proc0001").unwrap();
         let trajs = essg_eval::traj::reference(&world, s, policy, 4, 2, 5).unwrap();
         let poses: usize = trajs.iter().map(|t| t.poses.len()).sum();
@@ -231,8 +251,24 @@ fn trajectories_svg_draws_paths_headings_and_objects() {
     assert!(svg.text.to_ascii_uppercase().contains("#2CA02C"));
     // An unknown scene or policy is refused.
     let out = d.path().join("x.svg");
-    assert!(!bin().args(["plot", "trajectories", "--cache"]).arg(&cache).args(["--scene", "Nope", "--out"]).arg(&out).output().unwrap().status.success());
-    assert!(!bin().args(["plot", "trajectories", "--cache"]).arg(&cache).args(["--policy", "greedy", "--out"]).arg(&out).output().unwrap().status.success());
+    assert!(!bin()
+        .args(["plot", "trajectories", "--cache"])
+        .arg(&cache)
+        .args(["--scene", "Nope", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap()
+        .status
+        .success());
+    assert!(!bin()
+        .args(["plot", "trajectories", "--cache"])
+        .arg(&cache)
+        .args(["--policy", "greedy", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap()
+        .status
+        .success());
 }
 
 #[test]
@@ -251,12 +287,26 @@ fn curves_against_block_time_put_each_point_at_the_seconds_before_it() {
     assert_eq!(runs[0].seconds_before(0), 0.0);
     assert_eq!(runs[0].seconds_before(4), 40.0);
     let out = d.path().join("t.svg");
-    let st = bin().args(["plot", "curves", "--metrics", "Eval/node_recall", "--x", "seconds", "--runs"]).arg(&run).args(["--out"]).arg(&out).status().unwrap();
+    let st = bin()
+        .args(["plot", "curves", "--metrics", "Eval/node_recall", "--x", "seconds", "--runs"])
+        .arg(&run)
+        .args(["--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
     assert!(st.success());
     let svg = Svg::load(&out);
     assert!(svg.text.contains("block time (s)"));
     assert_eq!(svg.count("circle", true), 3);
-    assert!(!bin().args(["plot", "curves", "--x", "weeks", "--runs"]).arg(&run).args(["--out"]).arg(&out).output().unwrap().status.success());
+    assert!(!bin()
+        .args(["plot", "curves", "--x", "weeks", "--runs"])
+        .arg(&run)
+        .args(["--out"])
+        .arg(&out)
+        .output()
+        .unwrap()
+        .status
+        .success());
 }
 
 /// `plot trials`: one circle per trial with an objective (and one per state in the legend),
@@ -275,5 +325,9 @@ fn trials_figure_has_a_point_per_scored_trial() {
     assert!(svg.count("polyline", false) >= 1, "the best-so-far line");
     std::fs::write(&csv, "block,env_steps\n0,1\n").unwrap();
     let o = bin().args(["plot", "trials", "--csv", csv.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not a trials.csv"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not a trials.csv"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -60,7 +60,12 @@ pub fn scene_views(scene: &Scene, params: &CacheParams, progress: &(dyn Fn(Progr
 }
 
 /// [`scene_views`] over an already derived free space.
-fn scene_views_in(scene: &Scene, space: FreeSpace, params: &CacheParams, progress: &(dyn Fn(Progress) + Sync)) -> Result<SceneViews, CacheError> {
+fn scene_views_in(
+    scene: &Scene,
+    space: FreeSpace,
+    params: &CacheParams,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<SceneViews, CacheError> {
     if space.num_positions() == 0 {
         return Err(CacheError::Build(format!("{}: no free lattice position (resolution {} m)", scene.name, params.lattice.resolution)));
     }
@@ -187,8 +192,14 @@ pub(crate) fn build_locked(
         let renderer = Renderer::new(scene, model);
         let h = views.space.headings as usize;
         let n = views.space.num_poses();
-        let record = SceneRecord { scene: scene.clone(), space: views.space.clone(), gt_nodes: views.gt_nodes.clone(), gt_edges: views.gt_edges.clone() };
-        let bytes = rmp_serde::to_vec_named(&record).map_err(|e| CacheError::Build(format!("{}: encoding the scene record: {e}", scene.name)))?;
+        let record = SceneRecord {
+            scene: scene.clone(),
+            space: views.space.clone(),
+            gt_nodes: views.gt_nodes.clone(),
+            gt_edges: views.gt_edges.clone(),
+        };
+        let bytes =
+            rmp_serde::to_vec_named(&record).map_err(|e| CacheError::Build(format!("{}: encoding the scene record: {e}", scene.name)))?;
         lmdb::put_scene(&env, &partial, si as u16, &bytes)?;
         for start in (0..n).step_by(CHUNK) {
             let end = (start + CHUNK).min(n);
@@ -207,7 +218,9 @@ pub(crate) fn build_locked(
                     let mut all = Vec::with_capacity(frames.len() * b.dim());
                     for batch in frames.chunks(64) {
                         let rgb: Vec<u8> = batch.iter().flat_map(|f| f.as_ref().map(|f| f.rgb.clone()).unwrap_or_default()).collect();
-                        all.extend(b.features(&rgb, batch.len(), size as usize).map_err(|e| CacheError::Build(format!("{}: {e}", scene.name)))?);
+                        all.extend(
+                            b.features(&rgb, batch.len(), size as usize).map_err(|e| CacheError::Build(format!("{}: {e}", scene.name)))?,
+                        );
                     }
                     Some(all)
                 }

@@ -9,8 +9,8 @@
 //!   [`PoseRecord`] (visible objects with distances, LSSG edge ids, depth, RGB, features),
 //!   laid out so that readers slice images straight out of the memory map.
 
-use crate::error::RecordError;
 use crate::error::ConfigError;
+use crate::error::RecordError;
 use crate::freespace::{FreeSpace, LatticeParams};
 use crate::relations::Edge;
 use crate::scene::Scene;
@@ -263,7 +263,8 @@ pub fn encode_pose(
     out.extend_from_slice(&w.to_le_bytes());
     out.extend_from_slice(&h.to_le_bytes());
     out.extend_from_slice(&(feat as u16).to_le_bytes());
-    let flags = if depth_mm.is_some() { FLAG_DEPTH } else { 0 } | if rgb.is_some() { FLAG_RGB } else { 0 } | if compress { FLAG_LZ4 } else { 0 };
+    let flags =
+        if depth_mm.is_some() { FLAG_DEPTH } else { 0 } | if rgb.is_some() { FLAG_RGB } else { 0 } | if compress { FLAG_LZ4 } else { 0 };
     out.push(flags);
     out.push(0);
     for s in sightings {
@@ -374,7 +375,10 @@ mod tests {
         b[n - 3] ^= 0xff;
         b[n - 9] ^= 0xff;
         if let Ok(r) = decode_pose(&b) {
-            assert!(r.images().map(|x| x.len() != 80 || x[..] != [d.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>(), c.clone()].concat()[..]).unwrap_or(true));
+            assert!(r
+                .images()
+                .map(|x| x.len() != 80 || x[..] != [d.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>(), c.clone()].concat()[..])
+                .unwrap_or(true));
         }
         let none = encode_pose(&s, &e, 0, None, None, None, true);
         let r = decode_pose(&none).unwrap();

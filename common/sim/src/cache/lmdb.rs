@@ -77,7 +77,8 @@ pub fn finish(env: Env, partial: &Path, path: &Path) -> Result<(), CacheError> {
     env.force_sync().map_err(lmdb_err(partial))?;
     let closing = env.prepare_for_closing();
     closing.wait();
-    std::fs::rename(partial, path).map_err(|e| CacheError::Open { file: path.to_path_buf(), message: format!("moving the finished cache into place: {e}") })?;
+    std::fs::rename(partial, path)
+        .map_err(|e| CacheError::Open { file: path.to_path_buf(), message: format!("moving the finished cache into place: {e}") })?;
     let _ = std::fs::remove_file(lock_path(partial));
     let _ = std::fs::remove_file(lock_path(path));
     Ok(())
@@ -159,7 +160,8 @@ pub fn read_meta(env: &Env, file: &Path) -> Result<CacheMeta, CacheError> {
     struct Version {
         format_version: u32,
     }
-    let v: Version = serde_json::from_slice(bytes).map_err(|e| CacheError::Corrupt { file: file.to_path_buf(), problem: format!("metadata: {e}") })?;
+    let v: Version =
+        serde_json::from_slice(bytes).map_err(|e| CacheError::Corrupt { file: file.to_path_buf(), problem: format!("metadata: {e}") })?;
     if v.format_version != FORMAT_VERSION {
         return Err(CacheError::Version { file: file.to_path_buf(), found: v.format_version, expected: FORMAT_VERSION });
     }

@@ -1,10 +1,10 @@
 //! Reading a cache: open and validate it, hold the per-pose visibility and edges of every
 //! scene in compact arrays for the environment, and serve images from the memory map.
 
-use crate::error::RecordError;
 use super::format::*;
 use super::lmdb::{self, Db};
 use crate::error::CacheError;
+use crate::error::RecordError;
 use crate::visibility::Sighting;
 use heed::Env;
 use std::path::{Path, PathBuf};
@@ -68,8 +68,12 @@ impl Cache {
         let size = meta.params.image_size as u16;
         for (si, summary) in meta.scenes.iter().enumerate() {
             let si16 = si as u16;
-            let bytes = scenes_db.get(&r, &scene_key(si16)).map_err(lm)?.ok_or_else(|| corrupt(format!("scene record {si} ({}) is missing", summary.name)))?;
-            let record: SceneRecord = rmp_serde::from_slice(bytes).map_err(|e| corrupt(format!("scene record {si} ({}): {e}", summary.name)))?;
+            let bytes = scenes_db
+                .get(&r, &scene_key(si16))
+                .map_err(lm)?
+                .ok_or_else(|| corrupt(format!("scene record {si} ({}) is missing", summary.name)))?;
+            let record: SceneRecord =
+                rmp_serde::from_slice(bytes).map_err(|e| corrupt(format!("scene record {si} ({}): {e}", summary.name)))?;
             record.space.check().map_err(|p| corrupt(format!("scene {}: {p}", summary.name)))?;
             let n_obj = record.scene.objects.len() as u32;
             let n_edges = record.gt_edges.len() as u32;
@@ -102,7 +106,10 @@ impl Cache {
                     return Err(corrupt(format!("scene {} pose {pose}: {nf} features, the cache says {}", summary.name, meta.feature_dim)));
                 }
                 if (rec.has_depth || rec.has_rgb) && (rec.width != size || rec.height != size) {
-                    return Err(corrupt(format!("scene {} pose {pose}: {}x{} image, the cache says {size}", summary.name, rec.width, rec.height)));
+                    return Err(corrupt(format!(
+                        "scene {} pose {pose}: {}x{} image, the cache says {size}",
+                        summary.name, rec.width, rec.height
+                    )));
                 }
                 sightings.extend_from_slice(&rec.sightings);
                 edges.extend_from_slice(&rec.edges);
@@ -159,14 +166,19 @@ impl Cache {
 
     /// Copies the frozen-backbone features of a pose (`meta.feature_dim` floats).
     pub fn read_features(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
-        self.with_record(scene, pose, |rec| {
-            features_from_le(rec.features.ok_or("the cache stores no backbone features")?, out)
-        })
+        self.with_record(scene, pose, |rec| features_from_le(rec.features.ok_or("the cache stores no backbone features")?, out))
     }
 
     /// The stored bytes of a pose's inputs, decompressed: depth (u16 LE millimetres), RGB and
     /// features (f32 LE), each empty when not wanted or not stored.
-    pub fn read_stored(&self, scene: usize, pose: u32, depth: bool, rgb: bool, features: bool) -> Result<(Vec<u8>, Vec<u8>, Vec<u8>), CacheError> {
+    pub fn read_stored(
+        &self,
+        scene: usize,
+        pose: u32,
+        depth: bool,
+        rgb: bool,
+        features: bool,
+    ) -> Result<(Vec<u8>, Vec<u8>, Vec<u8>), CacheError> {
         self.with_record(scene, pose, |rec| {
             let block = if depth || rgb { rec.images()? } else { Default::default() };
             let d = if depth { rec.depth_of(&block).ok_or("the cache stores no depth images")?.to_vec() } else { Vec::new() };
