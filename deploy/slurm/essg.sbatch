@@ -7,7 +7,7 @@
 # from its latest intact checkpoint; SIGTERM from Slurm makes the learner checkpoint
 # after the current block.
 #
-#   ESSG_CONFIG=configs/s7.toml ESSG_RUN_DIR=/shared/runs/s7 \
+#   ESSG_CONFIG=configs/paper/s7.toml ESSG_RUN_DIR=/shared/runs/s7 \
 #       sbatch --nodes=3 --ntasks=9 --cpus-per-task=4 deploy/slurm/essg.sbatch
 #   (a GPU for the learner: add --gpus-per-task=1 to the learner line below or run the
 #    learner in its own heterogeneous component; ESSG_DEVICE=cuda)

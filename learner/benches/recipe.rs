@@ -5,15 +5,15 @@
 //! into a temporary folder. Prints `name: value unit` lines:
 //! - `recipe_env_steps_per_s_end_to_end`: median over the timed blocks;
 //! - `recipe_collect_share`: the fraction of block time spent collecting;
-//! - the same two for `configs/recipe-motions.toml` (`recipe_motions_...`, the per-motion
-//!   inputs and the per-rotation length head) and for `configs/recipe-walk.toml`
+//! - the same two for `configs/experiments/recipe-motions.toml` (`recipe_motions_...`, the per-motion
+//!   inputs and the per-rotation length head) and for `configs/experiments/recipe-walk.toml`
 //!   (`recipe_walk_...`, with the walk input and the libtorch threads of its config: all
-//!   cores), for `configs/recipe-stop.toml` (`recipe_stop_...`, the two-step explorer as
-//!   teacher), for `configs/recipe-ahead.toml` (`recipe_ahead_...`, with the look-ahead
-//!   input) and for `configs/recipe-near.toml` (`recipe_near_...`, with seen objects in the
-//!   frontier and the sight bands) and for `configs/recipe-kinds.toml` (`recipe_kinds_...`,
-//!   what a seen object adds weighed by its kind) and for `configs/recipe-deadline.toml`
-//!   (`recipe_deadline_...`, its reward's deadline) and for `configs/recipe-clock.toml`
+//!   cores), for `configs/experiments/recipe-stop.toml` (`recipe_stop_...`, the two-step explorer as
+//!   teacher), for `configs/experiments/recipe-ahead.toml` (`recipe_ahead_...`, with the look-ahead
+//!   input) and for `configs/experiments/recipe-near.toml` (`recipe_near_...`, with seen objects in the
+//!   frontier and the sight bands) and for `configs/experiments/recipe-kinds.toml` (`recipe_kinds_...`,
+//!   what a seen object adds weighed by its kind) and for `configs/experiments/recipe-deadline.toml`
+//!   (`recipe_deadline_...`, its reward's deadline) and for `configs/experiments/recipe-clock.toml`
 //!   (`recipe_clock_...`, the clock among the inputs), and `recipe_motions_speed_ratio`,
 //!   `recipe_walk_speed_ratio`, ..., their speed over the recipe's measured in the same run.
 //!
@@ -63,14 +63,14 @@ fn main() {
     println!("recipe_env_steps_per_s_end_to_end: {rate:.0} steps/s");
     println!("recipe_collect_share: {share:.2} fraction");
     for (name, config) in [
-        ("recipe_motions", "configs/recipe-motions.toml"),
-        ("recipe_walk", "configs/recipe-walk.toml"),
-        ("recipe_stop", "configs/recipe-stop.toml"),
-        ("recipe_ahead", "configs/recipe-ahead.toml"),
-        ("recipe_near", "configs/recipe-near.toml"),
-        ("recipe_kinds", "configs/recipe-kinds.toml"),
-        ("recipe_deadline", "configs/recipe-deadline.toml"),
-        ("recipe_clock", "configs/recipe-clock.toml"),
+        ("recipe_motions", "configs/experiments/recipe-motions.toml"),
+        ("recipe_walk", "configs/experiments/recipe-walk.toml"),
+        ("recipe_stop", "configs/experiments/recipe-stop.toml"),
+        ("recipe_ahead", "configs/experiments/recipe-ahead.toml"),
+        ("recipe_near", "configs/experiments/recipe-near.toml"),
+        ("recipe_kinds", "configs/experiments/recipe-kinds.toml"),
+        ("recipe_deadline", "configs/experiments/recipe-deadline.toml"),
+        ("recipe_clock", "configs/experiments/recipe-clock.toml"),
     ] {
         if only.as_ref().is_some_and(|o| !o.iter().any(|n| n == name)) {
             continue;

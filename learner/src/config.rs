@@ -436,10 +436,13 @@ impl Default for RunConfig {
 }
 
 impl RunConfig {
-    /// Reads and validates a config file.
+    /// Reads and validates a config file, merged over its bases (`base = "other.toml"`,
+    /// `overlay`).
     pub fn load(path: &Path) -> Result<RunConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: path.to_path_buf(), message: e.to_string() })?;
-        let c: RunConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse { file: path.to_path_buf(), message: e.to_string() })?;
+        let table = crate::overlay::resolve(path)?;
+        let c: RunConfig = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Parse { file: path.to_path_buf(), message: e.to_string() })?;
         c.validate()?;
         Ok(c)
     }

@@ -15,6 +15,7 @@ pub mod error;
 pub mod eval;
 pub mod imitation;
 pub mod metrics;
+pub mod overlay;
 pub mod remote;
 pub mod runlock;
 pub use essg_net::rollout;
@@ -141,6 +142,12 @@ pub enum LearnerCommand {
     /// paper's objective J per block, median or percentile pruning, a study folder that
     /// resumes after a kill, the trials table and figure, and the best config.
     Tune(tune::TuneArgs),
+    /// Print a run config merged over its bases (`base = "other.toml"`) and validated: the
+    /// config.toml a run folder would get from it (before command-line overrides).
+    Config {
+        /// The run config to resolve.
+        file: PathBuf,
+    },
 }
 
 /// Loads libtorch's CUDA library (dropped by `--as-needed` linking) and picks the device.
@@ -623,6 +630,11 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     match a.command {
         Some(LearnerCommand::Sweep(s)) => return sweep::run(s),
         Some(LearnerCommand::Tune(t)) => return tune::run(t),
+        Some(LearnerCommand::Config { file }) => {
+            let cfg = RunConfig::load(&file)?;
+            print!("{}", toml::to_string(&cfg).context("writing the resolved config")?);
+            return Ok(());
+        }
         None => {}
     }
     if a.status {

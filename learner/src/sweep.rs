@@ -27,8 +27,8 @@ use std::time::Instant;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct SweepArgs {
-    /// Scenarios, comma separated: names of configs in --configs (baseline, s0-s9, recipe,
-    /// ...) or paths of config files.
+    /// Scenarios, comma separated: names of configs in --configs (baseline, s0-s9) or paths
+    /// of config files (configs/recipe.toml).
     #[arg(long, default_value = "baseline,s0,s1,s2,s3,s4,s5,s6,s7,s8,s9")]
     pub scenarios: String,
     /// Seeds per scenario (seed, seed + 1, ...).
@@ -50,7 +50,7 @@ pub struct SweepArgs {
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
     /// Where scenario names are looked up.
-    #[arg(long, default_value = "configs")]
+    #[arg(long, default_value = "configs/paper")]
     pub configs: PathBuf,
     /// `cpu` or `cuda`.
     #[arg(long, default_value = "cpu")]
@@ -441,7 +441,7 @@ mod tests {
 
     #[test]
     fn the_small_scale_keeps_the_scenario_and_swaps_the_network_and_cache() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper");
         let s7 = RunConfig::load(&dir.join("s7.toml")).unwrap();
         let small = small_scale(s7.clone());
         small.validate().unwrap();
@@ -454,7 +454,7 @@ mod tests {
         let base = small_scale(RunConfig::load(&dir.join("baseline.toml")).unwrap());
         base.validate().unwrap();
         assert!(base.imitation.enabled && !base.net().use_depth);
-        let recipe = RunConfig::load(&dir.join("recipe.toml")).unwrap();
+        let recipe = RunConfig::load(&dir.join("../recipe.toml")).unwrap();
         assert_eq!(small_scale(recipe.clone()).net(), recipe.net(), "configs at small stay as they are");
     }
 }

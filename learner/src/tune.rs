@@ -829,7 +829,7 @@ mod tests {
             let s = Space::load(&dir.join(format!("tune/{space}.toml"))).unwrap();
             assert_eq!((s.blocks, s.warmup, s.pruner, s.sampler_startup, s.window), (blocks, warmup, pruner, 5, 50), "{space}");
             assert_eq!(s.params.len(), if space == "reinforce" { 4 } else { 5 }, "{space}");
-            let base = RunConfig::load(&dir.join(format!("{config}.toml"))).unwrap();
+            let base = RunConfig::load(&dir.join(format!("paper/{config}.toml"))).unwrap();
             for (k, c) in &s.params {
                 for i in 0..c.len() {
                     trial_config(&base, &s, &BTreeMap::from([(k.clone(), i)]), Some((s.blocks, 10)))

@@ -3,16 +3,38 @@
 use essg_learner::config::RunConfig;
 use std::path::Path;
 
+/// The run configs of configs/: paper/, small/, the kept recipes at the top, experiments/
+/// (configs/cache and configs/tune hold other kinds of files).
+fn run_configs() -> Vec<std::path::PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut out = Vec::new();
+    for dir in [root.clone(), root.join("paper"), root.join("small"), root.join("experiments")] {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
 #[test]
 fn every_run_config_parses_and_validates() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper");
     let mut n = 0;
-    for e in std::fs::read_dir(&dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.extension().is_some_and(|x| x == "toml") {
+    for p in run_configs() {
+        {
             let c = RunConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
             let name = p.file_name().unwrap().to_str().unwrap().to_string();
-            if name.ends_with("-small.toml") || name == "quickstart.toml" || name.starts_with("recipe") {
+            let folder = p.parent().unwrap().file_name().unwrap().to_str().unwrap();
+            // Every config says what its policy reads at evaluation, and keeps a short header.
+            let text = std::fs::read_to_string(&p).unwrap();
+            let header = text.lines().take_while(|l| l.starts_with('#')).count();
+            assert!(header <= 20, "{}: a header of {header} lines", p.display());
+            assert!(text.contains("# Reads at evaluation: "), "{}: says what its policy reads", p.display());
+            if folder != "paper" {
                 assert_eq!(c.preset, "small", "{name}");
             } else {
                 // The paper's inputs, reward and core: no option beyond the paper is on.
@@ -32,7 +54,7 @@ fn every_run_config_parses_and_validates() {
             n += 1;
         }
     }
-    assert!(n >= 15, "found {n} run configs");
+    assert!(n >= 36, "found {n} run configs");
     for (name, algo, depth, cl, space) in [
         ("baseline", "reinforce", false, false, "sh16"),
         ("s0", "reinforce", true, false, "sh16"),
@@ -65,7 +87,7 @@ fn every_run_config_parses_and_validates() {
     }
     let mh = RunConfig::load(&dir.join("mh.toml")).unwrap();
     assert!(mh.curriculum.enabled && mh.ppo.clip == 0.15 && mh.ppo.gae_lambda == 0.97 && mh.ppo.collision_coef == 0.3);
-    let remote = RunConfig::load(&dir.join("sh16-remote-small.toml")).unwrap();
+    let remote = RunConfig::load(&dir.join("../small/sh16-remote.toml")).unwrap();
     assert_eq!((remote.distributed.actors, remote.distributed.min_actors), (essg_learner::config::ActorsMode::Remote, 2));
     let sh16 = RunConfig::load(&dir.join("sh16.toml")).unwrap();
     assert!(sh16.ppo.clip == 0.25 && sh16.ppo.gae_lambda == 0.90 && sh16.ppo.collision_coef == 0.2);
@@ -193,4 +215,38 @@ fn the_imitation_decay_starts_after_the_cloning_blocks() {
     assert_eq!((t.coef_at(0), t.coef_at(20), t.coef_at(65), t.coef_at(110), t.coef_at(500)), (10.0, 10.0, 5.5, 1.0, 1.0));
     let off = essg_learner::config::TeacherConfig { clone_blocks: 0, ..t.clone() };
     assert_eq!((off.coef_at(45), off.clones(0)), (5.5, false));
+}
+
+/// The paper's second names of a scenario (sh16 = S3, sh504 = S4, mh = S9) are one-line
+/// overlays of it, and resolve to the same config.
+#[test]
+fn the_paper_s_second_names_are_one_line_overlays_of_its_scenarios() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper");
+    for (alias, scenario) in [("sh16", "s3"), ("sh504", "s4"), ("mh", "s9")] {
+        let p = dir.join(format!("{alias}.toml"));
+        let text = std::fs::read_to_string(&p).unwrap();
+        let body: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty() && !l.starts_with('#')).collect();
+        assert_eq!(body, [format!("base = \"{scenario}.toml\"")], "{alias}");
+        assert_eq!(RunConfig::load(&p).unwrap(), RunConfig::load(&dir.join(format!("{scenario}.toml"))).unwrap(), "{alias}");
+    }
+}
+
+/// An overlay's keys are checked like any config's: an unknown key or a bad value is refused,
+/// naming the overlay's file or the key; its base's values reach the run unless it replaces them.
+#[test]
+fn overlays_are_merged_over_their_base_and_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/recipe.toml");
+    let base = RunConfig::load(&recipe).unwrap();
+    let write = |name: &str, text: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, format!("base = {:?}\n{text}", recipe.display().to_string())).unwrap();
+        p
+    };
+    let c = RunConfig::load(&write("ok.toml", "[train]\nseed = 5\n[ppo]\nclip = 0.2\n")).unwrap();
+    assert_eq!((c.train.seed, c.ppo.clip, c.train.envs, c.ppo.lr), (5, 0.2, base.train.envs, base.ppo.lr));
+    let e = RunConfig::load(&write("unknown.toml", "[train]\nsede = 5\n")).unwrap_err().to_string();
+    assert!(e.contains("unknown.toml") && e.contains("sede"), "{e}");
+    let e = RunConfig::load(&write("bad.toml", "[ppo]\nclip = 3.0\n")).unwrap_err().to_string();
+    assert!(e.contains("ppo.clip"), "{e}");
 }

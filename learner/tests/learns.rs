@@ -44,7 +44,7 @@ fn config_in(name: &str, dir: &Path) -> RunConfig {
 #[test]
 fn ppo_beats_random_on_heldout_kitchens() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = config_in("sh16-small.toml", dir.path());
+    let mut cfg = config_in("small/sh16.toml", dir.path());
     cfg.train.blocks = 25;
     let mut t = Trainer::new(cfg.clone(), tch::Device::Cpu, Some(dir.path())).unwrap();
     while t.block < cfg.train.blocks {
@@ -85,14 +85,14 @@ fn recipe_beats_random_mh_on_heldout_kitchens() {
     assert!(learned > random + 0.05, "recipe {learned:.3} is not clearly above random MH {random:.3}");
 }
 
-/// configs/recipe-motions.toml: with the per-motion inputs (the terms the explorer scores
+/// configs/experiments/recipe-motions.toml: with the per-motion inputs (the terms the explorer scores
 /// motions by) the student follows the explorer teacher within a few blocks. Without them
 /// the recipe's students took their teacher's motion in 1.4-2.8 % of their states (README,
 /// "The recipe"); a uniform policy would in 1 of 505.
 #[test]
 fn the_per_motion_student_follows_the_explorer() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = config_in("recipe-motions.toml", dir.path());
+    let mut cfg = config_in("experiments/recipe-motions.toml", dir.path());
     cfg.data.train_procgen = 0;
     cfg.train.eval_every = 0;
     let mut t = Trainer::new(cfg, tch::Device::Cpu, Some(dir.path())).unwrap();
@@ -117,7 +117,7 @@ fn the_per_motion_student_follows_the_explorer() {
 fn a_motion_prior_starts_the_student_at_the_explorer() {
     let dir = tempfile::tempdir().unwrap();
     let first_block = |prior: f64| {
-        let mut cfg = config_in("recipe-motions.toml", dir.path());
+        let mut cfg = config_in("experiments/recipe-motions.toml", dir.path());
         cfg.data.train_procgen = 0;
         cfg.train.eval_every = 0;
         cfg.net.as_mut().expect("the config has a [net]").motion_prior = prior;

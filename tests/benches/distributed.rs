@@ -246,7 +246,7 @@ fn e2e(extra: &[&str]) -> f64 {
     let port = free_port();
     let st = Command::new(bin("essg-learner"))
         .current_dir(&root)
-        .args(["--config", "configs/sh16-procgen-small.toml", "--blocks", "6", "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--config", "configs/small/sh16-procgen.toml", "--blocks", "6", "--listen", &format!("tcp/127.0.0.1:{port}")])
         .arg("--run-dir")
         .arg(&run)
         .args(extra)

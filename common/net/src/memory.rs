@@ -6,7 +6,7 @@
 //! gives the top of the heap back to the kernel once more than twice that threshold lies
 //! free there. The PPO update allocates and frees the same large activations and gradients
 //! in every minibatch, so every one of them came back as fresh zeroed pages: on
-//! `configs/recipe-walk.toml` page faults and `munmap` were 29 % of a training run's
+//! `configs/experiments/recipe-walk.toml` page faults and `munmap` were 29 % of a training run's
 //! samples (`perf`). Here the threshold is fixed at its maximum (32 MB) and the heap is never
 //! trimmed: freed blocks are reused, and the process keeps its peak heap (the block's tensors,
 //! a few hundred MB for the recipe's) until it exits.

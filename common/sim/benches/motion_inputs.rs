@@ -1,7 +1,7 @@
 //! Benchmark: the per-motion inputs (`affordance::motion_terms`, `[env.ego] motions`, `walk`
 //! and `ahead`: the explorer's terms of all 504 MH motions, its two-step look-ahead
 //! included) of the states along the two-step explorer's episodes, on one core, with the
-//! frontier of `configs/recipe-deadline.toml` (edges seen from in front, floor worth 0, deep
+//! frontier of `configs/experiments/recipe-deadline.toml` (edges seen from in front, floor worth 0, deep
 //! cells 0.05, the `sight` bands, near_worth 2 weighed by kind, learnt on FloorPlan1-27).
 //! They are most of an actor's work per step for the recipe's stopping configs. Prints
 //! `name: value unit` lines, the median of 5 passes. Uses the real kitchens (FloorPlan1-30,
