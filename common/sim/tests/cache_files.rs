@@ -170,3 +170,15 @@ fn concurrent_builders_of_one_cache_wait_for_each_other() {
     assert_eq!(c.scenes.len(), 2);
     assert!(!path.with_extension("partial").exists(), "no partial file is left");
 }
+
+/// Regression (a cache in a folder that does not exist cannot be built): `lock_build` created
+/// `<cache>.build-lock` before the cache's folder existed, so a fresh clone, which has no
+/// `runs/`, could not build the quick start's cache. The folders are made first now.
+#[test]
+fn a_cache_in_a_folder_that_does_not_exist_is_built() {
+    use essg_sim::sources::{ensure_built, SceneSource};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("runs").join("deeper").join("fresh.lmdb");
+    ensure_built(&path, &support::tiny_params(), &SceneSource::Procedural { count: 1 }, &|_| {}, None).expect("the folders are made");
+    assert_eq!(Cache::open(&path).unwrap().scenes.len(), 1);
+}

@@ -344,14 +344,29 @@ fn visible(a: VisibleArgs) -> Result<()> {
             writeln!(out, "{}", answer(&PoseQuery { scene: scene.clone(), x, z, rot, horizon: a.horizon })?)?;
         }
         (None, None, None, None) => {
+            // A stream: a line that cannot be answered gets an error object on its own output
+            // line (its line number and the reason) and the lines after it are still answered;
+            // the exit status says whether any failed.
+            let mut failed = 0usize;
             for (i, line) in std::io::stdin().lock().lines().enumerate() {
                 let line = line.context("reading standard input")?;
                 if line.trim().is_empty() {
                     continue;
                 }
-                let q: PoseQuery =
-                    serde_json::from_str(&line).with_context(|| format!("line {}: expected {{\"scene\",\"x\",\"z\",\"rot\"}}", i + 1))?;
-                writeln!(out, "{}", answer(&q)?)?;
+                let answered = serde_json::from_str::<PoseQuery>(&line)
+                    .map_err(|e| anyhow::anyhow!("expected {{\"scene\",\"x\",\"z\",\"rot\"}}: {e}"))
+                    .and_then(|q| answer(&q));
+                match answered {
+                    Ok(v) => writeln!(out, "{v}")?,
+                    Err(e) => {
+                        failed += 1;
+                        writeln!(out, "{}", serde_json::json!({"line": i + 1, "error": format!("{e:#}")}))?;
+                    }
+                }
+            }
+            out.flush()?;
+            if failed > 0 {
+                bail!("{failed} line(s) of standard input could not be answered (their error objects are in the output)");
             }
         }
         _ => bail!("give --scene, --x, --z and --rot together, or none of them to read JSON lines from standard input"),

@@ -57,6 +57,29 @@ fn build_inspect_verify_and_query() {
     assert!(out.status.success());
     assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 2);
 
+    // Regression (`visible` stopped the whole stream at the first pose off the lattice): a bad
+    // line gets an error object naming its line and reason, the good lines after it are still
+    // answered, and the exit status is nonzero.
+    let mut child = bin().arg("visible").arg(&cache).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(
+            b"{\"scene\":\"FloorPlan1\",\"x\":40,\"z\":40,\"rot\":0}\nnot json\n\n{\"scene\":\"FloorPlan1\",\"x\":-1.0,\"z\":1.0,\"rot\":270}\n",
+        )
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "a failed line makes the exit status nonzero");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 3, "one output line per non-empty input line: {lines:?}");
+    assert_eq!(lines[0]["line"], 1);
+    assert!(lines[0]["error"].as_str().unwrap().contains("outside the scene's free space"), "{lines:?}");
+    assert_eq!(lines[1]["line"], 2);
+    assert!(lines[1]["error"].as_str().unwrap().contains("expected"), "{lines:?}");
+    assert!(lines[2]["visible"].as_array().is_some_and(|v| !v.is_empty()), "the good line after the bad ones is answered");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("2 line(s)"));
+
     // A pose outside the scene's free space is refused, not answered with nothing.
     let out = bin().arg("visible").arg(&cache).args(["--scene", "FloorPlan1", "--x", "40", "--z", "40", "--rot", "0"]).output().unwrap();
     assert!(!out.status.success());

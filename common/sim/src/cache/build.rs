@@ -128,6 +128,10 @@ pub fn build_cache_with(
 pub fn lock_build(path: &Path) -> Result<std::fs::File, CacheError> {
     let file = path.with_extension("build-lock");
     let err = |what: &str, e: std::io::Error| CacheError::Open { file: file.clone(), message: format!("{what} the build lock: {e}") };
+    // A cache in a folder that does not exist yet (a fresh clone has no `runs/`): make it.
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| err(&format!("creating the folder {} for", dir.display()), e))?;
+    }
     let f = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&file).map_err(|e| err("creating", e))?;
     match f.try_lock() {
         Ok(()) => {}
