@@ -9,6 +9,7 @@ bash scripts/setup.sh
 source scripts/env.sh
 # One build for everything: `cargo test --no-run` builds every binary with the features the
 # tests resolve (a plain `cargo build` resolves fewer and scripts/test.sh would rebuild).
+mkdir -p runs
 cargo test --release --locked --workspace --no-run
 "$CARGO_TARGET_DIR/release/essg-eval" --action-space mh --episodes 10
 run="runs/quickstart-$(date +%Y%m%d-%H%M%S)"
