@@ -10,7 +10,7 @@ source scripts/env.sh
 # One build for everything: `cargo test --no-run` builds every binary with the features the
 # tests resolve (a plain `cargo build` resolves fewer and scripts/test.sh would rebuild).
 cargo test --release --locked --workspace --no-run
-"$CARGO_TARGET_DIR/release/essg-eval" --action-space mh --episodes 10
+"$CARGO_TARGET_DIR/release/essg-eval" --episodes 10
 run="runs/quickstart-$(date +%Y%m%d-%H%M%S)"
 "$CARGO_TARGET_DIR/release/essg-learner" --config configs/quickstart.toml --run-dir "$run" "$@"
 echo "run folder: $run (metrics.csv, TensorBoard events, checkpoints)"

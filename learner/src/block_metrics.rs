@@ -64,9 +64,6 @@ block_metrics! {
     teacher_agreement => "policy/teacher_agreement",
     /// Mean entropy of the teacher's target distributions: the imitation loss's floor.
     teacher_entropy => "policy/teacher_entropy",
-    /// 1 in a block of the teacher's own episodes (`[teacher] clone_blocks`: its Rollout
-    /// figures are the teacher's), 0 in the others; NaN without a teacher.
-    cloning => "Imitation/cloning",
     collect_seconds => "Block/collect_seconds",
     update_seconds => "Block/update_seconds",
     eval_node_recall => "Eval/node_recall",

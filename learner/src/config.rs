@@ -163,12 +163,6 @@ pub struct TeacherConfig {
     /// episode (and after it), the clock's rule (`policy::StopRule::at`), which the student's
     /// clock (`[env.ego] clock`) holds; absent (the default): no such label.
     pub stop_at: Option<u32>,
-    /// Behaviour cloning of the whole policy before the DAgger blocks: in the first
-    /// `clone_blocks` blocks the teacher acts itself (the envs run its own episodes) and the
-    /// update is the imitation alone, every head included, with the critic and the collision
-    /// head fitted to those episodes (`updates::clone_update`); PPO with the teacher's labels
-    /// on the policy's own states follows. 0: off.
-    pub clone_blocks: u64,
 }
 
 impl Default for TeacherConfig {
@@ -184,7 +178,6 @@ impl Default for TeacherConfig {
             stop: true,
             stop_below: None,
             stop_at: None,
-            clone_blocks: 0,
         }
     }
 }
@@ -204,19 +197,12 @@ impl TeacherConfig {
         essg_sim::policy::StopRule { below: self.stop_below.map(|t| t as f32), at: self.stop_at, ..Default::default() }
     }
 
-    /// Whether block `block` is one of the teacher's own (`clone_blocks`).
-    pub fn clones(&self, block: u64) -> bool {
-        self.enabled() && block < self.clone_blocks
-    }
-
-    /// The imitation coefficient of block `block` (0 when off): `coef` in the cloning
-    /// blocks, then falling linearly to `final_coef` over `decay_blocks`.
+    /// The imitation coefficient of block `block` (0 when off): `coef`, falling linearly
+    /// to `final_coef` over `decay_blocks`.
     pub fn coef_at(&self, block: u64) -> f64 {
         if !self.enabled() {
             return 0.0;
         }
-        // The decay counts the blocks after the cloning ones, which weigh the imitation `coef`.
-        let block = block.saturating_sub(self.clone_blocks);
         let f = if self.decay_blocks == 0 { 1.0 } else { (block as f64 / self.decay_blocks as f64).min(1.0) };
         self.coef + (self.final_coef - self.coef) * f
     }
@@ -253,21 +239,6 @@ impl TeacherConfig {
         if let Some(at) = self.stop_at.filter(|at| !(1..=1000).contains(at)) {
             return Err(ConfigError::invalid("teacher.stop_at", format!("{at}: use a step from 1 to 1000")));
         }
-        if self.clone_blocks > 0 && !self.enabled() {
-            return Err(ConfigError::invalid(
-                "teacher.clone_blocks",
-                "clones a teacher's episodes: set teacher.kind to oracle or explorer",
-            ));
-        }
-        if self.clone_blocks > 0 && self.coef <= 0.0 {
-            return Err(ConfigError::invalid(
-                "teacher.clone_blocks",
-                "the cloning blocks weigh the imitation by teacher.coef: set it above 0",
-            ));
-        }
-        if self.clone_blocks > 1_000_000 {
-            return Err(ConfigError::invalid("teacher.clone_blocks", "must be at most 1000000"));
-        }
         Ok(())
     }
 }
@@ -290,9 +261,6 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Greedy actions in evaluation instead of sampling.
     pub eval_deterministic: bool,
-    /// Sampling temperature of the held-out evaluation (beyond the paper; 1: the policy's
-    /// own distribution).
-    pub eval_temperature: f64,
     pub checkpoint_every: u64,
     /// Intra-op threads of libtorch (0: one per CPU this process may run on).
     pub threads: usize,
@@ -311,7 +279,6 @@ impl Default for TrainConfig {
             eval_every: 50,
             eval_episodes: 10,
             eval_deterministic: false,
-            eval_temperature: 1.0,
             checkpoint_every: 10,
             threads: 0,
         }
@@ -474,9 +441,6 @@ impl RunConfig {
         }
         if t.eval_episodes == 0 {
             return Err(inv("train.eval_episodes", "must be at least 1"));
-        }
-        if !(t.eval_temperature > 0.0 && t.eval_temperature <= 10.0) {
-            return Err(inv("train.eval_temperature", "must be in (0, 10]"));
         }
         let p = &self.ppo;
         for (k, v, lo, hi) in [

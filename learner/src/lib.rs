@@ -74,9 +74,6 @@ pub struct LearnerArgs {
     /// With --eval-only: argmax actions (`train.eval_deterministic`) instead of sampling.
     #[arg(long)]
     pub greedy: bool,
-    /// With --eval-only: the sampling temperature (`train.eval_temperature`).
-    #[arg(long)]
-    pub temperature: Option<f64>,
     /// With --eval-only: the most Node Recall the policy's own walks would give if each
     /// episode were ended by Stop where it pays, within this mean length (steps), and with
     /// every episode ended as this step (`essg_sim::stopping`).
@@ -479,11 +476,7 @@ impl Trainer {
             episodes,
             self.curriculum.stage(),
             seed,
-            rollout::Acting {
-                greedy: self.cfg.train.eval_deterministic,
-                temperature: self.cfg.train.eval_temperature as f32,
-                stop: self.cfg.stop.rule_stop(),
-            },
+            rollout::Acting { greedy: self.cfg.train.eval_deterministic, stop: self.cfg.stop.rule_stop() },
         )
         .map_err(anyhow::Error::msg)
     }
@@ -492,10 +485,8 @@ impl Trainer {
     pub fn train_block(&mut self) -> Result<(BlockMetrics, Vec<EpisodeStats>)> {
         let t0 = Instant::now();
         let stage = self.curriculum.stage();
-        let cloning = self.cfg.teacher.clones(self.block);
         let (blk, info) = match (&mut self.actor, &self.remote) {
             (Some(a), _) => {
-                a.driven = cloning;
                 let blk = a.collect(&self.net, &self.cache, self.cfg.train.rollout, stage).map_err(anyhow::Error::msg)?;
                 (blk, remote::BlockInfo { actors: 1, ..Default::default() })
             }
@@ -505,14 +496,6 @@ impl Trainer {
         let collect_secs = t0.elapsed().as_secs_f64();
         let needs = visual_needs(&self.net.cfg, &self.cache);
         let (base, stats) = match self.cfg.train.algorithm {
-            Algorithm::Ppo if cloning => {
-                let tc = self.cfg.teacher.coef_at(self.block);
-                (
-                    0.0,
-                    updates::clone_update(&self.net, &self.vs, &mut self.adam, &blk, &self.cache, needs, &self.cfg.ppo, tc)
-                        .map_err(anyhow::Error::msg)?,
-                )
-            }
             Algorithm::Ppo => {
                 let ec = self.curriculum.entropy_coef(self.cfg.ppo.entropy_coef);
                 let tc = self.cfg.teacher.coef_at(self.block);
@@ -536,9 +519,7 @@ impl Trainer {
         let steps = (blk.t * blk.b) as u64;
         self.env_steps += steps;
         self.full_block_steps.get_or_insert(steps);
-        // The curriculum judges the policy's episodes, not the teacher's of a cloning block.
-        let judged = if cloning { None } else { block_stats(&eps) };
-        if let Some(p) = self.curriculum.end_block(self.block, judged) {
+        if let Some(p) = self.curriculum.end_block(self.block, block_stats(&eps)) {
             eprintln!("curriculum: block {} promotes stage {} -> {} ({:?})", p.block, p.from, p.to, p.reason);
         }
         let secs = t0.elapsed().as_secs_f64();
@@ -579,7 +560,6 @@ impl Trainer {
             imitation_loss: stats.imitation_loss,
             teacher_agreement: stats.teacher_agreement,
             teacher_entropy: stats.teacher_entropy,
-            cloning: if self.cfg.teacher.enabled() { cloning as u8 as f64 } else { f64::NAN },
             collect_seconds: collect_secs,
             update_seconds: update_secs,
             ..BlockMetrics::default()
@@ -675,13 +655,6 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
         }
         cfg.train.eval_deterministic = true;
     }
-    if let Some(t) = a.temperature {
-        if !a.eval_only {
-            bail!("--temperature goes with --eval-only (for training runs set train.eval_temperature)");
-        }
-        cfg.train.eval_temperature = t;
-        cfg.validate()?;
-    }
     // One training learner per run folder, taken before anything in it is touched.
     let _lock = if a.eval_only {
         None
@@ -703,11 +676,7 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
             on = format!(" on training scenes {list}");
         }
         let firsts = t.evaluate_episodes(a.episodes, cfg.train.seed ^ 0xe7a1)?;
-        let mode = match (cfg.train.eval_deterministic, cfg.train.eval_temperature) {
-            (true, _) => " greedy".to_string(),
-            (false, x) if x != 1.0 => format!(" T={x}"),
-            _ => String::new(),
-        };
+        let mode = if cfg.train.eval_deterministic { " greedy" } else { "" };
         let label = format!("block {}{mode}{on}", t.block - 1);
         let bound = a.stop_bound.map(|b| essg_sim::stopping::report(&label, &firsts, b)).transpose().map_err(anyhow::Error::msg)?;
         if let Some(path) = &a.curves {
@@ -810,9 +779,8 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
             t.env_steps, m.steps_per_s, m.score, m.episode_return, m.episode_length, m.move_success, m.policy_loss, m.value_loss, m.entropy, m.approx_kl, m.stage
         );
         if m.teacher_agreement.is_finite() {
-            let whose = if m.cloning == 1.0 { " | the teacher's episodes (cloning)" } else { "" };
             println!(
-                "            | imitation {:.3} (floor {:.3}) | teacher agreement {:.3} | collect {:.2} s update {:.2} s{whose}",
+                "            | imitation {:.3} (floor {:.3}) | teacher agreement {:.3} | collect {:.2} s update {:.2} s",
                 m.imitation_loss, m.teacher_entropy, m.teacher_agreement, m.collect_seconds, m.update_seconds
             );
         }

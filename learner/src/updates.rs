@@ -10,12 +10,6 @@
 //! (bootstrapping it as if the episode went on taught the critic returns that never come).
 //! On an MH Stop step only the Stop head acted: the rotation and length heads' log-probs and
 //! entropies enter neither the PPO ratio, nor REINFORCE's gradient, nor the entropy bonus.
-//!
-//! Behaviour cloning of the whole policy (`[teacher] clone_blocks`, `clone_update`) runs
-//! PPO's epochs and minibatches over a block of the teacher's own episodes with the
-//! imitation's cross entropy over every head that acted in the teacher's action instead of
-//! the clipped surrogate and the entropy bonus (the actions are the teacher's, so there is
-//! no ratio to take); the critic and the collision head are fitted as in PPO.
 
 use crate::adam::Adam;
 use crate::config::{PpoConfig, ReinforceConfig};
@@ -234,43 +228,6 @@ pub fn ppo_update(
     entropy_coef: f64,
     teacher_coef: f64,
 ) -> Result<UpdateStats, TrainError> {
-    phase(net, vs, adam, blk, cache, needs, cfg, entropy_coef, teacher_coef, false)
-}
-
-/// Behaviour cloning of the whole policy on a block of the teacher's own episodes (the
-/// envs took the teacher's actions, `Actor::driven`): PPO's epochs and minibatches with
-/// `coef` times the cross entropy with the teacher's targets over every head that acted,
-/// the critic's and the collision head's losses as in PPO, and neither the clipped
-/// surrogate nor the entropy bonus. `teacher_agreement` is then the share of states where
-/// the policy's own draw (`Block::sampled`) was the teacher's action.
-#[allow(clippy::too_many_arguments)]
-pub fn clone_update(
-    net: &PolicyNet,
-    vs: &VarStore,
-    adam: &mut Adam,
-    blk: &Block,
-    cache: &Cache,
-    needs: VisualNeeds,
-    cfg: &PpoConfig,
-    coef: f64,
-) -> Result<UpdateStats, TrainError> {
-    phase(net, vs, adam, blk, cache, needs, cfg, 0.0, coef, true)
-}
-
-/// PPO's phase (`cloning = false`) or the behaviour cloning's (`true`, see `clone_update`).
-#[allow(clippy::too_many_arguments)]
-fn phase(
-    net: &PolicyNet,
-    vs: &VarStore,
-    adam: &mut Adam,
-    blk: &Block,
-    cache: &Cache,
-    needs: VisualNeeds,
-    cfg: &PpoConfig,
-    entropy_coef: f64,
-    teacher_coef: f64,
-    cloning: bool,
-) -> Result<UpdateStats, TrainError> {
     let dev = net.device;
     let heads = net.space.head_sizes().len() as i64;
     let all: Vec<usize> = (0..blk.b).collect();
@@ -293,14 +250,9 @@ fn phase(
     let width: usize = widths.iter().sum();
     let taught =
         blk.teacher.len() == blk.actions.len() && !blk.teacher.is_empty() && blk.teacher_targets.len() == blk.teacher.len() * width;
-    if cloning && !taught {
-        return Err(TrainError::from("behaviour cloning: the block holds no teacher labels"));
-    }
     if taught {
-        // In a cloning block the actions are the teacher's: compare the policy's own draws.
-        let own = if cloning && blk.sampled.len() == blk.teacher.len() { &blk.sampled } else { &blk.actions };
         stats.teacher_agreement =
-            own.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
+            blk.actions.iter().zip(&blk.teacher).filter(|(a, t)| same_action(**a, **t)).count() as f64 / blk.actions.len() as f64;
         stats.teacher_entropy = target_entropy(&blk.teacher, &blk.teacher_targets, &widths, net.per_rotation());
     }
     let groups: Vec<Vec<usize>> =
@@ -326,7 +278,7 @@ fn phase(
             let log_ratio = &logp - &old_lp;
             let ratio = log_ratio.exp();
             let approx_kl = ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]);
-            if !cloning && epoch > 0 && approx_kl > cfg.kl_stop_factor * cfg.target_kl {
+            if epoch > 0 && approx_kl > cfg.kl_stop_factor * cfg.target_kl {
                 stats.approx_kl = approx_kl;
                 break 'epochs;
             }
@@ -338,11 +290,7 @@ fn phase(
             let value_loss = (v - &r).pow_tensor_scalar(2).maximum(&(v_clipped - &r).pow_tensor_scalar(2)).mean(Kind::Float) * 0.5;
             let entropy = ent.mean(Kind::Float);
             let (coll, acc) = collision_terms(&out, &rp.gather_bool(&blk.translation, dev), &rp.gather_bool(&blk.collided, dev));
-            let mut loss: Tensor = if cloning {
-                &value_loss * cfg.value_coef + &coll * cfg.collision_coef
-            } else {
-                &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef
-            };
+            let mut loss: Tensor = &policy_loss + &value_loss * cfg.value_coef - &entropy * entropy_coef + &coll * cfg.collision_coef;
             if taught && teacher_coef > 0.0 {
                 let t_acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.teacher[k]).collect::<Vec<_>>()))
                     .view([-1, heads])
@@ -357,7 +305,7 @@ fn phase(
             Adam::zero_grad(vs);
             loss.backward();
             stats.grad_norm = adam.step(vs, cfg.max_grad_norm);
-            stats.policy_loss = if cloning { f64::NAN } else { policy_loss.double_value(&[]) };
+            stats.policy_loss = policy_loss.double_value(&[]);
             stats.value_loss = value_loss.double_value(&[]);
             stats.entropy = entropy.double_value(&[]);
             stats.approx_kl = approx_kl;

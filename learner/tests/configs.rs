@@ -77,12 +77,9 @@ fn bad_run_configs_name_the_key_and_reason() {
     let cases = [
         ("[ppo]\nclip = 3.0\n", "ppo.clip"),
         ("[train]\nenvs = 0\n", "train.envs"),
-        ("[train]\neval_temperature = 0.0\n", "train.eval_temperature"),
         ("[teacher]\nkind = \"explorer\"\nfrontier = 2.0\n", "teacher.frontier"),
         ("[teacher]\nkind = \"sage\"\n", "teacher.kind"),
         ("[env]\naction_space = \"sh16\"\n[teacher]\nstop = false\n", "teacher.stop"),
-        ("[teacher]\nclone_blocks = 5\n", "teacher.clone_blocks"),
-        ("[teacher]\nkind = \"oracle\"\ncoef = 0.0\nclone_blocks = 5\n", "teacher.clone_blocks"),
         ("[imitation]\nkeep = \"heads\"\n", "imitation.keep"),
         ("[ppo]\nstop_entropy = -1.0\n", "ppo.stop_entropy"),
         ("[env]\naction_space = \"sh16\"\n[ppo]\nstop_entropy = 0.0\n", "ppo.stop_entropy"),
@@ -93,9 +90,13 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("preset = \"huge\"\n", "preset"),
         ("[train]\nlearning_rate = 1.0\n", "learning_rate"),
         ("[data]\neval_scenes = \"9-1\"\n", "data.eval_scenes"),
-        ("[env.ego]\nprior_scenes = \"1-28\"\n", "`env.ego.prior_scenes`: FloorPlan28 is an evaluation scene"),
-        ("[env.ego]\nsight_scenes = \"29\"\n", "`env.ego.sight_scenes`: FloorPlan29 is an evaluation scene"),
-        ("[env.ego]\nsight_scenes = \"1-\"\n", "ego.sight_scenes"),
+        ("[env.ego]\nnear_scenes = \"1-28\"\n", "`env.ego.near_scenes`: FloorPlan28 is an evaluation scene"),
+        // Options removed as measured no gain (issue 36): refused as unknown keys.
+        ("[env.ego]\nprior_scenes = \"1-18\"\n", "unknown field `prior_scenes`"),
+        ("[env.ego]\nsight_scenes = \"1-18\"\n", "unknown field `sight_scenes`"),
+        ("[net]\nmotion_norm = true\n", "unknown field `motion_norm`"),
+        ("[teacher]\nclone_blocks = 5\n", "unknown field `clone_blocks`"),
+        ("[train]\neval_temperature = 0.5\n", "unknown field `eval_temperature`"),
         ("[env.reward]\nrho = nan\n", "reward.rho"),
         ("[distributed]\nrun_id = \"a/b\"\n", "run id \"a/b\": use 1-64 characters"),
         ("[distributed]\nmin_actors = 0\n", "distributed.min_actors"),
@@ -177,20 +178,13 @@ fn the_evaluation_s_stop_rule_is_read_and_checked() {
     assert!(toml::from_str::<RunConfig>("[stop]\nrule = \"explorer\"\nbelw = 0.01\n").is_err(), "an unknown key is refused");
 }
 
-/// With `clone_blocks`, the cloning blocks weigh the imitation `coef` and its decay to
-/// `final_coef` counts the blocks after them.
+/// The imitation coefficient falls linearly from `coef` to `final_coef` over `decay_blocks`
+/// blocks, and is 0 without a teacher.
 #[test]
-fn the_imitation_decay_starts_after_the_cloning_blocks() {
-    let t = essg_learner::config::TeacherConfig {
-        kind: "oracle".into(),
-        coef: 10.0,
-        final_coef: 1.0,
-        decay_blocks: 90,
-        clone_blocks: 20,
-        ..Default::default()
-    };
-    assert!(t.clones(0) && t.clones(19) && !t.clones(20));
-    assert_eq!((t.coef_at(0), t.coef_at(20), t.coef_at(65), t.coef_at(110), t.coef_at(500)), (10.0, 10.0, 5.5, 1.0, 1.0));
-    let off = essg_learner::config::TeacherConfig { clone_blocks: 0, ..t.clone() };
-    assert_eq!((off.coef_at(45), off.clones(0)), (5.5, false));
+fn the_imitation_coefficient_decays_to_its_final_value() {
+    let t =
+        essg_learner::config::TeacherConfig { kind: "oracle".into(), coef: 10.0, final_coef: 1.0, decay_blocks: 90, ..Default::default() };
+    assert_eq!((t.coef_at(0), t.coef_at(45), t.coef_at(90), t.coef_at(500)), (10.0, 5.5, 1.0, 1.0));
+    let off = essg_learner::config::TeacherConfig { kind: "none".into(), ..t.clone() };
+    assert_eq!(off.coef_at(45), 0.0);
 }

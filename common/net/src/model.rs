@@ -271,8 +271,7 @@ impl PolicyNet {
             motion: (c.motion_inputs > 0).then(|| {
                 let q = p / "motion";
                 let per = c.motion_inputs / MOTIONS as i64;
-                let k = per * if c.motion_norm { 2 } else { 1 };
-                let stop = nn::linear(&q / "stop", k, 2, Default::default());
+                let stop = nn::linear(&q / "stop", per, 2, Default::default());
                 // Near zero at first: the Stop prior holds.
                 tch::no_grad(|| {
                     let _ = stop.ws.shallow_clone().f_mul_scalar_(0.01).expect("scale");
@@ -280,7 +279,7 @@ impl PolicyNet {
                         let _ = b.shallow_clone().zero_();
                     }
                 });
-                let weights = nn::linear(&q / "weights", c.core_hidden, k, Default::default());
+                let weights = nn::linear(&q / "weights", c.core_hidden, per, Default::default());
                 if c.motion_prior > 0.0 {
                     // The weights' bias starts at the explorer's weighting of the raw inputs.
                     let w: Vec<f32> = explorer_weights(per as usize).iter().map(|&x| x * c.motion_prior as f32).collect();
@@ -291,7 +290,7 @@ impl PolicyNet {
                         }
                     });
                 }
-                MotionScorer { mlp: Mlp2::new(&(&q / "mlp"), k, SCORER_HIDDEN, 1), weights, stop }
+                MotionScorer { mlp: Mlp2::new(&(&q / "mlp"), per, SCORER_HIDDEN, 1), weights, stop }
             }),
             stag: Mlp2::new(&(p / "stagnation"), 3, c.stagnation_hidden, c.stagnation_dim),
             graphs: c.use_graphs.then(|| (GraphEncoder::new(&(p / "lssg"), c), GraphEncoder::new(&(p / "gssg"), c))),
@@ -421,7 +420,6 @@ impl PolicyNet {
         let z = self.post_norm.forward(&self.post.forward(y)).relu();
         let mut logits: Vec<Tensor> = self.heads.iter().map(|hd| hd.forward(&z)).collect();
         if let (Some(ms), Some(f)) = (&self.motion, &enc.motions) {
-            let f = &if self.cfg.motion_norm { relative_to_best(f) } else { f.shallow_clone() };
             // Joint logits J[r, l] = length head + motion score; the rotation head adds the
             // log-sum over lengths, so p(r) p(l | r) is softmax(rotation head + J) jointly.
             let score =
@@ -439,15 +437,6 @@ impl PolicyNet {
         };
         Outputs { logits, value, collision, per_rotation: self.per_rotation() }
     }
-}
-
-/// Per-motion inputs `[M, 504, k]` beside themselves relative to the state's other motions
-/// (`net.motion_norm`): `(x - max) / (max - min + 0.001)` per input, `[M, 504, 2k]`.
-fn relative_to_best(f: &Tensor) -> Tensor {
-    let hi = f.amax([1i64].as_slice(), true);
-    let lo = f.amin([1i64].as_slice(), true);
-    let rel = (f - &hi) / ((&hi - lo) + 1e-3);
-    Tensor::cat(&[f.shallow_clone(), rel], -1)
 }
 
 /// Log-softmax over the admissible entries (`mask` true); inadmissible entries get -inf.
@@ -469,31 +458,6 @@ pub fn parameter_count(vs: &nn::VarStore) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// `net.motion_norm`: each input beside its place between the state's best and worst
-    /// motion, the same whatever the state's scale of gains.
-    #[test]
-    fn relative_inputs_put_the_best_motion_at_0_and_the_worst_at_minus_1() {
-        // Two states of three motions, two inputs: a gain, and an input equal everywhere.
-        let f = Tensor::from_slice(&[0.2f32, 1.0, 0.5, 1.0, 0.0, 1.0, 0.02, 0.0, 0.05, 0.0, 0.0, 0.0]).view([2, 3, 2]);
-        let r = relative_to_best(&f);
-        assert_eq!(r.size(), [2, 3, 4]);
-        let v: Vec<f32> = r.flatten(0, -1).try_into().unwrap();
-        // The raw inputs come first, unchanged.
-        assert_eq!(v[0..2], [0.2, 1.0]);
-        // State 0: gains 0.2, 0.5, 0 -> -0.6, 0, -1 (within the 0.001 guard).
-        let rel0 = [v[2], v[6], v[10]];
-        for (x, want) in rel0.iter().zip([-0.3 / 0.501, 0.0, -0.5 / 0.501]) {
-            assert!((x - want).abs() < 1e-5, "{rel0:?}");
-        }
-        // An input equal over the motions is 0 for all of them.
-        assert!([v[3], v[7], v[11]].iter().all(|x| x.abs() < 1e-6));
-        // State 1 holds gains a tenth of state 0's: nearly the same relative values.
-        let rel1 = [v[14], v[18], v[22]];
-        for (a, b) in rel0.iter().zip(&rel1) {
-            assert!((a - b).abs() < 0.03, "{rel0:?} {rel1:?}");
-        }
-    }
 
     /// The motion scorer's MLP in pieces of `SCORER_ROWS` states gives every state the
     /// scores and the weights the gradients of the whole batch in one piece.

@@ -75,9 +75,6 @@ pub struct Block {
     /// The teacher's target distribution of each head in each state, the heads' classes
     /// side by side (`ActionSpace::head_sizes`), empty without a teacher.
     pub teacher_targets: Vec<f32>,
-    /// In a block the teacher drove (`Actor::driven`: `actions` are the teacher's), the
-    /// policy's own draw in each state; empty otherwise.
-    pub sampled: Vec<Action>,
 }
 
 /// Identity of a chunk on the wire.
@@ -189,7 +186,6 @@ impl Block {
             behaviour_logp: false,
             teacher: Vec::new(),
             teacher_targets: Vec::new(),
-            sampled: Vec::new(),
         };
         for s in 0..t {
             for c in chunks {
@@ -257,16 +253,8 @@ pub struct Actor {
     device: Device,
     /// Take the most probable action instead of sampling (evaluation).
     pub greedy: bool,
-    /// Sampling temperature (evaluation; 1: the policy's own distribution, the log-probs
-    /// it records are the policy's at any temperature).
-    pub temperature: f32,
     /// Labels every visited state with the oracle's action (`[teacher]`).
     pub teacher: Option<Teacher>,
-    /// The envs take the teacher's actions instead of the policy's draws (behaviour cloning
-    /// on the teacher's own episodes, `[teacher] clone_blocks`); the block records the
-    /// teacher's actions, NaN log-probabilities (they are not the policy's draws) and the
-    /// draws themselves in `Block::sampled`. Needs `teacher`.
-    pub driven: bool,
 }
 
 /// The oracle planner as a teacher: one oracle per env (their kinematic tables shared),
@@ -454,9 +442,7 @@ impl Actor {
             needs,
             device: net.device,
             greedy: false,
-            temperature: 1.0,
             teacher: None,
-            driven: false,
         }
     }
 
@@ -529,19 +515,6 @@ impl Actor {
                 let mut pick = row.iter().rposition(|x| x.is_finite()).unwrap_or(0);
                 if self.greedy {
                     pick = (0..k).filter(|&j| row[j].is_finite()).max_by(|&a, &b| row[a].total_cmp(&row[b])).unwrap_or(pick);
-                } else if self.temperature != 1.0 {
-                    // p_j proportional to exp(log p_j / T), over the admissible classes.
-                    let top = row.iter().copied().filter(|x| x.is_finite()).fold(f32::NEG_INFINITY, f32::max);
-                    let w: Vec<f32> = row.iter().map(|&x| if x.is_finite() { ((x - top) / self.temperature).exp() } else { 0.0 }).collect();
-                    let u: f32 = self.rng.gen::<f32>() * w.iter().sum::<f32>();
-                    let mut acc = 0.0;
-                    for (j, &wj) in w.iter().enumerate() {
-                        acc += wj;
-                        if u < acc && wj > 0.0 {
-                            pick = j;
-                            break;
-                        }
-                    }
                 } else {
                     let u: f32 = self.rng.gen();
                     let mut acc = 0.0;
@@ -647,21 +620,13 @@ impl Actor {
             behaviour_logp: false,
             teacher: Vec::new(),
             teacher_targets: Vec::new(),
-            sampled: Vec::new(),
         };
-        if self.driven && self.teacher.is_none() {
-            return Err(NetError::Inputs("a teacher-driven block needs a teacher ([teacher] kind)".into()));
-        }
         let all: Vec<usize> = (0..b).collect();
         for step in 0..t {
-            let Decision { obs: o, worth, starts, mut actions, mut logp, values } = self.decide(net, cache, &masks, &all)?;
+            let Decision { obs: o, worth, starts, actions, logp, values } = self.decide(net, cache, &masks, &all)?;
             blk.starts.extend(starts);
             if let Some(teacher) = &mut self.teacher {
                 let (acts, targets) = teacher.label(&self.envs, &worth, stage);
-                if self.driven {
-                    blk.sampled.extend(std::mem::replace(&mut actions, acts.clone()));
-                    logp.fill(f32::NAN);
-                }
                 blk.teacher.extend(acts);
                 blk.teacher_targets.extend(targets);
             }
@@ -764,17 +729,16 @@ impl Actor {
 
 pub use essg_sim::eval::FirstEpisode;
 
-/// How a learned policy acts in evaluation: argmax actions, or sampled at a temperature,
-/// and whether the explorer's Stop rule ends its episodes beside its own Stop head.
+/// How a learned policy acts in evaluation: argmax actions or sampled ones, and whether
+/// the explorer's Stop rule ends its episodes beside its own Stop head.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Acting {
     pub greedy: bool,
-    pub temperature: f32,
     pub stop: Option<RuleStop>,
 }
 
 impl Acting {
-    pub const SAMPLED: Acting = Acting { greedy: false, temperature: 1.0, stop: None };
+    pub const SAMPLED: Acting = Acting { greedy: false, stop: None };
 }
 
 /// The explorer's Stop rule on a policy's own episode (`essg_sim::rulestop`).
@@ -809,7 +773,6 @@ impl<'a> LearnedBatch<'a> {
     ) -> LearnedBatch<'a> {
         let mut actor = Actor::with_envs(world, essg_sim::eval::batch_envs(world, scene, n, stage, seed), seed, net, needs);
         actor.greedy = acting.greedy;
-        actor.temperature = acting.temperature;
         let stoppers = match acting.stop {
             Some(r) => {
                 let tables = world.reach_tables(world.cfg.action_space, stage);

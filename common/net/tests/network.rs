@@ -148,24 +148,22 @@ fn mh_stop_head_starts_at_its_prior() {
     assert!(early(worst) < 0.15 && early(essg_sim::netconfig::STOP_PRIOR as f32) > 0.6, "P(Stop before the budget) {:.3}", early(worst));
 }
 
-/// The evaluation's sampling temperature: near 0 it takes the most probable action (as
-/// greedy does); at 1 it samples the policy's own distribution, so a fresh policy over the
-/// MH heads differs from its argmax almost everywhere.
+/// Greedy evaluation takes the most probable action; sampled evaluation draws from the
+/// policy's own distribution, so a fresh policy over the MH heads differs from its argmax
+/// almost everywhere, from the same start poses.
 #[test]
-fn sampling_temperature_goes_from_the_policy_to_its_argmax() {
+fn sampled_acting_draws_from_the_policy_and_greedy_takes_its_argmax() {
     use essg_net::rollout::{first_episodes, Acting};
     let (_vs, netw, world, needs) = fresh_mh_policy(5, 6);
     let run = |acting: Acting| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 11, acting).unwrap();
     let greedy = run(Acting { greedy: true, ..Acting::SAMPLED });
-    let cold = run(Acting { temperature: 1e-4, ..Acting::SAMPLED });
     let warm = run(Acting::SAMPLED);
     assert_eq!(greedy.len(), 8);
-    for (g, c) in greedy.iter().zip(&cold) {
-        assert_eq!(g.start, c.start, "the same start poses");
-        assert_eq!(g.actions[0], c.actions[0], "at T -> 0 the first action is the argmax");
+    for (g, w) in greedy.iter().zip(&warm) {
+        assert_eq!(g.start, w.start, "the same start poses");
     }
     let same = greedy.iter().zip(&warm).filter(|(g, w)| g.actions[0] == w.actions[0]).count();
-    assert!(same < 4, "at T = 1 the first actions are sampled ({same} of 8 equal the argmax)");
+    assert!(same < 4, "sampled, the first actions are drawn ({same} of 8 equal the argmax)");
 }
 
 /// A learned policy runs in the same evaluation loop as the reference policies: with the

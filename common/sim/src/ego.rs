@@ -88,18 +88,6 @@ pub struct EgoConfig {
     /// view its drawers need. `false` (the default): each view shows its share of what is
     /// still unshown, independently of the others (an option beyond the paper).
     pub sight_nested: bool,
-    /// The scenes whose labels the object prior is learned from (`prior`, a scene list as
-    /// `data.train_scenes` takes; empty, the default: no prior, the hand-set worths of
-    /// `floor_worth`, `deep_worth` and 1 for an edge cell). With a prior every unseen cell of
-    /// the frontier is worth what the prior's kitchens keep in cells of its shape (an option
-    /// beyond the paper).
-    pub prior_scenes: String,
-    /// The scenes whose labels the sight model is learned from (`prior::SightModel`, a scene
-    /// list; empty, the default: views show the cone of `view_distance` with the facing rule
-    /// and the `sight` bands). With a model every view shows each cell of its range with the
-    /// share of its objects that views at that distance, angle and facing discover in those
-    /// scenes (an option beyond the paper).
-    pub sight_scenes: String,
     /// What each object the episode has seen adds to the worth of the unseen cells within
     /// `near_cells` of its box centre, as a share of their own worth (`frontier::Shown::note`):
     /// kitchens keep their objects together (counters of drawers, rows of knobs, shelves), so
@@ -109,7 +97,7 @@ pub struct EgoConfig {
     /// The Chebyshev radius, in cells, of `near_worth` around a seen object's cell.
     pub near_cells: u32,
     /// The scenes whose labels weigh `near_worth` by the seen object's kind
-    /// (`prior::NearPrior`, a scene list; empty, the default: every kind weighs 1). A kind
+    /// (`prior::NearPrior`, a scene list as `data.train_scenes` takes; empty, the default: every kind weighs 1). A kind
     /// weighs what its objects have around them in those scenes: the mean number of
     /// ground-truth nodes within `near_cells` of one of them, over the mean of all objects
     /// (stove knobs and drawers come in rows, a fridge or a light switch stands alone).
@@ -137,8 +125,6 @@ impl Default for EgoConfig {
             deep_worth: crate::frontier::DEEP_VALUE,
             sight: Vec::new(),
             sight_nested: false,
-            prior_scenes: String::new(),
-            sight_scenes: String::new(),
             near_worth: 0.0,
             near_cells: 1,
             near_scenes: String::new(),
@@ -187,18 +173,14 @@ impl EgoConfig {
         if self.sight.len() > 16 {
             return Err(ConfigError::invalid("ego.sight", format!("{} bands: use at most 16", self.sight.len())));
         }
-        if self.sight_nested && self.sight.is_empty() && self.sight_scenes.trim().is_empty() {
-            return Err(ConfigError::invalid("ego.sight_nested", "nests what views show of a cell: needs `sight` bands or `sight_scenes`"));
+        if self.sight_nested && self.sight.is_empty() {
+            return Err(ConfigError::invalid("ego.sight_nested", "nests what views show of a cell: needs `sight` bands"));
         }
         if let Some(p) = self.sight.iter().find(|p| !(**p > 0.0 && **p <= 1.0)) {
             return Err(ConfigError::invalid("ego.sight", format!("{p}: each band's share lies in (0, 1]")));
         }
-        for (key, list) in
-            [("ego.prior_scenes", &self.prior_scenes), ("ego.sight_scenes", &self.sight_scenes), ("ego.near_scenes", &self.near_scenes)]
-        {
-            if !list.trim().is_empty() {
-                crate::sources::parse_scene_list(list).map_err(|e| ConfigError::invalid(key, e.0))?;
-            }
+        if !self.near_scenes.trim().is_empty() {
+            crate::sources::parse_scene_list(&self.near_scenes).map_err(|e| ConfigError::invalid("ego.near_scenes", e.0))?;
         }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
             return Err(ConfigError::invalid(
@@ -209,28 +191,15 @@ impl EgoConfig {
         Ok(())
     }
 
-    /// The scenes the object prior is learned from (empty: no prior).
-    pub fn prior_scene_names(&self) -> Vec<String> {
-        scene_names(&self.prior_scenes)
-    }
-
-    /// The scenes the sight model is learned from (empty: no model).
-    pub fn sight_scene_names(&self) -> Vec<String> {
-        scene_names(&self.sight_scenes)
-    }
-
     /// The scenes the kinds' near weights are learned from (empty: every kind weighs 1).
     pub fn near_scene_names(&self) -> Vec<String> {
         scene_names(&self.near_scenes)
     }
 
-    /// The first of `evaluated` whose labels the frontier reads (the prior's, the sight
-    /// model's or the near weights'), with the key that names it: what a run or an
-    /// evaluation must refuse.
+    /// The first of `evaluated` whose labels the frontier reads (the near weights'), with the
+    /// key that names it: what a run or an evaluation must refuse.
     pub fn label_leak(&self, evaluated: &[String]) -> Option<(&'static str, String)> {
-        [("prior_scenes", self.prior_scene_names()), ("sight_scenes", self.sight_scene_names()), ("near_scenes", self.near_scene_names())]
-            .into_iter()
-            .find_map(|(key, names)| names.into_iter().find(|n| evaluated.contains(n)).map(|n| (key, n)))
+        self.near_scene_names().into_iter().find(|n| evaluated.contains(n)).map(|n| ("near_scenes", n))
     }
 
     /// Length of the egocentric vector of a step (0 when off).

@@ -168,10 +168,6 @@ pub struct World {
     /// Per scene: its frontier grid (the explorer's and the per-motion inputs' cells), for
     /// the egocentric map's cell and view distance.
     pub views: Vec<crate::frontier::SceneView>,
-    /// The object prior the views' worths were read from (`[env.ego] prior_scenes`).
-    pub prior: Option<crate::prior::ObjectPrior>,
-    /// The sight model the views show cells by (`[env.ego] sight_scenes`).
-    pub sight: Option<crate::prior::SightModel>,
     /// The kinds' weights of what seen objects add around them (`[env.ego] near_scenes`).
     pub near: Option<crate::prior::NearPrior>,
 }
@@ -185,24 +181,12 @@ impl World {
         let mut views: Vec<crate::frontier::SceneView> = scenes.iter().map(|s| crate::frontier::SceneView::new(s, &cfg.ego)).collect();
         // The scenes a label-fitted part of the frontier learns from (`None`: none named).
         let fit_on = |names: Vec<String>, key: &str| scene_indices(&scenes, &names, key).map(|on| Some(on).filter(|on| !on.is_empty()));
-        let prior = fit_on(cfg.ego.prior_scene_names(), "ego.prior_scenes")?.map(|on| {
-            let prior = crate::prior::ObjectPrior::fit(on.iter().map(|&i| (&scenes[i], &views[i])));
-            views.iter_mut().for_each(|v| v.apply_prior(&prior));
-            prior
-        });
-        let sight = fit_on(cfg.ego.sight_scene_names(), "ego.sight_scenes")?.map(|on| {
-            let model = crate::prior::SightModel::fit(on.iter().map(|&i| (&scenes[i], &views[i])), &cfg.graph);
-            for (s, v) in scenes.iter().zip(views.iter_mut()) {
-                v.apply_sight(s, &model);
-            }
-            model
-        });
         let near = fit_on(cfg.ego.near_scene_names(), "ego.near_scenes")?.map(|on| {
             let near = crate::prior::NearPrior::fit(on.iter().map(|&i| (&scenes[i], &views[i])), cfg.ego.near_cells as i32);
             views.iter_mut().for_each(|v| v.apply_near(&near));
             near
         });
-        Ok(Arc::new(World { cfg, scenes, reach, views, prior, sight, near }))
+        Ok(Arc::new(World { cfg, scenes, reach, views, near }))
     }
 
     /// The kinematic tables of `space` at curriculum `stage`, shared by everyone who asks.

@@ -32,15 +32,11 @@
 //! 1 % are discovered at once (one view within about 1.5 m lifts most objects above tau), so
 //! Node Recall is the fraction of objects that a view has shown, and a view that shows floor
 //! shows nothing to find. With `floor_worth = 0` and `deep_worth = 0.05` (chosen on
-//! FloorPlan1-27, 10 episodes each, `essg-eval --max-steps N --frontier-floor F
-//! --frontier-deep D`) the explorer reached Node Recall 0.885 after 25 steps and 0.943 after
+//! FloorPlan1-27, 10 episodes each, `essg-eval --config F` with `[env] max_steps` and
+//! `[env.ego] floor_worth`, `deep_worth`) the explorer reached Node Recall 0.885 after 25 steps and 0.943 after
 //! 40 there, against 0.862 and 0.928 with the defaults; held out (FloorPlan28-30, 30
 //! episodes each) 0.867 and 0.912 against 0.816 and 0.913: the objects are found sooner, not
 //! more of them in the end (README, "The frontier's worths").
-//!
-//! With `[env.ego] prior_scenes` every cell's worth is learnt instead, per shape bin, from
-//! the ground-truth nodes of those scenes, and with `sight_scenes` what a view shows of each
-//! cell too (`prior`; measured, neither carries over to the held-out kitchens).
 //!
 //! With `[env.ego] sight_nested` the `sight` bands nest (`Shown`): a view from a band shows
 //! what a nearer band shows and more, so a cell keeps the largest share any view has shown
@@ -84,12 +80,8 @@ const NORMAL_CELLS: i32 = 3;
 pub struct SceneView {
     cell: f32,
     /// Per heading: the cell offsets a view from a cell's centre covers, each with the
-    /// share of what the cell holds that the view shows (its distance's `sight` band), and
-    /// with a sight model its band there (`prior::sight_band`).
-    cones: Vec<Vec<((i32, i32), f32, u16)>>,
-    /// The sight model's share per band and facing (`prior::SightModel`); empty: the cone,
-    /// the facing rule and the `sight` bands.
-    learned: Vec<f32>,
+    /// share of what the cell holds that the view shows (its distance's `sight` band).
+    cones: Vec<Vec<((i32, i32), f32)>>,
     /// Grid origin (cell indices) and size.
     origin: (i32, i32),
     size: (i32, i32),
@@ -97,8 +89,6 @@ pub struct SceneView {
     value: Vec<f32>,
     /// Per cell: the outward normal of an edge cell, `None` for floor and deep cells.
     normal: Vec<Option<(f32, f32)>>,
-    /// Per cell: its shape bin (`prior::bins`), what the object prior's worth is read by.
-    bin: Vec<u8>,
     /// `[env.ego] near_worth` and `near_cells`: what a seen object adds to the worth of the
     /// cells around its own (`Shown::note`; 0: nothing).
     near: (f32, i32),
@@ -187,12 +177,10 @@ impl SceneView {
         let mut v = SceneView {
             cell,
             cones: view_cones(s, cell, view, &cfg.sight),
-            learned: Vec::new(),
             origin: lo,
             size,
             value: Vec::new(),
             normal: Vec::new(),
-            bin: Vec::new(),
             near: (cfg.near_worth, cfg.near_cells as i32),
             near_kinds: Vec::new(),
             nested: cfg.sight_nested,
@@ -207,7 +195,6 @@ impl SceneView {
             }
         }
         let is_floor = |a: i32, b: i32| a >= 0 && b >= 0 && a < size.0 && b < size.1 && floor[(a * size.1 + b) as usize];
-        v.bin = crate::prior::bins(size, &floor);
         v.value = vec![cfg.deep_worth; n];
         v.normal = vec![None; n];
         for a in 0..size.0 {
@@ -217,8 +204,8 @@ impl SceneView {
                     v.value[k] = cfg.floor_worth;
                     continue;
                 }
-                // Within EDGE_CELLS of the floor (the bin's class).
-                if crate::prior::class(v.bin[k]) != 1 {
+                // Within EDGE_CELLS (Chebyshev) of the floor.
+                if !(-EDGE_CELLS..=EDGE_CELLS).any(|da| (-EDGE_CELLS..=EDGE_CELLS).any(|db| is_floor(a + da, b + db))) {
                     continue;
                 }
                 // Toward the floor around it, nearer cells weighing more (1 / d).
@@ -260,16 +247,6 @@ impl SceneView {
     /// The cell size, metres.
     pub fn cell(&self) -> f32 {
         self.cell
-    }
-
-    /// Views show what the sight model says (`prior::SightModel`): every cell within its
-    /// range and sector, with the learned share of its band and facing, in place of the
-    /// cone, the facing rule and the `sight` bands.
-    pub fn apply_sight(&mut self, s: &EnvScene, model: &crate::prior::SightModel) {
-        self.cones = cones(s, self.cell, crate::prior::SIGHT_RANGE, |deg, dx, dz| crate::prior::sight_band(deg, dx, dz).map(|b| (1.0, b)));
-        self.learned = model.shares().to_vec();
-        self.table = std::sync::OnceLock::new();
-        self.reachable = std::sync::OnceLock::new();
     }
 
     /// What a seen object adds around it weighed by its kind (`prior::NearPrior`) instead
@@ -323,25 +300,12 @@ impl SceneView {
     }
 
     /// Each ground-truth node of `s` whose box centre lies on the grid, with its cell (the
-    /// labels the object prior, the sight model and `apply_labels` read).
+    /// labels `apply_labels` reads).
     pub fn node_cells<'a>(&'a self, s: &'a EnvScene) -> impl Iterator<Item = (u32, usize)> + 'a {
         s.gt_nodes.iter().filter_map(move |&o| {
             let c = s.objects[o as usize].1;
             self.cell_at(c[0], c[2]).map(|k| (o, k))
         })
-    }
-
-    /// The shape bin of cell `k` (`prior::bins`).
-    pub fn bin(&self, k: usize) -> u8 {
-        self.bin[k]
-    }
-
-    /// Every cell's worth read from the object prior by its bin, instead of the hand-set
-    /// worths of its class.
-    pub fn apply_prior(&mut self, prior: &crate::prior::ObjectPrior) {
-        for (v, &b) in self.value.iter_mut().zip(&self.bin) {
-            *v = prior.worth(b);
-        }
     }
 
     /// The size of the cone of heading `h` (its cells, on the grid or not).
@@ -371,12 +335,8 @@ impl SceneView {
     fn sights_counted<'a>(&'a self, s: &EnvScene, pos: u32, h: u16) -> impl Iterator<Item = (usize, f32)> + 'a {
         let (x, z) = s.space.position_xz(pos);
         let (i, j) = cell_key(self.cell, x, z);
-        self.cones[h as usize].iter().filter_map(move |&((di, dj), share, band)| {
+        self.cones[h as usize].iter().filter_map(move |&((di, dj), share)| {
             let k = self.index((i + di, j + dj))?;
-            if !self.learned.is_empty() {
-                let facing = crate::prior::facing_band(self.normal[k], di, dj);
-                return Some((k, self.learned[band as usize * crate::prior::FACINGS + facing]));
-            }
             match self.normal[k] {
                 None => Some((k, share)),
                 Some((nx, nz)) => {
@@ -598,24 +558,19 @@ pub fn sight_share(sight: &[f32], view: f32, d: f32) -> f32 {
     sight[band]
 }
 
-/// Per heading of the scene: the cell offsets a view from a cell's centre covers, with the
-/// share it shows of each (`sight_share`).
-fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i32, i32), f32, u16)>> {
-    cones(s, cell, view, |deg, dx, dz| in_view(deg, dx, dz, view).then(|| (sight_share(sight, view, (dx * dx + dz * dz).sqrt()), u16::MAX)))
-}
-
-/// Per heading of the scene: the cell offsets within `reach` metres that `keep` (given the
-/// heading in degrees and the offset in metres) admits, with the share and band it gives.
-fn cones(s: &EnvScene, cell: f32, reach: f32, keep: impl Fn(f32, f32, f32) -> Option<(f32, u16)>) -> Vec<Vec<((i32, i32), f32, u16)>> {
-    let r = (reach / cell).ceil() as i32;
+/// Per heading of the scene: the cell offsets a view from a cell's centre covers (`in_view`
+/// within `view` metres), with the share it shows of each (`sight_share`).
+fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i32, i32), f32)>> {
+    let r = (view / cell).ceil() as i32;
     (0..s.space.headings)
         .map(|h| {
             let deg = s.space.heading_deg(h);
             let mut v = Vec::new();
             for di in -r..=r {
                 for dj in -r..=r {
-                    if let Some((share, band)) = keep(deg, di as f32 * cell, dj as f32 * cell) {
-                        v.push(((di, dj), share, band));
+                    let (dx, dz) = (di as f32 * cell, dj as f32 * cell);
+                    if in_view(deg, dx, dz, view) {
+                        v.push(((di, dj), sight_share(sight, view, (dx * dx + dz * dz).sqrt())));
                     }
                 }
             }
@@ -633,8 +588,8 @@ mod tests {
     use std::sync::Arc;
 
     /// The table of each pose's view gives the cells and shares the cone, the grid's bounds
-    /// and the facing rule give, in the same order, for the `sight` bands and for a learnt
-    /// sight model (which replaces the cones after the grid is built); and along the
+    /// and the facing rule give, in the same order, for the `sight` bands, alone and with
+    /// the kinds' near weights; and along the
     /// explorer's episodes the worth of a view summed from the kept products is the one
     /// counted from the memory's shares and worths, to the last bit, also for a memory
     /// restored from its stored form (which has no kept products until its next view).
@@ -650,7 +605,7 @@ mod tests {
             near_cells: 2,
             ..EgoConfig::default()
         };
-        let learnt = EgoConfig { sight_scenes: "2".into(), near_scenes: "2".into(), ..bands.clone() };
+        let learnt = EgoConfig { near_scenes: "2".into(), ..bands.clone() };
         for ego in [bands, learnt] {
             let (_dir, w) =
                 crate::test_world::real_kitchens(&[2, 28], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });

@@ -24,7 +24,6 @@ pub mod freespace;
 pub mod frontier;
 pub mod geom;
 pub mod graph;
-pub mod imagine;
 pub mod kinematics;
 pub mod labels;
 pub mod netconfig;

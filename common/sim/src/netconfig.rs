@@ -106,11 +106,6 @@ pub struct NetConfig {
     pub use_graphs: bool,
     /// The MH length head (`independent`, the paper's, or `per_rotation`).
     pub length_head: LengthHead,
-    /// With the per-motion inputs: the motion scorer also reads each input relative to the
-    /// state's other motions, `(x - max) / (max - min + 0.001)` over the 504 (0 for the best
-    /// motion, -1 for the worst), so that a difference in gain of a hundredth between two
-    /// motions is as plain as one of a whole tau (an option beyond the paper).
-    pub motion_norm: bool,
     /// With the per-motion inputs: the motion scorer's weights of its inputs start at this
     /// multiple of the one-step explorer's (`affordance::explorer_weights`), so that a fresh
     /// policy draws its motions from `softmax(motion_prior * explorer score)` instead of
@@ -155,7 +150,6 @@ impl NetConfig {
             use_rgb: true,
             use_graphs: true,
             length_head: LengthHead::Independent,
-            motion_norm: false,
             motion_prior: 0.0,
         }
     }
@@ -189,7 +183,6 @@ impl NetConfig {
             use_rgb: true,
             use_graphs: true,
             length_head: LengthHead::Independent,
-            motion_norm: false,
             motion_prior: 0.0,
         }
     }
@@ -261,9 +254,6 @@ impl NetConfig {
                 ));
             }
         }
-        if self.motion_norm && self.motion_inputs == 0 {
-            return Err(ConfigError::invalid("net.motion_norm", "normalises the per-motion inputs: needs [env.ego] motions = true"));
-        }
         if !(self.motion_prior.is_finite() && (0.0..=1e4).contains(&self.motion_prior)) {
             return Err(ConfigError::invalid("net.motion_prior", "must be between 0 and 10000"));
         }
@@ -321,8 +311,6 @@ mod tests {
         let motions = NetConfig { ego_inputs: 487 + n, motion_inputs: n, ..lean.clone() };
         assert_eq!(motions.validate().unwrap_err().key(), "net.length_head");
         NetConfig { length_head: LengthHead::PerRotation, ..motions.clone() }.validate().unwrap();
-        NetConfig { length_head: LengthHead::PerRotation, motion_norm: true, ..motions.clone() }.validate().unwrap();
-        assert_eq!(NetConfig { motion_norm: true, ..lean.clone() }.validate().unwrap_err().key(), "net.motion_norm");
         NetConfig { length_head: LengthHead::PerRotation, motion_prior: 100.0, ..motions.clone() }.validate().unwrap();
         assert_eq!(NetConfig { motion_prior: 100.0, ..lean.clone() }.validate().unwrap_err().key(), "net.motion_prior");
         for bad in [-1.0, f64::NAN, 1e5] {

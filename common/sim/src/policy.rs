@@ -22,14 +22,12 @@
 //! walks to the best known gain or unseen territory per distance, and stops when no reachable
 //! pose adds either.
 //! The walk's target and its ranking of the motions (`walk_target`, `walk_keys`) are shared
-//! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`). With roll-outs
-//! (`with_rollout`, `essg-eval --rollout`) the explorer chooses among its best motions by
-//! imagined continuations of its own greedy choice (`imagine`; measured, no gain). With a
-//! Stop rule (`StopRule`, `with_stop`, `essg-eval --explorer-stop*`, `[teacher] stop_below`,
-//! `stop_at`) it stops where its best motion scores below a threshold, unless its walk still
-//! offers a gain per move or its edges still hold worth, or as a given step: rules of what it
-//! has observed (measured: none comes within 0.015 of a Stop that knew the future; README,
-//! "The explorer's Stop rules, and the clock's").
+//! with the per-motion inputs' walk (`affordance`, `[env.ego] walk`). With a Stop rule
+//! (`StopRule`, `with_stop`, `[teacher] stop_below`, `stop_at`, `[stop]`) it stops where its
+//! best motion scores below a threshold, unless its walk still offers a gain per move or its
+//! edges still hold worth, or as a given step: rules of what it has observed (measured: none
+//! comes within 0.015 of a Stop that knew the future; README, "The explorer's Stop rules,
+//! and the clock's").
 //!
 //! Before, the walk used 8-neighbour lattice distances and broke ties by the heading error
 //! to the target, so where no move along the target's heading shortened the lattice
@@ -42,7 +40,6 @@ use crate::coverage::{Coverage, Reach, ReachTables};
 use crate::env::{Env, EnvScene};
 use crate::error::ConfigError;
 use crate::frontier::Shown;
-use crate::imagine::Rollout;
 use crate::kinematics;
 use rand::Rng;
 use std::sync::Arc;
@@ -68,9 +65,6 @@ pub const WORTH: f32 = 1e-4;
 pub struct PlannerOpts {
     pub frontier: f32,
     pub lookahead: bool,
-    /// The explorer's imagined roll-outs of its best motions (`imagine`; `None`: the
-    /// two-step score decides).
-    pub rollout: Option<Rollout>,
     /// The explorer's own Stop (`StopRule::default()`: it walks on while any reachable pose
     /// adds anything, so in practice to the budget).
     pub stop: StopRule,
@@ -78,7 +72,7 @@ pub struct PlannerOpts {
 
 impl Default for PlannerOpts {
     fn default() -> Self {
-        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true, rollout: None, stop: StopRule::default() }
+        PlannerOpts { frontier: EXPLORER_FRONTIER, lookahead: true, stop: StopRule::default() }
     }
 }
 
@@ -86,10 +80,9 @@ impl Default for PlannerOpts {
 /// lower by `(steps / RISE_PIVOT)^rise`, after, higher): the issue's mean episode length.
 pub const RISE_PIVOT: f32 = 25.0;
 
-/// The explorer's own Stop, rules of what it has observed (`essg-eval --explorer-stop`,
-/// `--explorer-stop-rate`, `--explorer-stop-rise`, `--explorer-stop-left`,
-/// `--explorer-stop-at`; `[teacher] stop_below`, `stop_at`). The default stops never; the
-/// oracle keeps its own Stop whatever the rule.
+/// The explorer's own Stop, rules of what it has observed (`[stop] rule = "explorer"` with
+/// `below`, `rate`, `rise`, `left`, `at`; `[teacher] stop_below`, `stop_at`). The default
+/// stops never; the oracle keeps its own Stop whatever the rule.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StopRule {
     /// Stop where the best motion's two-step score is below this (gains toward tau plus the
@@ -114,7 +107,7 @@ impl StopRule {
 
     /// Refuses exceptions without the threshold they are exceptions to, and thresholds that
     /// are not positive and finite; `key` names the option of each field ("below", "rate",
-    /// "rise", "left", "at"), as `--explorer-stop-rate` or `teacher.stop_rate`.
+    /// "rise", "left", "at"), as `stop.rate`.
     pub fn validate(&self, key: impl Fn(&str) -> String) -> Result<(), ConfigError> {
         let positive = |v: Option<f32>, field: &str| match v {
             Some(x) if !(x.is_finite() && x > 0.0) => Err(ConfigError::invalid(key(field), format!("{x}: must be positive and finite"))),
@@ -160,10 +153,7 @@ impl Reference {
             "random" => Reference::Random { space, motions: space.motions(stage), rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed) },
             "oracle" => Reference::Planner(Box::new(Oracle::planner(Arc::clone(tables), None).with_lookahead(opts.lookahead))),
             "explorer" => Reference::Planner(Box::new(
-                Oracle::planner(Arc::clone(tables), Some(opts.frontier))
-                    .with_lookahead(opts.lookahead)
-                    .with_rollout(opts.rollout)
-                    .with_stop(opts.stop),
+                Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_stop(opts.stop),
             )),
             other => {
                 return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", "))))
@@ -212,8 +202,6 @@ pub struct Oracle {
     explore: Option<Frontier>,
     /// Whether a motion is scored with the best second step after it (else by its own gain).
     lookahead: bool,
-    /// The explorer's roll-outs of its best motions (`imagine`), `None`: the best score decides.
-    rollout: Option<Rollout>,
     /// The explorer's own Stop (the default: it walks on).
     stop: StopRule,
     /// The best motion's two-step score of the last `act` (`None`: no motion scored).
@@ -260,7 +248,6 @@ impl Oracle {
             last_scores: Vec::new(),
             explore: None,
             lookahead: true,
-            rollout: None,
             stop: StopRule::default(),
             last_best: None,
         }
@@ -284,13 +271,6 @@ impl Oracle {
     /// second step after it.
     pub fn with_lookahead(mut self, on: bool) -> Oracle {
         self.lookahead = on;
-        self
-    }
-
-    /// The same planner, the explorer choosing among its best motions by imagined roll-outs
-    /// (`imagine`; `None`, the default: by the score). The oracle does not roll out.
-    pub fn with_rollout(mut self, rollout: Option<Rollout>) -> Oracle {
-        self.rollout = rollout;
         self
     }
 
@@ -502,11 +482,6 @@ impl Oracle {
                 best = Some((score, a));
             }
         }
-        if let (Some(r), Some(f), Some((b, _))) = (self.rollout, &self.explore, best) {
-            if b > WORTH {
-                best = Some((b, self.rolled_out(env, s, &reach, &look, &r, &f.seen, f.weight, left)));
-            }
-        }
         self.motions = motions;
         self.look = look;
         self.last_best = best.map(|b| b.0);
@@ -569,47 +544,6 @@ impl Oracle {
             }
         }
         true
-    }
-
-    /// Of the best `r.candidates` motions of `last_scores` (distinct end poses), the one
-    /// whose imagined roll-out (`imagine::value`, at most `left` views) is worth most; ties
-    /// keep the order of the scores.
-    #[allow(clippy::too_many_arguments)]
-    fn rolled_out(
-        &self,
-        env: &Env,
-        s: &EnvScene,
-        reach: &Reach,
-        look: &[Action],
-        r: &Rollout,
-        shown: &Shown,
-        weight: f32,
-        left: u32,
-    ) -> Action {
-        let (pos, h) = (env.position(), env.heading());
-        let mut order: Vec<usize> = (0..self.last_scores.len()).collect();
-        // A stable sort: equal scores keep their order.
-        order.sort_by(|&i, &j| self.last_scores[j].1.total_cmp(&self.last_scores[i].1));
-        let mut poses: Vec<(u32, u16)> = Vec::with_capacity(r.candidates);
-        let mut best: Option<(f32, Action)> = None;
-        for i in order {
-            let (a, _, col) = self.last_scores[i];
-            let Some((p1, h1, _)) = Self::motion(env, s, reach, pos, h, a) else { continue };
-            if poses.contains(&(p1, h1)) {
-                continue;
-            }
-            poses.push((p1, h1));
-            let v = crate::imagine::value(env, s, reach, look, shown, weight, (p1, h1), col, r.discount, r.horizon.min(left.max(1)), |o| {
-                self.counts(env, o)
-            });
-            if best.map_or(true, |(b, _)| v > b) {
-                best = Some((v, a));
-            }
-            if poses.len() == r.candidates {
-                break;
-            }
-        }
-        best.map_or(self.last_scores[0].0, |b| b.1)
     }
 
     /// Walks towards the pose with the best gain per distance (in moves); `None` when no

@@ -140,7 +140,7 @@ pub struct TrajArgs {
     #[arg(long)]
     pub policy: Option<String>,
     /// Draw episodes of this run folder's latest checkpoint instead of a reference policy:
-    /// its `config.toml` gives the cache, environment and network (the --cache, --action-space,
+    /// its `config.toml` gives the cache, environment and network (the --cache, --config,
     /// --stage ... options are not used), the checkpoint the weights and curriculum stage.
     #[arg(long, value_name = "RUN_DIR")]
     pub run: Option<PathBuf>,
@@ -189,8 +189,9 @@ pub fn run(c: PlotCommand) -> Result<()> {
             }
             if let Some(pols) = &a.reference {
                 let (world, _cache, scenes) = a.world.open()?;
+                let opts = a.world.planner_opts()?;
                 for p in pols.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-                    let eps = crate::evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, Default::default())?;
+                    let eps = crate::evaluate(&world, &scenes, p, a.world.stage, a.episodes, a.world.seed, opts)?;
                     let row = TableRow::from_episodes(&format!("{p} ({})", world.cfg.action_space.name()), &eps);
                     points.push(ScatterPoint { group: row.label.clone(), text: row.label.clone(), row });
                 }
@@ -209,7 +210,7 @@ pub fn run(c: PlotCommand) -> Result<()> {
                 Some(n) => world.scene_index(n).with_context(|| format!("scene {n} is not in the cache"))?,
                 None => scenes[0],
             };
-            let trajs = crate::traj::reference(&world, scene, policy, a.world.stage, a.episodes, a.world.seed)?;
+            let trajs = crate::traj::reference(&world, scene, policy, a.world.stage, a.episodes, a.world.seed, a.world.planner_opts()?)?;
             let title = format!("{} — {} ({})", world.scenes[scene].name, policy, world.cfg.action_space.name());
             trajectories_svg(&cache, &world, scene, &trajs, &title, &a.out)?;
         }

@@ -101,9 +101,18 @@ fn record(env: &mut Env, policy: &mut dyn FnMut(&Env) -> Action) -> Result<Traje
 
 /// `episodes` episodes of a reference policy (`random`, `oracle`, `explorer`) on one scene,
 /// seeded as `essg-eval --heldout SCENE` seeds its first scene (same start poses and random
-/// actions), and as a learned policy's maps are: the same start poses.
-pub fn reference(world: &Arc<World>, scene: usize, policy: &str, stage: u8, episodes: usize, seed: u64) -> Result<Vec<Trajectory>> {
-    let mut batch = ReferenceBatch::new(world, scene, episodes, stage, seed, policy, Default::default())?;
+/// actions), and as a learned policy's maps are: the same start poses. `opts` say how the
+/// oracle and the explorer plan.
+pub fn reference(
+    world: &Arc<World>,
+    scene: usize,
+    policy: &str,
+    stage: u8,
+    episodes: usize,
+    seed: u64,
+    opts: essg_sim::policy::PlannerOpts,
+) -> Result<Vec<Trajectory>> {
+    let mut batch = ReferenceBatch::new(world, scene, episodes, stage, seed, policy, opts)?;
     let firsts = essg_sim::eval::first_episodes(&mut batch)?;
     replayed(world, scene, stage, &firsts)
 }
@@ -144,7 +153,7 @@ pub fn learned(
     greedy: bool,
     stop: Option<essg_net::rollout::RuleStop>,
 ) -> Result<Vec<Trajectory>> {
-    let acting = Acting { greedy, stop, ..Acting::SAMPLED };
+    let acting = Acting { greedy, stop };
     let firsts = first_episodes(world, cache, net, needs, scene, episodes, stage, seed, acting).map_err(anyhow::Error::msg)?;
     replayed(world, scene, stage, &firsts)
 }

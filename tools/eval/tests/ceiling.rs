@@ -1,5 +1,5 @@
-//! The bounds of `essg-eval` on a tiny procedural cache. `essg-eval ceiling` and
-//! `--max-steps`: the ceiling bounds the oracle, the oracle's episodes end by Stop under a
+//! The bounds of `essg-eval` on a tiny procedural cache. `essg-eval ceiling` and a step
+//! budget of `--config` (`[env] max_steps`): the ceiling bounds the oracle, the oracle's episodes end by Stop under a
 //! long budget, the text ends with the `ceiling_node_recall:` line and the JSON carries the
 //! same figure. `--stop-bound`: beside each policy's row the most Node Recall its own walks
 //! would give if each episode were ended by Stop where it pays within a mean length, never
@@ -22,6 +22,13 @@ fn tiny_cache(dir: &Path) -> PathBuf {
     params.image_size = 0;
     build_cache(&cache, &essg_sim::sources::procedural(&ProcgenConfig::default(), 4, 0), &params, &|_| {}).unwrap();
     cache
+}
+
+/// A run config in `dir` holding only `[env] max_steps = steps` (the rest its defaults).
+fn budget_config(dir: &Path, steps: u32) -> PathBuf {
+    let p = dir.join(format!("steps-{steps}.toml"));
+    std::fs::write(&p, format!("[env]\nmax_steps = {steps}\n")).unwrap();
+    p
 }
 
 #[test]
@@ -49,7 +56,13 @@ fn ceiling_bounds_the_oracle_and_ends_with_its_figure() {
     assert!(oracle[1]["node_recall"].as_f64().unwrap() >= oracle[0]["node_recall"].as_f64().unwrap() - 1e-9);
     assert_eq!(v["scenes"].as_array().unwrap().len(), 3, "the last three scenes are held out");
     // A long budget: the oracle's episodes end by Stop (the table's last column is the stop rate).
-    let long = bin().args(["--cache"]).arg(&cache).args(["--policy", "oracle", "--episodes", "3", "--max-steps", "300"]).output().unwrap();
+    let long = bin()
+        .args(["--cache"])
+        .arg(&cache)
+        .args(["--policy", "oracle", "--episodes", "3", "--config"])
+        .arg(budget_config(d.path(), 300))
+        .output()
+        .unwrap();
     assert!(long.status.success());
     let row = String::from_utf8(long.stdout).unwrap();
     let row = row.lines().last().unwrap().to_string();
@@ -58,7 +71,8 @@ fn ceiling_bounds_the_oracle_and_ends_with_its_figure() {
     assert!(cols[cols.len() - 5].parse::<f64>().unwrap() < 150.0, "episode length {row}");
     // Bad input is refused.
     assert!(!bin().args(["ceiling", "--cache"]).arg(&cache).args(["--budgets", "x"]).output().unwrap().status.success());
-    assert!(!bin().args(["--cache"]).arg(&cache).args(["--max-steps", "0"]).output().unwrap().status.success());
+    let zero = bin().args(["--cache"]).arg(&cache).arg("--config").arg(budget_config(d.path(), 0)).output().unwrap();
+    assert!(!zero.status.success() && String::from_utf8_lossy(&zero.stderr).contains("env.max_steps"));
 }
 
 #[test]

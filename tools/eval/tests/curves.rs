@@ -15,11 +15,14 @@ fn the_curves_hold_every_episode_s_recall_and_the_explorer_s_signals() {
     params.image_size = 0;
     build_cache(&cache, &essg_sim::sources::procedural(&ProcgenConfig::default(), 4, 0), &params, &|_| {}).unwrap();
     let curves = d.path().join("curves.jsonl");
+    let config = d.path().join("budget.toml");
+    std::fs::write(&config, "[env]\nmax_steps = 12\n").unwrap();
     let run = |extra: &[&str]| {
         Command::new(env!("CARGO_BIN_EXE_essg-eval"))
             .arg("--cache")
             .arg(&cache)
-            .args(["--policy", "explorer", "--episodes", "3", "--max-steps", "12", "--json", "--stop-bound", "6"])
+            .args(["--policy", "explorer", "--episodes", "3", "--json", "--stop-bound", "6", "--config"])
+            .arg(&config)
             .args(extra)
             .output()
             .unwrap()

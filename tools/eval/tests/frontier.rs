@@ -1,14 +1,15 @@
-//! The explorer's learned frontier from the command line on a tiny procedural cache:
-//! `--frontier-prior` and `--frontier-sight-from` learn from the scenes named, say what the
-//! prior learned, and refuse a held-out scene (its labels would be read by what is evaluated
-//! on it); `--frontier-labels` is the diagnostic explorer told where the objects are;
-//! `--frontier-near` and `--frontier-near-cells` are checked as their config keys are,
-//! `--frontier-near-from` learns the kinds' weights from the scenes named (and refuses a
-//! held-out one), `--rollout` parses its three numbers and refuses ones out of range.
+//! The explorer's frontier and planner from `--config FILE` on a tiny procedural cache: the
+//! run config's `[env.ego]` frontier (near_worth, near_cells, near_scenes: the kinds' weights
+//! learnt from the scenes named, which must not be held out) is checked as the learner checks
+//! it; its explorer Stop (`[teacher]`, or `[stop]` with rule = "explorer") ends the explorer's
+//! episodes; keys removed from the config are refused as unknown, as are the flags that
+//! mirrored config keys; `--frontier-labels` is the diagnostic explorer told where the
+//! objects are.
 
 use essg_sim::cache::{build_cache, CacheParams};
 use essg_sim::procgen::ProcgenConfig;
-use std::process::Command;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_essg-eval"))
@@ -20,74 +21,82 @@ fn node_recall(out: &str) -> f64 {
     row.split_whitespace().nth(3).unwrap_or_else(|| panic!("{row:?}")).parse().unwrap()
 }
 
+/// The mean episode length of the table's last row.
+fn episode_length(out: &str) -> f64 {
+    let row = out.lines().last().unwrap();
+    let cols: Vec<&str> = row.split_whitespace().collect();
+    cols[cols.len() - 5].parse().unwrap_or_else(|_| panic!("{row:?}"))
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
 #[test]
-fn the_learned_frontier_reads_only_the_scenes_it_is_given() {
+fn the_explorer_reads_its_frontier_and_its_stop_from_the_config() {
     let d = tempfile::tempdir().unwrap();
     let cache = d.path().join("tiny.lmdb");
     let mut params = CacheParams::small();
     params.image_size = 0;
     build_cache(&cache, &essg_sim::sources::procedural(&ProcgenConfig::default(), 4, 0), &params, &|_| {}).unwrap();
-    let run = |extra: &[&str]| {
+    let mut n = 0;
+    // A complete small run config: `[env] max_steps = 15` and `extra`.
+    let mut config = |extra: &str| -> PathBuf {
+        n += 1;
+        let p = d.path().join(format!("c{n}.toml"));
+        std::fs::write(&p, format!("[env]\nmax_steps = 15\n{extra}")).unwrap();
+        p
+    };
+    let run = |config: &Path, extra: &[&str]| {
         bin()
             .args(["--cache"])
             .arg(&cache)
-            .args(["--policy", "explorer", "--episodes", "2", "--max-steps", "15"])
+            .args(["--policy", "explorer", "--episodes", "2", "--config"])
+            .arg(config)
             .args(extra)
             .output()
             .unwrap()
     };
-    // The last three scenes are held out: Proc0000 is the only one left to learn from.
-    let learned = run(&["--frontier-prior", "Proc0000", "--frontier-sight-from", "Proc0000"]);
-    assert!(learned.status.success(), "{}", String::from_utf8_lossy(&learned.stderr));
-    let out = String::from_utf8(learned.stdout).unwrap();
-    let line = out.lines().find(|l| l.starts_with("object prior from Proc0000")).unwrap_or_else(|| panic!("{out}"));
-    assert!(line.contains("an edge cell") && line.contains("nodes"), "{line}");
-    assert!(out.lines().any(|l| l.starts_with("sight model from Proc0000") && l.contains("in front")), "{out}");
-    let nr = node_recall(&out);
-    assert!((0.0..=1.0).contains(&nr) && nr > 0.0, "{out}");
-    let told = run(&["--frontier-labels"]);
-    assert!(told.status.success(), "{}", String::from_utf8_lossy(&told.stderr));
-    assert!(node_recall(&String::from_utf8(told.stdout).unwrap()) > 0.0);
-    for flag in ["--frontier-prior", "--frontier-sight-from"] {
-        let refused = run(&[flag, "Proc0000,Proc0002"]);
-        assert!(!refused.status.success());
-        let err = String::from_utf8_lossy(&refused.stderr);
-        assert!(err.contains("Proc0002 is a held-out scene"), "{flag}: {err}");
-    }
-    let missing = run(&["--frontier-prior", "Proc0099"]);
-    assert!(!missing.status.success());
-    assert!(String::from_utf8_lossy(&missing.stderr).contains("Proc0099 is not in the cache"));
-    assert!(!run(&["--frontier-prior", "Proc0000", "--frontier-labels"]).status.success(), "a told explorer learns nothing");
-    // What seen objects add to the frontier: an explorer setting, checked like the config's.
-    let near = run(&["--frontier-near", "2", "--frontier-near-cells", "2"]);
-    assert!(near.status.success(), "{}", String::from_utf8_lossy(&near.stderr));
-    assert!((0.0..=1.0).contains(&node_recall(&String::from_utf8(near.stdout).unwrap())));
-    let kinds = run(&["--frontier-near", "2", "--frontier-near-from", "Proc0000"]);
-    assert!(kinds.status.success(), "{}", String::from_utf8_lossy(&kinds.stderr));
+    let plain = config("");
+    let base = run(&plain, &[]);
+    assert!(base.status.success(), "{}", stderr(&base));
+    let base = String::from_utf8(base.stdout).unwrap();
+    assert!((0.0..=1.0).contains(&node_recall(&base)) && node_recall(&base) > 0.0, "{base}");
+    assert!(episode_length(&base) > 3.0, "{base}");
+    // What seen objects add to the frontier, weighed by kinds learnt on Proc0000 (the last
+    // three scenes are held out).
+    let kinds = run(&config("[env.ego]\nnear_worth = 2.0\nnear_cells = 2\nnear_scenes = \"Proc0000\"\n"), &[]);
+    assert!(kinds.status.success(), "{}", stderr(&kinds));
     let out = String::from_utf8(kinds.stdout).unwrap();
     let line = out.lines().find(|l| l.starts_with("near weights from Proc0000")).unwrap_or_else(|| panic!("{out}"));
     assert!(line.contains("objects") && line.contains("least") && line.contains("most"), "{line}");
     assert!((0.0..=1.0).contains(&node_recall(&out)));
-    let refused = run(&["--frontier-near", "2", "--frontier-near-from", "Proc0000,Proc0003"]);
-    assert!(!refused.status.success());
-    assert!(
-        String::from_utf8_lossy(&refused.stderr).contains("--frontier-near-from: Proc0003 is a held-out scene"),
-        "{}",
-        String::from_utf8_lossy(&refused.stderr)
-    );
-    let rolled = run(&["--rollout", "4,5,0.8"]);
-    assert!(rolled.status.success(), "{}", String::from_utf8_lossy(&rolled.stderr));
-    assert!(node_recall(&String::from_utf8(rolled.stdout).unwrap()) > 0.0);
-    for (bad, says) in [("0,5,0.8", "candidates"), ("4,5", "CANDIDATES,HORIZON,DISCOUNT"), ("4,5,2", "discount")] {
-        let refused = run(&["--rollout", bad]);
-        assert!(!refused.status.success());
-        let err = String::from_utf8_lossy(&refused.stderr);
-        assert!(err.contains("--rollout") && err.contains(says), "{bad}: {err}");
+    let leak = run(&config("[env.ego]\nnear_worth = 2.0\nnear_scenes = \"Proc0000,Proc0003\"\n"), &[]);
+    assert!(!leak.status.success());
+    assert!(stderr(&leak).contains("env.ego.near_scenes: Proc0003 is a held-out scene"), "{}", stderr(&leak));
+    let missing = run(&config("[env.ego]\nnear_worth = 2.0\nnear_scenes = \"Proc0099\"\n"), &[]);
+    assert!(!missing.status.success() && stderr(&missing).contains("Proc0099 is not in the cache"), "{}", stderr(&missing));
+    for (bad, key) in [("near_worth = 101.0", "ego.near_worth"), ("near_cells = 9", "ego.near_cells")] {
+        let refused = run(&config(&format!("[env.ego]\n{bad}\n")), &[]);
+        assert!(!refused.status.success() && stderr(&refused).contains(key), "{bad}: {}", stderr(&refused));
     }
-    for (flag, bad) in [("--frontier-near", "101"), ("--frontier-near-cells", "9")] {
-        let refused = run(&[flag, bad]);
-        assert!(!refused.status.success());
-        let key = if flag == "--frontier-near" { "ego.near_worth" } else { "ego.near_cells" };
-        assert!(String::from_utf8_lossy(&refused.stderr).contains(key), "{flag} {bad}: {}", String::from_utf8_lossy(&refused.stderr));
+    // The explorer's Stop: the teacher's clock, and the evaluation's rule of `[stop]`.
+    for stop in ["[teacher]\nkind = \"explorer\"\nstop_at = 3\n", "[stop]\nrule = \"explorer\"\nat = 3\n"] {
+        let stopped = run(&config(stop), &[]);
+        assert!(stopped.status.success(), "{stop}: {}", stderr(&stopped));
+        let out = String::from_utf8(stopped.stdout).unwrap();
+        assert!(episode_length(&out) <= 3.0, "{stop}: {out}");
     }
+    // Removed options: unknown keys of the config, unknown flags of the command.
+    for removed in ["[env.ego]\nprior_scenes = \"Proc0000\"\n", "[env.ego]\nsight_scenes = \"Proc0000\"\n"] {
+        let refused = run(&config(removed), &[]);
+        assert!(!refused.status.success() && stderr(&refused).contains("unknown field"), "{removed}: {}", stderr(&refused));
+    }
+    for flag in [&["--frontier-near", "2"][..], &["--rollout", "4,5,0.8"], &["--explorer-stop", "0.01"], &["--max-steps", "15"]] {
+        let refused = run(&plain, flag);
+        assert!(!refused.status.success() && stderr(&refused).contains("unexpected argument"), "{flag:?}: {}", stderr(&refused));
+    }
+    let told = run(&plain, &["--frontier-labels"]);
+    assert!(told.status.success(), "{}", stderr(&told));
+    assert!(node_recall(&String::from_utf8(told.stdout).unwrap()) > 0.0);
 }

@@ -232,7 +232,7 @@ fn trajectories_svg_draws_paths_headings_and_objects() {
                 .open()
                 .unwrap();
         let s = world.scene_index("Proc0001").unwrap();
-        let trajs = essg_eval::traj::reference(&world, s, policy, 4, 2, 5).unwrap();
+        let trajs = essg_eval::traj::reference(&world, s, policy, 4, 2, 5, Default::default()).unwrap();
         let poses: usize = trajs.iter().map(|t| t.poses.len()).sum();
         assert_eq!(svg.count("polyline", true), 2);
         assert_eq!(svg.count("polygon", true), poses);
