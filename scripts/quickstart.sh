@@ -11,7 +11,7 @@ source scripts/env.sh
 # tests resolve (a plain `cargo build` resolves fewer and scripts/test.sh would rebuild).
 mkdir -p runs
 cargo test --release --locked --workspace --no-run
-"$CARGO_TARGET_DIR/release/essg-eval" --action-space mh --episodes 10
+"$CARGO_TARGET_DIR/release/essg-eval" --episodes 10
 run="runs/quickstart-$(date +%Y%m%d-%H%M%S)"
 "$CARGO_TARGET_DIR/release/essg-learner" --config configs/quickstart.toml --run-dir "$run" "$@"
 echo "run folder: $run (metrics.csv, TensorBoard events, checkpoints)"
