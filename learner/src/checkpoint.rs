@@ -87,8 +87,13 @@ pub fn save(
     stored::write_card(&tmp, card)?;
     stored::write_manifest(&tmp)?;
     let fin = dir.join(&name);
-    let _ = std::fs::remove_dir_all(&fin);
-    std::fs::rename(&tmp, &fin).map_err(|e| io(&fin, e))?;
+    if fin.exists() {
+        // A checkpoint of the same block (the final or SIGTERM one after a periodic one): the
+        // new one takes its place without an instant at which neither is there.
+        replace_dir(&tmp, &fin)?;
+    } else {
+        std::fs::rename(&tmp, &fin).map_err(|e| io(&fin, e))?;
+    }
     let latest_tmp = dir.join(".LATEST.tmp");
     std::fs::write(&latest_tmp, &name).map_err(|e| io(&latest_tmp, e))?;
     std::fs::rename(&latest_tmp, dir.join("LATEST")).map_err(|e| io(&dir, e))?;
@@ -101,6 +106,31 @@ pub fn save(
         }
     }
     Ok(fin)
+}
+
+/// Puts the complete folder `new` in the place of the folder `old`. Linux swaps the two
+/// atomically (renameat2 with RENAME_EXCHANGE), then the old one is removed; where the
+/// filesystem cannot, the old one is moved aside first, and a kill before `new` is renamed
+/// leaves `new` complete under its temporary name, which `stored::latest_intact` recovers.
+fn replace_dir(new: &Path, old: &Path) -> Result<(), TrainError> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::ffi::OsStrExt;
+        let c = |p: &Path| std::ffi::CString::new(p.as_os_str().as_bytes()).map_err(|e| io(p, e));
+        let (a, b) = (c(new)?, c(old)?);
+        // SAFETY: two NUL-terminated paths that outlive the call.
+        let r = unsafe { libc::renameat2(libc::AT_FDCWD, a.as_ptr(), libc::AT_FDCWD, b.as_ptr(), libc::RENAME_EXCHANGE) };
+        if r == 0 {
+            let _ = std::fs::remove_dir_all(new);
+            return Ok(());
+        }
+    }
+    let aside = old.with_file_name(format!(".{}.old", old.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint")));
+    let _ = std::fs::remove_dir_all(&aside);
+    std::fs::rename(old, &aside).map_err(|e| io(old, e))?;
+    std::fs::rename(new, old).map_err(|e| io(old, e))?;
+    let _ = std::fs::remove_dir_all(&aside);
+    Ok(())
 }
 
 /// Reads the latest checkpoint of a run that verifies (see the module header); `warn` is

@@ -543,8 +543,19 @@ impl RunConfig {
         if self.data.image_size.is_some_and(|s| s > 1024) {
             return Err(inv("data.image_size", "must be at most 1024 pixels"));
         }
-        essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r.0))?;
+        let train_scenes = essg_sim::sources::parse_scene_list(&self.data.train_scenes).map_err(|r| inv("data.train_scenes", &r.0))?;
         let eval_scenes = essg_sim::sources::parse_scene_list(&self.data.eval_scenes).map_err(|r| inv("data.eval_scenes", &r.0))?;
+        // Held out means not trained on: a scene in both lists would make the held-out
+        // figures training figures.
+        if let Some(both) = eval_scenes.iter().find(|s| train_scenes.contains(s)) {
+            return Err(inv(
+                "data.eval_scenes",
+                &format!(
+                    "{both} is also a training scene (data.train_scenes = {:?}): held-out scenes must not be trained on",
+                    self.data.train_scenes
+                ),
+            ));
+        }
         if let Some((key, n)) = self.env.ego.label_leak(&eval_scenes) {
             return Err(inv(
                 &format!("env.ego.{key}"),

@@ -603,9 +603,39 @@ fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
     Ok(())
 }
 
+/// On resume at `block`: the rows of `eval.jsonl` from that block on are dropped (they are
+/// evaluated again), as `metrics.csv`'s are, so that the file stays one row per evaluation
+/// (a last line cut short by a kill is dropped too). Rewritten atomically (tmp + rename).
+fn cut_evals(run: &Path, block: u64) -> Result<()> {
+    let p = run.join("eval.jsonl");
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", p.display())),
+    };
+    let mut kept = String::new();
+    for (i, line) in text.split_inclusive('\n').enumerate() {
+        if !line.ends_with('\n') || line.trim().is_empty() {
+            continue;
+        }
+        let v: serde_json::Value = serde_json::from_str(line).with_context(|| format!("{}: line {} is not JSON", p.display(), i + 1))?;
+        let b = v["block"].as_u64().with_context(|| format!("{}: line {} has no block", p.display(), i + 1))?;
+        if b < block {
+            kept.push_str(line);
+        }
+    }
+    if kept.len() != text.len() {
+        let tmp = run.join("eval.jsonl.tmp");
+        std::fs::write(&tmp, &kept).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, &p).with_context(|| format!("replacing {}", p.display()))?;
+    }
+    Ok(())
+}
+
 pub fn run(mut a: LearnerArgs) -> Result<()> {
     if a.resume_or_start {
-        a.resume = a.run_dir.join("checkpoints").join("LATEST").exists();
+        // Any checkpoint, not LATEST alone: a run killed before its first LATEST resumes too.
+        a.resume = essg_net::stored::has_checkpoint(&a.run_dir);
     }
     match a.command {
         Some(LearnerCommand::Sweep(s)) => return sweep::run(s),
@@ -724,7 +754,16 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     }
     if a.resume {
         t.resume_from(&run, a.resume_from.as_deref())?;
+        cut_evals(&run, t.block)?;
         eprintln!("resuming {} at block {}", run.display(), t.block);
+    } else if a.resume_or_start && run.join("metrics.csv").exists() {
+        // --resume-or-start on a folder without a checkpoint (killed before its first one):
+        // nothing complete to continue, so the run starts over, its partial files replaced.
+        eprintln!("essg-learner: {} holds no checkpoint; starting the run over", run.display());
+        for f in ["metrics.csv", "eval.jsonl"] {
+            let _ = std::fs::remove_file(run.join(f));
+        }
+        let _ = std::fs::remove_dir_all(run.join("checkpoints"));
     } else if run.join("checkpoints").exists() {
         bail!("{} already holds a run: pass --resume to continue it or choose another --run-dir", run.display());
     }

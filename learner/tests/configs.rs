@@ -119,6 +119,8 @@ fn bad_run_configs_name_the_key_and_reason() {
         ("[net]\nmotion_norm = true\n", "unknown field `motion_norm`"),
         ("[teacher]\nclone_blocks = 5\n", "unknown field `clone_blocks`"),
         ("[train]\neval_temperature = 0.5\n", "unknown field `eval_temperature`"),
+        // Regression (held-out scenes that overlap the training scenes were accepted).
+        ("[data]\ntrain_scenes = \"1-3\"\neval_scenes = \"3-5\"\n", "FloorPlan3 is also a training scene"),
         ("[env.reward]\nrho = nan\n", "reward.rho"),
         ("[distributed]\nrun_id = \"a/b\"\n", "run id \"a/b\": use 1-64 characters"),
         ("[distributed]\nmin_actors = 0\n", "distributed.min_actors"),

@@ -443,3 +443,60 @@ fn a_cache_of_another_image_size_is_refused() {
     let out = learner(&["--config", c.to_str().unwrap(), "--run-dir", dir.path().join("b").to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+/// The blocks of a run's `eval.jsonl`, in file order.
+fn eval_blocks(run: &Path) -> Vec<u64> {
+    std::fs::read_to_string(run.join("eval.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["block"].as_u64().unwrap())
+        .collect()
+}
+
+/// Regressions of three faults: a kill during a checkpoint's rewrite left no checkpoint (the
+/// old folder was deleted before the new one was renamed into place), a run killed before its
+/// first `LATEST` could not restart (`--resume-or-start` looked at `LATEST` alone, and a fresh
+/// start refused the folder's header-only metrics), and `eval.jsonl` was not cut back on
+/// resume (blocks `[0, 2, 2, 4]`). Each fault's files are laid out as the kill leaves them;
+/// `--resume-or-start` must then reproduce the uninterrupted run's metrics row for row.
+#[test]
+fn runs_killed_around_their_checkpoint_renames_resume_from_the_last_complete_block() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), 4);
+    let c = cfg.to_str().unwrap();
+    let whole = dir.path().join("whole");
+    let out = learner(&["--config", c, "--run-dir", whole.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Killed between the old checkpoint's removal and the new one's rename (the final
+    // checkpoint of block 1 rewrites the periodic one): the new one is complete under its
+    // temporary name, and LATEST was never written.
+    let a = dir.path().join("a");
+    let out = learner(&["--config", c, "--run-dir", a.to_str().unwrap(), "--blocks", "2"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ck = a.join("checkpoints");
+    std::fs::rename(ck.join("ckpt-000001"), ck.join(".ckpt-000001.tmp")).unwrap();
+    std::fs::remove_file(ck.join("LATEST")).unwrap();
+    let out = learner(&["--config", c, "--run-dir", a.to_str().unwrap(), "--resume-or-start", "--blocks", "4"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("recovered ckpt-000001") && err.contains("resuming") && err.contains("at block 2"), "{err}");
+    assert_eq!(rows(&a), rows(&whole), "resumed from the recovered checkpoint, as if never killed");
+    assert_eq!(eval_blocks(&a), eval_blocks(&whole), "eval.jsonl cut back to the checkpoint, then continued");
+    // Killed during block 0, before any checkpoint: a header-only metrics.csv and a partial
+    // checkpoint folder without its manifest. --resume-or-start starts the run over.
+    let b = dir.path().join("b");
+    std::fs::create_dir_all(b.join("checkpoints/.ckpt-000000.tmp")).unwrap();
+    std::fs::copy(a.join("config.toml"), b.join("config.toml")).unwrap();
+    let header = std::fs::read_to_string(a.join("metrics.csv")).unwrap().lines().next().unwrap().to_string();
+    std::fs::write(b.join("metrics.csv"), format!("{header}\n")).unwrap();
+    let out = learner(&["--config", c, "--run-dir", b.to_str().unwrap(), "--resume-or-start"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && err.contains("starting the run over"), "{err}");
+    assert_eq!(rows(&b), rows(&whole));
+    // A resume from an earlier checkpoint cuts eval.jsonl back too (no block twice).
+    let out = learner(&["--run-dir", b.to_str().unwrap(), "--resume", "--resume-from", "ckpt-000001", "--blocks", "4"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let blocks = eval_blocks(&b);
+    assert!(blocks.windows(2).all(|w| w[0] < w[1]), "{blocks:?}");
+    assert_eq!(blocks, eval_blocks(&whole));
+}

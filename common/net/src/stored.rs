@@ -109,23 +109,79 @@ pub fn verify(d: &Path) -> Result<(), NetError> {
 /// when it is damaged, the newest older one that is intact (`warn` is told which, and why).
 pub fn latest_intact(run: &Path, warn: &mut dyn FnMut(&str)) -> Result<PathBuf, NetError> {
     let dir = run.join("checkpoints");
+    if !dir.is_dir() {
+        return Err(file_err(&dir, "no checkpoint to resume from (no checkpoints folder)"));
+    }
+    recover_interrupted(&dir, warn)?;
+    let names = checkpoint_names(&dir)?;
     let lp = dir.join("LATEST");
-    let name = std::fs::read_to_string(&lp).map_err(|e| file_err(&lp, format!("no checkpoint to resume from ({e})")))?;
-    let name = name.trim().to_string();
+    let name = match std::fs::read_to_string(&lp) {
+        Ok(n) => n.trim().to_string(),
+        // Killed before the first LATEST was written (or while it was renamed into place):
+        // the newest checkpoint that verifies is the run's last complete one.
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return match names.iter().rev().find(|n| verify(&dir.join(n)).is_ok()) {
+                Some(n) => {
+                    warn(&format!("{} is missing; resuming from {n}, the newest intact checkpoint", lp.display()));
+                    Ok(dir.join(n))
+                }
+                None => Err(file_err(&lp, format!("no checkpoint to resume from ({e})"))),
+            };
+        }
+        Err(e) => return Err(file_err(&lp, format!("cannot be read ({e})"))),
+    };
     if !is_checkpoint_name(&name) {
         return Err(file_err(&lp, format!("names {name:?}, not a checkpoint folder")));
+    }
+    // Killed between a checkpoint's rename into place and LATEST's: the newer one is complete
+    // (a checkpoint folder gets its name only once its manifest is written).
+    if let Some(newer) = names.iter().rev().take_while(|n| **n > name).find(|n| verify(&dir.join(n)).is_ok()) {
+        warn(&format!("LATEST names {name} but {newer} is complete and newer; resuming from {newer}"));
+        return Ok(dir.join(newer));
     }
     let first = match verify(&dir.join(&name)) {
         Ok(()) => return Ok(dir.join(&name)),
         Err(e) => e,
     };
-    for older in checkpoint_names(&dir)?.into_iter().rev().filter(|n| *n < name) {
+    for older in names.into_iter().rev().filter(|n| *n < name) {
         if verify(&dir.join(&older)).is_ok() {
             warn(&format!("checkpoint {name} is damaged ({first}); resuming from {older}, the newest intact one"));
             return Ok(dir.join(&older));
         }
     }
     Err(NetError::Damaged(format!("checkpoint {name} is damaged ({first}) and no older checkpoint verifies")))
+}
+
+/// Whether the run folder holds any checkpoint to resume from (a checkpoint folder, or a
+/// complete one whose rename into place was interrupted; a partial one without its manifest
+/// is not): what `--resume-or-start` asks.
+pub fn has_checkpoint(run: &Path) -> bool {
+    let dir = run.join("checkpoints");
+    let Ok(entries) = std::fs::read_dir(&dir) else { return false };
+    entries
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .any(|n| is_checkpoint_name(&n) || (interrupted_name(&n).is_some() && verify(&dir.join(&n)).is_ok()))
+}
+
+/// `ckpt-BLOCK` of a `.ckpt-BLOCK.tmp` folder (a checkpoint being written).
+fn interrupted_name(n: &str) -> Option<&str> {
+    n.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")).filter(|n| is_checkpoint_name(n))
+}
+
+/// A checkpoint written completely (its manifest verifies) whose rename into place a kill
+/// interrupted, with no folder of its name: renamed into place, so that it is not lost.
+fn recover_interrupted(dir: &Path, warn: &mut dyn FnMut(&str)) -> Result<(), NetError> {
+    let entries: Vec<String> =
+        std::fs::read_dir(dir).map_err(|e| file_err(dir, e))?.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect();
+    for n in entries {
+        let Some(name) = interrupted_name(&n) else { continue };
+        let (tmp, fin) = (dir.join(&n), dir.join(name));
+        if !fin.exists() && verify(&tmp).is_ok() {
+            std::fs::rename(&tmp, &fin).map_err(|e| file_err(&fin, format!("recovering the complete checkpoint {n}: {e}")))?;
+            warn(&format!("recovered {name}: it was written completely but not renamed into place"));
+        }
+    }
+    Ok(())
 }
 
 /// Writes the card into a checkpoint folder (before its manifest).
