@@ -20,6 +20,7 @@ use essg_proto::transport::{open_session, ConnectArgs, TransportConfig};
 use essg_proto::wire::{self, ActorSpec, JoinReply, JoinRequest, MsgKind, Weights};
 use essg_sim::cache::Cache;
 use essg_sim::env::{World, MAX_ENVS};
+use essg_sim::plan::EgoWorld;
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::{mpsc, Arc};
@@ -82,7 +83,7 @@ struct Joined {
     spec: ActorSpec,
     instance: u64,
     cache: Cache,
-    _world: Arc<World>,
+    _world: Arc<EgoWorld>,
     vs: nn::VarStore,
     net: PolicyNet,
     actor: Actor,
@@ -95,7 +96,7 @@ fn seed_of(base: u64, id: &str) -> u64 {
 
 fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &ActorId, instance: u64) -> Result<Joined> {
     let cache = Cache::open(cache_path)?;
-    let world = World::new(&cache, spec.env.clone())?;
+    let world = EgoWorld::new(World::new(&cache, spec.env.clone())?)?;
     let names = essg_sim::sources::parse_scene_list(&spec.train_scenes).map_err(anyhow::Error::msg)?;
     let pool = names
         .iter()

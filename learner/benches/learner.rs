@@ -14,6 +14,7 @@ use essg_net::{visual_needs, NetConfig, PolicyNet};
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::{build_cache, Cache, CacheParams};
 use essg_sim::env::{EnvConfig, World};
+use essg_sim::plan::EgoWorld;
 use essg_sim::sources;
 use std::path::Path;
 use std::time::Instant;
@@ -80,7 +81,8 @@ fn main() {
         let path = dir.path().join(format!("{name}.lmdb"));
         build_cache(&path, &scenes, &p, &|_| {}).unwrap();
         let cache = Cache::open(&path).unwrap();
-        let world = World::new(&cache, EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
+        let world =
+            EgoWorld::new(World::new(&cache, EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap()).unwrap();
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let net = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);

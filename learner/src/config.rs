@@ -6,7 +6,7 @@ use crate::curriculum::CurriculumConfig;
 use essg_net::NetConfig;
 use essg_sim::env::{EnvConfig, MAX_ENVS};
 use essg_sim::error::ConfigError;
-use essg_sim::expert::ExpertConfig;
+use essg_sim::plan::expert::ExpertConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -125,13 +125,13 @@ impl Default for ReinforceConfig {
 
 /// `[teacher]`: learning from the oracle while training (beyond the paper; off in its
 /// configs). With `kind = "oracle"` the in-process actor asks the oracle planner
-/// (`essg_sim::policy::Oracle`, which reads the cache) for its action in every state the
+/// (`essg_sim::plan::policy::Oracle`, which reads the cache) for its action in every state the
 /// policy visits, and the PPO loss adds `coef` times the negative log-probability of that
 /// action (over the heads it uses): DAgger with the learner's own states, mixed into PPO.
 /// The coefficient falls linearly from `coef` to `final_coef` over `decay_blocks` blocks.
 /// `kind = "explorer"` labels with the explorer instead (`Oracle::explorer`: the same
 /// planner on what the agent has observed itself, with a frontier term of `frontier` per
-/// unseen floor or edge cell in view, `essg_sim::frontier`), a teacher whose choices follow from the student's inputs.
+/// unseen floor or edge cell in view, `essg_sim::plan::frontier`), a teacher whose choices follow from the student's inputs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TeacherConfig {
@@ -173,7 +173,7 @@ impl Default for TeacherConfig {
             final_coef: 0.0,
             decay_blocks: 100,
             temperature: 0.0,
-            frontier: essg_sim::policy::EXPLORER_FRONTIER as f64,
+            frontier: essg_sim::plan::policy::EXPLORER_FRONTIER as f64,
             lookahead: true,
             stop: true,
             stop_below: None,
@@ -193,8 +193,8 @@ impl TeacherConfig {
     }
 
     /// The explorer teacher's own Stop (`stop_below`, `stop_at`).
-    pub fn stop_rule(&self) -> essg_sim::policy::StopRule {
-        essg_sim::policy::StopRule { below: self.stop_below.map(|t| t as f32), at: self.stop_at, ..Default::default() }
+    pub fn stop_rule(&self) -> essg_sim::plan::policy::StopRule {
+        essg_sim::plan::policy::StopRule { below: self.stop_below.map(|t| t as f32), at: self.stop_at, ..Default::default() }
     }
 
     /// The imitation coefficient of block `block` (0 when off): `coef`, falling linearly
@@ -360,8 +360,8 @@ impl Default for DistConfig {
     }
 }
 
-/// `[stop]`: how evaluation episodes end (`essg_sim::rulestop`).
-pub use essg_sim::rulestop::StopConfig;
+/// `[stop]`: how evaluation episodes end (`essg_sim::plan::rulestop`).
+pub use essg_sim::plan::rulestop::StopConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

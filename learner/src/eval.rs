@@ -5,8 +5,9 @@
 use crate::rollout::{first_episodes, Acting};
 use essg_net::{PolicyNet, VisualNeeds};
 use essg_sim::cache::Cache;
-use essg_sim::env::{EpisodeStats, World};
+use essg_sim::env::EpisodeStats;
 use essg_sim::eval::FirstEpisode;
+use essg_sim::plan::EgoWorld;
 use std::sync::Arc;
 
 /// Runs one episode in each of `episodes` envs per scene and returns all episodes
@@ -15,7 +16,7 @@ use std::sync::Arc;
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     net: &PolicyNet,
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     cache: &Cache,
     needs: VisualNeeds,
     scenes: &[usize],
@@ -28,11 +29,11 @@ pub fn evaluate(
 }
 
 /// [`evaluate`], keeping each episode's start, actions and Node Recall after every step
-/// (`essg_sim::stopping`).
+/// (`essg_sim::plan::stopping`).
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_episodes(
     net: &PolicyNet,
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     cache: &Cache,
     needs: VisualNeeds,
     scenes: &[usize],

@@ -31,6 +31,7 @@ use essg_sim::actions::StageMask;
 use essg_sim::cache::{Cache, CacheParams};
 use essg_sim::env::{EpisodeStats, World};
 use essg_sim::eval::{format_table, TableRow};
+use essg_sim::plan::EgoWorld;
 use essg_sim::sources::{self, SceneSource};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -76,15 +77,15 @@ pub struct LearnerArgs {
     pub greedy: bool,
     /// With --eval-only: the most Node Recall the policy's own walks would give if each
     /// episode were ended by Stop where it pays, within this mean length (steps), and with
-    /// every episode ended as this step (`essg_sim::stopping`).
+    /// every episode ended as this step (`essg_sim::plan::stopping`).
     #[arg(long)]
     pub stop_bound: Option<f64>,
     /// With --eval-only: write each episode's Node Recall after every step to this file, one
-    /// JSON line per episode (`essg_sim::stopping::write_curves`).
+    /// JSON line per episode (`essg_sim::plan::stopping::write_curves`).
     #[arg(long)]
     pub curves: Option<PathBuf>,
     /// With --curves: each line also holds, per state, what an explorer replaying the
-    /// episode reads there (`essg_sim::stopping::replay_signals`; the teacher's frontier
+    /// episode reads there (`essg_sim::plan::stopping::replay_signals`; the teacher's frontier
     /// weight and look-ahead, the config's frontier).
     #[arg(long, requires = "curves")]
     pub stop_signals: bool,
@@ -247,7 +248,9 @@ fn scene_pool(world: &World, spec: &str, key: &str) -> Result<Vec<usize>> {
 pub struct Trainer {
     pub cfg: RunConfig,
     pub cache: Cache,
-    pub world: Arc<World>,
+    /// The run's environment over the cache, with the planners' and the observations' view
+    /// of it.
+    pub world: Arc<EgoWorld>,
     pub vs: nn::VarStore,
     pub net: PolicyNet,
     pub adam: adam::Adam,
@@ -281,7 +284,7 @@ impl Trainer {
         };
         tch::set_num_threads(threads as i32);
         let cache = prepare_cache(&cfg)?;
-        let world = World::new(&cache, cfg.env.clone())?;
+        let world = EgoWorld::new(World::new(&cache, cfg.env.clone())?)?;
         let mut train_pool = scene_pool(&world, &cfg.data.train_scenes, "data.train_scenes")?;
         for i in 0..cfg.data.train_procgen as u64 {
             let n = essg_sim::procgen::proc_name(i);
@@ -678,11 +681,11 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
         let firsts = t.evaluate_episodes(a.episodes, cfg.train.seed ^ 0xe7a1)?;
         let mode = if cfg.train.eval_deterministic { " greedy" } else { "" };
         let label = format!("block {}{mode}{on}", t.block - 1);
-        let bound = a.stop_bound.map(|b| essg_sim::stopping::report(&label, &firsts, b)).transpose().map_err(anyhow::Error::msg)?;
+        let bound = a.stop_bound.map(|b| essg_sim::plan::stopping::report(&label, &firsts, b)).transpose().map_err(anyhow::Error::msg)?;
         if let Some(path) = &a.curves {
             let signals = if a.stop_signals {
                 Some(
-                    essg_sim::stopping::replay_signals(
+                    essg_sim::plan::stopping::replay_signals(
                         &t.world,
                         t.curriculum.stage(),
                         &firsts,
@@ -697,7 +700,7 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
             let mut w = std::io::BufWriter::new(
                 std::fs::File::create(path).with_context(|| format!("--curves: cannot create {}", path.display()))?,
             );
-            essg_sim::stopping::write_curves(&mut w, &label, &firsts, signals.as_deref())
+            essg_sim::plan::stopping::write_curves(&mut w, &label, &firsts, signals.as_deref())
                 .with_context(|| format!("--curves: writing {}", path.display()))?;
         }
         let eps: Vec<EpisodeStats> = firsts.into_iter().map(|e| e.stats).collect();

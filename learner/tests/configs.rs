@@ -138,7 +138,7 @@ fn the_teacher_s_stop_threshold_is_checked() {
     // `stop_at`, the clock's Stop: the explorer's too, from step 1 to 1000.
     let at = TeacherConfig { kind: "explorer".into(), stop_at: Some(25), ..Default::default() };
     at.validate().unwrap();
-    assert_eq!(at.stop_rule(), essg_sim::policy::StopRule { at: Some(25), ..Default::default() });
+    assert_eq!(at.stop_rule(), essg_sim::plan::policy::StopRule { at: Some(25), ..Default::default() });
     for bad in [
         TeacherConfig { kind: "oracle".into(), ..at.clone() },
         TeacherConfig { stop: false, ..at.clone() },
@@ -159,8 +159,8 @@ fn the_evaluation_s_stop_rule_is_read_and_checked() {
     let cfg: RunConfig = toml::from_str("[stop]\nrule = \"explorer\"\nbelow = 0.01\nrate = 0.015\nrise = 4.0\n").unwrap();
     cfg.stop.validate().unwrap();
     let r = cfg.stop.rule_stop().unwrap();
-    assert_eq!(r.rule, essg_sim::policy::StopRule { below: Some(0.01), rate: Some(0.015), rise: 4.0, left: None, at: None });
-    assert_eq!((r.frontier, r.lookahead), (essg_sim::policy::EXPLORER_FRONTIER, true));
+    assert_eq!(r.rule, essg_sim::plan::policy::StopRule { below: Some(0.01), rate: Some(0.015), rise: 4.0, left: None, at: None });
+    assert_eq!((r.frontier, r.lookahead), (essg_sim::plan::policy::EXPLORER_FRONTIER, true));
     let ok = cfg.stop.clone();
     for (bad, key) in [
         (StopConfig { rule: "head".into(), ..ok.clone() }, "stop.rule"),

@@ -7,7 +7,7 @@ use essg_learner::config::RunConfig;
 use essg_learner::Trainer;
 use essg_sim::actions::ActionSpace;
 use essg_sim::env::{Env, EnvConfig, World};
-use essg_sim::policy::random_action;
+use essg_sim::plan::policy::random_action;
 use rand::SeedableRng;
 use std::path::Path;
 use std::sync::Arc;

@@ -21,6 +21,7 @@ use essg_proto::wire::{self, Chunk, Encoding, JoinRequest, MsgKind, Weights};
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::{build_cache, Cache, CacheParams};
 use essg_sim::env::{EnvConfig, World};
+use essg_sim::plan::EgoWorld;
 use essg_tests::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -61,7 +62,7 @@ fn cache32() -> &'static Cache {
 
 /// A real chunk: 16 envs x 60 steps of the `small` network on `cache`.
 fn real_chunk(cache: &Cache, enc: Encoding) -> Chunk {
-    let world = World::new(cache, EnvConfig { action_space: ActionSpace::Sh16, ..EnvConfig::default() }).unwrap();
+    let world = EgoWorld::new(World::new(cache, EnvConfig { action_space: ActionSpace::Sh16, ..EnvConfig::default() }).unwrap()).unwrap();
     let cfg = NetConfig::small();
     let vs = nn::VarStore::new(Device::Cpu);
     let net = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Sh16, 0);

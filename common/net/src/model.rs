@@ -17,8 +17,8 @@ use crate::error::NetError;
 use crate::graph::GraphEncoder;
 use crate::obs::ObsTensors;
 use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
-use essg_sim::affordance::{explorer_weights, MOTIONS};
 use essg_sim::netconfig::{CoreKind, LengthHead, NetConfig};
+use essg_sim::plan::affordance::{explorer_weights, MOTIONS};
 use tch::{nn, nn::Module, nn::RNN, Device, Kind, Tensor};
 
 enum RgbEncoder {

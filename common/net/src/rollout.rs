@@ -10,11 +10,12 @@ use crate::{NetError, ObsTensors, Outputs, PolicyNet};
 use essg_proto::wire::{flag, Chunk, Encoding};
 use essg_sim::actions::{Action, ActionSpace, StageMask, MH_LENGTHS};
 use essg_sim::cache::Cache;
-use essg_sim::coverage::ReachTables;
-use essg_sim::env::{env_seed, Env, EpisodeStats, World};
+use essg_sim::env::{env_seed, EpisodeStats};
 use essg_sim::netconfig::LengthHead;
 use essg_sim::obs::{self, CarriedImages, PoseImages, StepObs, VisualNeeds, VisualSource};
-use essg_sim::policy::{Oracle, StopRule};
+use essg_sim::plan::coverage::ReachTables;
+use essg_sim::plan::policy::{Oracle, StopRule};
+use essg_sim::plan::{EgoEnv, EgoEnvSnapshot, EgoWorld};
 use essg_sim::stagnation::{Stagnation, StagnationParams};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -234,14 +235,15 @@ impl Block {
 
 #[derive(serde::Serialize, serde::Deserialize)]
 struct ActorSnapshot {
-    envs: Vec<essg_sim::env::EnvSnapshot>,
+    envs: Vec<EgoEnvSnapshot>,
     trackers: Vec<Stagnation>,
     fresh: Vec<bool>,
     rng: Pcg64Mcg,
 }
 
 pub struct Actor {
-    pub envs: Vec<Env>,
+    /// The envs with their egocentric memories (`plan::EgoEnv`), stepped by the actor.
+    pub envs: Vec<EgoEnv>,
     trackers: Vec<Stagnation>,
     /// Last GSSG embedding of each env (`b * graph_dim`, empty before the first step).
     prev_gssg: Vec<f32>,
@@ -267,7 +269,7 @@ pub struct Actor {
 /// elsewhere (walking to a target, Stop) and with temperature 0, the one-hot of its action.
 pub struct Teacher {
     space: ActionSpace,
-    /// The world's kinematic tables the oracles read (`World::reach_tables`), taken at the
+    /// The world's kinematic tables the oracles read (`EgoWorld::reach_tables`), taken at the
     /// first `label` and again when the stage changes.
     tables: Option<Arc<ReachTables>>,
     oracles: Vec<Oracle>,
@@ -318,12 +320,12 @@ impl Teacher {
 
     /// The oracle's action in each env's current state at curriculum `stage`, and the target
     /// distributions (`head_sizes` summed per env). The oracles read the world's kinematic
-    /// tables (`World::reach_tables`), shared with the per-motion inputs. `worth` holds, per
+    /// tables (`EgoWorld::reach_tables`), shared with the per-motion inputs. `worth` holds, per
     /// env, the frontier's worth of each motion's end view that the per-motion inputs of
     /// these states counted (`obs::observe_with_worth`; empty: none), which the explorer reads
     /// instead of counting it again (`Oracle::act_given`).
-    pub fn label(&mut self, envs: &[Env], worth: &[Vec<f32>], stage: u8) -> (Vec<Action>, Vec<f32>) {
-        let shared = envs.first().map(|e| e.world().reach_tables(self.space, stage));
+    pub fn label(&mut self, envs: &[EgoEnv], worth: &[Vec<f32>], stage: u8) -> (Vec<Action>, Vec<f32>) {
+        let shared = envs.first().map(|e| e.ego().reach_tables(self.space, stage));
         if let Some(tables) =
             shared.filter(|t| !self.tables.as_ref().is_some_and(|o| Arc::ptr_eq(t, o)) || self.oracles.len() != envs.len())
         {
@@ -422,14 +424,14 @@ struct Decision {
 }
 
 impl Actor {
-    pub fn new(world: &Arc<World>, pool: Vec<usize>, n: usize, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
-        let envs = (0..n).map(|i| Env::new(Arc::clone(world), pool.clone(), env_seed(seed, i))).collect();
+    pub fn new(world: &Arc<EgoWorld>, pool: Vec<usize>, n: usize, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
+        let envs = (0..n).map(|i| EgoEnv::new(world, pool.clone(), env_seed(seed, i))).collect();
         Actor::with_envs(world, envs, seed, net, needs)
     }
 
     /// An actor over given envs (env `i` seeded `env_seed(seed, i)` by the caller, as
     /// `new` does), its sampling seeded from `seed`.
-    pub fn with_envs(world: &Arc<World>, envs: Vec<Env>, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
+    pub fn with_envs(world: &Arc<EgoWorld>, envs: Vec<EgoEnv>, seed: u64, net: &PolicyNet, needs: VisualNeeds) -> Actor {
         let n = envs.len();
         Actor {
             envs,
@@ -685,12 +687,12 @@ impl Actor {
     }
 
     /// Restores a snapshot taken by [`Actor::snapshot`] over the same world and network.
-    pub fn restore(&mut self, world: &Arc<World>, bytes: &[u8], tensors: &[(String, Tensor)]) -> Result<(), NetError> {
+    pub fn restore(&mut self, world: &Arc<EgoWorld>, bytes: &[u8], tensors: &[(String, Tensor)]) -> Result<(), NetError> {
         let snap: ActorSnapshot = rmp_serde::from_slice(bytes).map_err(|e| NetError::ActorState(format!("actor state: {e}")))?;
         if snap.envs.len() != self.envs.len() {
             return Err(NetError::ActorState(format!("checkpoint has {} envs, this run has {}", snap.envs.len(), self.envs.len())));
         }
-        self.envs = snap.envs.into_iter().map(|s| Env::restore(Arc::clone(world), s)).collect::<Result<_, _>>()?;
+        self.envs = snap.envs.into_iter().map(|s| EgoEnv::restore(world, s)).collect::<Result<_, _>>()?;
         self.trackers = snap.trackers;
         self.fresh = snap.fresh;
         self.rng = snap.rng;
@@ -741,8 +743,8 @@ impl Acting {
     pub const SAMPLED: Acting = Acting { greedy: false, stop: None };
 }
 
-/// The explorer's Stop rule on a policy's own episode (`essg_sim::rulestop`).
-pub use essg_sim::rulestop::RuleStop;
+/// The explorer's Stop rule on a policy's own episode (`essg_sim::plan::rulestop`).
+pub use essg_sim::plan::rulestop::RuleStop;
 
 /// A learned policy in the evaluation loop (`essg_sim::eval::first_episodes`): the rollout
 /// actor's envs, observations, recurrent state and sampling, without recording a block.
@@ -753,15 +755,16 @@ pub struct LearnedBatch<'a> {
     masks: Vec<Tensor>,
     all: Vec<usize>,
     /// Per env, the explorer whose Stop rule ends its episode (`Acting::stop`).
-    stoppers: Vec<essg_sim::policy::Oracle>,
+    stoppers: Vec<essg_sim::plan::policy::Oracle>,
 }
 
 impl<'a> LearnedBatch<'a> {
     /// `n` envs on `scene` at curriculum `stage`, seeded with `seed` as every evaluated
-    /// policy's envs are (`essg_sim::eval::ReferenceBatch`), sampling seeded from it too.
+    /// policy's envs are (`essg_sim::plan::policy::ReferenceBatch`), sampling seeded from it
+    /// too.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        world: &Arc<World>,
+        world: &Arc<EgoWorld>,
         cache: &'a Cache,
         net: &'a PolicyNet,
         needs: VisualNeeds,
@@ -771,14 +774,16 @@ impl<'a> LearnedBatch<'a> {
         seed: u64,
         acting: Acting,
     ) -> LearnedBatch<'a> {
-        let mut actor = Actor::with_envs(world, essg_sim::eval::batch_envs(world, scene, n, stage, seed), seed, net, needs);
+        let mut actor = Actor::with_envs(world, essg_sim::plan::world::batch_envs(world, scene, n, stage, seed), seed, net, needs);
         actor.greedy = acting.greedy;
         let stoppers = match acting.stop {
             Some(r) => {
                 let tables = world.reach_tables(world.cfg.action_space, stage);
                 (0..n)
                     .map(|_| {
-                        essg_sim::policy::Oracle::explorer(Arc::clone(&tables), r.frontier).with_lookahead(r.lookahead).with_stop(r.rule)
+                        essg_sim::plan::policy::Oracle::explorer(Arc::clone(&tables), r.frontier)
+                            .with_lookahead(r.lookahead)
+                            .with_stop(r.rule)
                     })
                     .collect()
             }
@@ -789,9 +794,10 @@ impl<'a> LearnedBatch<'a> {
 }
 
 impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
+    type Env = EgoEnv;
     type Error = NetError;
 
-    fn envs(&mut self) -> &mut [Env] {
+    fn envs(&mut self) -> &mut [EgoEnv] {
         &mut self.actor.envs
     }
 
@@ -816,7 +822,7 @@ impl essg_sim::eval::BatchPolicy for LearnedBatch<'_> {
 /// trajectory maps run it.
 #[allow(clippy::too_many_arguments)]
 pub fn first_episodes(
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     cache: &Cache,
     net: &PolicyNet,
     needs: VisualNeeds,

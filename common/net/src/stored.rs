@@ -14,6 +14,7 @@ use crate::PolicyNet;
 use essg_sim::cache::Cache;
 use essg_sim::env::{EnvConfig, World};
 use essg_sim::netconfig::NetConfig;
+use essg_sim::plan::EgoWorld;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -142,7 +143,9 @@ pub struct StoredPolicy {
     /// The checkpoint folder it was read from.
     pub dir: PathBuf,
     pub cache: Cache,
-    pub world: Arc<World>,
+    /// The card's environment over the cache, with the planners' and the observations' view
+    /// of it (`essg_sim::plan::EgoWorld`).
+    pub world: Arc<EgoWorld>,
     pub vs: nn::VarStore,
     pub net: PolicyNet,
 }
@@ -163,7 +166,7 @@ impl StoredPolicy {
             ));
         }
         let cache = Cache::open(&card.cache)?;
-        let world = World::new(&cache, card.env.clone()).map_err(|e| file_err(&cp, e))?;
+        let world = World::new(&cache, card.env.clone()).and_then(EgoWorld::new).map_err(|e| file_err(&cp, e))?;
         let mut vs = nn::VarStore::new(device);
         let net = PolicyNet::new(&vs.root(), &card.net, card.env.action_space, cache.meta.feature_dim as i64);
         let wp = dir.join(WEIGHTS);

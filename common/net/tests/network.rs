@@ -6,9 +6,10 @@ use crate::support;
 use essg_net::{self as net, NetConfig, ObsTensors, PolicyNet};
 use essg_sim::actions::{ActionSpace, StageMask};
 use essg_sim::cache::Cache;
-use essg_sim::env::{BatchEnv, EnvConfig, World};
+use essg_sim::env::{EnvConfig, World};
 use essg_sim::obs;
-use std::sync::{Arc, OnceLock};
+use essg_sim::plan::{EgoEnv, EgoWorld};
+use std::sync::OnceLock;
 use tch::{nn, nn::OptimizerConfig, Device, Kind, Tensor};
 
 fn cache() -> &'static Cache {
@@ -24,8 +25,8 @@ fn cache() -> &'static Cache {
 }
 
 fn steps(space: ActionSpace, n: usize, t: usize) -> Vec<net::StepObs> {
-    let world = World::new(cache(), EnvConfig { action_space: space, ..EnvConfig::default() }).unwrap();
-    let mut b = BatchEnv::new(Arc::clone(&world), vec![0], n, 5);
+    let world = EgoWorld::new(World::new(cache(), EnvConfig { action_space: space, ..EnvConfig::default() }).unwrap()).unwrap();
+    let mut b = EgoEnv::batch(&world, vec![0], n, 5);
     let motions = space.motions(4);
     let mut out = Vec::new();
     for k in 0..t {
@@ -171,7 +172,7 @@ fn sampled_acting_draws_from_the_policy_and_greedy_takes_its_argmax() {
 #[test]
 fn a_learned_policy_is_evaluated_from_the_reference_policies_start_poses() {
     use essg_net::rollout::{first_episodes, Acting};
-    use essg_sim::eval::ReferenceBatch;
+    use essg_sim::plan::policy::ReferenceBatch;
     let (_vs, netw, world, needs) = fresh_mh_policy(6, 8);
     let learned = first_episodes(&world, cache(), &netw, needs, 0, 5, 4, 21, Acting::SAMPLED).unwrap();
     let random =
@@ -209,7 +210,9 @@ fn a_per_rotation_length_head_draws_the_length_given_the_rotation() {
         let bias: Vec<f32> = (0..24 * 21).map(|k| if k % 21 == pick((k / 21) as u8) { 0.0 } else { -40.0 }).collect();
         vars["heads.h1.l2.bias"].shallow_clone().copy_(&Tensor::from_slice(&bias));
     });
-    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 6, ..EnvConfig::default() }).unwrap();
+    let world =
+        EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 6, ..EnvConfig::default() }).unwrap())
+            .unwrap();
     let eps = first_episodes(&world, cache(), &netw, obs::visual_needs(&cfg, cache()), 0, 8, 4, 13, Acting::SAMPLED).unwrap();
     let moves: Vec<(u8, u8)> = eps
         .iter()
@@ -227,12 +230,13 @@ fn a_per_rotation_length_head_draws_the_length_given_the_rotation() {
 
 /// A freshly initialised `small` MH policy (torch seeded with `seed`) and an MH world of
 /// `max_steps` steps over the test cache.
-fn fresh_mh_policy(seed: i64, max_steps: u32) -> (nn::VarStore, PolicyNet, std::sync::Arc<World>, essg_sim::obs::VisualNeeds) {
+fn fresh_mh_policy(seed: i64, max_steps: u32) -> (nn::VarStore, PolicyNet, std::sync::Arc<EgoWorld>, essg_sim::obs::VisualNeeds) {
     tch::manual_seed(seed);
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = NetConfig::small();
     let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
-    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps, ..EnvConfig::default() }).unwrap();
+    let world = EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps, ..EnvConfig::default() }).unwrap())
+        .unwrap();
     let needs = obs::visual_needs(&cfg, cache());
     (vs, netw, world, needs)
 }
@@ -243,8 +247,8 @@ fn fresh_mh_policy(seed: i64, max_steps: u32) -> (nn::VarStore, PolicyNet, std::
 fn a_teacher_that_does_not_teach_stop_leaves_the_stop_targets_out() {
     use essg_net::rollout::Teacher;
     use essg_sim::netconfig::LengthHead;
-    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
-    let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
+    let world = EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap()).unwrap();
+    let b = EgoEnv::batch(&world, vec![0], 6, 11);
     let label =
         |stop: bool| Teacher::new(ActionSpace::Mh, 0.0, None, true, LengthHead::Independent).teaching_stop(stop).label(&b.envs, &[], 4);
     let ((acts, full), (acts_no, no_stop)) = (label(true), label(false));
@@ -265,12 +269,12 @@ fn a_teacher_that_does_not_teach_stop_leaves_the_stop_targets_out() {
 fn the_explorer_teacher_labels_stop_below_its_threshold() {
     use essg_net::rollout::Teacher;
     use essg_sim::netconfig::LengthHead;
-    use essg_sim::policy::EXPLORER_FRONTIER;
-    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
-    let b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
+    use essg_sim::plan::policy::EXPLORER_FRONTIER;
+    let world = EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap()).unwrap();
+    let b = EgoEnv::batch(&world, vec![0], 6, 11);
     let label = |t: Option<f32>| {
         Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent)
-            .stopping(essg_sim::policy::StopRule::below(t))
+            .stopping(essg_sim::plan::policy::StopRule::below(t))
             .label(&b.envs, &[], 4)
     };
     let (walks, _) = label(None);
@@ -282,9 +286,9 @@ fn the_explorer_teacher_labels_stop_below_its_threshold() {
         assert_eq!(&row[width - 2..], &[0.0, 1.0], "the Stop head's target is Stop");
     }
     // `[teacher] stop_at`: Stop as step 3, so from the third state on (two steps taken).
-    let mut b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 11);
+    let mut b = EgoEnv::batch(&world, vec![0], 6, 11);
     let mut clock = Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), true, LengthHead::Independent)
-        .stopping(essg_sim::policy::StopRule { at: Some(3), ..Default::default() });
+        .stopping(essg_sim::plan::policy::StopRule { at: Some(3), ..Default::default() });
     for step in 0..3 {
         let (acts, targets) = clock.label(&b.envs, &[], 4);
         let want = if step == 2 { [0.0, 1.0] } else { [1.0, 0.0] };
@@ -308,18 +312,19 @@ fn the_explorer_teacher_labels_stop_below_its_threshold() {
 fn the_explorer_teacher_given_the_inputs_worth_labels_as_it_does_alone() {
     use essg_net::rollout::Teacher;
     use essg_sim::actions::Action;
-    use essg_sim::ego::EgoConfig;
     use essg_sim::netconfig::LengthHead;
-    use essg_sim::policy::EXPLORER_FRONTIER;
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::policy::EXPLORER_FRONTIER;
     let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
-    let world = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
-    let mut b = BatchEnv::new(Arc::clone(&world), vec![0], 6, 23);
+    let world =
+        EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap()).unwrap();
+    let mut b = EgoEnv::batch(&world, vec![0], 6, 23);
     let teacher = || Teacher::new(ActionSpace::Mh, 0.0, Some(EXPLORER_FRONTIER), false, LengthHead::PerRotation);
     let (mut alone, mut given, mut swapped) = (teacher(), teacher(), teacher());
     let mut differ = 0;
     for step in 0..12u8 {
         let worth: Vec<Vec<f32>> = b.envs.iter().map(|e| obs::observe_with_worth(e).1).collect();
-        assert!(worth.iter().all(|w| w.len() == essg_sim::affordance::MOTIONS));
+        assert!(worth.iter().all(|w| w.len() == essg_sim::plan::affordance::MOTIONS));
         let mut rotated = worth.clone();
         rotated.rotate_left(1);
         let (a, ta) = alone.label(&b.envs, &[], 4);
@@ -345,9 +350,9 @@ fn the_explorer_teacher_given_the_inputs_worth_labels_as_it_does_alone() {
 #[test]
 fn the_explorer_s_stop_rule_ends_a_learned_policy_s_episodes_where_its_signals_say() {
     use essg_net::rollout::{first_episodes, Acting, RuleStop};
-    use essg_sim::policy::StopRule;
+    use essg_sim::plan::policy::StopRule;
     let (_vs, netw, world, needs) = fresh_mh_policy(7, 30);
-    let rule = |rule: StopRule| Some(RuleStop { rule, frontier: essg_sim::policy::EXPLORER_FRONTIER, lookahead: true });
+    let rule = |rule: StopRule| Some(RuleStop { rule, frontier: essg_sim::plan::policy::EXPLORER_FRONTIER, lookahead: true });
     let run =
         |stop: Option<RuleStop>| first_episodes(&world, cache(), &netw, needs, 0, 8, 4, 13, Acting { stop, ..Acting::SAMPLED }).unwrap();
     let free = run(None);
@@ -364,7 +369,7 @@ fn the_explorer_s_stop_rule_ends_a_learned_policy_s_episodes_where_its_signals_s
     // The clock: Stop as step 4, or sooner where the policy's own head stopped.
     same_walk(&run(rule(StopRule { at: Some(4), ..Default::default() })), &|k| free[k].actions.len().min(4));
     // A score threshold: the first state whose best two-step score is below it.
-    let signals = essg_sim::stopping::replay_signals(&world, 4, &free, essg_sim::policy::EXPLORER_FRONTIER, true).unwrap();
+    let signals = essg_sim::plan::stopping::replay_signals(&world, 4, &free, essg_sim::plan::policy::EXPLORER_FRONTIER, true).unwrap();
     let mut best: Vec<f32> = signals.iter().flat_map(|s| s.iter().skip(1).map(|x| x.explorer.best)).collect();
     best.sort_by(f32::total_cmp);
     let below = best[best.len() / 3];

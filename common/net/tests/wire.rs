@@ -10,6 +10,7 @@ use essg_proto::wire::{self, Chunk, ChunkLimits, Encoding, MsgKind, Weights, Wir
 use essg_sim::actions::{Action, ActionSpace};
 use essg_sim::cache::Cache;
 use essg_sim::env::{EnvConfig, World};
+use essg_sim::plan::EgoWorld;
 use proptest::prelude::*;
 use std::sync::OnceLock;
 use tch::{nn, Device, Tensor};
@@ -36,7 +37,8 @@ fn fx() -> &'static Fixture {
         let mut p = support::tiny_params();
         p.image_size = 32;
         let (_, cache) = support::build(dir.path(), "wire.lmdb", &support::procedural(2, 11), &p);
-        let world = World::new(&cache, EnvConfig { action_space: ActionSpace::Sh16, ..EnvConfig::default() }).unwrap();
+        let world =
+            EgoWorld::new(World::new(&cache, EnvConfig { action_space: ActionSpace::Sh16, ..EnvConfig::default() }).unwrap()).unwrap();
         let cfg = NetConfig::small();
         let vs = nn::VarStore::new(Device::Cpu);
         let net = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Sh16, 0);

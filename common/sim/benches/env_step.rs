@@ -6,7 +6,7 @@
 use essg_sim::actions::{Action, ActionSpace};
 use essg_sim::cache::{build_cache, Cache, CacheParams};
 use essg_sim::env::{BatchEnv, EnvConfig, World};
-use essg_sim::policy::random_action;
+use essg_sim::plan::policy::random_action;
 use essg_sim::{procgen, sources};
 use rand::SeedableRng;
 use std::path::Path;

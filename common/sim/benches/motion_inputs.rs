@@ -9,14 +9,14 @@
 //! kitchens. Run: `cargo bench -p essg-sim --bench motion_inputs`.
 
 use essg_sim::actions::ActionSpace;
-use essg_sim::affordance::{motion_terms, Extras};
 use essg_sim::cache::{build_cache, Cache, CacheParams};
-use essg_sim::ego::EgoConfig;
-use essg_sim::env::{Env, EnvConfig, World};
-use essg_sim::policy::{Oracle, EXPLORER_FRONTIER};
+use essg_sim::env::{EnvConfig, World};
+use essg_sim::plan::affordance::{motion_terms, Extras};
+use essg_sim::plan::ego::EgoConfig;
+use essg_sim::plan::policy::{Oracle, EXPLORER_FRONTIER};
+use essg_sim::plan::{EgoEnv, EgoWorld};
 use essg_sim::{procgen, sources};
 use std::path::Path;
-use std::sync::Arc;
 use std::time::Instant;
 
 fn main() {
@@ -47,13 +47,14 @@ fn main() {
         near_scenes: if real { "1-27".into() } else { String::new() },
         ..EgoConfig::default()
     };
-    let world = World::new(&cache, EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let world =
+        EgoWorld::new(World::new(&cache, EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap()).unwrap();
     let extras = Extras { walk: true, ahead: true };
     let mut rates = Vec::new();
     for rep in 0..5u64 {
         let (mut states, mut secs) = (0usize, 0.0f64);
         for scene in 0..world.scenes.len() {
-            let mut e = Env::new(Arc::clone(&world), vec![scene], rep);
+            let mut e = EgoEnv::new(&world, vec![scene], rep);
             let reach = world.motion_reach().get(&world, scene);
             let mut teacher = Oracle::explorer(world.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(true);
             e.reset();

@@ -5,6 +5,10 @@
 //! env's scene pool, integrates the start view, and runs until Stop or the step budget (40).
 //! Each step applies the move-first kinematics, integrates the new view into the GSSG and
 //! pays the reward of `reward`. A finished env in a batch resets at once.
+//!
+//! This is the env core: it holds the ground truth and runs no planner, no frontier and no
+//! egocentric memory. What the policy's inputs and the planners read of it sits on top
+//! (`plan::EgoWorld`, `plan::EgoEnv`, which follows an env's steps through `EnvStack`).
 
 use crate::actions::{Action, ActionSpace, Command, StageMask};
 use crate::cache::{Cache, CachedScene};
@@ -32,8 +36,9 @@ pub struct EnvConfig {
     pub graph: GraphParams,
     pub reward: RewardParams,
     pub stagnation: StagnationParams,
-    /// Egocentric observations (`ego`): beyond the paper, off in its configs.
-    pub ego: crate::ego::EgoConfig,
+    /// Egocentric observations (`[env.ego]`, built on top of the env by `plan::ego` and
+    /// `obs`): beyond the paper, off in its configs.
+    pub ego: crate::ego_config::EgoConfig,
 }
 
 impl Default for EnvConfig {
@@ -46,7 +51,7 @@ impl Default for EnvConfig {
             graph: GraphParams::default(),
             reward: RewardParams::default(),
             stagnation: StagnationParams::default(),
-            ego: crate::ego::EgoConfig::default(),
+            ego: crate::ego_config::EgoConfig::default(),
         }
     }
 }
@@ -161,15 +166,6 @@ impl EnvScene {
 pub struct World {
     pub cfg: EnvConfig,
     pub scenes: Vec<EnvScene>,
-    /// The kinematic tables per (action space, curriculum stage), each built per scene on
-    /// first use: one copy for the per-motion inputs, the teachers and the reference
-    /// policies (`World::reach_tables`).
-    reach: std::sync::Mutex<std::collections::HashMap<(ActionSpace, u8), Arc<crate::coverage::ReachTables>>>,
-    /// Per scene: its frontier grid (the explorer's and the per-motion inputs' cells), for
-    /// the egocentric map's cell and view distance.
-    pub views: Vec<crate::frontier::SceneView>,
-    /// The kinds' weights of what seen objects add around them (`[env.ego] near_scenes`).
-    pub near: Option<crate::prior::NearPrior>,
 }
 
 impl World {
@@ -177,42 +173,12 @@ impl World {
         cfg.validate()?;
         cfg.check_cache(cache)?;
         let scenes: Vec<EnvScene> = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
-        let reach = Default::default();
-        let mut views: Vec<crate::frontier::SceneView> = scenes.iter().map(|s| crate::frontier::SceneView::new(s, &cfg.ego)).collect();
-        // The scenes a label-fitted part of the frontier learns from (`None`: none named).
-        let fit_on = |names: Vec<String>, key: &str| scene_indices(&scenes, &names, key).map(|on| Some(on).filter(|on| !on.is_empty()));
-        let near = fit_on(cfg.ego.near_scene_names(), "ego.near_scenes")?.map(|on| {
-            let near = crate::prior::NearPrior::fit(on.iter().map(|&i| (&scenes[i], &views[i])), cfg.ego.near_cells as i32);
-            views.iter_mut().for_each(|v| v.apply_near(&near));
-            near
-        });
-        Ok(Arc::new(World { cfg, scenes, reach, views, near }))
-    }
-
-    /// The kinematic tables of `space` at curriculum `stage`, shared by everyone who asks.
-    pub fn reach_tables(&self, space: ActionSpace, stage: u8) -> Arc<crate::coverage::ReachTables> {
-        let mut map = self.reach.lock().expect("reach tables lock");
-        Arc::clone(map.entry((space, stage)).or_insert_with(|| Arc::new(crate::coverage::ReachTables::new(space, stage))))
-    }
-
-    /// The MH move tables of the full action set (the per-motion inputs').
-    pub fn motion_reach(&self) -> Arc<crate::coverage::ReachTables> {
-        self.reach_tables(ActionSpace::Mh, crate::actions::NUM_STAGES)
+        Ok(Arc::new(World { cfg, scenes }))
     }
 
     pub fn scene_index(&self, name: &str) -> Option<usize> {
         self.scenes.iter().position(|s| s.name == name)
     }
-}
-
-/// The indices of the scenes `names` (for the config key `key`), each of which must be there.
-fn scene_indices(scenes: &[EnvScene], names: &[String], key: &str) -> Result<Vec<usize>, ConfigError> {
-    names
-        .iter()
-        .map(|n| {
-            scenes.iter().position(|s| &s.name == n).ok_or_else(|| ConfigError::invalid(key, format!("scene {n} is not in the cache")))
-        })
-        .collect()
 }
 
 /// What one step did.
@@ -268,7 +234,6 @@ pub struct Env {
     stats: EpisodeStats,
     stage: u8,
     mask: StageMask,
-    ego: crate::ego::EgoMemory,
 }
 
 impl Env {
@@ -292,7 +257,6 @@ impl Env {
             stats: empty_stats(String::new()),
             stage: crate::actions::NUM_STAGES,
             mask: StageMask::new(world_space, crate::actions::NUM_STAGES),
-            ego: crate::ego::EgoMemory::default(),
         };
         e.reset();
         e
@@ -323,15 +287,6 @@ impl Env {
         g.observe(&world.cfg.graph, pos, s.local(pose), s.edges(pose));
         self.potential = self.current_potential();
         self.stats = empty_stats(s.name.clone());
-        if world.cfg.ego.enabled {
-            self.ego.clear();
-            let (x, z) = s.space.position_xz(pos);
-            self.ego.look(&world.cfg.ego, x, z, s.space.heading_deg(heading));
-            if world.cfg.ego.motions {
-                self.ego.shown.show(&world.views[scene], s, pos, heading);
-                self.ego.shown.note(&world.views[scene], s, self.graphs[scene].as_ref().expect("graph exists"));
-            }
-        }
     }
 
     fn graph_ref(&self) -> &GlobalGraph {
@@ -402,18 +357,6 @@ impl Env {
             info.new_objects = out.new_objects;
             ev.explored = out.new_objects > 0;
             self.steps_since_new = if ev.explored { 0 } else { self.steps_since_new + 1 };
-            if cfg.ego.enabled {
-                let (x, z) = s.space.position_xz(self.pos);
-                self.ego.look(&cfg.ego, x, z, s.space.heading_deg(self.heading));
-                if cfg.ego.motions {
-                    self.ego.shown.show(&world.views[self.scene], s, self.pos, self.heading);
-                    self.ego.shown.note(&world.views[self.scene], s, g);
-                }
-            }
-        }
-        if cfg.ego.enabled {
-            self.ego.collided = info.collided;
-            self.ego.travelled = info.actual_dist;
         }
         let potential = self.current_potential();
         let events = match cfg.reward.kind {
@@ -482,10 +425,6 @@ impl Env {
     pub fn pose(&self) -> u32 {
         self.world.scenes[self.scene].pose(self.pos, self.heading)
     }
-    /// What the episode has seen and visited (egocentric observations).
-    pub fn ego_memory(&self) -> &crate::ego::EgoMemory {
-        &self.ego
-    }
     /// The LSSG of the current view.
     pub fn lssg(&self) -> (&[(u16, f32)], &[u32]) {
         let s = &self.world.scenes[self.scene];
@@ -509,8 +448,6 @@ pub struct EnvSnapshot {
     pub stats: EpisodeStats,
     pub stage: u8,
     pub graph: GlobalGraph,
-    #[serde(default)]
-    pub ego: crate::ego::EgoMemory,
 }
 
 impl Env {
@@ -528,7 +465,6 @@ impl Env {
             stats: self.stats.clone(),
             stage: self.stage,
             graph: self.graph_ref().clone(),
-            ego: self.ego.clone(),
         }
     }
 
@@ -546,12 +482,6 @@ impl Env {
         graphs[s.scene] = Some(s.graph);
         let stage = s.stage.clamp(1, crate::actions::NUM_STAGES);
         let mask = StageMask::new(world.cfg.action_space, stage);
-        let mut ego = s.ego;
-        if world.cfg.ego.enabled && world.cfg.ego.motions {
-            // What seen objects add to the frontier is not stored: note it from the graph.
-            let g = graphs[s.scene].as_ref().expect("graph of the snapshot's scene");
-            ego.shown.note(&world.views[s.scene], sc, g);
-        }
         Ok(Env {
             world,
             pool: s.pool,
@@ -567,7 +497,6 @@ impl Env {
             stats: s.stats,
             stage,
             mask,
-            ego,
         })
     }
 }
@@ -596,20 +525,51 @@ pub fn env_seed(seed: u64, i: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// N environments stepped together; a finished env resets at once and its episode's
-/// statistics are returned from that step.
+/// An env, or an env with the layers on top of it that follow its steps (`plan::EgoEnv`,
+/// which records what each step showed): what the batches and the evaluation loop step.
+pub trait EnvStack {
+    /// The env itself, at its current state.
+    fn env(&self) -> &Env;
+    /// `Env::step`, and whatever the layers on top record of it.
+    fn step(&mut self, action: Action) -> Result<StepInfo, EnvError>;
+    /// `Env::reset`, and the layers' new episode.
+    fn reset(&mut self);
+}
+
+impl EnvStack for Env {
+    fn env(&self) -> &Env {
+        self
+    }
+    fn step(&mut self, action: Action) -> Result<StepInfo, EnvError> {
+        Env::step(self, action)
+    }
+    fn reset(&mut self) {
+        Env::reset(self)
+    }
+}
+
 /// The most envs one batch (an actor's, a block's, a join request's) may hold.
 pub const MAX_ENVS: usize = 4096;
 
-pub struct BatchEnv {
-    pub envs: Vec<Env>,
+/// N environments (or env stacks) stepped together; a finished env resets at once and its
+/// episode's statistics are returned from that step.
+pub struct BatchEnv<E: EnvStack = Env> {
+    pub envs: Vec<E>,
     infos: Vec<StepInfo>,
     finished: Vec<EpisodeStats>,
 }
 
-impl BatchEnv {
+impl BatchEnv<Env> {
+    /// `n` envs drawing their episodes from `pool`, env `i` seeded `env_seed(seed, i)`.
     pub fn new(world: Arc<World>, pool: Vec<usize>, n: usize, seed: u64) -> BatchEnv {
-        let envs = (0..n).map(|i| Env::new(Arc::clone(&world), pool.clone(), env_seed(seed, i))).collect();
+        BatchEnv::of((0..n).map(|i| Env::new(Arc::clone(&world), pool.clone(), env_seed(seed, i))).collect())
+    }
+}
+
+impl<E: EnvStack> BatchEnv<E> {
+    /// A batch of the envs given.
+    pub fn of(envs: Vec<E>) -> BatchEnv<E> {
+        let n = envs.len();
         BatchEnv { envs, infos: vec![StepInfo::default(); n], finished: Vec::new() }
     }
 
@@ -621,10 +581,6 @@ impl BatchEnv {
         self.envs.is_empty()
     }
 
-    pub fn set_stage(&mut self, stage: u8) {
-        self.envs.iter_mut().for_each(|e| e.set_stage(stage));
-    }
-
     /// Steps every env with its action; returns the step infos. Episodes finished in this
     /// step are appended to the list drained by [`BatchEnv::take_finished`].
     pub fn step(&mut self, actions: &[Action]) -> Result<&[StepInfo], EnvError> {
@@ -634,7 +590,7 @@ impl BatchEnv {
         for (i, (e, &a)) in self.envs.iter_mut().zip(actions).enumerate() {
             let info = e.step(a).map_err(|m| EnvError::InBatch { index: i, source: Box::new(m) })?;
             if info.done {
-                self.finished.push(e.episode_stats());
+                self.finished.push(e.env().episode_stats());
                 e.reset();
             }
             self.infos[i] = info;

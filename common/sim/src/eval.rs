@@ -8,9 +8,8 @@
 //! poses, so the rows of a table are paired.
 
 use crate::actions::Action;
-use crate::env::{env_seed, Env, EpisodeStats, World};
-use crate::error::{ConfigError, EnvError, SceneListError};
-use crate::policy::Reference;
+use crate::env::{env_seed, Env, EnvStack, EpisodeStats, World};
+use crate::error::{EnvError, SceneListError};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;
 use std::sync::Arc;
@@ -109,8 +108,8 @@ pub fn scene_seed(seed: u64, k: usize) -> u64 {
 }
 
 /// The envs of an evaluation batch: env `i` on `scene` seeded `env_seed(seed, i)`, at
-/// curriculum `stage` (`ReferenceBatch` and the learned `rollout::LearnedBatch` both step
-/// these).
+/// curriculum `stage` (`plan::policy::ReferenceBatch` and the learned
+/// `rollout::LearnedBatch` both step these, with their memories: `plan::world::batch_envs`).
 pub fn batch_envs(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: u64) -> Vec<Env> {
     (0..n)
         .map(|i| {
@@ -128,9 +127,11 @@ pub fn start_poses(world: &Arc<World>, scene: usize, n: usize, stage: u8, seed: 
 
 /// A policy that acts for a batch of envs it holds, one call per step of the batch.
 pub trait BatchPolicy {
+    /// What the policy's envs are: an env, or one with layers on top (`plan::EgoEnv`).
+    type Env: EnvStack;
     type Error: From<EnvError>;
     /// The envs, each at its current state.
-    fn envs(&mut self) -> &mut [Env];
+    fn envs(&mut self) -> &mut [Self::Env];
     /// The next action of every env. `live[e]` is false once env `e`'s first episode has
     /// ended: its action is not taken (a policy may skip it; a batched network acts for
     /// every row, so its sampling does not depend on which envs are done).
@@ -155,14 +156,14 @@ pub struct FirstEpisode {
 pub fn first_episodes<P: BatchPolicy + ?Sized>(p: &mut P) -> Result<Vec<FirstEpisode>, P::Error> {
     let envs = p.envs();
     let n = envs.len();
-    let Some(max_steps) = envs.first().map(|e| e.world().cfg.max_steps) else {
+    let Some(max_steps) = envs.first().map(|e| e.env().world().cfg.max_steps) else {
         return Ok(Vec::new());
     };
-    let starts: Vec<(u32, u16)> = envs.iter().map(|e| (e.position(), e.heading())).collect();
+    let starts: Vec<(u32, u16)> = envs.iter().map(|e| (e.env().position(), e.env().heading())).collect();
     let mut actions: Vec<Vec<Action>> = vec![Vec::new(); n];
     let mut stats: Vec<Option<EpisodeStats>> = vec![None; n];
     let mut live = vec![true; n];
-    let mut recall: Vec<Vec<f32>> = envs.iter().map(|e| vec![e.graph().node_recall()]).collect();
+    let mut recall: Vec<Vec<f32>> = envs.iter().map(|e| vec![e.env().graph().node_recall()]).collect();
     for _ in 0..max_steps {
         if !live.contains(&true) {
             break;
@@ -176,9 +177,9 @@ pub fn first_episodes<P: BatchPolicy + ?Sized>(p: &mut P) -> Result<Vec<FirstEpi
         for e in stepping {
             let info = envs[e].step(acts[e]).map_err(|source| EnvError::InBatch { index: e, source: Box::new(source) })?;
             actions[e].push(acts[e]);
-            recall[e].push(envs[e].graph().node_recall());
+            recall[e].push(envs[e].env().graph().node_recall());
             if info.done {
-                stats[e] = Some(envs[e].episode_stats());
+                stats[e] = Some(envs[e].env().episode_stats());
                 live[e] = false;
             }
         }
@@ -194,53 +195,4 @@ pub fn first_episodes<P: BatchPolicy + ?Sized>(p: &mut P) -> Result<Vec<FirstEpi
             None => Err(EnvError::Unended { index, max_steps }.into()),
         })
         .collect()
-}
-
-/// A reference policy (`random`, `oracle`, `explorer`) over `n` envs of one scene: one
-/// policy per env (the explorer remembers what its episode has seen), env `i` and its
-/// policy seeded from `seed` as every evaluated policy's envs are.
-pub struct ReferenceBatch {
-    envs: Vec<Env>,
-    policies: Vec<Reference>,
-}
-
-impl ReferenceBatch {
-    /// `opts` say how the oracle and the explorer plan (the random policy ignores them).
-    pub fn new(
-        world: &Arc<World>,
-        scene: usize,
-        n: usize,
-        stage: u8,
-        seed: u64,
-        policy: &str,
-        opts: crate::policy::PlannerOpts,
-    ) -> Result<ReferenceBatch, ConfigError> {
-        if scene >= world.scenes.len() {
-            return Err(ConfigError::invalid(
-                "scene",
-                format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len()),
-            ));
-        }
-        let tables = world.reach_tables(world.cfg.action_space, stage);
-        let policies = (0..n).map(|i| Reference::new(policy, &tables, env_seed(seed ^ 0x5eed, i), opts)).collect::<Result<_, _>>()?;
-        Ok(ReferenceBatch { envs: batch_envs(world, scene, n, stage, seed), policies })
-    }
-}
-
-impl BatchPolicy for ReferenceBatch {
-    type Error = EnvError;
-
-    fn envs(&mut self) -> &mut [Env] {
-        &mut self.envs
-    }
-
-    fn act(&mut self, live: &[bool]) -> Result<Vec<Action>, EnvError> {
-        Ok(self
-            .envs
-            .iter()
-            .zip(&mut self.policies)
-            .zip(live)
-            .map(|((env, pi), &l)| if l { pi.act(env) } else { env.world().cfg.action_space.stop() })
-            .collect())
-    }
 }

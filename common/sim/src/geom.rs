@@ -1,4 +1,6 @@
-//! Small 3-D geometry: vectors, axis-aligned boxes and ray-box intersection.
+//! Small 3-D geometry: vectors, axis-aligned boxes and ray-box intersection, and the
+//! agent's frame on the floor (a heading's forward and right, the 90-degree view cone, the
+//! floor's square cells).
 //!
 //! World axes follow AI2-THOR: y is up, the floor is the x-z plane, heading 0 degrees looks
 //! along +z and 90 degrees along +x.
@@ -153,6 +155,31 @@ pub fn inverse_dir(d: Vec3) -> Vec3 {
 pub fn heading_xz(deg: f32) -> (f32, f32) {
     let r = deg.to_radians();
     (r.sin(), r.cos())
+}
+
+/// The world cell of `cell` metres that holds `(x, z)`.
+pub fn cell_key(cell: f32, x: f32, z: f32) -> (i32, i32) {
+    ((x / cell).round() as i32, (z / cell).round() as i32)
+}
+
+/// Whether a look at `heading_deg` covers the world offset `(dx, dz)`: within
+/// `view_distance` and inside the 90-degree field of view (|side| <= forward), no occlusion.
+pub fn in_view(heading_deg: f32, dx: f32, dz: f32, view_distance: f32) -> bool {
+    let (f, s) = to_agent(heading_deg, dx, dz);
+    let d2 = dx * dx + dz * dz;
+    d2 <= view_distance * view_distance && (d2 < 1e-6 || s.abs() <= f)
+}
+
+/// The agent's frame: forward and right unit vectors of a heading in degrees.
+pub fn frame(heading_deg: f32) -> ((f32, f32), (f32, f32)) {
+    let (fx, fz) = heading_xz(heading_deg);
+    ((fx, fz), (fz, -fx))
+}
+
+/// World offset `(dx, dz)` in the agent's frame: (forward, right).
+pub fn to_agent(heading_deg: f32, dx: f32, dz: f32) -> (f32, f32) {
+    let ((fx, fz), (rx, rz)) = frame(heading_deg);
+    (dx * fx + dz * fz, dx * rx + dz * rz)
 }
 
 #[cfg(test)]

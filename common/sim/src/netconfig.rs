@@ -241,7 +241,7 @@ impl NetConfig {
             return Err(ConfigError::invalid("net.ego_inputs", "must be between 0 and 2^20"));
         }
         if self.motion_inputs != 0 {
-            use crate::affordance::{motion_inputs, Extras};
+            use crate::ego_config::{motion_inputs, Extras};
             let (plain, walk) = (motion_inputs(Extras::walk(false)) as i64, motion_inputs(Extras::walk(true)) as i64);
             let ahead = motion_inputs(Extras { walk: true, ahead: true }) as i64;
             if ![plain, walk, ahead].contains(&self.motion_inputs) || self.ego_inputs <= self.motion_inputs {
@@ -307,7 +307,7 @@ mod tests {
         let lean = NetConfig { ego_inputs: 487, ..lean };
         lean.validate().unwrap();
         // The per-motion inputs score (rotation, length) pairs: the length head per rotation.
-        let n = crate::affordance::MOTION_INPUTS as i64;
+        let n = crate::ego_config::MOTION_INPUTS as i64;
         let motions = NetConfig { ego_inputs: 487 + n, motion_inputs: n, ..lean.clone() };
         assert_eq!(motions.validate().unwrap_err().key(), "net.length_head");
         NetConfig { length_head: LengthHead::PerRotation, ..motions.clone() }.validate().unwrap();
@@ -317,7 +317,7 @@ mod tests {
             let c = NetConfig { length_head: LengthHead::PerRotation, motion_prior: bad, ..motions.clone() };
             assert_eq!(c.validate().unwrap_err().key(), "net.motion_prior", "{bad}");
         }
-        use crate::affordance::{motion_inputs, Extras};
+        use crate::ego_config::{motion_inputs, Extras};
         for n5 in [motion_inputs(Extras::walk(true)) as i64, motion_inputs(Extras { walk: true, ahead: true }) as i64] {
             NetConfig { length_head: LengthHead::PerRotation, ego_inputs: 487 + n5, motion_inputs: n5, ..motions.clone() }
                 .validate()

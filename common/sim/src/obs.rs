@@ -2,13 +2,14 @@
 //! the cached pose stands for the images, which are read back from the cache), where a
 //! pose's images come from (the cache, or the pixels a rollout chunk carried), and which
 //! visual inputs a network reads. The wire carries these types; `essg-net` batches them into
-//! tensors.
+//! tensors. An observation is built from an env and the layers on top of it (`plan::EgoEnv`:
+//! its egocentric memory, the per-motion inputs).
 
 use crate::actions::Action;
 use crate::cache::format::{depth_from_mm, features_from_le};
 use crate::cache::Cache;
-use crate::env::Env;
 use crate::error::CacheError;
+use crate::plan::world::EgoEnv;
 use serde::{Deserialize, Serialize};
 
 /// One graph with nodes `(type, [x, y, z, visibility])` and local edges.
@@ -44,14 +45,14 @@ pub fn encode_prev_action(a: Option<Action>) -> [i64; 2] {
 }
 
 /// The LSSG and GSSG of an env's current state (stagnation filled in by the caller).
-pub fn observe(env: &Env) -> StepObs {
+pub fn observe(env: &EgoEnv) -> StepObs {
     observe_with_worth(env).0
 }
 
 /// [`observe`], and with the per-motion inputs (`[env.ego] motions`) the frontier's worth
 /// of each motion's end view (`affordance::motion_terms`; empty without them), which an
 /// explorer teacher of the same state reads instead of counting it again.
-pub fn observe_with_worth(env: &Env) -> (StepObs, Vec<f32>) {
+pub fn observe_with_worth(env: &EgoEnv) -> (StepObs, Vec<f32>) {
     let world = env.world();
     let s = &world.scenes[env.scene()];
     let ego = &world.cfg.ego;
@@ -61,7 +62,7 @@ pub fn observe_with_worth(env: &Env) -> (StepObs, Vec<f32>) {
     let node = |o: u32, v: f32| {
         let (t, c) = s.objects[o as usize];
         if ego.enabled {
-            let (f, r) = crate::ego::to_agent(heading, c[0] - ax, c[2] - az);
+            let (f, r) = crate::geom::to_agent(heading, c[0] - ax, c[2] - az);
             (t, [f, c[1], r, v])
         } else {
             (t, [c[0], c[1], c[2], v])
@@ -98,9 +99,10 @@ pub fn observe_with_worth(env: &Env) -> (StepObs, Vec<f32>) {
             .filter(|&(o, v)| v < tau && g.is_gt_node(o))
             .map(|(o, v)| (s.objects[o as usize].1[0], s.objects[o as usize].1[2], tau - v))
             .collect();
-        let mut v = env.ego_memory().features(ego, &s.space, ax, az, heading, &below, env.steps(), world.cfg.max_steps);
+        let mut v = env.memory().features(ego, &s.space, ax, az, heading, &below, env.steps(), world.cfg.max_steps);
         if ego.motions {
-            let (inputs, w) = crate::affordance::motion_terms(env, &world.motion_reach().get(world, env.scene()), ego.extras());
+            let reach = env.ego().motion_reach().get(world, env.scene());
+            let (inputs, w) = crate::plan::affordance::motion_terms(env, &reach, ego.extras());
             v.extend(inputs);
             worth = w;
         }

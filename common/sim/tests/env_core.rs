@@ -5,8 +5,9 @@ use crate::support;
 
 use essg_sim::actions::{Action, ActionSpace};
 use essg_sim::cache::Cache;
-use essg_sim::env::{BatchEnv, Env, EnvConfig, World};
-use essg_sim::policy::{random_action, Oracle};
+use essg_sim::env::{Env, EnvConfig, World};
+use essg_sim::plan::policy::{random_action, Oracle};
+use essg_sim::plan::{EgoEnv, EgoWorld};
 use rand::SeedableRng;
 use std::sync::{Arc, OnceLock};
 
@@ -23,13 +24,13 @@ fn cache() -> &'static Cache {
     .1
 }
 
-fn world(space: ActionSpace) -> Arc<World> {
-    World::new(cache(), EnvConfig { action_space: space, ..EnvConfig::default() }).unwrap()
+fn world(space: ActionSpace) -> Arc<EgoWorld> {
+    EgoWorld::new(World::new(cache(), EnvConfig { action_space: space, ..EnvConfig::default() }).unwrap()).unwrap()
 }
 
 fn run_batch(seed: u64) -> (Vec<f32>, Vec<u32>) {
     let w = world(ActionSpace::Mh);
-    let mut b = BatchEnv::new(Arc::clone(&w), vec![0, 1], 8, seed);
+    let mut b = EgoEnv::batch(&w, vec![0, 1], 8, seed);
     let motions = ActionSpace::Mh.motions(4);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
     let (mut rewards, mut poses) = (Vec::new(), Vec::new());
@@ -51,7 +52,7 @@ fn batches_are_deterministic_for_a_seed() {
 #[test]
 fn rewards_follow_the_paper_terms() {
     let w = world(ActionSpace::Mh);
-    let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+    let mut e = EgoEnv::new(&w, vec![0], 1);
     let r = w.cfg.reward.clone();
     // Idle: nothing new (redundancy), only the time penalty.
     let idle = e.step(Action::Multi { rotation: 0, length: 0, stop: false }).unwrap();
@@ -86,10 +87,13 @@ fn rewards_follow_the_paper_terms() {
 fn the_recall_reward_pays_progress_and_charges_time_collisions_and_what_stop_leaves() {
     use essg_sim::reward::{RewardKind, RewardParams};
     let reward = RewardParams { kind: RewardKind::Recall, ..RewardParams::default() };
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, reward: reward.clone(), ..EnvConfig::default() }).unwrap();
+    let w = EgoWorld::new(
+        World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, reward: reward.clone(), ..EnvConfig::default() }).unwrap(),
+    )
+    .unwrap();
     let tau = w.cfg.graph.tau;
     let potential = |e: &Env| reward.recall_potential(e.graph().node_recall(), e.graph().progress(tau));
-    let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+    let mut e = EgoEnv::new(&w, vec![0], 1);
     // Idle: only the step cost (the paper's reward paid its time penalty rho = 0.001).
     let idle = e.step(Action::Multi { rotation: 0, length: 0, stop: false }).unwrap();
     assert!((idle.reward + reward.step_cost).abs() < 1e-6, "idle reward {}", idle.reward);
@@ -121,9 +125,12 @@ fn the_recall_reward_pays_progress_and_charges_time_collisions_and_what_stop_lea
     // is charged what is left as a Stop is, so stopping saves the step costs it skips.
     for budget_left in [false, true] {
         let r = RewardParams { budget_left, ..reward.clone() };
-        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 3, reward: r.clone(), ..EnvConfig::default() })
-            .unwrap();
-        let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+        let w = EgoWorld::new(
+            World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 3, reward: r.clone(), ..EnvConfig::default() })
+                .unwrap(),
+        )
+        .unwrap();
+        let mut e = EgoEnv::new(&w, vec![0], 1);
         let idle = Action::Multi { rotation: 1, length: 0, stop: false };
         let mut last = None;
         for _ in 0..3 {
@@ -154,12 +161,15 @@ fn a_deadline_charges_the_steps_after_it_and_the_budget_s_end_what_is_left() {
         late_cost: 0.2,
         ..RewardParams::default()
     };
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 10, reward: reward.clone(), ..EnvConfig::default() })
-        .unwrap();
+    let w = EgoWorld::new(
+        World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 10, reward: reward.clone(), ..EnvConfig::default() })
+            .unwrap(),
+    )
+    .unwrap();
     let tau = w.cfg.graph.tau;
     let potential = |e: &Env| reward.recall_potential(e.graph().node_recall(), e.graph().progress(tau));
     // Steps 1-6 cost step_cost, steps 7-10 late_cost; the 10th is also charged what is left.
-    let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+    let mut e = EgoEnv::new(&w, vec![0], 1);
     let mut costs = Vec::new();
     for t in 1..=10u32 {
         let before = potential(&e);
@@ -180,7 +190,7 @@ fn a_deadline_charges_the_steps_after_it_and_the_budget_s_end_what_is_left() {
     // A Stop at the deadline costs only the step's own step_cost and what is left; a Stop
     // one step later pays the late cost too.
     for (moves, cost) in [(5u32, 0.005f32), (6, 0.2)] {
-        let mut e = Env::new(Arc::clone(&w), vec![0], 1);
+        let mut e = EgoEnv::new(&w, vec![0], 1);
         for _ in 0..moves {
             e.step(Action::Multi { rotation: 1, length: 0, stop: false }).unwrap();
         }
@@ -206,7 +216,7 @@ fn a_deadline_charges_the_steps_after_it_and_the_budget_s_end_what_is_left() {
 #[test]
 fn episodes_truncate_at_the_budget() {
     let w = world(ActionSpace::Sh16);
-    let mut e = Env::new(Arc::clone(&w), vec![2], 3);
+    let mut e = EgoEnv::new(&w, vec![2], 3);
     let mut last = None;
     for t in 1..=40 {
         let i = e.step(Action::Single(2)).unwrap(); // 45 degree turn in place
@@ -221,7 +231,7 @@ fn episodes_truncate_at_the_budget() {
 #[test]
 fn curriculum_masks_refuse_inadmissible_actions() {
     let w = world(ActionSpace::Mh);
-    let mut e = Env::new(w, vec![0], 5);
+    let mut e = EgoEnv::new(&w, vec![0], 5);
     e.set_stage(1);
     assert!(e.step(Action::Multi { rotation: 1, length: 3, stop: false }).is_err(), "15 degrees is not in stage 1");
     assert!(e.step(Action::Multi { rotation: 3, length: 3, stop: false }).is_ok());
@@ -234,7 +244,7 @@ fn oracle_beats_random_on_heldout_kitchens() {
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
     let (mut r_sum, mut o_sum, mut n) = (0.0, 0.0, 0);
     for scene in 2..5 {
-        let mut e = Env::new(Arc::clone(&w), vec![scene], scene as u64);
+        let mut e = EgoEnv::new(&w, vec![scene], scene as u64);
         let mut oracle = Oracle::new(ActionSpace::Mh, 4);
         for _ in 0..4 {
             e.reset();
@@ -257,12 +267,14 @@ fn oracle_beats_random_on_heldout_kitchens() {
 /// steps, and never more than the start's coverable set.
 #[test]
 fn oracle_ends_its_episodes_by_stop() {
-    use essg_sim::coverage::{Coverage, Reach};
-    let long = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 400, ..EnvConfig::default() }).unwrap();
+    use essg_sim::plan::coverage::{Coverage, Reach};
+    let long =
+        EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 400, ..EnvConfig::default() }).unwrap())
+            .unwrap();
     let short = world(ActionSpace::Mh);
     for scene in 2..5 {
         let reach = Reach::build(&long, scene, ActionSpace::Mh, 4);
-        let (mut el, mut es) = (Env::new(Arc::clone(&long), vec![scene], 11), Env::new(Arc::clone(&short), vec![scene], 11));
+        let (mut el, mut es) = (EgoEnv::new(&long, vec![scene], 11), EgoEnv::new(&short, vec![scene], 11));
         let (mut ol, mut os) = (Oracle::new(ActionSpace::Mh, 4), Oracle::new(ActionSpace::Mh, 4));
         for _ in 0..3 {
             el.reset();
@@ -299,12 +311,12 @@ fn oracle_ends_its_episodes_by_stop() {
 /// same actions from the same starts. And on its own it beats the random policy at 40 steps.
 /// The MH world with every scene's ground-truth node list emptied: what a policy that reads
 /// no ground truth cannot tell from the real one.
-fn blind_world() -> Arc<World> {
+fn blind_world() -> Arc<EgoWorld> {
     let mut blind = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ..EnvConfig::default() }).unwrap();
     for s in &mut Arc::get_mut(&mut blind).expect("a fresh world").scenes {
         s.gt_nodes.clear();
     }
-    blind
+    EgoWorld::new(blind).unwrap()
 }
 
 #[test]
@@ -315,14 +327,14 @@ fn the_explorer_acts_on_what_it_has_seen_only() {
     let tables = w.reach_tables(ActionSpace::Mh, 4);
     assert!(Arc::ptr_eq(&tables, &w.reach_tables(ActionSpace::Mh, 4)) && Arc::ptr_eq(&tables, &w.motion_reach()));
     assert!(!Arc::ptr_eq(&tables, &w.reach_tables(ActionSpace::Mh, 3)) && !Arc::ptr_eq(&tables, &w.reach_tables(ActionSpace::Sh504, 4)));
-    let explorer = || Oracle::explorer(Arc::clone(&tables), essg_sim::policy::EXPLORER_FRONTIER);
+    let explorer = || Oracle::explorer(Arc::clone(&tables), essg_sim::plan::policy::EXPLORER_FRONTIER);
     let motions = ActionSpace::Mh.motions(4);
     let (mut recall_explorer, mut recall_random) = (0.0, 0.0);
     for scene in 2..5 {
-        let (mut a, mut b) = (Env::new(Arc::clone(&w), vec![scene], 5), Env::new(Arc::clone(&blind), vec![scene], 5));
+        let (mut a, mut b) = (EgoEnv::new(&w, vec![scene], 5), EgoEnv::new(&blind, vec![scene], 5));
         let (mut ea, mut eb) = (explorer(), explorer());
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(scene as u64);
-        let mut r = Env::new(Arc::clone(&w), vec![scene], 5);
+        let mut r = EgoEnv::new(&w, vec![scene], 5);
         for _ in 0..3 {
             a.reset();
             b.reset();
@@ -345,7 +357,7 @@ fn the_explorer_acts_on_what_it_has_seen_only() {
             assert!(acts_a.len() > 1, "the explorer went on exploring");
             recall_explorer += a.episode_stats().node_recall;
             r.reset();
-            while !r.step(essg_sim::policy::random_action(ActionSpace::Mh, &motions, &mut rng)).unwrap().done {}
+            while !r.step(essg_sim::plan::policy::random_action(ActionSpace::Mh, &motions, &mut rng)).unwrap().done {}
             recall_random += r.episode_stats().node_recall;
         }
         // Positive control: the oracle reads the ground truth, and stops at once without it.
@@ -366,8 +378,10 @@ fn the_explorer_acts_on_what_it_has_seen_only() {
 /// evaluated with the same seed start from the same poses (paired rows).
 #[test]
 fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared_starts() {
-    use essg_sim::eval::{first_episodes, ReferenceBatch};
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 12, ..EnvConfig::default() }).unwrap();
+    use essg_sim::eval::first_episodes;
+    use essg_sim::plan::policy::ReferenceBatch;
+    let w = EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, max_steps: 12, ..EnvConfig::default() }).unwrap())
+        .unwrap();
     let run =
         |policy: &str, seed: u64| first_episodes(&mut ReferenceBatch::new(&w, 1, 6, 4, seed, policy, Default::default()).unwrap()).unwrap();
     let (random, oracle) = (run("random", 3), run("oracle", 3));
@@ -379,7 +393,7 @@ fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared
     for f in random.iter().chain(&oracle) {
         assert_eq!(f.actions.len() as u32, f.stats.length, "one action per step");
         assert!(f.stats.stopped || (f.stats.truncated && f.stats.length == 12), "an episode ends by Stop or at the budget: {:?}", f.stats);
-        let mut e = Env::new(Arc::clone(&w), vec![1], 0);
+        let mut e = EgoEnv::new(&w, vec![1], 0);
         e.set_stage(4);
         e.reset_to(1, f.start.0, f.start.1);
         for &a in &f.actions {
@@ -398,13 +412,15 @@ fn the_evaluation_loop_runs_each_env_to_the_end_of_its_first_episode_from_shared
 /// already seen; the view's unseen fraction falls once the agent has looked.
 #[test]
 fn the_per_motion_inputs_foretell_each_motion() {
-    use essg_sim::affordance::{motion_features, Extras, MOTION_FEATURES, MOTION_INPUTS};
-    use essg_sim::ego::EgoConfig;
+    use essg_sim::plan::affordance::{motion_features, Extras, MOTION_FEATURES, MOTION_INPUTS};
+    use essg_sim::plan::ego::EgoConfig;
     let ego = EgoConfig { enabled: true, motions: true, ..EgoConfig::default() };
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
+    let w =
+        EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap())
+            .unwrap();
     assert!(World::new(cache(), EnvConfig { action_space: ActionSpace::Sh16, ego, ..EnvConfig::default() }).is_err(), "MH motions only");
     // Walk at random until some motion would add to a node seen below tau.
-    let mut e = Env::new(Arc::clone(&w), vec![0, 1, 2, 3, 4], 4);
+    let mut e = EgoEnv::new(&w, vec![0, 1, 2, 3, 4], 4);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
     let motions = ActionSpace::Mh.motions(4);
     let mut f = motion_features(&e, &w.motion_reach().get(&w, e.scene()), Extras::walk(false));
@@ -429,7 +445,7 @@ fn the_per_motion_inputs_foretell_each_motion() {
     for r in 0..24u8 {
         for l in 0..21u8 {
             let x = &f[(r as usize * 21 + l as usize) * MOTION_FEATURES..][..MOTION_FEATURES];
-            let mut c = Env::restore(Arc::clone(&w), e.snapshot()).unwrap();
+            let mut c = EgoEnv::restore(&w, e.snapshot()).unwrap();
             let (x0, z0) = c.world().scenes[c.scene()].space.position_xz(c.position());
             let before = held(&c);
             let i = c.step(Action::Multi { rotation: r, length: l, stop: false }).unwrap();
@@ -440,8 +456,8 @@ fn the_per_motion_inputs_foretell_each_motion() {
             assert!((0.0..=1.0).contains(&x[3]));
             // The frontier: the worth of the cells the step's view newly shows.
             let view = &w.views[c.scene()];
-            let shown_before: Vec<bool> = (0..view.len()).map(|k| e.ego_memory().shown.contains(k)).collect();
-            let new: f32 = (0..view.len()).filter(|&k| c.ego_memory().shown.contains(k) && !shown_before[k]).map(|k| view.value(k)).sum();
+            let shown_before: Vec<bool> = (0..view.len()).map(|k| e.memory().shown.contains(k)).collect();
+            let new: f32 = (0..view.len()).filter(|&k| c.memory().shown.contains(k) && !shown_before[k]).map(|k| view.value(k)).sum();
             let cone = view.cone_len(c.heading()) as f32;
             assert!((x[3] * cone - new).abs() < 1e-3, "({r}, {l}) shows {new} of unseen worth, not {}", x[3] * cone);
             collisions += i.collided as u32;
@@ -461,7 +477,7 @@ fn positions_by_cell(s: &essg_sim::env::EnvScene, cell: f32) -> std::collections
     (0..s.space.num_positions() as u32)
         .map(|p| {
             let (x, z) = s.space.position_xz(p);
-            (essg_sim::ego::cell_key(cell, x, z), p)
+            (essg_sim::plan::ego::cell_key(cell, x, z), p)
         })
         .collect()
 }
@@ -472,8 +488,8 @@ fn positions_by_cell(s: &essg_sim::env::EnvScene, cell: f32) -> std::collections
 /// from any side; deep cells are worth `DEEP_VALUE`, the others 1.
 #[test]
 fn the_room_s_edges_are_shown_from_in_front_only() {
-    use essg_sim::ego::{cell_key, in_view};
-    use essg_sim::frontier::{DEEP_VALUE, EDGE_CELLS};
+    use essg_sim::plan::ego::{cell_key, in_view};
+    use essg_sim::plan::frontier::{DEEP_VALUE, EDGE_CELLS};
     let w = world(ActionSpace::Mh);
     let cell = w.cfg.ego.cell;
     let (mut front, mut side) = (0, 0);
@@ -538,9 +554,9 @@ fn the_room_s_edges_are_shown_from_in_front_only() {
 }
 
 /// The poses of the explorer's first episode on the third kitchen of `w`.
-fn explorer_path(w: &Arc<World>) -> Vec<u32> {
-    let mut e = Env::new(Arc::clone(w), vec![2], 5);
-    let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), essg_sim::policy::EXPLORER_FRONTIER);
+fn explorer_path(w: &Arc<EgoWorld>) -> Vec<u32> {
+    let mut e = EgoEnv::new(w, vec![2], 5);
+    let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), essg_sim::plan::policy::EXPLORER_FRONTIER);
     let mut poses = Vec::new();
     while !e.step(x.act(&e)).unwrap().done {
         poses.push(e.pose());
@@ -553,11 +569,11 @@ fn explorer_path(w: &Arc<World>) -> Vec<u32> {
 /// sum of its cells' worths, and the explorer follows them: its episode changes.
 #[test]
 fn the_frontier_s_worths_are_the_config_s() {
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::frontier::{Shown, DEEP_VALUE};
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::frontier::{Shown, DEEP_VALUE};
     let plain = world(ActionSpace::Mh);
     let ego = EgoConfig { floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() };
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let w = EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap()).unwrap();
     let (mut floors, mut edges, mut deeps) = (0, 0, 0);
     for si in 0..w.scenes.len() {
         let (a, b) = (&plain.views[si], &w.views[si]);
@@ -603,16 +619,16 @@ fn the_frontier_s_worths_are_the_config_s() {
 /// the motion it takes is one the inputs rank first. Returns the greedy choices, the
 /// motions scored, those whose look-ahead input is worth something, and the states with one
 /// step left (where every look-ahead input must be 0).
-fn explorer_scores_from_inputs(lookahead: bool, extras: essg_sim::affordance::Extras) -> (usize, usize, usize, usize) {
-    use essg_sim::affordance::{features_per_motion, motion_features};
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::policy::{EXPLORER_FRONTIER, LOOKAHEAD};
+fn explorer_scores_from_inputs(lookahead: bool, extras: essg_sim::plan::affordance::Extras) -> (usize, usize, usize, usize) {
+    use essg_sim::plan::affordance::{features_per_motion, motion_features};
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::policy::{EXPLORER_FRONTIER, LOOKAHEAD};
     let ego = EgoConfig { enabled: true, motions: true, walk: extras.walk, ahead: extras.ahead, ..EgoConfig::default() };
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let w = EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap()).unwrap();
     let k = features_per_motion(extras);
     let (mut scored, mut greedy, mut ahead_pays, mut last) = (0, 0, 0, 0);
     for scene in [0, 2, 4] {
-        let mut e = Env::new(Arc::clone(&w), vec![scene], 11);
+        let mut e = EgoEnv::new(&w, vec![scene], 11);
         let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(lookahead);
         e.reset();
         loop {
@@ -658,7 +674,7 @@ fn explorer_scores_from_inputs(lookahead: bool, extras: essg_sim::affordance::Ex
 /// (`explorer_scores_from_inputs`, without the look-ahead input).
 #[test]
 fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
-    let (greedy, scored, _, _) = explorer_scores_from_inputs(false, essg_sim::affordance::Extras::walk(false));
+    let (greedy, scored, _, _) = explorer_scores_from_inputs(false, essg_sim::plan::affordance::Extras::walk(false));
     assert!(greedy > 30 && scored > 10_000, "{greedy} greedy choices, {scored} motions scored");
 }
 
@@ -668,14 +684,14 @@ fn the_one_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
 /// Validation: the look-ahead needs the walk.
 #[test]
 fn the_two_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
-    use essg_sim::affordance::{explorer_weights, features_per_motion, Extras};
-    use essg_sim::ego::EgoConfig;
+    use essg_sim::plan::affordance::{explorer_weights, features_per_motion, Extras};
+    use essg_sim::plan::ego::EgoConfig;
     let ego = EgoConfig { enabled: true, motions: true, walk: false, ahead: true, ..EgoConfig::default() };
     let err = ego.validate().unwrap_err().to_string();
     assert!(err.contains("ego.ahead"), "{err}");
     let extras = Extras { walk: true, ahead: true };
     assert_eq!(EgoConfig { walk: true, ..ego }.motion_len(), 504 * 6);
-    assert_eq!(explorer_weights(features_per_motion(extras))[5], essg_sim::policy::LOOKAHEAD);
+    assert_eq!(explorer_weights(features_per_motion(extras))[5], essg_sim::plan::policy::LOOKAHEAD);
     let (greedy, scored, ahead_pays, last) = explorer_scores_from_inputs(true, extras);
     assert!(
         greedy > 30 && scored > 10_000 && ahead_pays > 1000,
@@ -690,8 +706,8 @@ fn the_two_step_explorer_s_scores_are_read_from_the_per_motion_inputs() {
 /// shows all of a cell (the default's frontier). Shares outside (0, 1] are refused.
 #[test]
 fn the_frontier_s_sight_shares_a_cell_between_views() {
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::frontier::{sight_share, Shown};
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::frontier::{sight_share, Shown};
     let sight = vec![0.32, 0.72, 0.91];
     assert_eq!(
         (sight_share(&sight, 1.5, 0.1), sight_share(&sight, 1.5, 0.7), sight_share(&sight, 1.5, 1.4), sight_share(&sight, 1.5, 1.6)),
@@ -699,13 +715,16 @@ fn the_frontier_s_sight_shares_a_cell_between_views() {
     );
     assert_eq!(sight_share(&[], 1.5, 0.7), 1.0);
     let plain = world(ActionSpace::Mh);
-    let w = World::new(
-        cache(),
-        EnvConfig {
-            action_space: ActionSpace::Mh,
-            ego: EgoConfig { sight: sight.clone(), ..EgoConfig::default() },
-            ..EnvConfig::default()
-        },
+    let w = EgoWorld::new(
+        World::new(
+            cache(),
+            EnvConfig {
+                action_space: ActionSpace::Mh,
+                ego: EgoConfig { sight: sight.clone(), ..EgoConfig::default() },
+                ..EnvConfig::default()
+            },
+        )
+        .unwrap(),
     )
     .unwrap();
     let (mut checked, mut bands) = (0, [0usize; 3]);
@@ -750,13 +769,13 @@ fn the_frontier_s_sight_shares_a_cell_between_views() {
 
 /// The actions of one episode of the explorer with Stop rule `rule` on `scene` (seed 5).
 fn explorer_episode(
-    w: &Arc<World>,
-    tables: &Arc<essg_sim::coverage::ReachTables>,
+    w: &Arc<EgoWorld>,
+    tables: &Arc<essg_sim::plan::coverage::ReachTables>,
     scene: usize,
-    rule: essg_sim::policy::StopRule,
+    rule: essg_sim::plan::policy::StopRule,
 ) -> Vec<Action> {
-    let mut e = Env::new(Arc::clone(w), vec![scene], 5);
-    let mut x = Oracle::explorer(Arc::clone(tables), essg_sim::policy::EXPLORER_FRONTIER).with_stop(rule);
+    let mut e = EgoEnv::new(w, vec![scene], 5);
+    let mut x = Oracle::explorer(Arc::clone(tables), essg_sim::plan::policy::EXPLORER_FRONTIER).with_stop(rule);
     e.reset();
     let mut acts = Vec::new();
     loop {
@@ -779,7 +798,7 @@ fn the_explorer_stops_below_its_threshold() {
     let budget = w.cfg.max_steps as usize;
     let (mut stopped, mut shorter) = (0, 0);
     for scene in 2..5 {
-        let run = |t: Option<f32>| explorer_episode(&w, &tables, scene, essg_sim::policy::StopRule::below(t));
+        let run = |t: Option<f32>| explorer_episode(&w, &tables, scene, essg_sim::plan::policy::StopRule::below(t));
         let free = run(None);
         assert_eq!(free.len(), budget, "scene {scene}: without a threshold the explorer walks to the budget");
         assert!(!free.contains(&ActionSpace::Mh.stop()));
@@ -801,7 +820,7 @@ fn the_explorer_stops_below_its_threshold() {
 /// and thresholds that are not positive, are refused by name.
 #[test]
 fn the_explorer_stops_by_its_clock_its_walk_s_rate_and_what_is_left() {
-    use essg_sim::policy::StopRule;
+    use essg_sim::plan::policy::StopRule;
     let w = world(ActionSpace::Mh);
     let tables = w.reach_tables(ActionSpace::Mh, 4);
     let run = |scene: usize, rule: StopRule| explorer_episode(&w, &tables, scene, rule);
@@ -849,10 +868,13 @@ fn the_explorer_stops_by_its_clock_its_walk_s_rate_and_what_is_left() {
 /// share any pose shows; without bands every shown cell is shown whole).
 #[test]
 fn the_worth_left_falls_to_zero_once_every_pose_has_looked() {
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::frontier::Shown;
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::frontier::Shown;
     for ego in [EgoConfig::default(), EgoConfig { sight: vec![0.2, 0.5, 0.9], sight_nested: true, ..EgoConfig::default() }] {
-        let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
+        let w = EgoWorld::new(
+            World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap(),
+        )
+        .unwrap();
         for si in 0..w.scenes.len() {
             let (v, s) = (&w.views[si], &w.scenes[si]);
             let mut m = Shown::default();
@@ -879,12 +901,16 @@ fn the_worth_left_falls_to_zero_once_every_pose_has_looked() {
 /// bands or a sight model is refused.
 #[test]
 fn nested_sight_keeps_the_largest_share_a_view_has_shown() {
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::frontier::Shown;
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::frontier::Shown;
     let sight = vec![0.32, 0.72, 0.91];
     let ego = |nested| EgoConfig { sight: sight.clone(), sight_nested: nested, ..EgoConfig::default() };
-    let apart = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(false), ..EnvConfig::default() }).unwrap();
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(true), ..EnvConfig::default() }).unwrap();
+    let apart =
+        EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(false), ..EnvConfig::default() }).unwrap())
+            .unwrap();
+    let w =
+        EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(true), ..EnvConfig::default() }).unwrap())
+            .unwrap();
     let (mut pairs, mut excess, mut differs) = (0, 0, 0);
     for si in 0..w.scenes.len() {
         let (v, s) = (&w.views[si], &w.scenes[si]);
@@ -930,15 +956,15 @@ fn nested_sight_keeps_the_largest_share_a_view_has_shown() {
 /// motion as it does alone, to the last bit, and takes the same action in every state.
 #[test]
 fn the_explorer_given_the_inputs_worth_acts_as_it_does_alone() {
-    use essg_sim::affordance::{motion_terms, Extras, MOTIONS};
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::policy::EXPLORER_FRONTIER;
+    use essg_sim::plan::affordance::{motion_terms, Extras, MOTIONS};
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::policy::EXPLORER_FRONTIER;
     let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap();
+    let w = EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap()).unwrap();
     for lookahead in [false, true] {
         let (mut states, mut scored) = (0, 0);
         for scene in [0, 2, 4] {
-            let mut e = Env::new(Arc::clone(&w), vec![scene], 7);
+            let mut e = EgoEnv::new(&w, vec![scene], 7);
             let explorer = || Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(lookahead);
             let (mut alone, mut given) = (explorer(), explorer());
             for _ in 0..2 {
@@ -970,17 +996,19 @@ fn the_explorer_given_the_inputs_worth_acts_as_it_does_alone() {
 /// the first step of a walk: most of its walking steps must still agree).
 #[test]
 fn the_walk_input_marks_the_explorer_s_walk() {
-    use essg_sim::affordance::{features_per_motion, motion_features, motion_inputs, Extras, MOTION_FEATURES};
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::policy::EXPLORER_FRONTIER;
+    use essg_sim::plan::affordance::{features_per_motion, motion_features, motion_inputs, Extras, MOTION_FEATURES};
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::policy::EXPLORER_FRONTIER;
     let ego = EgoConfig { enabled: true, motions: true, walk: true, ..EgoConfig::default() };
     assert!(EgoConfig { motions: false, ..ego.clone() }.validate().is_err(), "the walk is a per-motion input");
-    let w = World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap();
+    let w =
+        EgoWorld::new(World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego.clone(), ..EnvConfig::default() }).unwrap())
+            .unwrap();
     assert_eq!(w.cfg.ego.motion_len(), motion_inputs(Extras::walk(true)));
     let k = features_per_motion(Extras::walk(true));
     let (mut greedy, mut walking, mut marked) = (0, 0, 0);
     for scene in [0, 1, 2, 3, 4] {
-        let mut e = Env::new(Arc::clone(&w), vec![scene], 5);
+        let mut e = EgoEnv::new(&w, vec![scene], 5);
         let mut x = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER).with_lookahead(false);
         for _ in 0..3 {
             e.reset();
@@ -1018,14 +1046,17 @@ fn the_walk_input_marks_the_explorer_s_walk() {
 /// follows it.
 #[test]
 fn seen_objects_raise_the_worth_of_the_cells_around_them() {
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::frontier::Shown;
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::frontier::Shown;
     let ego = |near_worth: f32| EgoConfig { enabled: true, motions: true, near_worth, near_cells: 1, ..EgoConfig::default() };
     let mk = |near_worth: f32| {
-        World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_worth), ..EnvConfig::default() }).unwrap()
+        EgoWorld::new(
+            World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_worth), ..EnvConfig::default() }).unwrap(),
+        )
+        .unwrap()
     };
     let (plain, w) = (mk(0.0), mk(2.0));
-    let mut e = Env::new(Arc::clone(&w), vec![0], 3);
+    let mut e = EgoEnv::new(&w, vec![0], 3);
     let motions = ActionSpace::Mh.motions(4);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
     while e.graph().nodes().count() < 3 {
@@ -1041,7 +1072,7 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
         let (i, j) = view.cell_of(k);
         seen.iter().filter(|&&(a, b)| (a - i).abs() <= 1 && (b - j).abs() <= 1).count() as f32
     };
-    let mem = &e.ego_memory().shown;
+    let mem = &e.memory().shown;
     // The same shares without the notes: what the frontier would count with near_worth = 0.
     let bare: Shown = rmp_serde::from_slice(&rmp_serde::to_vec_named(mem).unwrap()).unwrap();
     assert_eq!(rmp_serde::to_vec_named(&bare).unwrap(), rmp_serde::to_vec_named(mem).unwrap(), "only the shares are stored");
@@ -1068,18 +1099,21 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
     }
     assert!(raised > 0 && raised < checked, "{raised} of {checked} views near seen objects are worth more");
     // A restore notes the objects again: the same memory, the same inputs.
-    let r = Env::restore(Arc::clone(&w), e.snapshot()).unwrap();
-    assert_eq!(r.ego_memory(), e.ego_memory());
+    let r = EgoEnv::restore(&w, e.snapshot()).unwrap();
+    assert_eq!(r.memory(), e.memory());
     assert_eq!(essg_sim::obs::observe(&r).ego, essg_sim::obs::observe(&e).ego);
     // The explorer follows it.
     let explorer = |near_worth: f32| {
-        let w = World::new(
-            cache(),
-            EnvConfig {
-                action_space: ActionSpace::Mh,
-                ego: EgoConfig { near_worth, floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() },
-                ..EnvConfig::default()
-            },
+        let w = EgoWorld::new(
+            World::new(
+                cache(),
+                EnvConfig {
+                    action_space: ActionSpace::Mh,
+                    ego: EgoConfig { near_worth, floor_worth: 0.0, deep_worth: 0.05, ..EgoConfig::default() },
+                    ..EnvConfig::default()
+                },
+            )
+            .unwrap(),
         )
         .unwrap();
         explorer_path(&w)
@@ -1098,8 +1132,8 @@ fn seen_objects_raise_the_worth_of_the_cells_around_them() {
 /// not in the cache is refused with the key named.
 #[test]
 fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
-    use essg_sim::ego::EgoConfig;
-    use essg_sim::prior::NEAR_SHRINK;
+    use essg_sim::plan::ego::EgoConfig;
+    use essg_sim::plan::prior::NEAR_SHRINK;
     let ego = |near_scenes: &str| EgoConfig {
         enabled: true,
         motions: true,
@@ -1110,8 +1144,10 @@ fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
         deep_worth: 0.05,
         ..EgoConfig::default()
     };
-    let mk =
-        |near_scenes: &str| World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_scenes), ..EnvConfig::default() });
+    let mk = |near_scenes: &str| {
+        World::new(cache(), EnvConfig { action_space: ActionSpace::Mh, ego: ego(near_scenes), ..EnvConfig::default() })
+            .and_then(EgoWorld::new)
+    };
     let (plain, w) = (mk("").unwrap(), mk("1,2").unwrap());
     assert!(plain.near.is_none());
     let prior = w.near.as_ref().expect("near weights");
@@ -1155,7 +1191,7 @@ fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
     assert_eq!(w.views[0].near_weight(u16::MAX), 1.0, "a kind the labels never held weighs 1");
     assert!(plain.views.iter().all(|v| v.near_weight(0) == 1.0));
     // The memory's worths: each seen object adds near_worth times its kind's weight.
-    let mut e = Env::new(Arc::clone(&w), vec![2], 3);
+    let mut e = EgoEnv::new(&w, vec![2], 3);
     let motions = ActionSpace::Mh.motions(4);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
     while e.graph().nodes().count() < 4 {
@@ -1172,7 +1208,7 @@ fn the_kinds_of_seen_objects_weigh_what_they_add_around_them() {
             (view.key_at(c[0], c[2]), view.near_weight(kind))
         })
         .collect();
-    let mem = &e.ego_memory().shown;
+    let mem = &e.memory().shown;
     let mut differs = false;
     for p in (0..s.space.num_positions() as u32).step_by(2) {
         for h in (0..s.space.headings).step_by(4) {

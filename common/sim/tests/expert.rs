@@ -5,7 +5,7 @@ use crate::support;
 
 use essg_sim::actions::ActionSpace;
 use essg_sim::env::{Env, EnvConfig, World};
-use essg_sim::expert::{sample_start, Expert, ExpertConfig};
+use essg_sim::plan::expert::{sample_start, Expert, ExpertConfig};
 use rand::SeedableRng;
 use std::sync::Arc;
 

@@ -10,10 +10,11 @@ use essg_net::StepObs;
 use essg_sim::actions::{Action, ActionSpace};
 use essg_sim::cache::Cache;
 use essg_sim::env::{Env, World};
-use essg_sim::expert::{sample_start, Ending, Expert, ExpertConfig};
 use essg_sim::graph::GraphParams;
 use essg_sim::kinematics::KinematicsMode;
 use essg_sim::obs;
+use essg_sim::plan::expert::{sample_start, Ending, Expert, ExpertConfig};
+use essg_sim::plan::{EgoEnv, EgoWorld};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
@@ -63,7 +64,7 @@ fn generation_world(cache: &Cache, cfg: &RunConfig) -> Result<Arc<World>, TrainE
 
 /// The observations the policy sees before each of the SH16 `actions`, taken from `start`
 /// in `scene` (the recording of `generate` and the replay of a stored dataset).
-fn replay(env: &mut Env, scene: usize, start: (u32, u16), actions: &[i64]) -> Result<Vec<StepObs>, TrainError> {
+fn replay(env: &mut EgoEnv, scene: usize, start: (u32, u16), actions: &[i64]) -> Result<Vec<StepObs>, TrainError> {
     env.reset_to(scene, start.0, start.1);
     let mut o = Vec::with_capacity(actions.len());
     for (i, &a) in actions.iter().enumerate() {
@@ -83,6 +84,8 @@ pub fn generate(cache: &Cache, cfg: &RunConfig, pool: &[usize], seed: u64) -> Re
     let world = generation_world(cache, cfg)?;
     let mut expert = Expert::new(Arc::clone(&world), il.expert())?;
     let mut env = Env::new(Arc::clone(&world), pool.to_vec(), seed);
+    // The expert plans on the env alone; the observations are recorded with the layers on top.
+    let mut recorder = EgoEnv::new(&EgoWorld::new(Arc::clone(&world))?, pool.to_vec(), seed);
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut st = GenerationStats { scenes: pool.len(), class_counts: vec![0; 16], min_coverage: f64::NAN, ..Default::default() };
     let mut demos = Vec::new();
@@ -106,7 +109,7 @@ pub fn generate(cache: &Cache, cfg: &RunConfig, pool: &[usize], seed: u64) -> Re
                 acts.push(i as i64);
                 st.class_counts[i as usize] += 1;
             }
-            let o = replay(&mut env, scene, (p, h), &acts)?;
+            let o = replay(&mut recorder, scene, (p, h), &acts)?;
             *st.endings.entry(format!("{:?}", t.ending).to_lowercase()).or_default() += 1;
             cov_sum += t.coverage as f64;
             coverable += t.coverable as f64;
@@ -346,7 +349,7 @@ pub fn load_dataset(path: &Path, cache: &Cache, cfg: &RunConfig, pool: &[usize],
         )));
     }
     let world = generation_world(cache, cfg)?;
-    let mut env = Env::new(Arc::clone(&world), pool.to_vec(), seed);
+    let mut env = EgoEnv::new(&EgoWorld::new(Arc::clone(&world))?, pool.to_vec(), seed);
     let mut demos = Vec::with_capacity(stored.trajectories.len());
     for (k, t) in stored.trajectories.iter().enumerate() {
         let bad = |why: String| {

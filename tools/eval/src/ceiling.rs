@@ -2,7 +2,7 @@
 //! limit, beside what the oracle reaches in 20 and 40 steps.
 //!
 //! The episode starts are the evaluation's own (`essg_sim::eval::start_poses`). Per start,
-//! `essg_sim::coverage` gives the coverable ground-truth nodes: those whose global
+//! `essg_sim::plan::coverage` gives the coverable ground-truth nodes: those whose global
 //! visibility can reach tau from the positions the kinematics reach from the start, one
 //! sighting per (object, position) under redundancy control. The ceiling is their fraction of
 //! the ground truth (the paper's Node Recall of a perfect explorer); the nodes that can never
@@ -12,8 +12,8 @@
 
 use crate::WorldArgs;
 use anyhow::{bail, Result};
-use essg_sim::coverage::{Coverage, Reach, Uncoverable};
 use essg_sim::env::{EnvConfig, World};
+use essg_sim::plan::coverage::{Coverage, Reach, Uncoverable};
 use essg_sim::vocab::ObjectType;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -104,7 +104,7 @@ pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
     for (k, &si) in scenes.iter().enumerate() {
         let s = &world.scenes[si];
         let reach = Reach::build(&world, si, world.cfg.action_space, stage);
-        let covs: Vec<Coverage> = essg_sim::eval::start_poses(&world, si, a.episodes, stage, essg_sim::eval::scene_seed(seed, k))
+        let covs: Vec<Coverage> = essg_sim::eval::start_poses(&world.world, si, a.episodes, stage, essg_sim::eval::scene_seed(seed, k))
             .into_iter()
             .map(|(p, h)| Coverage::of_start(&world, &reach, p, h))
             .collect();
@@ -137,7 +137,7 @@ pub fn measure(a: &CeilingArgs) -> Result<CeilingReport> {
     for (b, &steps) in budgets.iter().enumerate() {
         let cfg = EnvConfig { max_steps: steps, ..world.cfg.clone() };
         cfg.validate()?;
-        let w = World::new(&cache, cfg)?;
+        let w = essg_sim::plan::EgoWorld::new(World::new(&cache, cfg)?)?;
         let eps = crate::evaluate(&w, &scenes, "oracle", stage, a.episodes, seed, Default::default())?;
         for (k, sc) in out.iter_mut().enumerate() {
             let mine = &eps[k * a.episodes..(k + 1) * a.episodes];

@@ -15,10 +15,11 @@ use clap::Parser;
 use essg_learner::config::RunConfig;
 use essg_sim::cache::Cache;
 use essg_sim::env::{EpisodeStats, World};
-use essg_sim::eval::{first_episodes, format_table, scene_seed, FirstEpisode, ReferenceBatch, TableRow};
-use essg_sim::policy::PlannerOpts;
+use essg_sim::eval::{first_episodes, format_table, scene_seed, FirstEpisode, TableRow};
+use essg_sim::plan::policy::{PlannerOpts, ReferenceBatch};
+use essg_sim::plan::stopping::{self, StopBound};
+use essg_sim::plan::EgoWorld;
 use essg_sim::sources;
-use essg_sim::stopping::{self, StopBound};
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -45,12 +46,12 @@ pub struct EvalArgs {
     pub json: bool,
     /// Beside each policy's row, the most Node Recall its own walks would give if each
     /// episode were ended by Stop where it pays, within this mean length (steps), and with
-    /// every episode ended as this step (`essg_sim::stopping`).
+    /// every episode ended as this step (`essg_sim::plan::stopping`).
     #[arg(long)]
     pub stop_bound: Option<f64>,
     /// Write each episode's Node Recall after every step to this file, one JSON line per
     /// episode (policy, scene, start, length, stopped, recall): the data of a stopping
-    /// analysis (`essg_sim::stopping`) for rules this command does not know.
+    /// analysis (`essg_sim::plan::stopping`) for rules this command does not know.
     #[arg(long)]
     pub curves: Option<PathBuf>,
     /// With --curves: each line also holds, per state of the episode (before each of its
@@ -141,7 +142,7 @@ impl WorldArgs {
     /// Opens the cache (building the embedded default at `default_cache` when `cache` is
     /// `None` and it is missing) and prepares the world of the run config's `[env]` and its
     /// held-out scenes.
-    pub fn open(&self) -> Result<(Arc<World>, Cache, Vec<usize>)> {
+    pub fn open(&self) -> Result<(Arc<EgoWorld>, Cache, Vec<usize>)> {
         let cfg = self.run_config()?.env;
         let path = self.cache.clone().unwrap_or_else(|| self.default_cache.clone());
         let cache = if self.cache.is_none() {
@@ -155,10 +156,11 @@ impl WorldArgs {
         } else {
             Cache::open(&path)?
         };
-        let mut world = World::new(&cache, cfg)?;
+        let mut world = EgoWorld::new(World::new(&cache, cfg)?)?;
         if self.frontier_labels {
             let w = Arc::get_mut(&mut world).context("the world is shared before its views are labelled")?;
-            for (s, v) in w.scenes.iter().zip(w.views.iter_mut()) {
+            let scenes = Arc::clone(&w.world);
+            for (s, v) in scenes.scenes.iter().zip(w.views.iter_mut()) {
                 v.apply_labels(s);
             }
         }
@@ -197,7 +199,7 @@ impl WorldArgs {
 /// loop and from the same start poses as a learned policy evaluated with the same seed.
 /// `opts` say how the oracle and the explorer plan (the random policy ignores them).
 pub fn evaluate(
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     scenes: &[usize],
     policy: &str,
     stage: u8,
@@ -210,7 +212,7 @@ pub fn evaluate(
 
 /// [`evaluate`], keeping each episode's start, actions and Node Recall after every step.
 pub fn evaluate_episodes(
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     scenes: &[usize],
     policy: &str,
     stage: u8,
@@ -228,7 +230,7 @@ pub fn evaluate_episodes(
 
 /// What the kinds' near weights learnt from `scenes` say: the mean number of nodes around an
 /// object there, and the kinds that weigh least and most.
-pub fn near_line(n: &essg_sim::prior::NearPrior, scenes: &str) -> String {
+pub fn near_line(n: &essg_sim::plan::prior::NearPrior, scenes: &str) -> String {
     let mut kinds: Vec<(f32, &str)> = n
         .weights()
         .iter()

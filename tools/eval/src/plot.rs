@@ -241,7 +241,7 @@ fn learned_trajectories(a: &TrajArgs) -> Result<()> {
     // The run's `[stop]` rule ends the episodes as in its evaluation (none without a config).
     let cfg = dir.join("config.toml");
     let stop = match std::fs::read_to_string(&cfg) {
-        Ok(text) => essg_sim::rulestop::of_run_config(&text).with_context(|| format!("{}", cfg.display()))?.rule_stop(),
+        Ok(text) => essg_sim::plan::rulestop::of_run_config(&text).with_context(|| format!("{}", cfg.display()))?.rule_stop(),
         Err(_) => None,
     };
     let trajs = crate::traj::learned(&p.world, &p.cache, &p.net, needs, scene, stage, a.episodes, a.world.seed, a.greedy, stop)?;

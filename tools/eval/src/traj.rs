@@ -9,7 +9,9 @@ use essg_net::{PolicyNet, VisualNeeds};
 use essg_sim::actions::Action;
 use essg_sim::cache::Cache;
 use essg_sim::env::{Env, EpisodeStats, World};
-use essg_sim::eval::{FirstEpisode, ReferenceBatch};
+use essg_sim::eval::FirstEpisode;
+use essg_sim::plan::policy::ReferenceBatch;
+use essg_sim::plan::EgoWorld;
 use std::sync::Arc;
 
 /// What an episode's GSSG holds of an object at its end.
@@ -104,17 +106,17 @@ fn record(env: &mut Env, policy: &mut dyn FnMut(&Env) -> Action) -> Result<Traje
 /// actions), and as a learned policy's maps are: the same start poses. `opts` say how the
 /// oracle and the explorer plan.
 pub fn reference(
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     scene: usize,
     policy: &str,
     stage: u8,
     episodes: usize,
     seed: u64,
-    opts: essg_sim::policy::PlannerOpts,
+    opts: essg_sim::plan::policy::PlannerOpts,
 ) -> Result<Vec<Trajectory>> {
     let mut batch = ReferenceBatch::new(world, scene, episodes, stage, seed, policy, opts)?;
     let firsts = essg_sim::eval::first_episodes(&mut batch)?;
-    replayed(world, scene, stage, &firsts)
+    replayed(&world.world, scene, stage, &firsts)
 }
 
 /// Replays an action sequence from a start (position index, heading index) of a scene: the
@@ -142,7 +144,7 @@ pub fn replay(world: &Arc<World>, scene: usize, pos: u32, heading: u16, stage: u
 /// be deterministic).
 #[allow(clippy::too_many_arguments)]
 pub fn learned(
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     cache: &Cache,
     net: &PolicyNet,
     needs: VisualNeeds,
@@ -155,7 +157,7 @@ pub fn learned(
 ) -> Result<Vec<Trajectory>> {
     let acting = Acting { greedy, stop };
     let firsts = first_episodes(world, cache, net, needs, scene, episodes, stage, seed, acting).map_err(anyhow::Error::msg)?;
-    replayed(world, scene, stage, &firsts)
+    replayed(&world.world, scene, stage, &firsts)
 }
 
 /// The trajectories of episodes run in the evaluation loop, replayed from their start poses

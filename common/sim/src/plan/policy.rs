@@ -36,11 +36,14 @@
 //! figure while its episodes grew to 68 and 254 steps (`tests: oracle_ends_its_episodes_by_stop`).
 
 use crate::actions::{Action, ActionSpace};
-use crate::coverage::{Coverage, Reach, ReachTables};
-use crate::env::{Env, EnvScene};
+use crate::ego_config::{motion_index, MOTIONS};
+use crate::env::{env_seed, Env, EnvScene};
 use crate::error::ConfigError;
-use crate::frontier::Shown;
+use crate::eval::BatchPolicy;
 use crate::kinematics;
+use crate::plan::coverage::{Coverage, Reach, ReachTables};
+use crate::plan::frontier::Shown;
+use crate::plan::world::{batch_envs, EgoEnv, EgoWorld};
 use rand::Rng;
 use std::sync::Arc;
 
@@ -161,11 +164,61 @@ impl Reference {
         })
     }
 
-    pub fn act(&mut self, env: &Env) -> Action {
+    pub fn act(&mut self, env: &EgoEnv) -> Action {
         match self {
             Reference::Random { space, motions, rng } => random_action(*space, motions, rng),
             Reference::Planner(o) => o.act(env),
         }
+    }
+}
+
+/// A reference policy (`random`, `oracle`, `explorer`) over `n` envs of one scene: one
+/// policy per env (the explorer remembers what its episode has seen), env `i` and its
+/// policy seeded from `seed` as every evaluated policy's envs are (`eval::batch_envs`).
+pub struct ReferenceBatch {
+    envs: Vec<EgoEnv>,
+    policies: Vec<Reference>,
+}
+
+impl ReferenceBatch {
+    /// `opts` say how the oracle and the explorer plan (the random policy ignores them).
+    pub fn new(
+        world: &Arc<EgoWorld>,
+        scene: usize,
+        n: usize,
+        stage: u8,
+        seed: u64,
+        policy: &str,
+        opts: PlannerOpts,
+    ) -> Result<ReferenceBatch, ConfigError> {
+        if scene >= world.scenes.len() {
+            return Err(ConfigError::invalid(
+                "scene",
+                format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len()),
+            ));
+        }
+        let tables = world.reach_tables(world.cfg.action_space, stage);
+        let policies = (0..n).map(|i| Reference::new(policy, &tables, env_seed(seed ^ 0x5eed, i), opts)).collect::<Result<_, _>>()?;
+        Ok(ReferenceBatch { envs: batch_envs(world, scene, n, stage, seed), policies })
+    }
+}
+
+impl BatchPolicy for ReferenceBatch {
+    type Env = EgoEnv;
+    type Error = crate::error::EnvError;
+
+    fn envs(&mut self) -> &mut [EgoEnv] {
+        &mut self.envs
+    }
+
+    fn act(&mut self, live: &[bool]) -> Result<Vec<Action>, crate::error::EnvError> {
+        Ok(self
+            .envs
+            .iter()
+            .zip(&mut self.policies)
+            .zip(live)
+            .map(|((env, pi), &l)| if l { pi.act(env) } else { env.world().cfg.action_space.stop() })
+            .collect())
     }
 }
 
@@ -282,17 +335,17 @@ impl Oracle {
     }
 
     /// The frontier term of the view from `(pos, h)` (0 for the oracle).
-    fn frontier(&self, env: &Env, s: &EnvScene, pos: u32, h: u16) -> f32 {
-        self.explore.as_ref().map_or(0.0, |f| f.weight * f.seen.unseen_worth(&env.world().views[env.scene()], s, pos, h))
+    fn frontier(&self, env: &EgoEnv, s: &EnvScene, pos: u32, h: u16) -> f32 {
+        self.explore.as_ref().map_or(0.0, |f| f.weight * f.seen.unseen_worth(env.view(), s, pos, h))
     }
 
     /// The kinematic table of a scene for this oracle's action set (built once per scene).
-    pub fn reach(&self, env: &Env, scene: usize) -> Arc<Reach> {
+    pub fn reach(&self, env: &EgoEnv, scene: usize) -> Arc<Reach> {
         self.reach.get(env.world(), scene)
     }
 
     /// Starts a new episode's state when the env has been reset since the last call.
-    fn begin_episode(&mut self, env: &Env) {
+    fn begin_episode(&mut self, env: &EgoEnv) {
         let start = (env.scene(), env.position(), env.heading());
         if env.steps() == 0 || self.episode.map_or(true, |e| e.0 != env.scene()) {
             let s = &env.world().scenes[env.scene()];
@@ -317,13 +370,13 @@ impl Oracle {
     /// Visibility gain (towards the discovery threshold) of visiting `poses` in order,
     /// with the environment's aggregation and redundancy rules (an object already observed
     /// from a position, in the episode or earlier in `poses`, adds nothing from it again).
-    fn gain(&mut self, env: &Env, s: &EnvScene, poses: &[(u32, u16)]) -> f32 {
+    fn gain(&mut self, env: &EgoEnv, s: &EnvScene, poses: &[(u32, u16)]) -> f32 {
         self.gain_from(env, s, poses, None)
     }
 
     /// [`Oracle::gain`], with the frontier's worth of the first pose's view already known
     /// (`first_worth`, before the explorer's weight) instead of counted again.
-    fn gain_from(&mut self, env: &Env, s: &EnvScene, poses: &[(u32, u16)], first_worth: Option<f32>) -> f32 {
+    fn gain_from(&mut self, env: &EgoEnv, s: &EnvScene, poses: &[(u32, u16)], first_worth: Option<f32>) -> f32 {
         // (object, global visibility so far) of the objects `poses` have seen
         self.scratch.clear();
         let mut gain = 0.0;
@@ -348,7 +401,7 @@ impl Oracle {
     /// Whether object `o` counts toward this planner's gains: a ground-truth node this
     /// episode can complete (for the explorer: any object), and for the explorer one it has
     /// seen.
-    fn counts(&self, env: &Env, o: u32) -> bool {
+    fn counts(&self, env: &EgoEnv, o: u32) -> bool {
         self.useful.get(o as usize).copied().unwrap_or(false) && (self.explore.is_none() || env.graph().is_seen(o))
     }
 
@@ -356,7 +409,7 @@ impl Oracle {
     /// poses in the scratch (`earlier`: whether one of them, at `pos` too, saw it): its new
     /// global visibility and its gain toward tau, or `None` when it counts for nothing (not a
     /// ground-truth node this episode can complete, or a repeat the redundancy control drops).
-    fn sighting(&self, env: &Env, o: u32, l: f32, pos: u32, earlier: impl Fn() -> bool) -> Option<(f32, f32)> {
+    fn sighting(&self, env: &EgoEnv, o: u32, l: f32, pos: u32, earlier: impl Fn() -> bool) -> Option<(f32, f32)> {
         let cfg = &env.world().cfg.graph;
         let g = env.graph();
         // Only ground-truth nodes this episode can complete count towards Node Recall; the
@@ -396,7 +449,7 @@ impl Oracle {
     }
 
     /// The oracle's action for the env's current state.
-    pub fn act(&mut self, env: &Env) -> Action {
+    pub fn act(&mut self, env: &EgoEnv) -> Action {
         self.act_given(env, None)
     }
 
@@ -407,7 +460,7 @@ impl Oracle {
     /// second block, each motion's look-ahead) its look-ahead too: the same values, so the
     /// same scores and the same action. The oracle has no frontier (`worth` is then not
     /// read); the walk counts its views itself.
-    pub fn act_given(&mut self, env: &Env, worth: Option<&[f32]>) -> Action {
+    pub fn act_given(&mut self, env: &EgoEnv, worth: Option<&[f32]>) -> Action {
         let space = env.world().cfg.action_space;
         self.begin_episode(env);
         self.last_scores.clear();
@@ -418,8 +471,8 @@ impl Oracle {
         match &mut self.explore {
             // The explorer cannot know that the graph is complete: it looks and goes on.
             Some(f) => {
-                f.seen.show(&world.views[env.scene()], s, pos, h);
-                f.seen.note(&world.views[env.scene()], s, g);
+                f.seen.show(env.view(), s, pos, h);
+                f.seen.note(env.view(), s, g);
             }
             None if g.n_discovered >= g.n_gt_nodes => return space.stop(),
             None => {}
@@ -449,11 +502,9 @@ impl Oracle {
             let (g1, ahead) = match seen.get(&(p1, h1)) {
                 Some(&v) => v,
                 None => {
-                    let known = worth.and_then(|w| crate::affordance::motion_index(a).and_then(|m| w.get(m)).copied());
+                    let known = worth.and_then(|w| motion_index(a).and_then(|m| w.get(m)).copied());
                     let g1 = self.gain_from(env, s, &[(p1, h1)], known);
-                    let known_ahead = worth
-                        .filter(|w| w.len() == 2 * crate::affordance::MOTIONS)
-                        .and_then(|w| crate::affordance::motion_index(a).map(|m| w[crate::affordance::MOTIONS + m]));
+                    let known_ahead = worth.filter(|w| w.len() == 2 * MOTIONS).and_then(|w| motion_index(a).map(|m| w[MOTIONS + m]));
                     let ahead = match (left > 1 && self.lookahead, known_ahead) {
                         (false, _) => 0.0,
                         (true, Some(x)) => x,
@@ -500,7 +551,7 @@ impl Oracle {
 
     /// The explorer's `StopSignals` at the env's state, which its last `act` must have seen
     /// (its memory then holds the state's view); `None` for the oracle.
-    pub fn stop_signals(&mut self, env: &Env) -> Option<StopSignals> {
+    pub fn stop_signals(&mut self, env: &EgoEnv) -> Option<StopSignals> {
         let world = Arc::clone(env.world());
         let s = &world.scenes[env.scene()];
         let left = self.worth_left(env, s)?;
@@ -509,21 +560,21 @@ impl Oracle {
 
     /// The walk's best gain per move over every reachable pose (`walk_best`; `None`: no pose
     /// gains anything).
-    fn walk_rate(&mut self, env: &Env, s: &EnvScene) -> Option<f32> {
+    fn walk_rate(&mut self, env: &EgoEnv, s: &EnvScene) -> Option<f32> {
         let reach = self.reach(env, env.scene());
         walk_best(s, &reach, env.position(), env.heading(), |p, h| self.gain(env, s, &[(p, h)])).map(|(v, _, _)| v)
     }
 
     /// The worth the explorer's edges still hold that some pose can show
     /// (`Shown::edge_left`; `None` for the oracle).
-    fn worth_left(&self, env: &Env, s: &EnvScene) -> Option<f32> {
-        self.explore.as_ref().map(|f| f.seen.edge_left(&env.world().views[env.scene()], s))
+    fn worth_left(&self, env: &EgoEnv, s: &EnvScene) -> Option<f32> {
+        self.explore.as_ref().map(|f| f.seen.edge_left(env.view(), s))
     }
 
     /// Whether the explorer's `StopRule` ends the episode here, `best` its best motion's
     /// two-step score (`None`: no motion). The exceptions to the score threshold are counted
     /// only where it would stop: each reads every reachable pose.
-    fn stops(&mut self, env: &Env, s: &EnvScene, best: Option<f32>) -> bool {
+    fn stops(&mut self, env: &EgoEnv, s: &EnvScene, best: Option<f32>) -> bool {
         let rule = self.stop;
         if rule.at.is_some_and(|at| env.steps() + 1 >= at) {
             return true;
@@ -548,7 +599,7 @@ impl Oracle {
 
     /// Walks towards the pose with the best gain per distance (in moves); `None` when no
     /// reachable pose gains anything.
-    fn navigate(&mut self, env: &Env, s: &EnvScene) -> Option<Action> {
+    fn navigate(&mut self, env: &EgoEnv, s: &EnvScene) -> Option<Action> {
         let (pos, h0) = (env.position(), env.heading());
         let reach = self.reach(env, env.scene());
         if let Some((t, th)) = self.target {
@@ -796,7 +847,7 @@ pub(crate) fn walk_keys(env: &Env, s: &EnvScene, reach: &Reach, motions: &[Actio
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ego::EgoConfig;
+    use crate::ego_config::EgoConfig;
     use crate::env::EnvConfig;
 
     /// The look-ahead with each second view's gain remembered where the first view counts no
@@ -809,19 +860,20 @@ mod tests {
         let ego = EgoConfig { enabled: true, motions: true, walk: true, ahead: true, ..EgoConfig::default() };
         let (_dir, w) =
             crate::test_world::real_kitchens(&[2, 28, 30], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
+        let w = EgoWorld::new(w).unwrap();
         let space = ActionSpace::Mh;
         let motions = space.motions(4);
         let look = look_set(space, &motions);
         let (mut fast, mut full) = (0usize, 0usize);
         for scene in 0..3 {
-            let mut e = Env::new(Arc::clone(&w), vec![scene], 11);
+            let mut e = EgoEnv::new(&w, vec![scene], 11);
             let mut explorer = Oracle::explorer(w.reach_tables(space, 4), EXPLORER_FRONTIER).with_lookahead(true);
             let reach = w.motion_reach().get(&w, scene);
             let s = &w.scenes[scene];
             e.reset();
             for _ in 0..25 {
                 let g = e.graph();
-                let shown = &e.ego_memory().shown;
+                let shown = &e.memory().shown;
                 let view = &w.views[scene];
                 let seen = |o: u32| g.is_seen(o) && g.is_gt_node(o);
                 let gt = |o: u32| g.is_gt_node(o);

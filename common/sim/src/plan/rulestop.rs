@@ -7,7 +7,7 @@
 //! (`essg-eval plot trajectories --run`, which read the run's `config.toml`) both apply it.
 
 use crate::error::ConfigError;
-use crate::policy::{StopRule, EXPLORER_FRONTIER};
+use crate::plan::policy::{StopRule, EXPLORER_FRONTIER};
 use serde::{Deserialize, Serialize};
 
 /// The explorer's Stop rule on the policy's own episode (`[stop] rule = "explorer"`): an

@@ -12,7 +12,7 @@
 //! way did not carry over to the held-out kitchens and were removed.)
 
 use crate::env::EnvScene;
-use crate::frontier::SceneView;
+use crate::plan::frontier::SceneView;
 
 /// How many objects' worth of evidence pull a kind's near weight toward 1.
 pub const NEAR_SHRINK: f64 = 5.0;

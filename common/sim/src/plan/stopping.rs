@@ -22,9 +22,9 @@
 //! and score a Stop of observed quantities offline, on any policy's walks
 //! (`scripts/stop-fit.sh`, `scripts/stop_fit.py`).
 
-use crate::env::{Env, World};
 use crate::eval::FirstEpisode;
-use crate::policy::{Oracle, StopSignals};
+use crate::plan::policy::{Oracle, StopSignals};
+use crate::plan::world::{EgoEnv, EgoWorld};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -235,7 +235,7 @@ pub struct StateSignals {
 /// and reading its `StopSignals` there, before the episode's own action is taken. The
 /// environment is deterministic: a replay that does not end as the episode did is an error.
 pub fn replay_signals(
-    world: &Arc<World>,
+    world: &Arc<EgoWorld>,
     stage: u8,
     eps: &[FirstEpisode],
     frontier: f32,
@@ -247,7 +247,7 @@ pub fn replay_signals(
     for (i, e) in eps.iter().enumerate() {
         let scene = world.scene_index(&e.stats.scene).ok_or_else(|| format!("episode {i}: the world has no scene {}", e.stats.scene))?;
         let objects = world.scenes[scene].n_objects as u32;
-        let mut env = Env::new(Arc::clone(world), vec![scene], 0);
+        let mut env = EgoEnv::new(world, vec![scene], 0);
         env.set_stage(stage);
         env.reset_to(scene, e.start.0, e.start.1);
         let mut explorer = Oracle::explorer(Arc::clone(&tables), frontier).with_lookahead(lookahead);

@@ -36,46 +36,19 @@
 
 use crate::actions::ActionSpace;
 use crate::actions::{Action, MH_LENGTHS, MH_ROTATIONS};
-use crate::coverage::Reach;
-use crate::env::{Env, EnvScene};
-use crate::frontier::SceneView;
-use crate::policy::{
+use crate::env::EnvScene;
+use crate::plan::coverage::Reach;
+use crate::plan::frontier::SceneView;
+use crate::plan::policy::{
     look_set, lookahead, view_gain, walk_keys, walk_target, Oracle, ViewMemo, COLLISION_COST, EXPLORER_FRONTIER, LOOKAHEAD, WORTH,
 };
+use crate::plan::world::EgoEnv;
 use std::collections::HashMap;
 use std::sync::OnceLock;
 
-/// Inputs per motion (without the walk).
-pub const MOTION_FEATURES: usize = 4;
-/// Length of a step's per-motion block (without the walk).
-pub const MOTION_INPUTS: usize = MH_ROTATIONS * MH_LENGTHS * MOTION_FEATURES;
-/// The MH motions, rotation-major.
-pub const MOTIONS: usize = MH_ROTATIONS * MH_LENGTHS;
+/// The per-motion block's layout (in the env core's `[env.ego]` config).
+pub use crate::ego_config::{features_per_motion, motion_index, motion_inputs, Extras, MOTIONS, MOTION_FEATURES, MOTION_INPUTS};
 
-/// Which inputs follow the first four per motion (`[env.ego] walk`, `ahead`; the
-/// look-ahead comes after the walk and needs it).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Extras {
-    pub walk: bool,
-    pub ahead: bool,
-}
-
-impl Extras {
-    /// The walk alone (`[env.ego] walk`), without the look-ahead.
-    pub fn walk(walk: bool) -> Extras {
-        Extras { walk, ahead: false }
-    }
-}
-
-/// Inputs per motion with the `extras`.
-pub fn features_per_motion(extras: Extras) -> usize {
-    MOTION_FEATURES + extras.walk as usize + extras.ahead as usize
-}
-
-/// Length of a step's per-motion block with the `extras`.
-pub fn motion_inputs(extras: Extras) -> usize {
-    MOTIONS * features_per_motion(extras)
-}
 /// The longest MH move, metres: the distance's unit.
 const LONGEST_MOVE: f32 = 2.0;
 
@@ -99,7 +72,7 @@ pub fn explorer_weights(features: usize) -> Vec<f32> {
 
 /// The per-motion inputs of `env`'s current state (`motion_inputs(extras)` values), `reach`
 /// the scene's move table for the MH motions.
-pub fn motion_features(env: &Env, reach: &Reach, extras: Extras) -> Vec<f32> {
+pub fn motion_features(env: &EgoEnv, reach: &Reach, extras: Extras) -> Vec<f32> {
     motion_terms(env, reach, extras).0
 }
 
@@ -108,13 +81,13 @@ pub fn motion_features(env: &Env, reach: &Reach, extras: Extras) -> Vec<f32> {
 /// it), then with `extras.ahead` a second block of the same length, each motion's
 /// look-ahead: what an explorer teacher of the same state reads instead of counting them
 /// again (`Oracle::act_given`).
-pub fn motion_terms(env: &Env, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<f32>) {
+pub fn motion_terms(env: &EgoEnv, reach: &Reach, extras: Extras) -> (Vec<f32>, Vec<f32>) {
     let world = env.world();
     let s = &world.scenes[env.scene()];
     let (pos, h) = (env.position(), env.heading());
     let (x0, z0) = s.space.position_xz(pos);
-    let view = &world.views[env.scene()];
-    let shown = &env.ego_memory().shown;
+    let view = env.view();
+    let shown = &env.memory().shown;
     let g = env.graph();
     let k = features_per_motion(extras);
     let look_ahead = extras.ahead && world.cfg.max_steps.saturating_sub(env.steps()) > 1;
@@ -176,21 +149,12 @@ fn mh_motions() -> impl Iterator<Item = Action> {
     (0..MH_ROTATIONS as u8).flat_map(|r| (0..MH_LENGTHS as u8).map(move |l| Action::Multi { rotation: r, length: l, stop: false }))
 }
 
-/// The rotation-major index of an MH motion (`rotation * 21 + length`; `None` for Stop and
-/// SH actions), the position of its block in the per-motion inputs.
-pub fn motion_index(a: Action) -> Option<usize> {
-    match a {
-        Action::Multi { rotation, length, stop: false } => Some(rotation as usize * MH_LENGTHS + length as usize),
-        _ => None,
-    }
-}
-
 /// The motions (rotation-major indices) the explorer's walk would take from `env`'s pose:
 /// those of the least key toward the pose of best gain per distance (none when no
 /// reachable pose gains anything).
-fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView) -> Vec<usize> {
+fn walking(env: &EgoEnv, s: &EnvScene, reach: &Reach, view: &SceneView) -> Vec<usize> {
     let motions: Vec<Action> = mh_motions().collect();
-    let gain = |p: u32, h: u16| seen_gain(env, s, p, h) + EXPLORER_FRONTIER * env.ego_memory().shown.unseen_worth(view, s, p, h);
+    let gain = |p: u32, h: u16| seen_gain(env, s, p, h) + EXPLORER_FRONTIER * env.memory().shown.unseen_worth(view, s, p, h);
     let Some(target) = walk_target(s, reach, env.position(), env.heading(), gain) else { return Vec::new() };
     let Some(keys) = walk_keys(env, s, reach, &motions, target) else { return Vec::new() };
     let Some(least) = keys.iter().map(|k| k.1).min() else { return Vec::new() };
@@ -199,7 +163,7 @@ fn walking(env: &Env, s: &EnvScene, reach: &Reach, view: &SceneView) -> Vec<usiz
 
 /// Visibility gain toward tau of a view from `(p, h)`, over the objects already seen (the
 /// look-ahead's `policy::view_gain` for the seen ground-truth nodes).
-fn seen_gain(env: &Env, s: &EnvScene, p: u32, h: u16) -> f32 {
+fn seen_gain(env: &EgoEnv, s: &EnvScene, p: u32, h: u16) -> f32 {
     let g = env.graph();
     view_gain(env, s, (p, h), &|o| g.is_seen(o) && g.is_gt_node(o))
 }

@@ -60,15 +60,16 @@
 //! worth of a view is one product per cell it shows; both give the sums counted from the
 //! cone to the last bit (the tests below).
 
-use crate::ego::{cell_key, in_view, EgoConfig};
+use crate::ego_config::EgoConfig;
 use crate::env::EnvScene;
+use crate::geom::{cell_key, in_view};
+
+/// The default worths of a floor and a deep cell, against 1 for an edge cell
+/// (`[env.ego] floor_worth`, `deep_worth`).
+pub use crate::ego_config::{DEEP_VALUE, FLOOR_VALUE};
 
 /// How far (in cells, Chebyshev) a non-floor cell may lie from the floor to be an edge.
 pub const EDGE_CELLS: i32 = 2;
-/// The default worth of a floor cell, against 1 for an edge cell (`[env.ego] floor_worth`).
-pub const FLOOR_VALUE: f32 = 1.0;
-/// The default worth of a deep cell, against 1 for an edge cell (`[env.ego] deep_worth`).
-pub const DEEP_VALUE: f32 = 0.1;
 /// The least cosine between an edge cell's outward normal and the direction to a viewer
 /// that shows it (60 degrees).
 pub const FACE_COS: f32 = 0.5;
@@ -249,10 +250,10 @@ impl SceneView {
         self.cell
     }
 
-    /// What a seen object adds around it weighed by its kind (`prior::NearPrior`) instead
-    /// of the same for every kind.
-    pub fn apply_near(&mut self, prior: &crate::prior::NearPrior) {
-        self.near_kinds = prior.weights().to_vec();
+    /// What a seen object adds around it weighed by its kind (per kind, its weight:
+    /// `prior::NearPrior::weights`) instead of the same for every kind.
+    pub fn apply_near(&mut self, weights: &[f32]) {
+        self.near_kinds = weights.to_vec();
     }
 
     /// The weight of `near_worth` for a seen object of kind `kind` (1 without a near prior
@@ -582,10 +583,10 @@ fn view_cones(s: &EnvScene, cell: f32, view: f32, sight: &[f32]) -> Vec<Vec<((i3
 #[cfg(test)]
 mod tests {
     use crate::actions::ActionSpace;
-    use crate::ego::EgoConfig;
-    use crate::env::{Env, EnvConfig};
-    use crate::policy::{Oracle, EXPLORER_FRONTIER};
-    use std::sync::Arc;
+    use crate::ego_config::EgoConfig;
+    use crate::env::EnvConfig;
+    use crate::plan::policy::{Oracle, EXPLORER_FRONTIER};
+    use crate::plan::world::{EgoEnv, EgoWorld};
 
     /// The table of each pose's view gives the cells and shares the cone, the grid's bounds
     /// and the facing rule give, in the same order, for the `sight` bands, alone and with
@@ -609,6 +610,7 @@ mod tests {
         for ego in [bands, learnt] {
             let (_dir, w) =
                 crate::test_world::real_kitchens(&[2, 28], EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() });
+            let w = EgoWorld::new(w).unwrap();
             for (scene, s) in w.scenes.iter().enumerate() {
                 let view = &w.views[scene];
                 let mut cells = 0;
@@ -621,12 +623,12 @@ mod tests {
                     }
                 }
                 assert!(cells > 10 * s.space.num_poses(), "{cells} cells shown over {} poses", s.space.num_poses());
-                let mut e = Env::new(Arc::clone(&w), vec![scene], 5);
+                let mut e = EgoEnv::new(&w, vec![scene], 5);
                 let mut explorer = Oracle::explorer(w.reach_tables(ActionSpace::Mh, 4), EXPLORER_FRONTIER);
                 e.reset();
                 let mut nonzero = 0;
                 for step in 0..30 {
-                    let shown = &e.ego_memory().shown;
+                    let shown = &e.memory().shown;
                     // Restored as `Env::restore` does: the stored shares, then the graph noted.
                     let bare: super::Shown = rmp_serde::from_slice(&rmp_serde::to_vec(shown).unwrap()).unwrap();
                     assert!(bare.left.is_empty() && bare.unshown == shown.unshown);
