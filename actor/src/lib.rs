@@ -22,7 +22,7 @@ use essg_sim::cache::Cache;
 use essg_sim::env::{World, MAX_ENVS};
 use essg_sim::plan::EgoWorld;
 use std::collections::VecDeque;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 use tch::{nn, Device};
@@ -94,7 +94,7 @@ fn seed_of(base: u64, id: &str) -> u64 {
     base ^ u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
-fn build(spec: &ActorSpec, cache_path: &PathBuf, envs: usize, id: &ActorId, instance: u64) -> Result<Joined> {
+fn build(spec: &ActorSpec, cache_path: &Path, envs: usize, id: &ActorId, instance: u64) -> Result<Joined> {
     let cache = Cache::open(cache_path)?;
     let world = EgoWorld::new(World::new(&cache, spec.env.clone())?)?;
     let names = essg_sim::sources::parse_scene_list(&spec.train_scenes).map_err(anyhow::Error::msg)?;
@@ -117,7 +117,9 @@ fn decode_weights(bytes: &[u8], limit: u64, run: &str) -> Result<Weights, wire::
 }
 
 /// What the actor's loop reacts to: everything the Zenoh callbacks and the signal handler
-/// hand over, and nothing else (timers are the loop's own deadlines).
+/// hand over, and nothing else (timers are the loop's own deadlines). The join reply is the
+/// large variant; it comes once per join, so it is not boxed.
+#[allow(clippy::large_enum_variant)]
 enum Event {
     /// The learner's liveliness token appeared (`true`, every appearance means a join) or
     /// went away (`false`).

@@ -2,6 +2,7 @@
 //! - PPO update throughput (block transitions per second of update time, 4 epochs, full
 //!   batch of 32 envs x 60 steps) for the `small` and `paper` network presets;
 //! - actor inference (env steps per second of `collect`, 16 envs) for both presets.
+//!
 //! The `paper` preset runs on 64 px images here (the CNN stacks need at least 36 px; the
 //! paper's 224 px only changes the CNN cost). Uses FloorPlan1-3 of ../shared.
 //! Run: `cargo bench -p essg-learner --bench learner`.

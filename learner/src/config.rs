@@ -214,7 +214,7 @@ impl TeacherConfig {
         if !(self.frontier >= 0.0 && self.frontier <= 1.0) {
             return Err(ConfigError::invalid("teacher.frontier", "must be between 0 and 1"));
         }
-        if !(self.coef >= 0.0 && self.coef <= 100.0) || !(self.final_coef >= 0.0 && self.final_coef <= 100.0) {
+        if !(self.coef >= 0.0 && self.coef <= 100.0 && self.final_coef >= 0.0 && self.final_coef <= 100.0) {
             return Err(ConfigError::invalid("teacher.coef", "coef and final_coef must be between 0 and 100"));
         }
         if !(self.temperature >= 0.0 && self.temperature <= 10.0) {
@@ -624,7 +624,7 @@ impl Default for ImitationConfig {
 
 impl ImitationConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let inv = |k: &str, r: &str| Err(ConfigError::invalid(&format!("imitation.{k}"), r));
+        let inv = |k: &str, r: &str| Err(ConfigError::invalid(format!("imitation.{k}"), r));
         if self.trajectories_per_scene == 0 || self.trajectories_per_scene > 10_000 {
             return inv("trajectories_per_scene", "must be between 1 and 10000");
         }

@@ -176,14 +176,14 @@ fn logp_weighted_entropy(out: &Outputs, actions: &Tensor, masks: &[Tensor], stop
         let mut lp_a = lp.gather(1, &actions.select(1, h as i64).unsqueeze(1), false).squeeze_dim(1);
         let mut e = masked_entropy(&lp, &m);
         if let Some(w) = &acted[h] {
-            lp_a = lp_a * w;
-            e = e * w;
+            lp_a *= w;
+            e *= w;
         }
         if stop != 1.0 && acted.len() == 3 && h == 2 {
-            e = e * stop;
+            e *= stop;
         }
-        logp = logp + lp_a;
-        ent = ent + e;
+        logp += lp_a;
+        ent += e;
     }
     (logp, ent)
 }
@@ -300,7 +300,7 @@ pub fn ppo_update(
                 let targets = Tensor::from_slice(&targets).view([-1, width as i64]).to_device(dev);
                 let imitation = soft_cross_entropy(&out, &t_acts, &targets, &masks).mean(Kind::Float);
                 stats.imitation_loss = imitation.double_value(&[]);
-                loss = loss + imitation * teacher_coef;
+                loss += imitation * teacher_coef;
             }
             Adam::zero_grad(vs);
             loss.backward();
@@ -341,9 +341,9 @@ fn soft_cross_entropy(out: &Outputs, teacher_actions: &Tensor, targets: &Tensor,
             -(q * lp).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
         };
         if let Some(w) = &acted[h] {
-            c = c * w;
+            c *= w;
         }
-        ce = ce + c;
+        ce += c;
         off += n;
     }
     ce

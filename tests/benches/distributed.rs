@@ -8,6 +8,7 @@
 //! - end-to-end env steps/s of training with one distributed actor (synchronous and
 //!   asynchronous) against the in-process actor on the same config, as ratios (medians
 //!   over the blocks after the first; the quickstart config, 16 envs).
+//!
 //! This bench re-runs itself as the publisher and subscriber processes (ESSG_BENCH_CHILD).
 //! Run: `cargo bench -p essg-tests --bench distributed` (after building the workspace).
 

@@ -170,7 +170,7 @@ impl GraphTensors {
     pub fn new(b: &GraphBatch, device: tch::Device) -> GraphTensors {
         let mut rel = Vec::with_capacity(b.num_edges());
         for r in 0..Relation::COUNT {
-            rel.extend(std::iter::repeat(r as i64).take(b.rel_offsets[r + 1] - b.rel_offsets[r]));
+            rel.extend(std::iter::repeat_n(r as i64, b.rel_offsets[r + 1] - b.rel_offsets[r]));
         }
         let t = |v: &[i64]| Tensor::from_slice(v).to_device(device);
         GraphTensors {

@@ -190,7 +190,8 @@ fn chunks_with_bad_contents_are_refused_with_the_reason() {
     let lim = limits(&p);
     let good = chunk(Encoding::Compact);
     good.validate(&lim).unwrap();
-    let cases: Vec<(&str, Box<dyn Fn(&mut Chunk)>)> = vec![
+    type Mutation = Box<dyn Fn(&mut Chunk)>;
+    let cases: Vec<(&str, Mutation)> = vec![
         ("foreign_run", Box::new(|c| c.run = "other".into())),
         ("invalid", Box::new(|c| c.t = 11)),
         ("invalid", Box::new(|c| c.actions[3] = Action::Single(16))),

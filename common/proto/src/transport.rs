@@ -100,10 +100,10 @@ impl TransportConfig {
         }
         for e in self.connect.iter().chain(&self.listen) {
             if e.parse::<zenoh::config::EndPoint>().is_err() {
-                return Err(ConfigError::invalid(format!("{key}"), format!("{e:?} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")));
+                return Err(ConfigError::invalid(key.to_string(), format!("{e:?} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")));
             }
             if is_tls(e) {
-                return Err(ConfigError::invalid(format!("{key}"), format!("{e:?}: {TLS_REFUSED}")));
+                return Err(ConfigError::invalid(key.to_string(), format!("{e:?}: {TLS_REFUSED}")));
             }
         }
         if !(1..=4096).contains(&self.max_message_mib) {

@@ -159,7 +159,7 @@ impl Default for EgoConfig {
 
 impl EgoConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.map_cells % 2 == 0 || !(3..=63).contains(&self.map_cells) {
+        if self.map_cells.is_multiple_of(2) || !(3..=63).contains(&self.map_cells) {
             return Err(ConfigError::invalid("ego.map_cells", format!("{}: use an odd number from 3 to 63", self.map_cells)));
         }
         if !(self.cell >= 0.05 && self.cell <= 2.0) {
@@ -168,7 +168,7 @@ impl EgoConfig {
         if !(self.view_distance > 0.0 && self.view_distance <= 10.0) {
             return Err(ConfigError::invalid("ego.view_distance", format!("{} m: use (0, 10] m", self.view_distance)));
         }
-        if self.coarse_cells != 0 && (self.coarse_cells % 2 == 0 || !(3..=63).contains(&self.coarse_cells)) {
+        if self.coarse_cells != 0 && (self.coarse_cells.is_multiple_of(2) || !(3..=63).contains(&self.coarse_cells)) {
             return Err(ConfigError::invalid(
                 "ego.coarse_cells",
                 format!("{}: use 0 (none) or an odd number from 3 to 63", self.coarse_cells),

@@ -89,7 +89,7 @@ impl EnvConfig {
     pub fn check_cache(&self, cache: &Cache) -> Result<(), ConfigError> {
         let h = cache.meta.params.lattice.headings;
         let step = self.action_space.rotation_step();
-        if (360 / h) as u16 > step || step % (360 / h) as u16 != 0 {
+        if (360 / h) > step || !step.is_multiple_of(360 / h) {
             return Err(ConfigError::invalid(
                 "env.action_space",
                 format!("{} turns in {step} degree steps but the cache has {h} headings ({} degrees)", self.action_space.name(), 360 / h),

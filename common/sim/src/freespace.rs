@@ -45,7 +45,7 @@ impl LatticeParams {
         if !(self.resolution >= 0.02 && self.resolution <= 1.0) {
             return bad("lattice.resolution", "must be between 0.02 and 1.0 metres");
         }
-        if self.headings == 0 || 360 % self.headings != 0 || self.headings % 8 != 0 {
+        if self.headings == 0 || 360 % self.headings != 0 || !self.headings.is_multiple_of(8) {
             return bad("lattice.headings", "must divide 360 and be a multiple of 8 (the actions turn in 45 and 15 degree steps)");
         }
         if !(self.boundary_margin >= 0.0 && self.boundary_margin <= 0.125) {
@@ -126,7 +126,7 @@ impl FreeSpace {
             fine_cell: fc,
             nx,
             nz,
-            bits: vec![0u64; ((nx as usize * nz as usize) + 63) / 64],
+            bits: vec![0u64; (nx as usize * nz as usize).div_ceil(64)],
             resolution: p.resolution,
             headings: p.headings,
             positions: Vec::new(),

@@ -285,7 +285,7 @@ fn front_face(b: &Aabb, space: &FreeSpace) -> Option<(u8, f32, f32)> {
             run = t;
             t += 0.1;
         }
-        if run > 0.0 && best.map_or(true, |(_, r)| run > r) {
+        if run > 0.0 && best.is_none_or(|(_, r)| run > r) {
             best = Some(((axis, sign, plane), run));
         }
     }

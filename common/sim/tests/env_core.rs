@@ -613,8 +613,8 @@ fn the_frontier_s_worths_are_the_config_s() {
 }
 
 /// Along the explorer's own episodes on three real kitchens (one-step or two-step, with
-/// the per-motion inputs of `extras`): each motion it scores has the score `gain + frontier
-/// * worth + 0.8 * ahead - 0.01 * collided` read from that motion's inputs (worth = the
+/// the per-motion inputs of `extras`): each motion it scores has the score
+/// `gain + frontier * worth + 0.8 * ahead - 0.01 * collided` read from that motion's inputs (worth = the
 /// frontier input times the view's cone, ahead the look-ahead input or 0 without it), and
 /// the motion it takes is one the inputs rank first. Returns the greedy choices, the
 /// motions scored, those whose look-ahead input is worth something, and the states with one

@@ -408,15 +408,6 @@ fn check_visibility(a: CheckArgs) -> Result<()> {
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Cli::command().debug_assert();
-    }
-}
-
 /// The frozen backbone of `build --backbone`, when this build has the feature.
 #[cfg(feature = "backbone")]
 fn load_backbone(path: Option<&std::path::Path>) -> Result<Option<Box<dyn essg_sim::cache::FeatureExtractor>>> {
@@ -431,5 +422,14 @@ fn load_backbone(path: Option<&std::path::Path>) -> Result<Option<Box<dyn essg_s
     match path {
         Some(p) => bail!("--backbone {}: this essg-cache was built without libtorch; build it with `cargo build --release -p essg-cache --features backbone`", p.display()),
         None => Ok(None),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn cli_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
     }
 }

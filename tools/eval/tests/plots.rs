@@ -283,7 +283,7 @@ fn curves_against_block_time_put_each_point_at_the_seconds_before_it() {
         csv.push_str(&format!("{b},{},10,{ev}\n", 100 * (b + 1)));
     }
     std::fs::write(run.join("metrics.csv"), csv).unwrap();
-    let runs = vec![essg_eval::runs::Run::load(&run).unwrap()];
+    let runs = [essg_eval::runs::Run::load(&run).unwrap()];
     assert_eq!(runs[0].seconds_before(0), 0.0);
     assert_eq!(runs[0].seconds_before(4), 40.0);
     let out = d.path().join("t.svg");

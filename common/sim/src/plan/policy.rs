@@ -347,7 +347,7 @@ impl Oracle {
     /// Starts a new episode's state when the env has been reset since the last call.
     fn begin_episode(&mut self, env: &EgoEnv) {
         let start = (env.scene(), env.position(), env.heading());
-        if env.steps() == 0 || self.episode.map_or(true, |e| e.0 != env.scene()) {
+        if env.steps() == 0 || self.episode.is_none_or(|e| e.0 != env.scene()) {
             let s = &env.world().scenes[env.scene()];
             if let Some(f) = &mut self.explore {
                 // Any object it has seen may still need views: no ground truth is read.
@@ -529,7 +529,7 @@ impl Oracle {
             };
             let score = g1 + LOOKAHEAD * ahead - collision_cost(col);
             self.last_scores.push((a, score, col));
-            if best.map_or(true, |(b, _)| score > b) {
+            if best.is_none_or(|(b, _)| score > b) {
                 best = Some((score, a));
             }
         }
@@ -619,7 +619,7 @@ impl Oracle {
             // The first motion of the least key.
             let mut choice: Option<(WalkKey, Action)> = None;
             for (a, key) in keys {
-                if choice.map_or(true, |(k, _)| key < k) {
+                if choice.is_none_or(|(k, _)| key < k) {
                     choice = Some((key, a));
                 }
             }
@@ -804,7 +804,7 @@ pub(crate) fn walk_best(s: &EnvScene, reach: &Reach, pos: u32, h0: u16, mut gain
             let g = gain(p, h);
             if g > WORTH {
                 let v = g / (1.0 + from[p as usize] as f32);
-                if best.map_or(true, |(b, _, _)| v > b) {
+                if best.is_none_or(|(b, _, _)| v > b) {
                     best = Some((v, p, h));
                 }
             }
