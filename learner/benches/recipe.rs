@@ -14,7 +14,10 @@
 //!   frontier and the sight bands) and for `configs/experiments/recipe-kinds.toml` (`recipe_kinds_...`,
 //!   what a seen object adds weighed by its kind) and for `configs/experiments/recipe-deadline.toml`
 //!   (`recipe_deadline_...`, its reward's deadline) and for `configs/experiments/recipe-clock.toml`
-//!   (`recipe_clock_...`, the clock among the inputs), and `recipe_motions_speed_ratio`,
+//!   (`recipe_clock_...`, the clock among the inputs), for `configs/recipe-sight.toml`
+//!   (`recipe_sight_...`) and for the observation-only `configs/embodied.toml` (`embodied_...`,
+//!   the agent's map, detections and per-motion inputs from percepts, the explorer as
+//!   teacher), and `recipe_motions_speed_ratio`,
 //!   `recipe_walk_speed_ratio`, ..., their speed over the recipe's measured in the same run.
 //!
 //! Run: `cargo bench -p essg-learner --bench recipe` (`ESSG_BENCH_BLOCKS`, default 12;
@@ -71,6 +74,8 @@ fn main() {
         ("recipe_kinds", "configs/experiments/recipe-kinds.toml"),
         ("recipe_deadline", "configs/experiments/recipe-deadline.toml"),
         ("recipe_clock", "configs/experiments/recipe-clock.toml"),
+        ("recipe_sight", "configs/recipe-sight.toml"),
+        ("embodied", "configs/embodied.toml"),
     ] {
         if only.as_ref().is_some_and(|o| !o.iter().any(|n| n == name)) {
             continue;

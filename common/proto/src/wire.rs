@@ -17,7 +17,9 @@ use serde::{Deserialize, Serialize};
 /// Version of the messages of this module; a peer speaking another one is refused.
 /// 2: the actor's spec lost the env and network options removed as measured no gain
 /// (`prior_scenes`, `sight_scenes`, `motion_norm`, `clone_blocks`, `eval_temperature`).
-pub const PROTOCOL_VERSION: u16 = 2;
+/// 3: the actor's spec gained `[env.ego] sensing` and `[env.ego.agent]` (the
+/// observation-only agent).
+pub const PROTOCOL_VERSION: u16 = 3;
 const MAGIC: [u8; 4] = *b"ESSG";
 const HEADER: usize = 4 + 2 + 1 + 1 + 8 + 8;
 const FLAG_LZ4: u8 = 1;

@@ -45,7 +45,7 @@ fn main() {
     let p = CacheParams::paper();
     let space = FreeSpace::build(s, &p.lattice);
     let model = VisibilityModel::new(s, &space, &p.view);
-    let r = Renderer::new(s, &model);
+    let r = Renderer::new(s, &model, &space);
     let mut times = Vec::new();
     let (mut raw, mut lz4) = (Vec::new(), Vec::new());
     for k in 0..20u32 {

@@ -7,6 +7,11 @@
 //! `name: value unit` lines, the median of 5 passes. Uses the real kitchens (FloorPlan1-30,
 //! the 0.25 m lattice) when `../shared` is beside the checkout, otherwise 30 procedural
 //! kitchens. Run: `cargo bench -p essg-sim --bench motion_inputs`.
+//!
+//! Also `embodied_env_steps_per_s_{label}_small`: env steps per second of the
+//! observation-only agent of `configs/embodied.toml` on one core, each step its percept
+//! (the depth frame read from the cache, 32 x 32), the agent's map and memory update and
+//! its inputs (maps, per-motion inputs, walk), along the agent's own greedy episodes.
 
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::{build_cache, Cache, CacheParams};
@@ -74,4 +79,52 @@ fn main() {
     }
     rates.sort_by(|a, b| a.partial_cmp(b).unwrap());
     println!("motion_inputs_states_per_s_{label}_small: {:.0} states/s", rates[rates.len() / 2]);
+    embodied(&scenes, label, dir.path());
+}
+
+/// The observation-only agent's steps per second (`configs/embodied.toml`'s inputs).
+fn embodied(scenes: &[essg_sim::scene::Scene], label: &str, dir: &Path) {
+    use essg_sim::actions::Action;
+    use essg_sim::ego_config::Sensing;
+    let path = dir.join("embodied.lmdb");
+    build_cache(&path, scenes, &CacheParams::small(), &|_| {}).unwrap();
+    let cache = Cache::open(&path).unwrap();
+    let ego = EgoConfig {
+        enabled: true,
+        coarse_cells: 9,
+        motions: true,
+        walk: true,
+        sight: vec![0.2, 0.3, 0.5, 0.7, 0.85, 0.95],
+        sight_nested: true,
+        clock: 40,
+        sensing: Sensing::Percepts,
+        ..EgoConfig::default()
+    };
+    let world =
+        EgoWorld::new(World::new(&cache, EnvConfig { action_space: ActionSpace::Mh, ego, ..EnvConfig::default() }).unwrap()).unwrap();
+    let mut rates = Vec::new();
+    for rep in 0..5u64 {
+        let (mut steps, mut secs) = (0usize, 0.0f64);
+        for scene in 0..world.scenes.len() {
+            let mut e = EgoEnv::new(&world, vec![scene], rep);
+            for _ in 0..40 {
+                let t = Instant::now();
+                let o = essg_sim::obs::observe(&e);
+                secs += t.elapsed().as_secs_f64();
+                // The agent's greedy motion from the same inputs (not timed: a policy's work).
+                let (r, l) = e.agent().unwrap().greedy().unwrap();
+                std::hint::black_box(o);
+                let t = Instant::now();
+                let done = e.step(Action::Multi { rotation: r as u8, length: l as u8, stop: false }).unwrap().done;
+                secs += t.elapsed().as_secs_f64();
+                steps += 1;
+                if done {
+                    break;
+                }
+            }
+        }
+        rates.push(steps as f64 / secs);
+    }
+    rates.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    println!("embodied_env_steps_per_s_{label}_small: {:.0} steps/s", rates[rates.len() / 2]);
 }

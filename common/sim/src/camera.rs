@@ -22,11 +22,11 @@ impl Camera {
         let p = horizon.to_radians();
         let forward = Vec3::new(sx * p.cos(), -p.sin(), cz * p.cos());
         let right = Vec3::new(cz, 0.0, -sx);
-        // up = right x forward
+        // up = forward x right (+y for a level camera: row 0 of an image looks up).
         let up = Vec3::new(
-            right.y * forward.z - right.z * forward.y,
-            right.z * forward.x - right.x * forward.z,
-            right.x * forward.y - right.y * forward.x,
+            forward.y * right.z - forward.z * right.y,
+            forward.z * right.x - forward.x * right.z,
+            forward.x * right.y - forward.y * right.x,
         );
         let tan_h = (hfov.to_radians() / 2.0).tan();
         Camera { eye: Vec3::new(x, y, z), forward, right, up, tan_h, tan_v: tan_h / aspect }
@@ -71,5 +71,15 @@ mod tests {
         let down = Camera::new(0.0, 1.5, 0.0, 0.0, 30.0, 90.0, 1.0);
         assert!(down.forward.y < 0.0);
         assert!(down.in_view(Vec3::new(0.0, 0.0, 0.6)).is_some());
+    }
+
+    /// Row 0 of an image looks up, the last row down (the floor is at the bottom).
+    #[test]
+    fn images_have_the_floor_at_the_bottom() {
+        let c = Camera::new(0.0, 1.5, 0.0, 30.0, 0.0, 90.0, 1.0);
+        assert!((c.up.y - 1.0).abs() < 1e-6, "a level camera's up is +y: {:?}", c.up);
+        assert!(c.pixel_dir(4, 0, 8, 8).y > 0.0 && c.pixel_dir(4, 7, 8, 8).y < 0.0);
+        let down = Camera::new(0.0, 1.5, 0.0, 30.0, 20.0, 90.0, 1.0);
+        assert!(down.up.y > 0.0 && down.forward.y < 0.0);
     }
 }

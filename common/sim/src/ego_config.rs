@@ -68,6 +68,20 @@ pub fn motion_index(a: Action) -> Option<usize> {
     }
 }
 
+/// What the egocentric inputs are built from (`[env.ego] sensing`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sensing {
+    /// From the simulator: the maps' free and blocked channels read the floor plan, the
+    /// per-motion inputs the move table and the cache's views at poses not visited (the
+    /// recipes; privileged).
+    #[default]
+    Privileged,
+    /// From the agent's percepts alone (`essg-agent`: its occupancy map from depth, its
+    /// detections, its odometry and bump sensor): observation-only.
+    Percepts,
+}
+
 /// `[env.ego]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -131,6 +145,13 @@ pub struct EgoConfig {
     /// of the budget exactly (a Stop at a reward's deadline), where `t / T` needs a steep
     /// weight to tell step 24 from step 25. 0 (the default): none.
     pub clock: usize,
+    /// What the inputs are built from: `privileged` (the default) or `percepts`
+    /// (observation-only: `essg-agent` builds them from what the agent sensed). With
+    /// `percepts` the frontier keys above (`floor_worth`, `deep_worth`, `near_*`) shape only
+    /// an explorer teacher's privileged frontier; `sight` and `view_distance` both.
+    pub sensing: Sensing,
+    /// `[env.ego.agent]`: the observation-only agent's options (`sensing = "percepts"`).
+    pub agent: essg_agent::AgentConfig,
 }
 
 impl Default for EgoConfig {
@@ -153,6 +174,8 @@ impl Default for EgoConfig {
             near_cells: 1,
             near_scenes: String::new(),
             clock: 0,
+            sensing: Sensing::Privileged,
+            agent: essg_agent::AgentConfig::default(),
         }
     }
 }
@@ -206,6 +229,18 @@ impl EgoConfig {
         if !self.near_scenes.trim().is_empty() {
             crate::sources::parse_scene_list(&self.near_scenes).map_err(|e| ConfigError::invalid("ego.near_scenes", e.0))?;
         }
+        if self.sensing == Sensing::Percepts {
+            if !self.enabled {
+                return Err(ConfigError::invalid("ego.sensing", "builds the egocentric inputs: needs enabled = true"));
+            }
+            if self.ahead {
+                return Err(ConfigError::invalid(
+                    "ego.ahead",
+                    "is the explorer's look-ahead over the floor plan (privileged): not an input of sensing = \"percepts\"",
+                ));
+            }
+            self.agent.check().map_err(|(k, r)| ConfigError::invalid(format!("ego.agent.{k}"), r))?;
+        }
         if !(self.coarse_cell >= self.cell && self.coarse_cell <= 8.0) {
             return Err(ConfigError::invalid(
                 "ego.coarse_cell",
@@ -249,6 +284,26 @@ impl EgoConfig {
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// Whether the inputs come from the agent's percepts alone.
+    pub fn observation_only(&self) -> bool {
+        self.enabled && self.sensing == Sensing::Percepts
+    }
+
+    /// The agent's input layout (`essg-agent`), the same as this config's.
+    pub fn agent_layout(&self) -> essg_agent::Layout {
+        essg_agent::Layout {
+            map_cells: self.map_cells,
+            cell: self.cell,
+            coarse_cells: self.coarse_cells,
+            coarse_cell: self.coarse_cell,
+            view_distance: self.view_distance,
+            sight: self.sight.clone(),
+            clock: self.clock,
+            motions: self.motions,
+            walk: self.walk,
+        }
     }
 
     /// The per-motion inputs after the first four (`walk`, `ahead`).

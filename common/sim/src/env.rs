@@ -106,6 +106,13 @@ pub struct EnvScene {
     pub n_objects: usize,
     /// Per object: type id and box centre (the graph encoder's node features).
     pub objects: Vec<(u16, [f32; 3])>,
+    /// Per object: its box (min, max corners) and a track id from its layout id (what the
+    /// agent's detector reports of it, `sensors`).
+    pub boxes: Vec<([f32; 3], [f32; 3])>,
+    pub tracks: Vec<u64>,
+    /// The camera's height above the floor, and the floor's world height.
+    pub eye_height: f32,
+    pub floor_y: f32,
     pub gt_nodes: Vec<u32>,
     pub gt_edges: Vec<crate::relations::Edge>,
     pub n_gt_edges: usize,
@@ -134,6 +141,10 @@ impl EnvScene {
                     (o.kind.0, [c.x, c.y, c.z])
                 })
                 .collect(),
+            boxes: objs.iter().map(|o| ([o.bbox.min.x, o.bbox.min.y, o.bbox.min.z], [o.bbox.max.x, o.bbox.max.y, o.bbox.max.z])).collect(),
+            tracks: objs.iter().map(|o| crate::sensors::track_id(&o.id)).collect(),
+            eye_height: c.record.scene.camera_y() - c.record.scene.floor_y,
+            floor_y: c.record.scene.floor_y,
             gt_nodes: c.record.gt_nodes.clone(),
             gt_edges: c.record.gt_edges.clone(),
             n_gt_edges: c.record.gt_edges.len(),
@@ -166,6 +177,8 @@ impl EnvScene {
 pub struct World {
     pub cfg: EnvConfig,
     pub scenes: Vec<EnvScene>,
+    /// The agent's sensors over the cache (`sensors`), with `[env.ego] sensing = "percepts"`.
+    pub sensors: Option<crate::sensors::Sensors>,
 }
 
 impl World {
@@ -173,7 +186,8 @@ impl World {
         cfg.validate()?;
         cfg.check_cache(cache)?;
         let scenes: Vec<EnvScene> = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
-        Ok(Arc::new(World { cfg, scenes }))
+        let sensors = if cfg.ego.observation_only() { Some(crate::sensors::Sensors::new(cache)?) } else { None };
+        Ok(Arc::new(World { cfg, scenes, sensors }))
     }
 
     pub fn scene_index(&self, name: &str) -> Option<usize> {

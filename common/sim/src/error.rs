@@ -100,6 +100,9 @@ pub enum EnvError {
     InBatch { index: usize, source: Box<EnvError> },
     #[error("env snapshot: {0}")]
     Snapshot(String),
+    /// A percept that could not be read (the agent's depth frame from a damaged record).
+    #[error("the agent's sensors: {0}")]
+    Sensor(String),
     /// An episode that went past the step budget (the env truncates at `max_steps`).
     #[error("env {index} did not end its first episode within max_steps ({max_steps})")]
     Unended { index: usize, max_steps: u32 },

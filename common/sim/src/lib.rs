@@ -39,6 +39,7 @@ pub mod relations;
 pub mod render;
 pub mod reward;
 pub mod scene;
+pub mod sensors;
 pub mod sources;
 pub mod stagnation;
 pub mod stats;

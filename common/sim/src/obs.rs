@@ -53,6 +53,9 @@ pub fn observe(env: &EgoEnv) -> StepObs {
 /// of each motion's end view (`affordance::motion_terms`; empty without them), which an
 /// explorer teacher of the same state reads instead of counting it again.
 pub fn observe_with_worth(env: &EgoEnv) -> (StepObs, Vec<f32>) {
+    if let Some(agent) = env.agent() {
+        return (observe_agent(env, agent), Vec::new());
+    }
     let world = env.world();
     let s = &world.scenes[env.scene()];
     let ego = &world.cfg.ego;
@@ -120,6 +123,36 @@ pub fn observe_with_worth(env: &EgoEnv) -> (StepObs, Vec<f32>) {
         ego: ego_vec,
     };
     (o, worth)
+}
+
+/// The observation of an observation-only agent (`[env.ego] sensing = "percepts"`): the
+/// graphs and the egocentric inputs from its memory alone, nodes in its frame (forward,
+/// height, right). `scene` and `pose` are the key of the visited pose's own images, which a
+/// network with `use_depth` or `use_rgb` reads; they are not inputs themselves.
+fn observe_agent(env: &EgoEnv, agent: &essg_agent::Agent) -> StepObs {
+    let pose = agent.pose();
+    let tracks = &agent.memory.tracks;
+    let node = |i: u16, v: f32| {
+        let t = &tracks[i as usize];
+        let c = t.centre();
+        let (f, r) = crate::geom::to_agent(pose.heading_deg, c[0] - pose.x, c[2] - pose.z);
+        (t.class, [f, c[1], r, v])
+    };
+    let (view, rel) = agent.lssg();
+    let lssg = GraphObs { nodes: view.iter().map(|&(i, v)| node(i, v)).collect(), edges: rel.to_vec() };
+    let gssg = GraphObs {
+        nodes: (0..tracks.len() as u16).map(|i| node(i, tracks[i as usize].g)).collect(),
+        edges: agent.memory.relations.clone(),
+    };
+    StepObs {
+        scene: env.scene() as u16,
+        pose: env.pose(),
+        prev_action: encode_prev_action(env.last_action()),
+        stagnation: [0.0; 3],
+        lssg,
+        gssg,
+        ego: agent.features(),
+    }
 }
 
 /// Where the images and features of a pose come from: the cache on this host, or the

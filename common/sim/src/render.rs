@@ -2,8 +2,15 @@
 //! scene's occlusion proxies inside the room shell (floor, walls and ceiling from the room
 //! bounds). Depth is the distance along the optical axis in millimetres (u16, like a
 //! simulator depth frame); RGB colours encode the object type, shaded by face orientation.
+//!
+//! A box that spans free space without standing on the floor is the bound of a compound
+//! mesh (a counter top's L or U, 2 cm thick, whose box reaches across the walkway; in 25 of
+//! the 30 kitchens): drawn whole it is a plane floating at counter height over the floor the
+//! agent walks on. Such a box is drawn only where it lies over no free space, the part its
+//! mesh can occupy.
 
 use crate::camera::Camera;
+use crate::freespace::FreeSpace;
 use crate::geom::{inverse_dir, Aabb, Vec3};
 use crate::scene::Scene;
 use crate::visibility::VisibilityModel;
@@ -22,6 +29,9 @@ pub struct Frame {
 /// Per-scene renderer state: boxes with their colours and the room shell.
 pub struct Renderer {
     boxes: Vec<(Aabb, [u8; 3])>,
+    /// Per box: whether it is drawn only outside free space.
+    carved: Vec<bool>,
+    space: FreeSpace,
     room: Aabb,
 }
 
@@ -35,11 +45,14 @@ pub fn type_colour(t: u16) -> [u8; 3] {
 }
 
 impl Renderer {
-    pub fn new(scene: &Scene, model: &VisibilityModel) -> Renderer {
-        let boxes = model.occluders().iter().map(|&(i, b)| (b, type_colour(scene.objects[i as usize].kind.0))).collect();
+    /// The renderer of `scene`'s occluders (`model`), carved by its free space `space`.
+    pub fn new(scene: &Scene, model: &VisibilityModel, space: &FreeSpace) -> Renderer {
+        let boxes: Vec<(Aabb, [u8; 3])> =
+            model.occluders().iter().map(|&(i, b)| (b, type_colour(scene.objects[i as usize].kind.0))).collect();
+        let carved = boxes.iter().map(|(b, _)| scene.reachable.iter().any(|&(x, z)| b.contains_xz(x, z))).collect();
         let mut room = scene.bounds;
         room.min.y = scene.floor_y;
-        Renderer { boxes, room }
+        Renderer { boxes, carved, space: space.clone(), room }
     }
 
     /// Renders a `w x h` frame from `cam`.
@@ -54,16 +67,23 @@ impl Renderer {
         // Cull boxes entirely behind the camera plane, and give each box the pixel
         // rectangle its corners project to (the whole image when a corner is behind).
         let fwd = cam.forward;
-        let live: Vec<(&(Aabb, [u8; 3]), [u32; 4])> = self
+        let live: Vec<(&(Aabb, [u8; 3]), bool, [u32; 4])> = self
             .boxes
             .iter()
-            .filter(|(b, _)| {
+            .zip(&self.carved)
+            .filter(|((b, _), _)| {
                 let c = b.center() - cam.eye;
                 let s = b.size();
                 let r = 0.5 * (s.x * fwd.x.abs() + s.y * fwd.y.abs() + s.z * fwd.z.abs());
                 c.dot(fwd) + r > 0.0 && !b.contains(cam.eye)
             })
-            .filter_map(|bc| if cull { screen_rect(cam, &bc.0, w, h).map(|r| (bc, r)) } else { Some((bc, [0, w - 1, 0, h - 1])) })
+            .filter_map(|(bc, &carved)| {
+                if cull {
+                    screen_rect(cam, &bc.0, w, h).map(|r| (bc, carved, r))
+                } else {
+                    Some((bc, carved, [0, w - 1, 0, h - 1]))
+                }
+            })
             .collect();
         for j in 0..h {
             for i in 0..w {
@@ -83,12 +103,13 @@ impl Renderer {
                     }
                     None => (1e4, [0, 0, 0], 1),
                 };
-                for ((b, c), r) in &live {
+                for ((b, c), carved, r) in &live {
                     if i < r[0] || i > r[1] || j < r[2] || j > r[3] {
                         continue;
                     }
                     if let Some((t0, _)) = b.ray_interval(cam.eye, inv, t) {
-                        if t0 > 1e-4 && t0 < t {
+                        let hit = cam.eye + d * t0;
+                        if t0 > 1e-4 && t0 < t && !(*carved && self.space.is_free(hit.x, hit.z)) {
                             t = t0;
                             colour = *c;
                             normal_axis = entry_axis(b, cam.eye + d * t0);
@@ -165,7 +186,7 @@ mod tests {
             let scene = crate::procgen::generate(&Default::default(), seed);
             let space = FreeSpace::build(&scene, &LatticeParams::default());
             let model = VisibilityModel::new(&scene, &space, &ViewParams::default());
-            let r = Renderer::new(&scene, &model);
+            let r = Renderer::new(&scene, &model, &space);
             for k in 0..12u32 {
                 let (x, z) = space.position_xz(k * 37 % space.num_positions() as u32);
                 let cam = model.camera(x, z, (k * 30) as f32, if k % 3 == 0 { 30.0 } else { 0.0 });

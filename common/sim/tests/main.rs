@@ -7,6 +7,7 @@ mod support;
 
 mod cache_files;
 mod configs;
+mod counterfactual;
 mod env_core;
 mod expert;
 mod kinematics_props;

@@ -193,7 +193,7 @@ pub(crate) fn build_locked(
         progress(Progress::Scene { index: si, name: scene.name.clone(), poses: space.num_poses() });
         let views = scene_views_in(scene, space, params, &|p| progress(p))?;
         let model = &views.model;
-        let renderer = Renderer::new(scene, model);
+        let renderer = Renderer::new(scene, model, &views.space);
         let h = views.space.headings as usize;
         let n = views.space.num_poses();
         let record = SceneRecord {

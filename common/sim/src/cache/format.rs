@@ -17,8 +17,10 @@ use crate::scene::Scene;
 use crate::visibility::{Sighting, ViewParams};
 use serde::{Deserialize, Serialize};
 
-/// Bumped whenever the layout of any record changes; readers refuse other versions.
-pub const FORMAT_VERSION: u32 = 1;
+/// Bumped whenever the layout of any record changes, or what it holds (2: the images of
+/// counter tops whose boxes span free space are drawn only outside it, `render`); readers
+/// refuse other versions.
+pub const FORMAT_VERSION: u32 = 2;
 pub const META_KEY: &[u8] = b"meta";
 pub const DB_META: &str = "meta";
 pub const DB_SCENES: &str = "scenes";

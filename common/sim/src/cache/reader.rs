@@ -45,6 +45,51 @@ pub struct Cache {
     pub scenes: Vec<CachedScene>,
 }
 
+/// Runs `f` on the decoded record of a pose of the cache at `path`, read from the memory map.
+fn with_record<T>(
+    env: &Env,
+    poses: Db,
+    path: &Path,
+    scene: usize,
+    pose: u32,
+    f: impl FnOnce(&PoseRecord<'_>) -> Result<T, RecordError>,
+) -> Result<T, CacheError> {
+    let corrupt = |problem: String| CacheError::Corrupt { file: path.to_path_buf(), problem: format!("pose {scene}/{pose}: {problem}") };
+    let lm = |e: heed::Error| CacheError::Lmdb { file: path.to_path_buf(), message: e.to_string() };
+    let r = env.read_txn().map_err(lm)?;
+    let v = poses.get(&r, &pose_key(scene as u16, pose)).map_err(lm)?.ok_or_else(|| corrupt("the record is missing".into()))?;
+    let rec = decode_pose(v).map_err(|e| corrupt(e.0))?;
+    f(&rec).map_err(|e| corrupt(e.0))
+}
+
+/// The depth frames of an open cache's poses (`Cache::depth_reader`), cheap to clone and
+/// shared by the envs of a world.
+#[derive(Clone)]
+pub struct DepthReader {
+    env: Env,
+    poses: Db,
+    path: PathBuf,
+    /// Side of the square frames, pixels.
+    pub size: u32,
+}
+
+impl std::fmt::Debug for DepthReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "DepthReader({}, {} px)", self.path.display(), self.size)
+    }
+}
+
+impl DepthReader {
+    /// The depth frame of a pose in metres (row-major, `size * size` values).
+    pub fn read(&self, scene: usize, pose: u32, out: &mut [f32]) -> Result<(), CacheError> {
+        with_record(&self.env, self.poses, &self.path, scene, pose, |rec| {
+            let block = rec.images()?;
+            depth_from_mm(rec.depth_of(&block).ok_or("the cache stores no depth images")?, out)?;
+            Ok(())
+        })
+    }
+}
+
 /// Result of `Cache::verify`.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct VerifyReport {
@@ -137,12 +182,18 @@ impl Cache {
 
     /// Runs `f` on the decoded record of a pose, read from the memory map.
     fn with_record<T>(&self, scene: usize, pose: u32, f: impl FnOnce(&PoseRecord<'_>) -> Result<T, RecordError>) -> Result<T, CacheError> {
-        let corrupt = |problem: String| CacheError::Corrupt { file: self.path.clone(), problem: format!("pose {scene}/{pose}: {problem}") };
-        let lm = |e: heed::Error| CacheError::Lmdb { file: self.path.clone(), message: e.to_string() };
-        let r = self.env.read_txn().map_err(lm)?;
-        let v = self.poses.get(&r, &pose_key(scene as u16, pose)).map_err(lm)?.ok_or_else(|| corrupt("the record is missing".into()))?;
-        let rec = decode_pose(v).map_err(|e| corrupt(e.0))?;
-        f(&rec).map_err(|e| corrupt(e.0))
+        with_record(&self.env, self.poses, &self.path, scene, pose, f)
+    }
+
+    /// A handle on the depth frames of the cache's poses, for the agent's depth sensor
+    /// (`sensors`): `None` when the cache stores no depth.
+    pub fn depth_reader(&self) -> Option<DepthReader> {
+        self.meta.params.stores_depth().then(|| DepthReader {
+            env: self.env.clone(),
+            poses: self.poses,
+            path: self.path.clone(),
+            size: self.meta.params.image_size,
+        })
     }
 
     /// Copies the images of a pose out of the memory map: depth in metres (row-major) and

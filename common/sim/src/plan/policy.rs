@@ -138,12 +138,19 @@ impl StopRule {
 /// The reference policies by name, as `essg-eval --policy` and the trajectory maps run
 /// them: uniform `random`, the `oracle`, the `explorer`.
 pub enum Reference {
-    Random { space: ActionSpace, motions: Vec<Action>, rng: rand_pcg::Pcg64Mcg },
+    Random {
+        space: ActionSpace,
+        motions: Vec<Action>,
+        rng: rand_pcg::Pcg64Mcg,
+    },
     Planner(Box<Oracle>),
+    /// The observation-only explorer: the best explorer score over the agent's own inputs
+    /// (`essg_agent::Agent::greedy`; `[env.ego] sensing = "percepts"` with `motions`).
+    Sensing,
 }
 
 /// The reference policies' names.
-pub const REFERENCE_POLICIES: [&str; 3] = ["random", "oracle", "explorer"];
+pub const REFERENCE_POLICIES: [&str; 4] = ["random", "oracle", "explorer", "sensing"];
 
 impl Reference {
     /// Policy `name` for the action set of `tables` (shared by every planner made from
@@ -158,6 +165,7 @@ impl Reference {
             "explorer" => Reference::Planner(Box::new(
                 Oracle::planner(Arc::clone(tables), Some(opts.frontier)).with_lookahead(opts.lookahead).with_stop(opts.stop),
             )),
+            "sensing" => Reference::Sensing,
             other => {
                 return Err(ConfigError::invalid("--policy", format!("unknown policy {other:?} (use {})", REFERENCE_POLICIES.join(", "))))
             }
@@ -168,6 +176,11 @@ impl Reference {
         match self {
             Reference::Random { space, motions, rng } => random_action(*space, motions, rng),
             Reference::Planner(o) => o.act(env),
+            // Without an agent (refused by `ReferenceBatch::new`) the episode ends.
+            Reference::Sensing => match env.agent().and_then(|a| a.greedy()) {
+                Some((r, l)) => Action::Multi { rotation: r as u8, length: l as u8, stop: false },
+                None => env.world().cfg.action_space.stop(),
+            },
         }
     }
 }
@@ -195,6 +208,12 @@ impl ReferenceBatch {
             return Err(ConfigError::invalid(
                 "scene",
                 format!("index {scene} is not a scene of the world ({} scenes)", world.scenes.len()),
+            ));
+        }
+        if policy == "sensing" && !(world.cfg.ego.observation_only() && world.cfg.ego.motions) {
+            return Err(ConfigError::invalid(
+                "--policy",
+                "sensing acts on the agent's per-motion inputs: it needs [env.ego] sensing = \"percepts\" and motions = true (--config)",
             ));
         }
         let tables = world.reach_tables(world.cfg.action_space, stage);

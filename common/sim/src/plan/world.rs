@@ -16,6 +16,8 @@ use crate::plan::coverage::ReachTables;
 use crate::plan::ego::EgoMemory;
 use crate::plan::frontier::SceneView;
 use crate::plan::prior::NearPrior;
+use crate::sensors;
+use essg_agent::Agent;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -73,11 +75,25 @@ impl EgoWorld {
     }
 }
 
-/// An env and its episode's egocentric memory, updated after each of its resets and steps.
+/// An env and its episode's egocentric memory, updated after each of its resets and steps;
+/// with `[env.ego] sensing = "percepts"` also the observation-only agent
+/// (`essg_agent::Agent`), fed the env's percepts (`sensors::percept`) and nothing else.
 pub struct EgoEnv {
     env: Env,
     memory: EgoMemory,
+    agent: Option<Box<Agent>>,
+    /// A percept that could not be read (a damaged cache record): returned by the next step.
+    fault: Option<EnvError>,
     ego: Arc<EgoWorld>,
+}
+
+/// A new observation-only agent for `env`'s world and current scene.
+fn new_agent(env: &Env) -> Agent {
+    let world = env.world();
+    let ego = &world.cfg.ego;
+    // The action model: moves end on the lattice's grid.
+    let cfg = essg_agent::AgentConfig { grid_step: world.scenes[env.scene()].space.resolution, ..ego.agent.clone() };
+    Agent::new(cfg, sensors::camera_model(world, env.scene()), sensors::sight_model(world), ego.agent_layout())
 }
 
 /// The env's state, read through (its steps go through `EgoEnv::step`).
@@ -103,7 +119,7 @@ impl EgoEnv {
     /// first view shows. The env must not have stepped since its reset.
     pub fn wrap(ego: &Arc<EgoWorld>, env: Env) -> EgoEnv {
         assert!(Arc::ptr_eq(env.world(), &ego.world), "an EgoEnv's env steps in its EgoWorld's world");
-        let mut e = EgoEnv { env, memory: EgoMemory::default(), ego: Arc::clone(ego) };
+        let mut e = EgoEnv { env, memory: EgoMemory::default(), agent: None, fault: None, ego: Arc::clone(ego) };
         e.begin();
         e
     }
@@ -114,8 +130,23 @@ impl EgoEnv {
         if !cfg.enabled {
             return;
         }
+        let sensing = cfg.observation_only();
         self.memory.clear();
         self.look();
+        if sensing {
+            // The camera model is the scene's (its floor and the agent's height).
+            self.agent = Some(Box::new(new_agent(&self.env)));
+            self.sense(false, 0.0);
+        }
+    }
+
+    /// Hands the agent what it senses now.
+    fn sense(&mut self, bump: bool, travelled: f32) {
+        let Some(agent) = self.agent.as_mut() else { return };
+        match sensors::percept(&self.env, bump, travelled) {
+            Ok(p) => agent.observe(&p),
+            Err(e) => self.fault = Some(EnvError::Sensor(e.to_string())),
+        }
     }
 
     /// Records the view of the env's current pose.
@@ -151,15 +182,24 @@ impl EgoEnv {
 
     /// Applies an action (`Env::step`), then records what the step showed.
     pub fn step(&mut self, action: Action) -> Result<StepInfo, EnvError> {
+        if let Some(e) = self.fault.take() {
+            return Err(e);
+        }
         let info = self.env.step(action)?;
         if self.ego.cfg.ego.enabled {
             if !info.stopped {
                 self.look();
+                self.sense(info.collided, info.actual_dist);
             }
             self.memory.collided = info.collided;
             self.memory.travelled = info.actual_dist;
         }
         Ok(info)
+    }
+
+    /// The observation-only agent (`[env.ego] sensing = "percepts"`).
+    pub fn agent(&self) -> Option<&Agent> {
+        self.agent.as_deref()
     }
 
     /// The env itself.
@@ -183,7 +223,7 @@ impl EgoEnv {
     }
 
     pub fn snapshot(&self) -> EgoEnvSnapshot {
-        EgoEnvSnapshot { env: self.env.snapshot(), memory: self.memory.clone() }
+        EgoEnvSnapshot { env: self.env.snapshot(), memory: self.memory.clone(), agent: self.agent.clone() }
     }
 
     /// Rebuilds an env and its memory from a snapshot taken over the same world.
@@ -195,7 +235,10 @@ impl EgoEnv {
             let sc = &ego.scenes[env.scene()];
             memory.shown.note(&ego.views[env.scene()], sc, env.graph());
         }
-        Ok(EgoEnv { env, memory, ego: Arc::clone(ego) })
+        if ego.cfg.ego.observation_only() != s.agent.is_some() {
+            return Err(EnvError::Snapshot("the snapshot's agent does not match [env.ego] sensing".into()));
+        }
+        Ok(EgoEnv { env, memory, agent: s.agent, fault: None, ego: Arc::clone(ego) })
     }
 }
 
@@ -216,6 +259,9 @@ impl EnvStack for EgoEnv {
 pub struct EgoEnvSnapshot {
     pub env: EnvSnapshot,
     pub memory: EgoMemory,
+    /// The observation-only agent's memory (`sensing = "percepts"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub agent: Option<Box<Agent>>,
 }
 
 /// The envs of an evaluation batch (`eval::batch_envs`) with their memories.
