@@ -167,10 +167,8 @@ fn the_walk_leads_away_from_what_has_been_shown() {
     let mut a = agent(true);
     // Look all around from near the counter: its front gets shown, the far side of the
     // room stays beyond the view distance.
-    let mut step = 0;
-    for h in [90.0, 180.0, 270.0, 0.0, 90.0] {
-        a.observe(&percept(Pose { x: 0.75, z: 0.0, heading_deg: h }, step, Vec::new()));
-        step += 1;
+    for (step, h) in [90.0, 180.0, 270.0, 0.0, 90.0].into_iter().enumerate() {
+        a.observe(&percept(Pose { x: 0.75, z: 0.0, heading_deg: h }, step as u32, Vec::new()));
     }
     let m = motions(&a);
     let per = a.layout.per_motion();
@@ -200,4 +198,18 @@ fn a_new_episode_forgets_the_last() {
     };
     assert_eq!(a.features(), fresh, "the same inputs as an agent that never saw the last episode");
     assert_ne!(before, fresh);
+}
+
+/// The boundary by construction: the agent's crate depends on no crate of the workspace (so
+/// neither on `essg-sim`, its cache, floor plans nor move tables; `essg-sim` depends on it,
+/// and Cargo refuses the cycle the other way).
+#[test]
+fn the_agent_depends_on_no_workspace_crate() {
+    let manifest = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml")).unwrap();
+    let deps = manifest.split("[dependencies]").nth(1).expect("a [dependencies] table");
+    let deps = deps.split("\n[").next().unwrap();
+    let named: Vec<&str> =
+        deps.lines().filter_map(|l| l.split(['.', '=', ' ']).next()).filter(|n| !n.is_empty() && !n.starts_with('#')).collect();
+    assert!(!named.is_empty());
+    assert!(named.iter().all(|n| !n.starts_with("essg")), "essg-agent depends on {named:?}");
 }

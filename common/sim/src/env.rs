@@ -11,7 +11,7 @@
 //! (`plan::EgoWorld`, `plan::EgoEnv`, which follows an env's steps through `EnvStack`).
 
 use crate::actions::{Action, ActionSpace, Command, StageMask};
-use crate::cache::{Cache, CachedScene};
+use crate::cache::{Cache, CachedScene, DepthReader};
 use crate::error::{ConfigError, EnvError};
 use crate::freespace::FreeSpace;
 use crate::graph::{GlobalGraph, GraphParams};
@@ -142,7 +142,7 @@ impl EnvScene {
                 })
                 .collect(),
             boxes: objs.iter().map(|o| ([o.bbox.min.x, o.bbox.min.y, o.bbox.min.z], [o.bbox.max.x, o.bbox.max.y, o.bbox.max.z])).collect(),
-            tracks: objs.iter().map(|o| crate::sensors::track_id(&o.id)).collect(),
+            tracks: objs.iter().map(|o| crate::scene::track_id(&o.id)).collect(),
             eye_height: c.record.scene.camera_y() - c.record.scene.floor_y,
             floor_y: c.record.scene.floor_y,
             gt_nodes: c.record.gt_nodes.clone(),
@@ -173,12 +173,36 @@ impl EnvScene {
     }
 }
 
+/// The depth sensor over a cache, and the camera it was rendered with.
+#[derive(Clone, Debug)]
+pub struct Sensors {
+    /// The depth frames of the cache's poses (the agent reads those of the poses it visits).
+    pub depth: DepthReader,
+    pub hfov: f32,
+    pub horizon: f32,
+    pub visibility_distance: f32,
+}
+
+impl Sensors {
+    /// The sensors of `cache`, which must store depth frames.
+    pub fn new(cache: &Cache) -> Result<Sensors, ConfigError> {
+        let depth = cache.depth_reader().ok_or_else(|| {
+            ConfigError::invalid(
+                "env.ego.sensing",
+                format!("\"percepts\" needs depth frames, and the cache {} stores none (build it with depth images)", cache.path.display()),
+            )
+        })?;
+        let v = &cache.meta.params.view;
+        Ok(Sensors { depth, hfov: v.hfov, horizon: v.horizon, visibility_distance: v.visibility_distance })
+    }
+}
+
 /// The scenes of a cache prepared for one environment configuration, shared by all envs.
 pub struct World {
     pub cfg: EnvConfig,
     pub scenes: Vec<EnvScene>,
     /// The agent's sensors over the cache (`sensors`), with `[env.ego] sensing = "percepts"`.
-    pub sensors: Option<crate::sensors::Sensors>,
+    pub sensors: Option<Sensors>,
 }
 
 impl World {
@@ -186,7 +210,7 @@ impl World {
         cfg.validate()?;
         cfg.check_cache(cache)?;
         let scenes: Vec<EnvScene> = cache.scenes.iter().map(|c| EnvScene::new(c, &cfg.graph)).collect();
-        let sensors = if cfg.ego.observation_only() { Some(crate::sensors::Sensors::new(cache)?) } else { None };
+        let sensors = if cfg.ego.observation_only() { Some(Sensors::new(cache)?) } else { None };
         Ok(Arc::new(World { cfg, scenes, sensors }))
     }
 

@@ -44,6 +44,12 @@ pub struct SceneObject {
     pub is_open: bool,
 }
 
+/// A detector's track id for an object of layout id `id` (FNV-1a): the same object keeps
+/// it in every view and in a scene changed elsewhere.
+pub fn track_id(id: &str) -> u64 {
+    id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
 impl SceneObject {
     /// The size proxy `s_max` of the soft-visibility model: the largest box extent.
     pub fn max_extent(&self) -> f32 {

@@ -8,39 +8,13 @@
 //! id, with the relations among them. Nothing of a pose not visited, of the floor plan or
 //! of an object not in view goes in (`tests/counterfactual.rs` holds this).
 
-use crate::cache::{Cache, DepthReader};
+/// The depth sensor of a world (`env::Sensors`) and the detector's track ids (`scene::track_id`).
+pub use crate::env::Sensors;
+pub use crate::scene::track_id;
+
 use crate::env::{Env, World};
-use crate::error::{CacheError, ConfigError};
+use crate::error::CacheError;
 use essg_agent::{CameraModel, DepthImage, Detection, Percept, Pose, Relation, SightModel};
-
-/// The depth sensor over a cache, and the camera it was rendered with.
-#[derive(Clone, Debug)]
-pub struct Sensors {
-    depth: DepthReader,
-    pub hfov: f32,
-    pub horizon: f32,
-    pub visibility_distance: f32,
-}
-
-impl Sensors {
-    /// The sensors of `cache`, which must store depth frames.
-    pub fn new(cache: &Cache) -> Result<Sensors, ConfigError> {
-        let depth = cache.depth_reader().ok_or_else(|| {
-            ConfigError::invalid(
-                "env.ego.sensing",
-                format!("\"percepts\" needs depth frames, and the cache {} stores none (build it with depth images)", cache.path.display()),
-            )
-        })?;
-        let v = &cache.meta.params.view;
-        Ok(Sensors { depth, hfov: v.hfov, horizon: v.horizon, visibility_distance: v.visibility_distance })
-    }
-}
-
-/// A detector's track id for an object of layout id `id` (FNV-1a): the same object keeps
-/// it in every view and in a scene changed elsewhere.
-pub fn track_id(id: &str) -> u64 {
-    id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
-}
 
 /// The agent's camera in `scene` of `world`.
 pub fn camera_model(world: &World, scene: usize) -> CameraModel {

@@ -105,14 +105,16 @@ fn other_format_versions_are_refused() {
     let mut bytes = std::fs::read(&path).unwrap();
     let key = format!("\"format_version\":{FORMAT_VERSION}");
     let at = bytes.windows(key.len()).position(|w| w == key.as_bytes()).expect("metadata record");
-    let new = format!("\"format_version\":{}", FORMAT_VERSION + 8);
+    // Another version of the same width (the versions so far are single digits).
+    let other = (FORMAT_VERSION + 7) % 10;
+    let new = format!("\"format_version\":{other}");
     assert_eq!(new.len(), key.len());
     bytes[at..at + key.len()].copy_from_slice(new.as_bytes());
     std::fs::write(&path, &bytes).unwrap();
     match Cache::open(&path) {
         Err(e @ CacheError::Version { .. }) => {
             let m = e.to_string();
-            assert!(m.contains("v.lmdb") && m.contains(&format!("{}", FORMAT_VERSION + 8)), "{m}");
+            assert!(m.contains("v.lmdb") && m.contains(&format!("{other}")), "{m}");
         }
         other => panic!("expected a version error, got {:?}", other.err()),
     }

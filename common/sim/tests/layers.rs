@@ -33,6 +33,7 @@ const CORE: &[&str] = &[
     "render",
     "reward",
     "scene",
+    "sensors",
     "sources",
     "stagnation",
     "stats",
