@@ -102,16 +102,7 @@ mod tests {
     use super::*;
 
     fn sight() -> SightModel {
-        SightModel {
-            tau: 0.8,
-            alpha: 1.0,
-            omega: 1.0,
-            c_base: 3.5,
-            k_size: 1.5,
-            s_ref: 0.5,
-            redundancy_control: true,
-            visibility_distance: 1.5,
-        }
+        SightModel::paper()
     }
 
     #[test]

@@ -137,6 +137,21 @@ pub struct SightModel {
 }
 
 impl SightModel {
+    /// The paper's model: tau 0.8, alpha 1, omega 1, c_base 3.5, k_size 1.5, s_ref 0.5, with
+    /// redundancy control, 1.5 m (the env's `[env.graph]` defaults).
+    pub fn paper() -> SightModel {
+        SightModel {
+            tau: 0.8,
+            alpha: 1.0,
+            omega: 1.0,
+            c_base: 3.5,
+            k_size: 1.5,
+            s_ref: 0.5,
+            redundancy_control: true,
+            visibility_distance: 1.5,
+        }
+    }
+
     /// The soft visibility of an object of largest side `s_max` at camera distance `d`.
     pub fn soft_visibility(&self, d: f32, s_max: f32) -> f32 {
         let c = self.c_base + self.k_size * (s_max - self.s_ref);

@@ -24,7 +24,7 @@ pub struct CeilingArgs {
     #[command(flatten)]
     pub world: WorldArgs,
     /// Episode starts per held-out scene (the evaluation's: the paper's final table uses 30).
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = crate::episodes)]
     pub episodes: usize,
     /// Oracle step budgets to compare with (comma separated).
     #[arg(long, default_value = "20,40")]

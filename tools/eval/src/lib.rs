@@ -38,8 +38,8 @@ pub struct EvalArgs {
     /// Policies to evaluate: `random`, `oracle`, `explorer` (comma separated).
     #[arg(long, default_value = "random,oracle")]
     pub policy: String,
-    /// Episodes per held-out scene.
-    #[arg(long, default_value_t = 30)]
+    /// Episodes per held-out scene (at least 1).
+    #[arg(long, default_value_t = 30, value_parser = episodes)]
     pub episodes: usize,
     /// Print JSON instead of the table.
     #[arg(long)]
@@ -84,7 +84,7 @@ pub struct WorldArgs {
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Curriculum stage whose masks apply (1-4; 4 = full action space).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(1..=4))]
     pub stage: u8,
     /// Held-out scenes (default: FloorPlan28-30 when the cache has them, else its last three).
     #[arg(long)]
@@ -112,6 +112,15 @@ impl Default for WorldArgs {
             seed: 7271,
             frontier_labels: false,
         }
+    }
+}
+
+/// `--episodes`: a whole number of at least 1 (a table of no episodes would print zeros).
+pub fn episodes(s: &str) -> std::result::Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("0 episodes: use at least 1 per scene".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("{s:?}: {e}")),
     }
 }
 

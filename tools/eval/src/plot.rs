@@ -77,7 +77,7 @@ pub struct PathsArgs {
     #[command(flatten)]
     pub world: WorldArgs,
     /// Episodes per held-out scene of the reference policies.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = crate::episodes)]
     pub episodes: usize,
     #[arg(long)]
     pub out: PathBuf,
@@ -148,7 +148,7 @@ pub struct TrajArgs {
     #[arg(long, requires = "run")]
     pub greedy: bool,
     /// Episodes drawn.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = crate::episodes)]
     pub episodes: usize,
     #[arg(long)]
     pub out: PathBuf,

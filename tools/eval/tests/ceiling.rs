@@ -112,3 +112,21 @@ fn the_stop_bound_lies_between_the_clock_and_the_whole_walk() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--stop-bound"), "{}", String::from_utf8_lossy(&bad.stderr));
 }
+
+/// Issue 38, item 10: `--stage` outside 1-4 and `--episodes 0` are refused before anything
+/// runs, with the flag named (they used to change the results or print a table of zeros).
+#[test]
+fn out_of_range_stages_and_zero_episodes_are_refused() {
+    for args in [
+        vec!["--stage", "0"],
+        vec!["--stage", "9"],
+        vec!["--episodes", "0"],
+        vec!["ceiling", "--episodes", "0"],
+        vec!["ceiling", "--stage", "5"],
+    ] {
+        let out = bin().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} was accepted");
+        assert!(err.contains(args[args.len() - 2]), "{args:?}: the error names the flag: {err}");
+    }
+}
