@@ -767,7 +767,9 @@ impl Loop {
             let have: Vec<&str> = st.pending.iter().map(|c| c.actor.as_str()).collect();
             let enough = !hold_min || have.len() >= min;
             let all_in = !live.is_empty() && live.iter().all(|a| have.contains(&a.as_str()));
-            if (all_in && enough) || (!have.is_empty() && waited.as_secs_f64() > d.block_timeout_s && (!wait || enough)) {
+            // Past `block_timeout_s` a block completes without the late actors, but never
+            // below `min_actors` where they hold (the first block sets the budget's unit).
+            if (all_in && enough) || (!have.is_empty() && waited.as_secs_f64() > d.block_timeout_s && enough) {
                 if !all_in {
                     eprintln!(
                         "essg-learner: block completed without {:?} after {:.0} s",

@@ -316,3 +316,29 @@ fn faults_on_separate_hosts_kill_cut_and_learner_restart() {
         assert!(p.wait_exit(Duration::from_secs(30)).success(), "{}", p.output());
     }
 }
+
+/// Issue 38, item 3: the first block holds `min_actors` also with the default
+/// `below_min_actors = "continue"`: with one of two actors it does not complete when
+/// `block_timeout_s` passes (it used to, and set the budget's unit from one actor's envs); it
+/// completes once the second actor joins, with both actors' envs.
+#[test]
+fn the_first_block_waits_for_min_actors_past_the_block_timeout() {
+    let Loopback { dir, cache, ep, cfg, run } = loopback(2);
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("block_timeout_s = 60", "block_timeout_s = 2");
+    std::fs::write(&cfg, text).unwrap();
+    let mut l = Proc::spawn("learner", learner(dir.path(), &cfg, &run, &["--blocks", "2"]), dir.path());
+    l.wait_for("published as version 0", Duration::from_secs(60));
+    let mut a1 = Proc::spawn("a1", actor("a1", &ep, &cache), dir.path());
+    // Well past the block timeout with one actor: no block.
+    std::thread::sleep(Duration::from_secs(12));
+    assert_eq!(blocks_done(&l), 0, "the first block completed with one of two actors:\n{}", l.output());
+    let mut a2 = Proc::spawn("a2", actor("a2", &ep, &cache), dir.path());
+    assert!(l.wait_exit(Duration::from_secs(120)).success(), "{}", l.output());
+    let (h, rows) = metrics(&run);
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0][col(&h, "Dist/actors")], 2.0, "the first block had both actors");
+    for a in [&mut a1, &mut a2] {
+        a.signal(libc::SIGTERM);
+        a.wait_exit(Duration::from_secs(30));
+    }
+}

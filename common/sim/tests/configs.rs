@@ -44,3 +44,37 @@ fn bad_cache_configs_name_the_key() {
         }
     }
 }
+
+/// `[env.ego] sensing = "percepts"` and `[env.ego.agent]`: bad values name their key, and a
+/// cache without depth frames is refused with the key that needs them.
+#[test]
+fn bad_observation_only_settings_name_their_key() {
+    use essg_agent::AgentConfig;
+    use essg_sim::actions::ActionSpace;
+    use essg_sim::cache::{build_cache, Cache};
+    use essg_sim::ego_config::{EgoConfig, Sensing};
+    use essg_sim::env::{EnvConfig, World};
+    let on = EgoConfig { enabled: true, motions: true, walk: true, sensing: Sensing::Percepts, ..EgoConfig::default() };
+    on.validate().unwrap();
+    let agent = |a: AgentConfig| EgoConfig { agent: a, ..on.clone() };
+    let cases = [
+        (EgoConfig { enabled: false, ..on.clone() }, "ego.sensing"),
+        (EgoConfig { ahead: true, ..on.clone() }, "ego.ahead"),
+        (agent(AgentConfig { cell: 5.0, ..AgentConfig::default() }), "ego.agent.cell"),
+        (agent(AgentConfig { clearance: -1.0, ..AgentConfig::default() }), "ego.agent.clearance"),
+        (agent(AgentConfig { unknown_worth: 2.0, ..AgentConfig::default() }), "ego.agent.unknown_worth"),
+        (agent(AgentConfig { side: 3, ..AgentConfig::default() }), "ego.agent.side"),
+    ];
+    for (cfg, key) in cases {
+        let m = cfg.validate().unwrap_err().to_string();
+        assert!(m.contains(key), "{key}: {m}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("blind.lmdb");
+    let mut params = CacheParams::small();
+    params.image_size = 0;
+    build_cache(&path, &essg_sim::sources::procedural(&Default::default(), 1, 3), &params, &|_| {}).unwrap();
+    let cache = Cache::open(&path).unwrap();
+    let m = World::new(&cache, EnvConfig { action_space: ActionSpace::Mh, ego: on, ..EnvConfig::default() }).err().unwrap().to_string();
+    assert!(m.contains("env.ego.sensing") && m.contains("depth") && m.contains("blind.lmdb"), "{m}");
+}
