@@ -149,16 +149,17 @@ pub struct Agent {
     pub layout: Layout,
     pub grid: Grid,
     pub memory: SceneMemory,
-    /// The last percept without its images.
+    /// The last percept without its images and detections.
     last: Percept,
     /// The last percept's detections as (track index, visibility) and relations as
     /// (detection index, detection index, kind): the LSSG.
     view: Vec<(u16, f32)>,
     view_relations: Vec<(u16, u16, u8)>,
-    /// The walk's target (with `walk`), kept until reached or worth nothing, and the
-    /// targets reached.
+    /// The walk's target (with `walk`), kept until reached or worth nothing, the targets
+    /// reached, and the motion (rotation-major index) that starts the walk from here.
     target: Option<(f32, f32)>,
     reached: Vec<(f32, f32)>,
+    walk: Option<usize>,
 }
 
 /// One end of a motion: where it is predicted to end and whether on the way it collides.
@@ -185,6 +186,7 @@ impl Agent {
             view_relations: Vec::new(),
             target: None,
             reached: Vec::new(),
+            walk: None,
         }
     }
 
@@ -218,6 +220,8 @@ impl Agent {
         self.view = p.detections.iter().filter_map(|d| self.memory.find(d.track).map(|i| (i as u16, d.visibility))).collect();
         let at = |t: u64| p.detections.iter().position(|d| d.track == t).map(|i| i as u16);
         self.view_relations = p.relations.iter().filter_map(|r| Some((at(r.a)?, at(r.b)?, r.kind))).collect();
+        self.last = Percept { pose, step: p.step, budget: p.budget, bump: p.bump, travelled: p.travelled, ..Percept::default() };
+        self.walk = None;
         if self.layout.walk {
             if p.step == 0 {
                 self.target = None;
@@ -230,7 +234,6 @@ impl Agent {
             }
             // A target the walk cannot start toward (its way out of here is blocked) counts
             // as reached, and another is chosen.
-            self.last.pose = pose;
             let ends = self.ends();
             if let Some(w) = Walk::new(&self.grid, self.cfg.clearance, pose.x, pose.z) {
                 for _ in 0..3 {
@@ -242,7 +245,7 @@ impl Agent {
                             self.target = None;
                         }
                         t => {
-                            self.target = t.map(|t| t.0);
+                            (self.target, self.walk) = (t.map(|t| t.0), t.and_then(|t| t.1));
                             break;
                         }
                     }
@@ -251,7 +254,6 @@ impl Agent {
                 self.target = None;
             }
         }
-        self.last = Percept { depth: Default::default(), rgb: Vec::new(), detections: Vec::new(), relations: Vec::new(), ..p.clone() };
     }
 
     pub fn pose(&self) -> Pose {
@@ -437,7 +439,7 @@ impl Agent {
             }
         }
         if self.layout.walk && best <= FRONTIER_WEIGHT * self.cfg.walk_below_cells {
-            if let Some(m) = self.walk(&ends) {
+            if let Some(m) = self.walk {
                 out[m * per + MOTION_FEATURES] = 1.0;
             }
         }
@@ -471,33 +473,6 @@ impl Agent {
             t += step;
         }
         true
-    }
-
-    /// Diagnostics: the walk's target and its motion.
-    pub fn walk_report(&self) -> (Option<(f32, f32)>, Option<usize>) {
-        (self.target, self.walk(&self.ends()))
-    }
-
-    /// Diagnostics: per track below tau, (floor distance, in view ahead, line of sight,
-    /// predicted visibility) from the current pose.
-    pub fn gain_report(&self) -> Vec<(f32, bool, bool, f32)> {
-        let p = self.last.pose;
-        let (fx, fz) = heading_xz(p.heading_deg);
-        let eye_y = self.camera.floor_y + self.camera.eye_height;
-        self.memory
-            .below(&self.sight)
-            .map(|t| {
-                let c = t.centre();
-                let (dx, dz) = (c[0] - p.x, c[2] - p.z);
-                let d = ((dx * dx + dz * dz) + (c[1] - eye_y).powi(2)).sqrt();
-                (
-                    box_distance_xz(t.min, t.max, p.x, p.z),
-                    dx * fx + dz * fz > 0.0,
-                    self.line_of_sight(p.x, p.z, c, t.min, t.max),
-                    self.sight.soft_visibility(d, t.max_extent()),
-                )
-            })
-            .collect()
     }
 
     /// The visibility gain toward tau of the objects below tau from the end `e` at heading `h`.
@@ -534,16 +509,8 @@ impl Agent {
         sum
     }
 
-    /// The motion (rotation-major index) that starts the walk to the walk's target over
-    /// the observed map (`walk::Walk`); `None` without a target or a way to it.
-    fn walk(&self, ends: &[End]) -> Option<usize> {
-        let t = self.target?;
-        let pose = self.last.pose;
-        let plan = Walk::new(&self.grid, self.cfg.clearance, pose.x, pose.z)?;
-        self.walk_with(&plan, t, ends)
-    }
-
-    /// [`Agent::walk`] over the walk `plan` toward target `t`.
+    /// The motion (rotation-major index) that starts the walk over `plan` toward target
+    /// `t`; `None` without a way to it.
     fn walk_with(&self, plan: &Walk, t: (f32, f32), ends: &[End]) -> Option<usize> {
         let pose = self.last.pose;
         let field = plan.field_to(t.0, t.1)?;

@@ -156,19 +156,6 @@ impl Grid {
         self.shown[k] as f32 / 255.0
     }
 
-    pub fn len(&self) -> usize {
-        self.state.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.state.is_empty()
-    }
-
-    /// Counts of (free or likely free, occupied) cells.
-    pub fn counts(&self) -> (usize, usize) {
-        self.state.iter().fold((0, 0), |(f, o), &s| (f + (s == FREE || s == LIKELY_FREE) as usize, o + (s == OCCUPIED) as usize))
-    }
-
     fn mark_free(&mut self, x: f32, z: f32) {
         if let Some(k) = self.index(x, z) {
             if self.state[k] == UNKNOWN || self.state[k] == LIKELY_FREE {

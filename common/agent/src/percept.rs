@@ -14,13 +14,6 @@ pub struct Pose {
     pub heading_deg: f32,
 }
 
-impl Pose {
-    /// Unit vector of the heading on the floor plane `(x, z)`.
-    pub fn forward(&self) -> (f32, f32) {
-        heading_xz(self.heading_deg)
-    }
-}
-
 /// Unit vector of a heading in degrees on the floor plane `(x, z)`.
 pub fn heading_xz(deg: f32) -> (f32, f32) {
     let r = deg.to_radians();
@@ -47,16 +40,6 @@ pub struct Detection {
     pub max: [f32; 3],
     /// Soft visibility of the object in this view, in [0, 1] (what the LSSG node carries).
     pub visibility: f32,
-}
-
-impl Detection {
-    pub fn centre(&self) -> [f32; 3] {
-        [(self.min[0] + self.max[0]) / 2.0, (self.min[1] + self.max[1]) / 2.0, (self.min[2] + self.max[2]) / 2.0]
-    }
-    /// The box's largest side.
-    pub fn max_extent(&self) -> f32 {
-        (0..3).map(|k| self.max[k] - self.min[k]).fold(0.0, f32::max)
-    }
 }
 
 /// A relation between two detections of the same view (an LSSG edge).

@@ -60,11 +60,6 @@ impl<'a> Walk<'a> {
         Some(walk)
     }
 
-    /// How many cells the walk reaches from the agent.
-    pub fn reachable(&self) -> usize {
-        self.from_agent.iter().filter(|&&d| d != u32::MAX).count()
-    }
-
     fn global(&self, q: usize) -> usize {
         (q / self.w + self.j0) * self.g.side + (q % self.w + self.i0)
     }

@@ -113,16 +113,21 @@ pub fn observe_with_worth(env: &EgoEnv) -> (StepObs, Vec<f32>) {
     } else {
         Vec::new()
     };
-    let o = StepObs {
+    (step_obs(env, lssg, gssg, ego_vec), worth)
+}
+
+/// The observation of `env`'s current pose with these graphs and egocentric inputs
+/// (stagnation filled in by the caller).
+fn step_obs(env: &EgoEnv, lssg: GraphObs, gssg: GraphObs, ego: Vec<f32>) -> StepObs {
+    StepObs {
         scene: env.scene() as u16,
         pose: env.pose(),
         prev_action: encode_prev_action(env.last_action()),
         stagnation: [0.0; 3],
         lssg,
         gssg,
-        ego: ego_vec,
-    };
-    (o, worth)
+        ego,
+    }
 }
 
 /// The observation of an observation-only agent (`[env.ego] sensing = "percepts"`): the
@@ -144,15 +149,7 @@ fn observe_agent(env: &EgoEnv, agent: &essg_agent::Agent) -> StepObs {
         nodes: (0..tracks.len() as u16).map(|i| node(i, tracks[i as usize].g)).collect(),
         edges: agent.memory.relations.clone(),
     };
-    StepObs {
-        scene: env.scene() as u16,
-        pose: env.pose(),
-        prev_action: encode_prev_action(env.last_action()),
-        stagnation: [0.0; 3],
-        lssg,
-        gssg,
-        ego: agent.features(),
-    }
+    step_obs(env, lssg, gssg, agent.features())
 }
 
 /// Where the images and features of a pose come from: the cache on this host, or the

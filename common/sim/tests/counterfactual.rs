@@ -221,7 +221,7 @@ fn replay(dir: &std::path::Path, kitchen: u32, m: Mutation, seed: u64) -> Option
             break;
         }
         let p: Vec<_> = envs.iter().map(|e| sensors::percept(e.env(), bump, travelled).unwrap()).collect();
-        let o: Vec<_> = envs.iter().map(|e| obs::observe(e).strip_keys()).collect();
+        let o: Vec<_> = envs.iter().map(|e| strip_keys(obs::observe(e))).collect();
         let r: Vec<_> = refs.iter().map(|e| obs::observe(e).ego).collect();
         if p[0] != p[1] && out.percept_diff.is_none() {
             out.percept_diff = Some(t);
@@ -254,18 +254,10 @@ fn replay(dir: &std::path::Path, kitchen: u32, m: Mutation, seed: u64) -> Option
     Some(out)
 }
 
-/// Observations without the keys of the pose's cached images (`scene`, `pose`: the lattice
+/// An observation without the keys of the pose's cached images (`scene`, `pose`: the lattice
 /// index, which a blocked cell renumbers; the inputs themselves are the other fields).
-trait StripKeys {
-    fn strip_keys(self) -> Self;
-}
-
-impl StripKeys for obs::StepObs {
-    fn strip_keys(mut self) -> Self {
-        self.scene = 0;
-        self.pose = 0;
-        self
-    }
+fn strip_keys(o: obs::StepObs) -> obs::StepObs {
+    obs::StepObs { scene: 0, pose: 0, ..o }
 }
 
 #[test]
