@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # End-to-end check of the Docker Compose deployment (deploy/docker-compose.yml), run by CI:
-#   1. builds the release binaries (cargo test --release --locked --workspace --no-run);
+#   1. builds the release binaries (cargo build --release, without the tests' kill points);
 #   2. stages the image context and builds essg:latest, building the debootstrap base image
 #      first when it is missing (scripts/docker-image.sh, scripts/docker-base.sh);
 #   3. starts router, cache builder, learner and ESSG_ACTORS actors (default 2) in fresh
@@ -64,9 +64,10 @@ add() { summary+=("$1: $2 $3"); }
 
 # 1. Binaries.
 t=$(date +%s)
-# `cargo test --no-run` builds every binary with the features the tests use, so after
-# scripts/test.sh (as in CI) nothing is rebuilt.
-cargo test --release --locked --workspace --no-run
+# The release build of the image's binaries: without the kill points of the fault-injection
+# tests (the `failpoints` feature, which the workspace's test build turns on), as
+# scripts/slurm-check.sh builds its binaries.
+cargo build --release --locked -p essg-learner -p essg-actor -p essg-router -p essg-cache
 add compose_cargo_build_seconds $(( $(date +%s) - t )) s
 
 # 2. Images (the base image only when missing).

@@ -7,7 +7,8 @@
 #      symlinks resolved), nothing else;
 #   2. builds the base image if missing (scripts/docker-base.sh);
 #   3. docker build --build-arg BASE=essg-base:bookworm -t essg:latest.
-# Build the binaries first: cargo test --release --locked --workspace --no-run (scripts/compose-check.sh does).
+# Build the binaries first: cargo build --release --locked -p essg-learner -p essg-actor -p essg-router
+# -p essg-cache (scripts/compose-check.sh does; a test build carries the kill points).
 # Environment: ESSG_IMAGE (default essg:latest), ESSG_BASE_IMAGE (default essg-base:bookworm).
 # Prints `docker_image_seconds: S s` and `docker_image_mb: M MB`.
 set -euo pipefail
@@ -26,7 +27,7 @@ die() { log "error: $*"; exit 1; }
 t0=$(date +%s)
 command -v strip >/dev/null 2>&1 || die "strip (binutils) is missing: run scripts/setup.sh"
 for b in "${BINS[@]}"; do
-    [ -x "$REL/$b" ] || die "$REL/$b is missing: cargo test --release --locked --workspace --no-run first"
+    [ -x "$REL/$b" ] || die "$REL/$b is missing: cargo build --release --locked -p essg-learner -p essg-actor -p essg-router -p essg-cache first"
 done
 
 # Copies $1 to $2 through strip $3 unless $2 is already newer than $1.

@@ -130,8 +130,8 @@ actors = [float(r["Dist/actors"]) for r in rows]
 assert all(a == 2 for a in actors), f"Dist/actors {actors}"
 assert all(math.isfinite(float(r["Rollout/score"] or "nan")) or float(r["Rollout/episodes"]) == 0 for r in rows)
 PY
-grep -q "resumes $RUN" "$WORK/job-$job2.out" || die "job $job2's log does not name the resume"
-resumes=$(grep -c "resumes $RUN" "$WORK/job-$job2.out")
+grep -q "resuming $RUN at block" "$WORK/job-$job2.out" || die "job $job2's log does not name the resume"
+resumes=$(grep -c "resuming $RUN at block" "$WORK/job-$job2.out")
 echo "slurm_check_job_seconds: $job1_s s"
 echo "slurm_check_job2_starts_resuming: $resumes count"
 echo "slurm_check_total_seconds: $(( $(date +%s) - t0 )) s"

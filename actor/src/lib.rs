@@ -16,7 +16,7 @@ use essg_net::rollout::{Actor, ChunkHeader};
 use essg_net::{params, visual_needs, PolicyNet};
 use essg_proto::keys::{ActorId, Keys, RunId};
 use essg_proto::signal::{on_stop, stop_flag};
-use essg_proto::transport::{open_session, ConnectArgs, TransportConfig};
+use essg_proto::transport::{open_session, ConnectArgs, OpenWait, TransportConfig};
 use essg_proto::wire::{self, ActorSpec, JoinReply, JoinRequest, MsgKind, Weights};
 use essg_sim::cache::Cache;
 use essg_sim::env::{World, MAX_ENVS};
@@ -57,7 +57,8 @@ pub struct ActorArgs {
     #[arg(long, default_value_t = 0)]
     pub max_chunks: u64,
     /// Give up with an error when no learner of the run has answered for this many seconds
-    /// (at the start, or after the learner went away); 0: wait until SIGTERM.
+    /// (at the start, counting a client's wait for its router, or after the learner went
+    /// away); 0: wait until SIGTERM.
     #[arg(long, default_value_t = 0)]
     pub wait_timeout: u64,
 }
@@ -444,7 +445,12 @@ pub fn run(a: ActorArgs) -> Result<()> {
     let limit = tcfg.max_message_bytes();
     let stop = stop_flag();
     eprintln!("essg-actor {id}: connecting to {:?} (run {})", tcfg.connect, a.run_id);
-    let Some(session) = open_session(&tcfg, &stop).map_err(anyhow::Error::msg)? else {
+    // --wait-timeout counts from here: the session's opening (a client waits in it for its
+    // router) and then the learner's answer share it.
+    let started = Instant::now();
+    let Some(session) =
+        open_session(&tcfg, &stop, &OpenWait::within(&format!("essg-actor {id}"), a.wait_timeout)).map_err(anyhow::Error::msg)?
+    else {
         eprintln!("essg-actor {id}: stopped before connecting");
         return Ok(());
     };
@@ -504,7 +510,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
         last_chunk_version: None,
         seq: 0,
         published: 0,
-        waiting_since: now,
+        waiting_since: started,
         logged_wait: None,
         // A signal that came already reaches the loop as `Stop` too (`on_stop` calls at once).
         stop: false,

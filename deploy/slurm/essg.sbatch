@@ -4,7 +4,8 @@
 # tasks spread over the allocation, each connecting to the learner by that address (Zenoh
 # peer links, no router). The run folder must be on storage every node sees. The job is
 # requeueable: requeued (node failure, preemption, `scontrol requeue`), it resumes the run
-# from its latest intact checkpoint; SIGTERM from Slurm makes the learner checkpoint
+# from its latest intact checkpoint with the same logic as every restart
+# (`essg-learner --resume-or-start`); SIGTERM from Slurm makes the learner checkpoint
 # after the current block.
 #
 #   ESSG_CONFIG=configs/paper/s7.toml ESSG_RUN_DIR=/shared/runs/s7 \
@@ -13,7 +14,8 @@
 #    learner in its own heterogeneous component; ESSG_DEVICE=cuda)
 #
 # Settings (environment; sbatch exports the submitting shell's by default):
-#   ESSG_CONFIG       the run config (required for a new run; a resumed run uses its own)
+#   ESSG_CONFIG       the run config (required for a new run; a resumed run uses its own
+#                     config.toml)
 #   ESSG_RUN_DIR      the run folder on shared storage (required)
 #   ESSG_BIN          folder of the essg binaries (default: found on PATH)
 #   ESSG_RUN_ID       the run's id on the network (default: the run folder's name)
@@ -44,14 +46,18 @@ ADDR="${ESSG_LEARNER_ADDR:-$(scontrol show node "$first" | tr ' ' '\n' | sed -n 
 ADDR="${ADDR:-$first}"
 
 args=(--run-dir "$ESSG_RUN_DIR" --device "${ESSG_DEVICE:-cpu}" --actors remote --mode peer --listen "tcp/$ADDR:$PORT" --run-id "$RUN_ID")
-if [ -e "$ESSG_RUN_DIR/checkpoints/LATEST" ]; then
-    args+=(--resume)
-    echo "essg: job $SLURM_JOB_ID (restart ${SLURM_RESTART_COUNT:-0}) resumes $ESSG_RUN_DIR"
-else
-    : "${ESSG_CONFIG:?set ESSG_CONFIG to the run config}"
+# The learner decides whether to resume (--resume-or-start, as Compose's learner does): it
+# resumes from the newest checkpoint that verifies, recovers one whose rename a kill cut
+# short, and starts over a run killed before its first checkpoint. Its log says which
+# ("resuming RUN at block N" or "starting the run over").
+args+=(--resume-or-start)
+if [ -n "${ESSG_CONFIG:-}" ]; then
     args+=(--config "$ESSG_CONFIG")
-    echo "essg: job $SLURM_JOB_ID starts $ESSG_RUN_DIR from $ESSG_CONFIG"
+elif [ ! -e "$ESSG_RUN_DIR/config.toml" ]; then
+    echo "essg: set ESSG_CONFIG to the run config ($ESSG_RUN_DIR holds no run yet)" >&2
+    exit 2
 fi
+echo "essg: job $SLURM_JOB_ID (restart ${SLURM_RESTART_COUNT:-0}) runs $ESSG_RUN_DIR with --resume-or-start"
 [ -n "${ESSG_BLOCKS:-}" ] && args+=(--blocks "$ESSG_BLOCKS")
 echo "essg: learner on $first (tcp/$ADDR:$PORT), $ACTORS actor task(s) of ${ESSG_ACTOR_ENVS:-8} envs, run id $RUN_ID"
 

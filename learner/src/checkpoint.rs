@@ -12,6 +12,7 @@
 
 use crate::error::TrainError;
 use essg_net::stored::{self, PolicyCard};
+use essg_sim::durable::{self, kill_point};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -58,6 +59,9 @@ fn io(p: &Path, e: impl std::fmt::Display) -> TrainError {
 }
 
 /// Writes a checkpoint for `block`; `write_weights` saves the network into the given file.
+/// Every file is synced before the manifest is written, the manifest before the folder is
+/// renamed into place, and the folder's rename before `LATEST` names it; each step is a
+/// kill point of the fault-injection tests (`essg_sim::durable`).
 pub fn save(
     run: &Path,
     block: u64,
@@ -74,18 +78,34 @@ pub fn save(
     let tmp = dir.join(format!(".{name}.tmp"));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(|e| io(&tmp, e))?;
+    kill_point("checkpoint/folder_created");
     write_weights(&tmp.join(stored::WEIGHTS))?;
+    kill_point("checkpoint/weights_written");
     let named = |v: &[(String, Tensor)]| v.iter().map(|(k, t)| (k.clone(), t.shallow_clone())).collect::<Vec<_>>();
     if !optim.is_empty() {
         Tensor::write_safetensors(&named(optim), tmp.join("optim.safetensors")).map_err(|e| io(&tmp, e))?;
+        kill_point("checkpoint/optim_written");
     }
     Tensor::write_safetensors(&named(actor), tmp.join("actor.safetensors")).map_err(|e| io(&tmp, e))?;
+    kill_point("checkpoint/actor_written");
     let ap = tmp.join("actor.msgpack");
-    std::fs::write(&ap, actor_state).map_err(|e| io(&ap, e))?;
+    durable::write_synced(&ap, actor_state).map_err(|e| io(&ap, e))?;
+    kill_point("checkpoint/actor_state_written");
     let sp = tmp.join("state.json");
-    std::fs::write(&sp, serde_json::to_vec_pretty(state).map_err(|e| io(&sp, e))?).map_err(|e| io(&sp, e))?;
+    durable::write_synced(&sp, &serde_json::to_vec_pretty(state).map_err(|e| io(&sp, e))?).map_err(|e| io(&sp, e))?;
+    kill_point("checkpoint/state_written");
     stored::write_card(&tmp, card)?;
+    kill_point("checkpoint/card_written");
+    for f in [stored::WEIGHTS, "optim.safetensors", "actor.safetensors"] {
+        let p = tmp.join(f);
+        if p.exists() {
+            durable::sync_file(&p).map_err(|e| io(&p, e))?;
+        }
+    }
+    kill_point("checkpoint/files_synced");
     stored::write_manifest(&tmp)?;
+    durable::sync_dir(&tmp).map_err(|e| io(&tmp, e))?;
+    kill_point("checkpoint/manifest_written");
     let fin = dir.join(&name);
     if fin.exists() {
         // A checkpoint of the same block (the final or SIGTERM one after a periodic one): the
@@ -94,15 +114,21 @@ pub fn save(
     } else {
         std::fs::rename(&tmp, &fin).map_err(|e| io(&fin, e))?;
     }
+    durable::sync_dir(&dir).map_err(|e| io(&dir, e))?;
+    kill_point("checkpoint/renamed");
     let latest_tmp = dir.join(".LATEST.tmp");
-    std::fs::write(&latest_tmp, &name).map_err(|e| io(&latest_tmp, e))?;
+    durable::write_synced(&latest_tmp, name.as_bytes()).map_err(|e| io(&latest_tmp, e))?;
+    kill_point("checkpoint/latest_written");
     std::fs::rename(&latest_tmp, dir.join("LATEST")).map_err(|e| io(&dir, e))?;
+    durable::sync_dir(&dir).map_err(|e| io(&dir, e))?;
+    kill_point("checkpoint/latest_renamed");
     // Keep the newest few, and always the newest one that verifies.
     let all = stored::checkpoint_names(&dir)?;
     let intact = all.iter().rev().find(|n| stored::verify(&dir.join(n)).is_ok()).cloned();
     for old in all.iter().take(all.len().saturating_sub(KEEP)) {
         if Some(old) != intact.as_ref() {
             let _ = std::fs::remove_dir_all(dir.join(old));
+            kill_point("checkpoint/rotated");
         }
     }
     Ok(fin)
@@ -121,6 +147,7 @@ fn replace_dir(new: &Path, old: &Path) -> Result<(), TrainError> {
         // SAFETY: two NUL-terminated paths that outlive the call.
         let r = unsafe { libc::renameat2(libc::AT_FDCWD, a.as_ptr(), libc::AT_FDCWD, b.as_ptr(), libc::RENAME_EXCHANGE) };
         if r == 0 {
+            kill_point("checkpoint/exchanged");
             let _ = std::fs::remove_dir_all(new);
             return Ok(());
         }
@@ -128,6 +155,7 @@ fn replace_dir(new: &Path, old: &Path) -> Result<(), TrainError> {
     let aside = old.with_file_name(format!(".{}.old", old.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint")));
     let _ = std::fs::remove_dir_all(&aside);
     std::fs::rename(old, &aside).map_err(|e| io(old, e))?;
+    kill_point("checkpoint/moved_aside");
     std::fs::rename(new, old).map_err(|e| io(old, e))?;
     let _ = std::fs::remove_dir_all(&aside);
     Ok(())

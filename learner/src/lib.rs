@@ -30,6 +30,7 @@ use curriculum::{BlockStats, Curriculum};
 use essg_net::{visual_needs, PolicyNet};
 use essg_sim::actions::StageMask;
 use essg_sim::cache::{Cache, CacheParams};
+use essg_sim::durable::{self, kill_point};
 use essg_sim::env::{EpisodeStats, World};
 use essg_sim::eval::{format_table, TableRow};
 use essg_sim::plan::EgoWorld;
@@ -603,6 +604,9 @@ fn write_eval(run: &Path, block: u64, row: &TableRow) -> Result<()> {
     let p = run.join("eval.jsonl");
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&p).with_context(|| format!("opening {}", p.display()))?;
     writeln!(f, "{}", serde_json::json!({"block": block, "row": row}))?;
+    // On the disk before a checkpoint of this block can name it.
+    f.sync_data().with_context(|| format!("syncing {}", p.display()))?;
+    kill_point("eval/row_written");
     Ok(())
 }
 
@@ -629,8 +633,11 @@ fn cut_evals(run: &Path, block: u64) -> Result<()> {
     }
     if kept.len() != text.len() {
         let tmp = run.join("eval.jsonl.tmp");
-        std::fs::write(&tmp, &kept).with_context(|| format!("writing {}", tmp.display()))?;
+        durable::write_synced(&tmp, kept.as_bytes()).with_context(|| format!("writing {}", tmp.display()))?;
+        kill_point("eval/cut_written");
         std::fs::rename(&tmp, &p).with_context(|| format!("replacing {}", p.display()))?;
+        durable::sync_dir(run).with_context(|| format!("syncing {}", run.display()))?;
+        kill_point("eval/cut_renamed");
     }
     Ok(())
 }
@@ -770,8 +777,14 @@ pub fn run(mut a: LearnerArgs) -> Result<()> {
     } else if run.join("checkpoints").exists() {
         bail!("{} already holds a run: pass --resume to continue it or choose another --run-dir", run.display());
     }
-    std::fs::write(&saved, toml::to_string(&cfg).context("writing the resolved config")?)
-        .with_context(|| format!("writing {}", saved.display()))?;
+    // Replaced whole (a resume reads it): a kill while it is written leaves the old one.
+    let saved_tmp = run.join(".config.toml.tmp");
+    durable::write_synced(&saved_tmp, toml::to_string(&cfg).context("writing the resolved config")?.as_bytes())
+        .with_context(|| format!("writing {}", saved_tmp.display()))?;
+    kill_point("run/config_written");
+    std::fs::rename(&saved_tmp, &saved).with_context(|| format!("writing {}", saved.display()))?;
+    durable::sync_dir(&run).with_context(|| format!("syncing {}", run.display()))?;
+    kill_point("run/config_renamed");
     if cfg.imitation.enabled && t.block == 0 && t.imitation.is_none() {
         t.pretrain(Some(&run))?;
     }

@@ -15,6 +15,7 @@
 //! Both files are written through to the OS after every block (no fsync), so a killed
 //! run loses at most the block being written.
 
+use essg_sim::durable::{self, kill_point};
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
@@ -115,9 +116,13 @@ impl MetricsWriter {
             let tmp = run_dir.join("metrics.csv.tmp");
             let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
             f.write_all(kept.as_bytes()).and_then(|_| f.sync_all()).map_err(io_err(&tmp))?;
+            kill_point("metrics/cut_written");
             fs::rename(&tmp, &csv_path).map_err(io_err(&csv_path))?;
+            durable::sync_dir(run_dir).map_err(io_err(run_dir))?;
+            kill_point("metrics/cut_renamed");
         } else {
-            fs::write(&csv_path, format!("{header}\n")).map_err(io_err(&csv_path))?;
+            durable::write_synced(&csv_path, format!("{header}\n").as_bytes()).map_err(io_err(&csv_path))?;
+            kill_point("metrics/created");
         }
         let csv = OpenOptions::new().append(true).open(&csv_path).map_err(io_err(&csv_path))?;
 
@@ -184,7 +189,9 @@ impl MetricsWriter {
         for (name, &v) in self.names.iter().zip(values) {
             frame_record(&mut buf, &encode_scalar_event(now, block as i64, name, v as f32));
         }
-        self.csv.write_all(row.as_bytes()).and_then(|_| self.csv.flush()).map_err(io_err(&self.csv_path))?;
+        // Synced: a checkpoint of this block may name it next.
+        self.csv.write_all(row.as_bytes()).and_then(|_| self.csv.sync_data()).map_err(io_err(&self.csv_path))?;
+        kill_point("metrics/row_written");
         self.events.write_all(&buf).and_then(|_| self.events.flush()).map_err(io_err(&self.events_path))?;
         self.next_block = block.saturating_add(1);
         Ok(())

@@ -16,7 +16,7 @@ use anyhow::{bail, Context, Result};
 use essg_net::params;
 use essg_net::rollout::Block;
 use essg_proto::keys::{ActorId, Keys, RunId};
-use essg_proto::transport::open_session;
+use essg_proto::transport::{open_session, OpenWait};
 use essg_proto::wire::{self, ActorSpec, Chunk, ChunkLimits, Encoding, JoinReply, JoinRequest, MsgKind, Weights};
 use essg_sim::actions::ActionSpace;
 use essg_sim::cache::Cache;
@@ -216,7 +216,9 @@ impl Remote {
             let h = blake3::hash(format!("{t}-{}", std::process::id()).as_bytes());
             u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
         };
-        let session = open_session(&d.transport, stop).map_err(anyhow::Error::msg)?.context("stopped before the Zenoh session opened")?;
+        let session = open_session(&d.transport, stop, &OpenWait::patient("essg-learner"))
+            .map_err(anyhow::Error::msg)?
+            .context("stopped before the Zenoh session opened")?;
         let limit = d.transport.max_message_bytes();
         let spec = ActorSpec {
             env: cfg.env.clone(),
@@ -584,10 +586,12 @@ impl Loop {
             }
             Event::Actor(id, alive) => {
                 let e = self.st.actors.entry(id.to_string()).or_insert_with(|| new_actor(&id));
-                e.alive = alive;
+                let was = std::mem::replace(&mut e.alive, alive);
                 if !alive {
                     e.joined = false;
                     eprintln!("essg-learner: actor {id} left");
+                } else if !was && e.joined {
+                    eprintln!("essg-learner: actor {id} is alive");
                 }
             }
             Event::ChunkBytes(key, bytes) => {
@@ -635,11 +639,19 @@ impl Loop {
             let e = self.st.actors.entry(req.actor.to_string()).or_insert_with(|| new_actor(&req.actor));
             e.host = req.host.clone();
             e.envs = req.envs;
-            // Joined once the hash is known (an actor may ask first without it).
+            // Joined once the hash is known (an actor may ask first without it). A member is
+            // joined *and* alive, and only its liveliness token makes it alive: a join query
+            // names any id, but the router's access control lets an identity declare the
+            // token (and publish rollouts) of its own id only, so an actor joining under
+            // another's id never becomes a member the blocks wait for.
             e.joined = enc == Encoding::Full || !req.cache_hash.is_empty();
-            e.alive = true;
             e.last_seq = None;
-            eprintln!("essg-learner: actor {} on {} joined with {} envs", req.actor, req.host, req.envs);
+            let alive = if e.alive {
+                ""
+            } else {
+                "; it counts once its liveliness token arrives (if it never does, the router's access control refuses this id to its login)"
+            };
+            eprintln!("essg-learner: actor {} on {} joined with {} envs{alive}", req.actor, req.host, req.envs);
             Ok(self.spec.clone())
         })();
         if let Err(r) = &answer {
@@ -840,7 +852,7 @@ pub fn query_status(transport: &essg_proto::transport::TransportConfig, run: &Ru
         std::thread::sleep(timeout);
         s2.store(true, Ordering::SeqCst);
     });
-    let session = open_session(transport, &stop)
+    let session = open_session(transport, &stop, &OpenWait::patient("essg-learner --status"))
         .map_err(anyhow::Error::msg)?
         .with_context(|| format!("could not connect to {:?} within {timeout:?}", transport.connect))?;
     let t0 = Instant::now();

@@ -293,7 +293,7 @@ pub fn run(a: SweepArgs) -> Result<()> {
         }
         let cfg_path = cfg_dir.join(format!("{name}.toml"));
         std::fs::write(&cfg_path, toml::to_string(&cfg)?).with_context(|| format!("writing {}", cfg_path.display()))?;
-        let resume = run_dir.join("checkpoints").exists();
+        let resume = essg_net::stored::has_checkpoint(&run_dir);
         println!("sweep [{k}/{total}] {name}: {} ({})", if resume { "resuming" } else { "training" }, run_dir.display());
         let t0 = Instant::now();
         let mut argv: Vec<String> = ["essg-learner", "--run-dir"].iter().map(|s| s.to_string()).collect();
@@ -302,11 +302,9 @@ pub fn run(a: SweepArgs) -> Result<()> {
         if let Some(t) = a.threads {
             argv.extend(["--threads".to_string(), t.to_string()]);
         }
-        if resume {
-            argv.push("--resume".into());
-        } else {
-            argv.extend(["--config".to_string(), cfg_path.display().to_string()]);
-        }
+        // The restart logic of every restart (Slurm, Compose): resume from the newest intact
+        // checkpoint, or start over a run killed before its first one.
+        argv.extend(["--resume-or-start".to_string(), "--config".to_string(), cfg_path.display().to_string()]);
         crate::run(LearnerArgs::try_parse_from(&argv)?)?;
         let wall_file = run_dir.join("sweep-wall-seconds");
         let before: f64 = std::fs::read_to_string(&wall_file).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0.0);
@@ -315,7 +313,10 @@ pub fn run(a: SweepArgs) -> Result<()> {
             bail!("stopped by a signal during {name}; rerun the same command to continue the sweep");
         }
         let r = final_evaluation(&run_dir, &label, seed, a.episodes, &a.device, before + t0.elapsed().as_secs_f64())?;
-        std::fs::write(&done, serde_json::to_vec_pretty(&r)?)?;
+        // Whole or not at all: a sweep takes a run whose final.json exists as done.
+        let tmp = run_dir.join(".final.json.tmp");
+        essg_sim::durable::write_synced(&tmp, &serde_json::to_vec_pretty(&r)?).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, &done).with_context(|| format!("writing {}", done.display()))?;
         std::fs::remove_file(&wall_file).ok();
         println!(
             "sweep [{k}/{total}] {name}: node recall {:.3} ± {:.3} over {} episodes, {} blocks, {} env steps, {:.0} s",

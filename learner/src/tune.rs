@@ -383,7 +383,7 @@ fn spawn_trial(a: &TuneArgs, dir: &Path, cfg_path: &Path, log: &Path) -> Result<
     let exe = learner_exe()?;
     let mut c = Command::new(exe);
     c.arg("--run-dir").arg(dir).args(["--device", &a.device]);
-    if dir.join("checkpoints").exists() {
+    if essg_net::stored::has_checkpoint(dir) {
         c.arg("--resume");
     } else {
         if dir.exists() {
@@ -549,7 +549,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
                 toml::to_string(&trial_config(&base, &study.space, &params, Some((study.space.blocks, a.eval_episodes)))?)?,
             )?;
             wait_for_free(&dir)?;
-            let resumed = dir.join("checkpoints").exists();
+            let resumed = essg_net::stored::has_checkpoint(&dir);
             let child = spawn_trial(&a, &dir, &cfg_path, &log)?;
             println!(
                 "tune trial {number}: {} [{}] ({})",

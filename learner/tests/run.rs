@@ -367,7 +367,8 @@ fn a_killed_tune_study_resumes_with_the_same_trial_history() {
     let best: toml::Value = toml::from_str(&best).unwrap();
     assert!([1e-4, 5e-4, 1e-3].contains(&best["ppo"]["lr"].as_float().unwrap()));
     assert_eq!(best["train"]["blocks"].as_integer(), Some(1), "the best config keeps the base config's budget");
-    // The same study, killed while its third trial trains, then continued.
+    // The same study, killed while its third trial trains (after its first checkpoint), then
+    // continued.
     let cut = dir.path().join("cut");
     let mut c = Command::new(env!("CARGO_BIN_EXE_essg-learner"))
         .args(args(&cut))
@@ -381,7 +382,8 @@ fn a_killed_tune_study_resumes_with_the_same_trial_history() {
             .ok()
             .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
             .map_or(0, |s| s["trials"].as_array().unwrap().len());
-        if n >= 3 && cut.join("trials/trial-002/metrics.csv").exists() {
+        // Killed once the third trial has a checkpoint to resume from.
+        if n >= 3 && cut.join("trials/trial-002/checkpoints/LATEST").exists() {
             break;
         }
         assert!(c.try_wait().unwrap().is_none(), "the study ended before it could be killed");
@@ -499,4 +501,84 @@ fn runs_killed_around_their_checkpoint_renames_resume_from_the_last_complete_blo
     let blocks = eval_blocks(&b);
     assert!(blocks.windows(2).all(|w| w[0] < w[1]), "{blocks:?}");
     assert_eq!(blocks, eval_blocks(&whole));
+}
+
+/// The corruption sweep of checkpoints (issue 38): each file type of the newest checkpoint
+/// (the weights, the optimiser and actor tensors, the actor's state, the trainer's state, the
+/// policy card, the manifest) and `LATEST` is damaged 200 times (seeded: flipped bytes, a
+/// zeroed run or a truncation at a uniformly drawn offset), and the checkpoint is loaded as
+/// a resume loads it. Every load falls back to the older checkpoint, which verifies, with a
+/// warning naming the damage, or (a damage that changes no checked byte) loads the newest,
+/// which verifies; with both checkpoints damaged the load is refused with the reason.
+#[test]
+fn every_damage_of_a_checkpoint_falls_back_to_a_verified_one_or_is_refused() {
+    use rand::{Rng, SeedableRng};
+    use std::collections::BTreeMap;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), 4);
+    let run = dir.path().join("run");
+    let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ck = run.join("checkpoints");
+    let (newest, older) = (ck.join("ckpt-000003"), ck.join("ckpt-000001"));
+    essg_net::stored::verify(&newest).unwrap();
+    essg_net::stored::verify(&older).unwrap();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&newest).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    files.push(ck.join("LATEST"));
+    assert!(files.len() >= 7, "{files:?}");
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(3838);
+    let mut outcomes: BTreeMap<&str, usize> = BTreeMap::new();
+    let damage = |good: &[u8], rng: &mut rand_pcg::Pcg64, i: usize| -> Vec<u8> {
+        let mut bad = good.to_vec();
+        let at = rng.gen_range(0..good.len());
+        let n = rng.gen_range(1..=4096usize).min(good.len() - at);
+        match i % 3 {
+            0 => bad[at..at + n].iter_mut().for_each(|b| *b ^= rng.gen_range(1..=255u8)),
+            1 => bad[at..at + n].iter_mut().for_each(|b| *b = 0),
+            _ => bad.truncate(at),
+        }
+        bad
+    };
+    let mut cases = 0;
+    for f in &files {
+        let good = std::fs::read(f).unwrap();
+        let name = f.file_name().unwrap().to_string_lossy().to_string();
+        for i in 0..200 {
+            std::fs::write(f, damage(&good, &mut rng, i)).unwrap();
+            let mut warned = Vec::new();
+            let got = essg_learner::checkpoint::load_latest(&run, &mut |w| warned.push(w.to_string()));
+            let case = format!("{name} case {i}");
+            match got {
+                Ok(c) if c.state.block == 1 => {
+                    assert!(!warned.is_empty(), "{case}: fell back without a warning");
+                    assert!(warned.iter().any(|w| w.contains("ckpt-000001")), "{case}: {warned:?}");
+                    *outcomes.entry("fell back to ckpt-000001").or_default() += 1;
+                }
+                Ok(c) if c.state.block == 3 => {
+                    essg_net::stored::verify(&newest).unwrap_or_else(|e| panic!("{case}: loaded a checkpoint that does not verify: {e}"));
+                    *outcomes.entry("loaded ckpt-000003, which verifies").or_default() += 1;
+                }
+                Ok(c) => panic!("{case}: loaded block {}", c.state.block),
+                Err(e) => panic!("{case}: an intact checkpoint is there, yet the load failed: {e}"),
+            }
+            cases += 1;
+        }
+        std::fs::write(f, &good).unwrap();
+    }
+    // Both damaged: refused, naming the damage.
+    let (wn, wo) = (newest.join("weights.safetensors"), older.join("state.json"));
+    let (gn, go) = (std::fs::read(&wn).unwrap(), std::fs::read(&wo).unwrap());
+    for i in 0..20 {
+        std::fs::write(&wn, damage(&gn, &mut rng, i)).unwrap();
+        std::fs::write(&wo, damage(&go, &mut rng, i)).unwrap();
+        let e = essg_learner::checkpoint::load_latest(&run, &mut |_| {}).err().expect("both damaged: refused");
+        let m = e.to_string();
+        assert!(m.contains("damaged") && m.contains("no older checkpoint verifies"), "{m}");
+        cases += 1;
+    }
+    std::fs::write(&wn, &gn).unwrap();
+    std::fs::write(&wo, &go).unwrap();
+    println!("checkpoint corruption sweep: {cases} cases over {} files: {outcomes:?}, 20 refused with both damaged", files.len());
+    assert!(outcomes.get("fell back to ckpt-000001").copied().unwrap_or(0) > 1000, "{outcomes:?}");
 }

@@ -78,7 +78,9 @@ fn real_chunk(cache: &Cache, enc: Encoding) -> Chunk {
 
 fn client(ep: &str) -> zenoh::Session {
     let tc = TransportConfig { mode: "client".into(), connect: vec![ep.into()], ..Default::default() };
-    essg_proto::transport::open_session(&tc, &Arc::new(AtomicBool::new(false))).unwrap().unwrap()
+    essg_proto::transport::open_session(&tc, &Arc::new(AtomicBool::new(false)), &essg_proto::transport::OpenWait::patient("bench client"))
+        .unwrap()
+        .unwrap()
 }
 
 /// Child: joins, then publishes `n` copies of the chunk in `file` with its own id and seq.

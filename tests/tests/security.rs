@@ -482,3 +482,89 @@ fn learner_and_actor_train_through_the_secured_router() {
     actor.signal(libc::SIGTERM);
     actor.wait_exit(Duration::from_secs(30));
 }
+
+/// Issue 38 item 5: actor a1's login with `--id a2` got its join through (a query, which the
+/// access control lets every actor ask) while the router dropped its liveliness token and
+/// rollouts; the learner counted a2 as a member, so every block waited `block_timeout_s`
+/// for it ("block completed without [\"a2\"]"). Membership now follows the liveliness
+/// token: the forged a2 joins and is never waited for, while a1 trains.
+#[test]
+fn an_actor_joining_under_another_id_never_becomes_a_member() {
+    let r = Secured::start_with(&["--actor", "a1", "--actor", "a2"]);
+    let cache = r.dir.path().join("small.lmdb");
+    build_small_cache(&cache);
+    let extra =
+        format!("mode = \"client\"\nconnect = [\"{}\"]\nzenoh_config = \"{}\"", r.endpoint(), r.certs.join("learner.json5").display());
+    let cfg = small_config(r.dir.path(), &cache, "", &extra);
+    // Blocks that wait for a member would each take block_timeout_s (60 s, above the test's
+    // patience for three blocks).
+    let text = std::fs::read_to_string(&cfg).expect("config").replace("listen = [\"\"]", "listen = []").replace("blocks = 6", "blocks = 3");
+    std::fs::write(&cfg, text).expect("config");
+    let run = r.dir.path().join("run");
+    let mut lc = Command::new(bin("essg-learner"));
+    lc.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+    let mut learner = Proc::spawn("learner", lc, r.dir.path());
+    let actor = |id: &str, login: &str, name: &str| {
+        let mut c = Command::new(bin("essg-actor"));
+        c.args(["--mode", "client", "--connect", &r.endpoint(), "--run-id", "e2e", "--id", id, "--envs", "8", "--zenoh-config"])
+            .arg(r.certs.join(format!("{login}.json5")))
+            .arg("--cache")
+            .arg(&cache);
+        Proc::spawn(name, c, r.dir.path())
+    };
+    // The forged one first: it joins before the real member exists.
+    let mut forged = actor("a2", "actor-a1", "forged");
+    learner.wait_for("actor a2 on", Duration::from_secs(60));
+    let mut own = actor("a1", "actor-a1", "own");
+    let st = learner.wait_exit(Duration::from_secs(150));
+    let out = learner.output();
+    assert!(st.success(), "the learner failed ({st}):\n{out}\nforged:\n{}\nown:\n{}", forged.output(), own.output());
+    assert!(out.contains("it counts once its liveliness token arrives"), "the forged join was not reported:\n{out}");
+    assert!(!out.contains("block completed without"), "a block waited for the forged member:\n{out}");
+    assert!(!out.contains("actor a2 is alive"), "the forged member became alive:\n{out}");
+    let (_, rows) = essg_tests::metrics(&run);
+    assert_eq!(rows.len(), 3, "metrics.csv rows:\n{out}");
+    for p in [&mut forged, &mut own] {
+        p.signal(libc::SIGTERM);
+        p.wait_exit(Duration::from_secs(30));
+    }
+}
+
+/// Issue 38 item 4: in client mode the actor printed "connecting to ..." and nothing else,
+/// with no router at all and with a wrong password at the secured router; `--wait-timeout`
+/// applied only once the session was open. Now the wait says what it waits for and gives up
+/// at `--wait-timeout`.
+#[test]
+fn a_client_actor_that_no_router_takes_says_so_and_gives_up_at_its_wait_timeout() {
+    let r = Secured::start();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cache = dir.path().join("small.lmdb");
+    build_small_cache(&cache);
+    // A wrong password for the actor's user: the router refuses the session.
+    let good = std::fs::read_to_string(r.certs.join("actor.json5")).expect("actor config");
+    let pw = password(&r.certs, "actor");
+    assert!(good.contains(&pw), "the rendered actor config holds its password");
+    let wrong = dir.path().join("wrong.json5");
+    std::fs::write(&wrong, good.replace(&pw, "not-the-password")).expect("config");
+    let nobody = format!("tcp/127.0.0.1:{}", essg_tests::free_port());
+    for (name, endpoint, zcfg) in [("no-router", nobody, None), ("wrong-password", r.endpoint(), Some(wrong))] {
+        let mut c = Command::new(bin("essg-actor"));
+        c.args(["--mode", "client", "--connect", &endpoint, "--run-id", "e2e", "--id", "w1", "--envs", "2", "--wait-timeout", "12"])
+            .arg("--cache")
+            .arg(&cache);
+        if let Some(z) = &zcfg {
+            c.arg("--zenoh-config").arg(z);
+        }
+        let t0 = Instant::now();
+        let mut p = Proc::spawn(name, c, dir.path());
+        let st = p.wait_exit(Duration::from_secs(60));
+        let out = p.output();
+        assert!(!st.success(), "{name}: the actor should give up:\n{out}");
+        assert!(t0.elapsed() < Duration::from_secs(40), "{name}: gave up after {:?}:\n{out}", t0.elapsed());
+        assert!(
+            out.contains("still connecting after") && out.contains("no router has taken the session"),
+            "{name}: no wait message:\n{out}"
+        );
+        assert!(out.contains("gave up connecting after") && out.contains("wrong user or password"), "{name}: no timeout error:\n{out}");
+    }
+}

@@ -80,7 +80,7 @@ pub fn write_manifest(d: &Path) -> Result<(), NetError> {
     }
     let p = d.join(MANIFEST);
     let bytes = serde_json::to_vec_pretty(&serde_json::json!({ "files": files })).map_err(|e| file_err(&p, e))?;
-    std::fs::write(&p, bytes).map_err(|e| file_err(&p, e))
+    essg_sim::durable::write_synced(&p, &bytes).map_err(|e| file_err(&p, e))
 }
 
 /// Checks a folder against its manifest; the error names the file and the fault.
@@ -89,6 +89,13 @@ pub fn verify(d: &Path) -> Result<(), NetError> {
     let bytes = std::fs::read(&mp).map_err(|e| file_err(&mp, format!("no manifest ({e})")))?;
     let m: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| file_err(&mp, format!("not a manifest ({e})")))?;
     let files = m["files"].as_object().ok_or_else(|| file_err(&mp, "not a manifest (no files)"))?;
+    // Every file of the folder is listed (a damaged manifest cannot leave one unchecked).
+    for e in std::fs::read_dir(d).map_err(|e| file_err(d, e))? {
+        let n = e.map_err(|e| file_err(d, e))?.file_name().to_string_lossy().to_string();
+        if n != MANIFEST && !files.contains_key(&n) {
+            return Err(NetError::Damaged(format!("{}: {n} is not listed in the manifest (the manifest is damaged)", d.display())));
+        }
+    }
     for (n, want) in files {
         let p = d.join(n);
         let (size, hash) = digest(&p).map_err(|e| NetError::Damaged(format!("{e} (listed in the manifest)")))?;
@@ -116,23 +123,22 @@ pub fn latest_intact(run: &Path, warn: &mut dyn FnMut(&str)) -> Result<PathBuf, 
     recover_interrupted(&dir, warn)?;
     let names = checkpoint_names(&dir)?;
     let lp = dir.join("LATEST");
-    let name = match std::fs::read_to_string(&lp) {
-        Ok(n) => n.trim().to_string(),
-        // Killed before the first LATEST was written (or while it was renamed into place):
-        // the newest checkpoint that verifies is the run's last complete one.
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return match names.iter().rev().find(|n| verify(&dir.join(n)).is_ok()) {
-                Some(n) => {
-                    warn(&format!("{} is missing; resuming from {n}, the newest intact checkpoint", lp.display()));
-                    Ok(dir.join(n))
-                }
-                None => Err(file_err(&lp, format!("no checkpoint to resume from ({e})"))),
-            };
+    // Without a LATEST that names a checkpoint (killed before the first one was written, or
+    // the file damaged), the newest checkpoint that verifies is the run's last complete one.
+    let mut newest_intact = |why: String| match names.iter().rev().find(|n| verify(&dir.join(n)).is_ok()) {
+        Some(n) => {
+            warn(&format!("{} {why}; resuming from {n}, the newest intact checkpoint", lp.display()));
+            Ok(dir.join(n))
         }
+        None => Err(file_err(&lp, format!("{why}, and no checkpoint to resume from verifies"))),
+    };
+    let name = match std::fs::read(&lp) {
+        Ok(n) => String::from_utf8_lossy(&n).trim().to_string(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return newest_intact(format!("is missing ({e})")),
         Err(e) => return Err(file_err(&lp, format!("cannot be read ({e})"))),
     };
     if !is_checkpoint_name(&name) {
-        return Err(file_err(&lp, format!("names {name:?}, not a checkpoint folder")));
+        return newest_intact(format!("names {name:?}, not a checkpoint folder (the file is damaged)"));
     }
     // Killed between a checkpoint's rename into place and LATEST's: the newer one is complete
     // (a checkpoint folder gets its name only once its manifest is written).
@@ -189,7 +195,7 @@ fn recover_interrupted(dir: &Path, warn: &mut dyn FnMut(&str)) -> Result<(), Net
 pub fn write_card(d: &Path, card: &PolicyCard) -> Result<(), NetError> {
     let p = d.join(CARD);
     let bytes = serde_json::to_vec_pretty(card).map_err(|e| file_err(&p, e))?;
-    std::fs::write(&p, bytes).map_err(|e| file_err(&p, e))
+    essg_sim::durable::write_synced(&p, &bytes).map_err(|e| file_err(&p, e))
 }
 
 /// A stored policy, ready to act: its card, the world of its cache and env config, and the

@@ -1,6 +1,6 @@
 //! The body of every essg binary's `main`: tracing first (`RUST_LOG`, default `info`, on
-//! standard error), then argument parsing, the library's `run`, and the error chain printed
-//! once with exit code 1.
+//! standard error), the kill points of the fault-injection tests (`essg_sim::durable`), then
+//! argument parsing, the library's `run`, and the error chain printed once with exit code 1.
 
 use clap::Parser;
 
@@ -19,6 +19,10 @@ pub fn telemetry_init() {
 /// Runs `run` on the parsed arguments: exit code 0, or the error chain and 1.
 pub fn main_with<A: Parser>(name: &str, run: fn(A) -> anyhow::Result<()>) -> std::process::ExitCode {
     telemetry_init();
+    if let Err(e) = essg_sim::durable::check_env() {
+        eprintln!("{name}: error: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     match run(A::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

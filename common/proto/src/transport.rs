@@ -25,11 +25,14 @@ pub enum TransportError {
     /// Zenoh could not open the session.
     #[error("opening the Zenoh session ({described}): {message}")]
     Open { described: String, message: String },
+    /// The session did not open within the wait's timeout.
+    #[error("{who}: gave up connecting after {seconds} s: {why}")]
+    Unreachable { who: String, seconds: u64, why: String },
 }
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// `[transport]` of a learner config, and the actor's command line.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -164,9 +167,45 @@ fn json<T: Serialize + ?Sized>(v: &T) -> String {
     serde_json::to_string(v).expect("plain values serialise")
 }
 
-/// Opens a session, waiting for the configured peers; returns `None` when `stop` is raised
-/// first (SIGTERM while the learner is not up yet).
-pub fn open_session(cfg: &TransportConfig, stop: &Arc<AtomicBool>) -> Result<Option<zenoh::Session>, TransportError> {
+/// How `open_session` waits while Zenoh has not opened the session (in client mode it
+/// returns only once a router took the session, so a missing router, a wrong address or a
+/// refused login would otherwise hang without a word): every `every` a line on standard
+/// error names `who`, the endpoints and the likely causes, and after `timeout` the wait
+/// ends with `TransportError::Unreachable` (`None`: wait until stopped).
+#[derive(Clone, Debug)]
+pub struct OpenWait {
+    pub who: String,
+    pub timeout: Option<Duration>,
+    pub every: Duration,
+}
+
+impl OpenWait {
+    /// Waits until stopped, saying so every 10 s.
+    pub fn patient(who: &str) -> OpenWait {
+        OpenWait { who: who.to_string(), timeout: None, every: Duration::from_secs(10) }
+    }
+
+    /// Gives up after `secs` seconds (0: never), saying every 10 s that it waits.
+    pub fn within(who: &str, secs: u64) -> OpenWait {
+        OpenWait { timeout: (secs > 0).then(|| Duration::from_secs(secs)), ..OpenWait::patient(who) }
+    }
+}
+
+/// Why a session that has not opened yet may not open (the wait messages, the timeout).
+fn not_open_yet(cfg: &TransportConfig) -> String {
+    if cfg.mode == "client" {
+        format!(
+            "no router has taken the session at {:?}: nothing listens there, or the router refuses this session (a wrong user or password, a certificate it does not trust, another protocol)",
+            cfg.connect
+        )
+    } else {
+        format!("the session at {:?} has not opened", cfg.connect)
+    }
+}
+
+/// Opens a session, waiting for the configured peers as `wait` says; returns `None` when
+/// `stop` is raised first (SIGTERM while the learner or router is not up yet).
+pub fn open_session(cfg: &TransportConfig, stop: &Arc<AtomicBool>, wait: &OpenWait) -> Result<Option<zenoh::Session>, TransportError> {
     use zenoh::Wait;
     let zc = cfg.zenoh()?;
     let (tx, rx) = std::sync::mpsc::channel();
@@ -176,11 +215,26 @@ pub fn open_session(cfg: &TransportConfig, stop: &Arc<AtomicBool>) -> Result<Opt
             let _ = tx.send(zenoh::open(zc).wait().map_err(|e| e.to_string()));
         })
         .map_err(|e| TransportError::Open { described: describe(cfg), message: format!("starting its thread: {e}") })?;
+    let t0 = Instant::now();
+    let mut said = t0;
     loop {
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(r) => return r.map(Some).map_err(|message| TransportError::Open { described: describe(cfg), message }),
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) if stop.load(Ordering::SeqCst) => return Ok(None),
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                if wait.timeout.is_some_and(|t| t0.elapsed() >= t) {
+                    // The opening thread is left behind; the process ends with the error.
+                    return Err(TransportError::Unreachable {
+                        who: wait.who.clone(),
+                        seconds: t0.elapsed().as_secs(),
+                        why: not_open_yet(cfg),
+                    });
+                }
+                if said.elapsed() >= wait.every {
+                    eprintln!("{}: still connecting after {} s: {}", wait.who, t0.elapsed().as_secs(), not_open_yet(cfg));
+                    said = Instant::now();
+                }
+            }
             Err(e) => return Err(TransportError::Open { described: describe(cfg), message: e.to_string() }),
         }
     }

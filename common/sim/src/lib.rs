@@ -24,6 +24,7 @@
 pub mod actions;
 pub mod cache;
 pub mod camera;
+pub mod durable;
 pub mod ego_config;
 pub mod env;
 pub mod error;

@@ -184,3 +184,91 @@ fn a_cache_in_a_folder_that_does_not_exist_is_built() {
     ensure_built(&path, &support::tiny_params(), &SceneSource::Procedural { count: 1 }, &|_| {}, None).expect("the folders are made");
     assert_eq!(Cache::open(&path).unwrap().scenes.len(), 1);
 }
+
+/// What became of one corrupted copy of a cache.
+#[derive(Debug, Default)]
+struct SweepCounts {
+    refused_at_open: usize,
+    refused_by_verify: usize,
+    unchanged_content: usize,
+}
+
+/// Opens, reads every image of and verifies the cache at `path`: an error (which must name
+/// the file) or the content verified.
+fn open_read_verify(path: &std::path::Path, counts: &mut SweepCounts, case: &str) {
+    let name = path.file_name().unwrap().to_string_lossy().to_string();
+    let c = match Cache::open(path) {
+        Ok(c) => c,
+        Err(e) => {
+            assert!(e.to_string().contains(&name), "{case}: the error does not name the file: {e}");
+            counts.refused_at_open += 1;
+            return;
+        }
+    };
+    let side = c.meta.params.image_size as usize;
+    let (mut d, mut rgb) = (vec![0f32; side * side], vec![0u8; side * side * 3]);
+    for s in 0..c.scenes.len() {
+        for p in 0..c.scenes[s].num_poses() as u32 {
+            if let Err(e) = c.read_images(s, p, Some(&mut d), Some(&mut rgb)) {
+                assert!(e.to_string().contains(&name), "{case}: the error does not name the file: {e}");
+            }
+        }
+    }
+    match c.verify() {
+        Ok(r) => {
+            assert_eq!(r.content_hash, c.meta.content_hash);
+            counts.unchanged_content += 1;
+        }
+        Err(e) => {
+            assert!(e.to_string().contains(&name), "{case}: the error does not name the file: {e}");
+            counts.refused_by_verify += 1;
+        }
+    }
+}
+
+/// Issue 38 item 6, and the corruption sweep of caches: 4 KiB flipped at an offset of a
+/// cache made `essg-cache inspect`, `verify` and `essg-eval` exit 139 with no word (LMDB
+/// follows its page pointers wherever they point). 600 seeded corruptions of a two-scene
+/// cache (200 runs of flipped bytes, 200 zeroed runs, 200 truncations, each at a uniformly
+/// drawn offset, up to 4 KiB long) are opened, read image by image and verified in this
+/// process: each ends in an error naming the file, or opens and verifies (bytes that no
+/// record of the newest snapshot uses). A segfault would end the test binary.
+#[test]
+fn corrupted_caches_are_refused_and_never_crash_the_reader() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().unwrap();
+    let mut params = support::tiny_params();
+    params.image_size = 16;
+    let (path, c) = support::build(dir.path(), "sweep.lmdb", &support::procedural(2, 21), &params);
+    drop(c);
+    let good = std::fs::read(&path).unwrap();
+    let len = good.len();
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(38);
+    let mut counts = SweepCounts::default();
+    for kind in ["flip", "zero", "truncate"] {
+        for i in 0..200 {
+            let at = rng.gen_range(0..len);
+            let n = rng.gen_range(1..=4096usize).min(len - at);
+            let mut bad = good.clone();
+            match kind {
+                "flip" => bad[at..at + n].iter_mut().for_each(|b| *b ^= rng.gen_range(1..=255u8)),
+                "zero" => bad[at..at + n].iter_mut().for_each(|b| *b = 0),
+                _ => bad.truncate(at),
+            }
+            std::fs::write(&path, &bad).unwrap();
+            open_read_verify(&path, &mut counts, &format!("{kind} {i}: {n} bytes at {at}"));
+        }
+    }
+    // The issue's own case: 4 KiB flipped in the middle of the file's data pages.
+    let mut bad = good.clone();
+    let at = len / 2;
+    bad[at..at + 4096].iter_mut().for_each(|b| *b = !*b);
+    std::fs::write(&path, &bad).unwrap();
+    open_read_verify(&path, &mut counts, "4 KiB inverted at the middle");
+    println!(
+        "cache corruption sweep: 601 cases of a {len}-byte cache: {} refused at open, {} refused by verify, {} unchanged content",
+        counts.refused_at_open, counts.refused_by_verify, counts.unchanged_content
+    );
+    assert_eq!(counts.refused_at_open + counts.refused_by_verify + counts.unchanged_content, 601);
+    assert!(counts.refused_at_open > 200, "most corruptions are refused at open: {counts:?}");
+}

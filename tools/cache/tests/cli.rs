@@ -137,3 +137,43 @@ fn check_visibility_prints_benchmark_lines() {
         assert!((0.0..=1.0).contains(&v));
     }
 }
+
+/// Issue 38 item 6: 4 KiB flipped at offset 20,000,000 of a 5-kitchen cache made `inspect`
+/// and `verify` exit 139 (a segfault in LMDB) with no message. A cache of 5 kitchens at
+/// 32 px, damaged 4 KiB at a time at offsets across the file (the structure's pages near
+/// the start and the end, the records between): each command exits 1 with an error that
+/// names the file, or (bytes no record uses) succeeds; none dies of a signal.
+#[test]
+fn a_corrupted_cache_is_refused_with_a_message_never_a_crash() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("five.lmdb");
+    let out = bin()
+        .args(["build", "--quiet", "--image-size", "32", "--kitchens"])
+        .arg(kitchens())
+        .args(["--scenes", "1-5", "--out"])
+        .arg(&cache)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let good = std::fs::read(&cache).unwrap();
+    let len = good.len();
+    let mut refused = 0;
+    for k in 0..16 {
+        let at = ((len - 4096) as u64 * k / 15) as usize;
+        let mut bad = good.clone();
+        bad[at..at + 4096].iter_mut().for_each(|b| *b ^= 0x5a);
+        std::fs::write(&cache, &bad).unwrap();
+        for cmd in ["inspect", "verify"] {
+            let out = bin().arg(cmd).arg(&cache).output().unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.signal(), None, "{cmd} with 4 KiB flipped at {at} of {len}: killed by a signal\n{err}");
+            if !out.status.success() {
+                assert_eq!(out.status.code(), Some(1), "{cmd}: {err}");
+                assert!(err.contains("five.lmdb") && err.contains("error"), "{cmd} at {at}: {err}");
+                refused += 1;
+            }
+        }
+    }
+    assert!(refused >= 16, "every damaged cache fails verify at least: {refused} refusals");
+}
