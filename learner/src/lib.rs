@@ -9,6 +9,7 @@
 pub mod adam;
 pub mod block_metrics;
 pub mod checkpoint;
+pub mod child;
 pub mod config;
 pub mod curriculum;
 pub mod error;

@@ -1,12 +1,16 @@
 //! `essg-learner sweep`: the paper's scenario table from one command. Each scenario x seed
-//! is an ordinary run folder, `OUT/runs/<scenario>-seed<k>`, trained with the given budget
-//! and then evaluated on the held-out scenes (`--episodes` per scene, the final checkpoint,
-//! as the paper's final table). A run whose `final.json` exists is done and skipped; one
-//! with checkpoints but no `final.json` is resumed; so rerunning the same command after a
-//! kill continues where it stopped. At the end `OUT/results.json` and `OUT/results.md`
+//! is an ordinary run folder, `RUNS/<scenario>-seed<k>` (RUNS: `--runs`, default
+//! `OUT/runs`), trained by a child learner (`--parallel N` of them side by side) with the
+//! given budget and `--resume-or-start`, then evaluated on the held-out scenes
+//! (`--episodes` per scene, the final checkpoint, as the paper's final table). The run's
+//! record then goes to `OUT/records/<scenario>-seed<k>/` (its final row `final.json`,
+//! `eval.jsonl`, `metrics.csv`, `config.toml`), written whole or not at all. A run whose
+//! record exists is done and skipped; one with a checkpoint but no record is resumed; so
+//! rerunning the same command after a kill, or on a fresh machine with only the committed
+//! OUT, continues where it stopped. At the end `OUT/results.json` and `OUT/results.md`
 //! hold, per scenario, the mean and 95 % t-interval over seeds of the paper's final-table
 //! columns beside the paper's own figures, and `essg-eval plot` draws the curves and the
-//! path-length figure when it is installed beside this binary.
+//! path-length figure from the records when it is installed beside this binary.
 //!
 //! `--scale small` (the default) runs the paper's configs with the `small` network and the
 //! `small` cache of the real kitchens (32 px images, 0.25 m lattice), their algorithm,
@@ -14,9 +18,8 @@
 //! runs them as written (a cluster's budget).
 
 use crate::config::RunConfig;
-use crate::{LearnerArgs, Trainer};
+use crate::Trainer;
 use anyhow::{bail, Context, Result};
-use clap::Parser;
 use essg_net::NetConfig;
 use essg_sim::eval::TableRow;
 use essg_sim::stats::{mean_ci95, MeanCi};
@@ -40,9 +43,21 @@ pub struct SweepArgs {
     /// Budget of every run: `blocks:N`, `steps:N` (env steps) or `seconds:N` (block time).
     #[arg(long)]
     pub budget: String,
-    /// The sweep's folder: run folders, configs, results.
+    /// The sweep's results, the folder meant to be committed: the resolved configs, one
+    /// record per finished run (`records/<run>/`: its final held-out row, `eval.jsonl`,
+    /// `metrics.csv`, `config.toml`, wall-clock), the table and the figures. A run whose
+    /// record is there is done and skipped, so a sweep continues from what was committed,
+    /// on any machine.
     #[arg(long)]
     pub out: PathBuf,
+    /// The run folders (checkpoints, logs), which are not committed (default: OUT/runs,
+    /// which OUT/.gitignore leaves out).
+    #[arg(long)]
+    pub runs: Option<PathBuf>,
+    /// Runs trained side by side, each a child process; the cores are split between them
+    /// unless --threads says how many each gets.
+    #[arg(long, default_value_t = 1)]
+    pub parallel: usize,
     /// `small` (this machine: the small network and cache) or `paper` (the configs as written).
     #[arg(long, default_value = "small")]
     pub scale: String,
@@ -259,10 +274,21 @@ pub fn run(a: SweepArgs) -> Result<()> {
         bail!("--scenarios names no scenario");
     }
     let stop = essg_proto::signal::stop_flag();
-    let (cfg_dir, runs_dir) = (a.out.join("configs"), a.out.join("runs"));
-    std::fs::create_dir_all(&cfg_dir)
-        .and_then(|_| std::fs::create_dir_all(&runs_dir))
-        .with_context(|| format!("creating {}", a.out.display()))?;
+    if a.parallel == 0 {
+        bail!("--parallel must be at least 1");
+    }
+    let (cfg_dir, records_dir) = (a.out.join("configs"), a.out.join("records"));
+    let runs_dir = a.runs.clone().unwrap_or_else(|| a.out.join("runs"));
+    for d in [&cfg_dir, &records_dir, &runs_dir] {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    if a.runs.is_none() {
+        // The run folders hold checkpoints: out of what is committed.
+        let ignore = a.out.join(".gitignore");
+        if !ignore.exists() {
+            std::fs::write(&ignore, "runs/\n").with_context(|| format!("writing {}", ignore.display()))?;
+        }
+    }
     // Every config is resolved and validated before the first run starts.
     let mut plan = Vec::new();
     for (label, path) in &scenarios {
@@ -278,52 +304,90 @@ pub fn run(a: SweepArgs) -> Result<()> {
         }
     }
     let total = plan.len();
-    let mut results = Vec::new();
-    for (k, (label, seed, cfg)) in plan.into_iter().enumerate() {
-        let k = k + 1;
-        let name = format!("{label}-seed{seed}");
-        let run_dir = runs_dir.join(&name);
-        let done = run_dir.join("final.json");
-        if done.exists() {
-            let r: RunResult = serde_json::from_slice(&std::fs::read(&done)?)
-                .with_context(|| format!("{}: not a sweep result (delete it to redo the run)", done.display()))?;
-            println!("sweep [{k}/{total}] {name}: done (node recall {:.3}), skipped", r.row.node_recall);
-            results.push(r);
-            continue;
+    let threads =
+        a.threads.or_else(|| (a.parallel > 1).then(|| (std::thread::available_parallelism().map_or(1, |n| n.get()) / a.parallel).max(1)));
+    let mut results: Vec<Option<RunResult>> = vec![None; total];
+    let mut queue: std::collections::VecDeque<(usize, String, u64, RunConfig)> =
+        plan.into_iter().enumerate().map(|(i, (l, s, c))| (i, l, s, c)).collect();
+    let mut running: Vec<Running> = Vec::new();
+    loop {
+        while running.len() < a.parallel {
+            let Some((i, label, seed, cfg)) = queue.pop_front() else { break };
+            let k = i + 1;
+            let name = format!("{label}-seed{seed}");
+            if let Some(r) = read_record(&records_dir.join(&name))? {
+                println!("sweep [{k}/{total}] {name}: done (node recall {:.3}), skipped", r.row.node_recall);
+                results[i] = Some(r);
+                continue;
+            }
+            let cfg_path = cfg_dir.join(format!("{name}.toml"));
+            std::fs::write(&cfg_path, toml::to_string(&cfg)?).with_context(|| format!("writing {}", cfg_path.display()))?;
+            let run_dir = runs_dir.join(&name);
+            let resume = essg_net::stored::has_checkpoint(&run_dir);
+            let log = runs_dir.join(format!("{name}.log"));
+            println!(
+                "sweep [{k}/{total}] {name}: {} ({}, log {})",
+                if resume { "resuming" } else { "training" },
+                run_dir.display(),
+                log.display()
+            );
+            let mut c = crate::child::learner_command(&log)?;
+            // The restart logic of every restart (Slurm, Compose): resume from the newest
+            // intact checkpoint, or start over a run killed before its first one.
+            c.arg("--run-dir").arg(&run_dir).args(["--device", &a.device, "--resume-or-start", "--config"]).arg(&cfg_path);
+            if let Some(t) = threads {
+                c.args(["--threads", &t.to_string()]);
+            }
+            let child = c.spawn().with_context(|| format!("starting the learner of {name}"))?;
+            running.push(Running { index: i, k, label, seed, name, run_dir, log, child, started: Instant::now() });
         }
-        let cfg_path = cfg_dir.join(format!("{name}.toml"));
-        std::fs::write(&cfg_path, toml::to_string(&cfg)?).with_context(|| format!("writing {}", cfg_path.display()))?;
-        let resume = essg_net::stored::has_checkpoint(&run_dir);
-        println!("sweep [{k}/{total}] {name}: {} ({})", if resume { "resuming" } else { "training" }, run_dir.display());
-        let t0 = Instant::now();
-        let mut argv: Vec<String> = ["essg-learner", "--run-dir"].iter().map(|s| s.to_string()).collect();
-        argv.push(run_dir.display().to_string());
-        argv.extend(["--device".to_string(), a.device.clone()]);
-        if let Some(t) = a.threads {
-            argv.extend(["--threads".to_string(), t.to_string()]);
+        if running.is_empty() {
+            break;
         }
-        // The restart logic of every restart (Slurm, Compose): resume from the newest intact
-        // checkpoint, or start over a run killed before its first one.
-        argv.extend(["--resume-or-start".to_string(), "--config".to_string(), cfg_path.display().to_string()]);
-        crate::run(LearnerArgs::try_parse_from(&argv)?)?;
-        let wall_file = run_dir.join("sweep-wall-seconds");
-        let before: f64 = std::fs::read_to_string(&wall_file).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0.0);
         if stop.load(Ordering::SeqCst) {
-            std::fs::write(&wall_file, format!("{}", before + t0.elapsed().as_secs_f64()))?;
-            bail!("stopped by a signal during {name}; rerun the same command to continue the sweep");
+            for r in &running {
+                crate::child::terminate(&r.child);
+            }
+            let names: Vec<String> = running.iter().map(|r| r.name.clone()).collect();
+            for mut r in running.drain(..) {
+                let _ = r.child.wait();
+                add_wall(&r.run_dir, r.started.elapsed().as_secs_f64())?;
+            }
+            bail!("stopped by a signal during {}; rerun the same command to continue the sweep", names.join(", "));
         }
-        let r = final_evaluation(&run_dir, &label, seed, a.episodes, &a.device, before + t0.elapsed().as_secs_f64())?;
-        // Whole or not at all: a sweep takes a run whose final.json exists as done.
-        let tmp = run_dir.join(".final.json.tmp");
-        essg_sim::durable::write_synced(&tmp, &serde_json::to_vec_pretty(&r)?).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, &done).with_context(|| format!("writing {}", done.display()))?;
-        std::fs::remove_file(&wall_file).ok();
-        println!(
-            "sweep [{k}/{total}] {name}: node recall {:.3} ± {:.3} over {} episodes, {} blocks, {} env steps, {:.0} s",
-            r.row.node_recall, r.row.node_recall_std, r.row.episodes, r.blocks, r.env_steps, r.wall_seconds
-        );
-        results.push(r);
+        let mut i = 0;
+        while i < running.len() {
+            let Some(status) = running[i].child.try_wait()? else {
+                i += 1;
+                continue;
+            };
+            let r = running.swap_remove(i);
+            let wall = add_wall(&r.run_dir, r.started.elapsed().as_secs_f64())?;
+            if !status.success() {
+                if stop.load(Ordering::SeqCst) {
+                    continue;
+                }
+                let text = std::fs::read_to_string(&r.log).unwrap_or_default();
+                let tail: Vec<&str> = text.lines().rev().take(12).collect();
+                bail!(
+                    "{}: the learner failed ({status}); the end of {}:\n{}",
+                    r.name,
+                    r.log.display(),
+                    tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                );
+            }
+            let res = final_evaluation(&r.run_dir, &r.label, r.seed, a.episodes, &a.device, wall)?;
+            write_record(&records_dir, &r.name, &r.run_dir, &res)?;
+            std::fs::remove_file(r.run_dir.join(WALL_FILE)).ok();
+            println!(
+                "sweep [{}/{total}] {}: node recall {:.3} ± {:.3} over {} episodes, {} blocks, {} env steps, {:.0} s",
+                r.k, r.name, res.row.node_recall, res.row.node_recall_std, res.row.episodes, res.blocks, res.env_steps, res.wall_seconds
+            );
+            results[r.index] = Some(res);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
     }
+    let results: Vec<RunResult> = results.into_iter().flatten().collect();
     let table = aggregate(&results);
     std::fs::write(
         a.out.join("results.json"),
@@ -352,6 +416,66 @@ pub fn run(a: SweepArgs) -> Result<()> {
     Ok(())
 }
 
+/// A run the sweep trains now, in a child learner.
+struct Running {
+    index: usize,
+    k: usize,
+    label: String,
+    seed: u64,
+    name: String,
+    run_dir: PathBuf,
+    log: PathBuf,
+    child: std::process::Child,
+    started: Instant,
+}
+
+/// Wall-clock of a run's earlier segments (interrupted sweeps), seconds.
+const WALL_FILE: &str = "sweep-wall-seconds";
+
+/// Adds `seconds` to the run's wall-clock so far and returns the sum.
+fn add_wall(run_dir: &Path, seconds: f64) -> Result<f64> {
+    let p = run_dir.join(WALL_FILE);
+    let before: f64 = std::fs::read_to_string(&p).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0.0);
+    let total = before + seconds;
+    if run_dir.is_dir() {
+        std::fs::write(&p, format!("{total}")).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(total)
+}
+
+/// The files of a record beside its `final.json`.
+const RECORD_FILES: [&str; 3] = ["eval.jsonl", "metrics.csv", "config.toml"];
+
+/// The result of a finished run's record, `None` when there is none.
+fn read_record(dir: &Path) -> Result<Option<RunResult>> {
+    let p = dir.join("final.json");
+    if !p.exists() {
+        return Ok(None);
+    }
+    let r = serde_json::from_slice(&std::fs::read(&p)?)
+        .with_context(|| format!("{}: not a sweep result (delete its record folder to redo the run)", p.display()))?;
+    Ok(Some(r))
+}
+
+/// Writes a run's record into `records/<name>/`: assembled in a temporary folder, then
+/// renamed into place, so a record is whole or absent.
+fn write_record(records: &Path, name: &str, run_dir: &Path, r: &RunResult) -> Result<()> {
+    let tmp = records.join(format!(".{name}.tmp"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    for f in RECORD_FILES {
+        let from = run_dir.join(f);
+        std::fs::copy(&from, tmp.join(f)).with_context(|| format!("copying {} into the record", from.display()))?;
+        essg_sim::durable::sync_file(&tmp.join(f)).with_context(|| format!("syncing the record's {f}"))?;
+    }
+    essg_sim::durable::write_synced(&tmp.join("final.json"), &serde_json::to_vec_pretty(r)?).context("writing final.json")?;
+    let fin = records.join(name);
+    let _ = std::fs::remove_dir_all(&fin);
+    std::fs::rename(&tmp, &fin).with_context(|| format!("moving the record into {}", fin.display()))?;
+    essg_sim::durable::sync_dir(records).with_context(|| format!("syncing {}", records.display()))?;
+    Ok(())
+}
+
 /// The final held-out table of a finished run, as `--eval-only` gives it.
 fn final_evaluation(run_dir: &Path, scenario: &str, seed: u64, episodes: usize, device: &str, wall: f64) -> Result<RunResult> {
     let cfg = RunConfig::load(&run_dir.join("config.toml"))?;
@@ -377,7 +501,12 @@ fn plot(out: &Path, labels: &[String], seed: u64, seeds: u64) {
         .iter()
         .flat_map(|l| {
             let mut g = vec!["--runs".to_string()];
-            g.extend((seed..seed + seeds).map(|s| out.join("runs").join(format!("{l}-seed{s}")).display().to_string()));
+            g.extend(
+                (seed..seed + seeds)
+                    .map(|s| out.join("records").join(format!("{l}-seed{s}")))
+                    .filter(|d| d.is_dir())
+                    .map(|d| d.display().to_string()),
+            );
             g.extend(["--label".to_string(), l.clone()]);
             g
         })

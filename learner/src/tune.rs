@@ -32,7 +32,7 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -380,8 +380,7 @@ struct Running {
 }
 
 fn spawn_trial(a: &TuneArgs, dir: &Path, cfg_path: &Path, log: &Path) -> Result<Child> {
-    let exe = learner_exe()?;
-    let mut c = Command::new(exe);
+    let mut c = crate::child::learner_command(log)?;
     c.arg("--run-dir").arg(dir).args(["--device", &a.device]);
     if essg_net::stored::has_checkpoint(dir) {
         c.arg("--resume");
@@ -395,35 +394,7 @@ fn spawn_trial(a: &TuneArgs, dir: &Path, cfg_path: &Path, log: &Path) -> Result<
     if let Some(t) = a.threads {
         c.args(["--threads", &t.to_string()]);
     }
-    let f = std::fs::OpenOptions::new().create(true).append(true).open(log).with_context(|| format!("opening {}", log.display()))?;
-    c.stdin(Stdio::null()).stdout(f.try_clone()?).stderr(f);
-    // SAFETY: prctl in the forked child before exec; it only sets the parent-death signal so
-    // that a killed study's trials get SIGTERM (and checkpoint) instead of running on.
-    unsafe {
-        std::os::unix::process::CommandExt::pre_exec(&mut c, || {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            Ok(())
-        });
-    }
     c.spawn().context("starting a trial's essg-learner")
-}
-
-/// This binary: the trials run the same essg-learner. A binary replaced on disk while the
-/// study runs (a rebuild) is found again at its path.
-fn learner_exe() -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating essg-learner")?;
-    if exe.exists() {
-        return Ok(exe);
-    }
-    let s = exe.to_string_lossy();
-    let p = PathBuf::from(s.strip_suffix(" (deleted)").unwrap_or(&s));
-    if p.exists() {
-        Ok(p)
-    } else {
-        bail!("{}: this essg-learner binary is gone", exe.display())
-    }
 }
 
 /// Waits (up to a minute) until no learner holds `dir`: a killed study's trial may still be
@@ -451,8 +422,8 @@ fn observe(study: &mut Study, r: &mut Running) -> Option<u64> {
     if r.pruned.is_none() {
         if let Some((block, j, th)) = curve.iter().find_map(|&(b, j)| study.prunes(r.number, b, j).map(|th| (b, j, th))) {
             r.pruned = Some((block, j, th));
-            // SAFETY: kill(2) on our own child; the learner checkpoints and exits.
-            unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
+            // The learner checkpoints and exits.
+            crate::child::terminate(&r.child);
         }
     }
     study.trials[r.number].intermediate = match r.pruned {
@@ -606,8 +577,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
             // Once: the children checkpoint and exit; the loop waits for them.
             forwarded = true;
             for r in &running {
-                // SAFETY: kill(2) on our own children.
-                unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
+                crate::child::terminate(&r.child);
             }
         }
     }

@@ -222,7 +222,7 @@ fn sweep_skips_finished_runs_and_resumes_unfinished_ones() {
     .unwrap();
     let out = dir.path().join("sweep");
     let scenarios = format!("{},{}", a.display(), b.display());
-    let sweep = || {
+    let sweep = |parallel: &str| {
         learner(&[
             "sweep",
             "--scenarios",
@@ -235,15 +235,25 @@ fn sweep_skips_finished_runs_and_resumes_unfinished_ones() {
             "blocks:2",
             "--episodes",
             "1",
+            "--parallel",
+            parallel,
             "--out",
             out.to_str().unwrap(),
         ])
     };
-    let first = sweep();
+    // Two runs side by side.
+    let first = sweep("2");
     let text = String::from_utf8_lossy(&first.stdout).to_string();
     assert!(first.status.success(), "{text}\n{}", String::from_utf8_lossy(&first.stderr));
     let runs = ["run-seed3", "run-seed4", "sh16-seed3", "sh16-seed4"];
-    let mtime = |r: &str| std::fs::metadata(out.join("runs").join(r).join("final.json")).unwrap().modified().unwrap();
+    // Each finished run has its record: the final row, its curves and its config.
+    for r in runs {
+        for f in ["final.json", "eval.jsonl", "metrics.csv", "config.toml"] {
+            assert!(out.join("records").join(r).join(f).is_file(), "{r}: no {f} in its record");
+        }
+    }
+    assert_eq!(std::fs::read_to_string(out.join(".gitignore")).unwrap(), "runs/\n", "the run folders are not committed");
+    let mtime = |r: &str| std::fs::metadata(out.join("records").join(r).join("final.json")).unwrap().modified().unwrap();
     let before: Vec<_> = runs.iter().map(|r| mtime(r)).collect();
     let results: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
     let table = results["scenarios"].as_array().unwrap();
@@ -253,17 +263,26 @@ fn sweep_skips_finished_runs_and_resumes_unfinished_ones() {
     let md = std::fs::read_to_string(out.join("results.md")).unwrap();
     assert!(md.contains("| run | 2 |") && md.contains("| sh16 | 2 |"), "{md}");
     // Again: everything is done.
-    let second = sweep();
+    let second = sweep("1");
     let text = String::from_utf8_lossy(&second.stdout).to_string();
     assert!(second.status.success() && text.matches("skipped").count() == 4, "{text}");
     assert_eq!(runs.iter().map(|r| mtime(r)).collect::<Vec<_>>(), before);
-    // A run without its final table is resumed from its checkpoint and evaluated again.
-    std::fs::remove_file(out.join("runs/sh16-seed4/final.json")).unwrap();
-    let third = sweep();
+    // A run without its record is resumed from its checkpoint and evaluated again.
+    std::fs::remove_dir_all(out.join("records/sh16-seed4")).unwrap();
+    let third = sweep("1");
     let text = String::from_utf8_lossy(&third.stdout).to_string();
     assert!(third.status.success() && text.contains("sh16-seed4: resuming") && text.matches("skipped").count() == 3, "{text}");
-    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("runs/sh16-seed4/final.json")).unwrap()).unwrap();
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("records/sh16-seed4/final.json")).unwrap()).unwrap();
     assert_eq!(r["blocks"], 2, "resumed, not trained again");
+    // A fresh machine with only what was committed (no run folders): nothing to redo, the
+    // table is made again from the records.
+    std::fs::remove_dir_all(out.join("runs")).unwrap();
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    std::fs::remove_file(out.join("results.md")).unwrap();
+    let fourth = sweep("2");
+    let text = String::from_utf8_lossy(&fourth.stdout).to_string();
+    assert!(fourth.status.success() && text.matches("skipped").count() == 4, "{text}");
+    assert_eq!(std::fs::read_to_string(out.join("results.md")).unwrap(), md, "the same table from the records");
     // A nonsense budget is refused before anything runs.
     let bad = learner(&["sweep", "--scenarios", &scenarios, "--budget", "weeks:2", "--out", dir.path().join("bad").to_str().unwrap()]);
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--budget"));
