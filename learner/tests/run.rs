@@ -45,6 +45,15 @@ fn learner(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_essg-learner")).args(args).output().unwrap()
 }
 
+/// `DIR/run` trained for `blocks` blocks of [`config`] (checkpoints every 2 blocks).
+fn trained_run(dir: &Path, blocks: u64) -> PathBuf {
+    let cfg = config(dir, blocks);
+    let run = dir.join("run");
+    let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    run
+}
+
 /// The metric rows without the wall-clock columns.
 fn rows(run: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
@@ -164,10 +173,7 @@ fn a_second_learner_on_a_live_run_folder_is_refused() {
 #[test]
 fn a_damaged_checkpoint_falls_back_to_the_newest_intact_one() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), 4);
-    let run = dir.path().join("run");
-    let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let run = trained_run(dir.path(), 4);
     let ck = run.join("checkpoints");
     let newest = std::fs::read_to_string(ck.join("LATEST")).unwrap().trim().to_string();
     let mut all: Vec<String> =
@@ -534,10 +540,7 @@ fn every_damage_of_a_checkpoint_falls_back_to_a_verified_one_or_is_refused() {
     use rand::{Rng, SeedableRng};
     use std::collections::BTreeMap;
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), 4);
-    let run = dir.path().join("run");
-    let out = learner(&["--config", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let run = trained_run(dir.path(), 4);
     let ck = run.join("checkpoints");
     let (newest, older) = (ck.join("ckpt-000003"), ck.join("ckpt-000001"));
     essg_net::stored::verify(&newest).unwrap();

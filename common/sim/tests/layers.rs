@@ -17,6 +17,7 @@ use std::path::Path;
 const CORE: &[&str] = &[
     "actions",
     "cache",
+    "durable",
     "camera",
     "ego_config",
     "env",
