@@ -1,10 +1,11 @@
-//! Benchmark: cache build time per scene (all cores), and the render time of one frame at
-//! the paper's 224 x 224. Prints `name: value unit` lines. Uses FloorPlan1-3 when
+//! Benchmark: cache build time per scene (all cores), the time to open a cache and the part
+//! of it that checks the file's structure, and the render time of one frame at the paper's
+//! 224 x 224. Prints `name: value unit` lines. Uses FloorPlan1-3 when
 //! `../shared` is beside the checkout, else procedural kitchens.
 //! Run: `cargo bench -p essg-sim --bench cache_build`.
 
 use essg_sim::cache::format::encode_pose;
-use essg_sim::cache::{build_cache, CacheParams};
+use essg_sim::cache::{build_cache, check_file, Cache, CacheParams};
 use essg_sim::freespace::FreeSpace;
 use essg_sim::render::Renderer;
 use essg_sim::visibility::VisibilityModel;
@@ -39,6 +40,21 @@ fn main() {
             per_scene.push(t.elapsed().as_secs_f64() / scenes.len() as f64);
         }
         println!("cache_build_seconds_per_scene_{name}_{threads}threads: {:.2} s", median(per_scene));
+        // Opening a cache (every record decoded and checked) and the structural check of
+        // its file that comes first (every B-tree page LMDB may follow).
+        let path = dir.path().join(format!("{name}0.lmdb"));
+        let (mut open, mut check) = (Vec::new(), Vec::new());
+        for _ in 0..5 {
+            let t = Instant::now();
+            check_file(&path).unwrap();
+            check.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = Instant::now();
+            drop(Cache::open(&path).unwrap());
+            open.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let mib = std::fs::metadata(&path).unwrap().len() as f64 / (1 << 20) as f64;
+        println!("cache_open_ms_{name}: {:.1} ms ({mib:.0} MiB, 3 scenes)", median(open));
+        println!("cache_structure_check_ms_{name}: {:.1} ms", median(check));
     }
     // One 224 x 224 frame, single thread.
     let s = &scenes[0];

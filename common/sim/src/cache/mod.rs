@@ -8,4 +8,5 @@ pub mod reader;
 
 pub use build::{build_cache, build_cache_with, scene_views, FeatureExtractor, Progress};
 pub use format::{CacheMeta, CacheParams, SceneRecord, SceneSummary, FORMAT_VERSION};
+pub use lmdb::check_file;
 pub use reader::{Cache, CachedScene, DepthReader, VerifyReport};
