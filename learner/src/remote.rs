@@ -646,12 +646,12 @@ impl Loop {
             // another's id never becomes a member the blocks wait for.
             e.joined = enc == Encoding::Full || !req.cache_hash.is_empty();
             e.last_seq = None;
-            let alive = if e.alive {
+            let pending = if e.alive {
                 ""
             } else {
                 "; it counts once its liveliness token arrives (if it never does, the router's access control refuses this id to its login)"
             };
-            eprintln!("essg-learner: actor {} on {} joined with {} envs{alive}", req.actor, req.host, req.envs);
+            eprintln!("essg-learner: actor {} on {} joined with {} envs{pending}", req.actor, req.host, req.envs);
             Ok(self.spec.clone())
         })();
         if let Err(r) = &answer {

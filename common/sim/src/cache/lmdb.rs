@@ -160,13 +160,13 @@ pub fn check_file(path: &Path) -> Result<(), CacheError> {
     if !(512..=65536).contains(&page) || !page.is_power_of_two() {
         return Err(corrupt(format!("LMDB header names page size {page}")));
     }
+    if len < page + 160 {
+        return Err(corrupt(format!("file of {len} bytes is too short for its second LMDB meta page")));
+    }
+    let mut second = vec![0u8; 160];
+    read(page, &mut second)?;
     let mut metas = Vec::new();
-    for i in 0..2u64 {
-        let mut m = vec![0u8; 160];
-        if i == 1 && len < page + 160 {
-            return Err(corrupt(format!("file of {len} bytes is too short for its second LMDB meta page")));
-        }
-        read(i * page, &mut m)?;
+    for (i, m) in [head, second].into_iter().enumerate() {
         if u16at(&m, 10) & P_META == 0 || u32at(&m, 16) != LMDB_MAGIC {
             return Err(corrupt(format!("LMDB meta page {i} is damaged (flags or magic)")));
         }
