@@ -5,7 +5,10 @@
 //!
 //! The `paper` preset runs on 64 px images here (the CNN stacks need at least 36 px; the
 //! paper's 224 px only changes the CNN cost). Uses FloorPlan1-3 of ../shared.
-//! Run: `cargo bench -p essg-learner --bench learner`.
+//! Run: `cargo bench -p essg-learner --bench learner` (`ESSG_BENCH_THREADS`: libtorch's
+//! threads, default 2; `ESSG_BENCH_PRESETS`: `small`, `paper` or both, the default;
+//! `ESSG_TORCH_PYTHON`: a Python with torch and safetensors, which times
+//! `benches/ppo_torch.py` on the same block and prints the ratio of the two).
 
 use essg_learner::adam::Adam;
 use essg_learner::config::PpoConfig;
@@ -28,15 +31,21 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Writes a block as the tensors `ppo_torch.py` reads.
 fn export_block(blk: &essg_learner::rollout::Block, cache: &Cache, needs: essg_net::VisualNeeds, file: &Path) {
+    use essg_net::graph::{GraphBatch, GraphRef, GraphTensors};
     use essg_net::{ObsTensors, StepObs};
     use tch::Tensor;
     let refs: Vec<&StepObs> = blk.obs.iter().collect();
     let o = ObsTensors::build(&refs, cache, needs, Device::Cpu).unwrap();
     let (adv, ret) = essg_learner::updates::gae(blk, &blk.values, 0.99, 0.97);
     let m = essg_sim::actions::StageMask::new(ActionSpace::Mh, 4);
+    // The reference reads one image per row: the learner's distinct poses spread back.
+    let per_row = |x: &Tensor| match &o.image_rows {
+        Some(rows) => x.index_select(0, rows),
+        None => x.shallow_clone(),
+    };
     let mut named: Vec<(String, Tensor)> = vec![
-        ("rgb".into(), o.rgb_images.as_ref().unwrap().shallow_clone()),
-        ("depth".into(), o.depth.as_ref().unwrap().shallow_clone()),
+        ("rgb".into(), per_row(o.rgb_images.as_ref().unwrap())),
+        ("depth".into(), per_row(o.depth.as_ref().unwrap())),
         ("prev_action".into(), o.prev_action.shallow_clone()),
         ("stagnation".into(), o.stagnation.shallow_clone()),
         ("starts".into(), Tensor::from_slice(&blk.starts.iter().map(|&x| x as i64).collect::<Vec<_>>())),
@@ -54,7 +63,13 @@ fn export_block(blk: &essg_learner::rollout::Block, cache: &Cache, needs: essg_n
         ("t".into(), Tensor::from_slice(&[blk.t as i64])),
         ("b".into(), Tensor::from_slice(&[blk.b as i64])),
     ];
-    for (p, g) in [("lssg", &o.lssg), ("gssg", &o.gssg)] {
+    // The reference reads one graph per row: batches without the learner's deduplication.
+    let rows = |f: fn(&StepObs) -> &essg_sim::obs::GraphObs| {
+        let refs: Vec<GraphRef> = blk.obs.iter().map(|st| GraphRef { nodes: &f(st).nodes, edges: &f(st).edges }).collect();
+        GraphTensors::new(&GraphBatch::build(&refs), Device::Cpu)
+    };
+    let (lssg, gssg) = (rows(|st| &st.lssg), rows(|st| &st.gssg));
+    for (p, g) in [("lssg", &lssg), ("gssg", &gssg)] {
         for (k, t) in [
             ("node_type", &g.node_type),
             ("node_feat", &g.node_feat),
@@ -76,7 +91,12 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     let kitchens = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ithor-kitchens/kitchens");
     let scenes = sources::load_layouts(&kitchens, &sources::parse_scene_list("1-3").unwrap()).unwrap();
+    // ESSG_BENCH_PRESETS: the presets to run, comma separated (default both).
+    let presets = std::env::var("ESSG_BENCH_PRESETS").unwrap_or_else(|_| "small,paper".into());
     for (name, cfg, size) in [("small", NetConfig::small(), 32u32), ("paper", NetConfig::paper(), 64)] {
+        if !presets.split(',').any(|p| p.trim() == name) {
+            continue;
+        }
         let mut p = CacheParams::small();
         p.image_size = size;
         let path = dir.path().join(format!("{name}.lmdb"));
@@ -110,8 +130,9 @@ fn main() {
             times.push(t.elapsed().as_secs_f64());
         }
         let secs = median(times);
-        println!("ppo_update_transitions_per_s_{name}_{threads}threads: {:.0} transitions/s", (32 * 60) as f64 / secs);
-        println!("ppo_update_seconds_per_block_{name}_{threads}threads: {secs:.2} s");
+        println!("ppo_update_{name}_threads: {threads} threads");
+        println!("ppo_update_{name}_transitions_per_s: {:.0} transitions/s", (32 * 60) as f64 / secs);
+        println!("ppo_update_{name}_seconds_per_block: {secs:.2} s");
         // The same update in PyTorch on the same block, when a Python with torch is given.
         if let Ok(py) = std::env::var("ESSG_TORCH_PYTHON") {
             let file = dir.path().join(format!("block-{name}.safetensors"));
@@ -127,7 +148,7 @@ fn main() {
             let text = String::from_utf8_lossy(&out.stdout);
             print!("{text}");
             if let Some(torch_secs) = text.lines().find_map(|l| l.split(": ").nth(1)?.trim_end_matches(" s").parse::<f64>().ok()) {
-                println!("ppo_update_speed_ratio_rust_over_pytorch_{name}_{threads}threads: {:.2} x", torch_secs / secs);
+                println!("ppo_update_speedup_over_torch_{name}: {:.2} x", torch_secs / secs);
             } else {
                 eprintln!("PyTorch benchmark failed: {}", String::from_utf8_lossy(&out.stderr));
             }

@@ -234,15 +234,25 @@ pub fn ppo_update(
     let (masks, full, acts_all) = block_inputs(net, blk, cache, needs)?;
     // Old log-probs and values under the current weights, before the first epoch. With
     // `behaviour_logp` (asynchronous mode) the ratio is taken against the behaviour policy.
-    let (old_logp, old_values) = tch::no_grad(|| -> Result<(Vec<f32>, Vec<f32>), TrainError> {
-        let out = full.forward(net)?;
-        let values = Vec::try_from(&out.value)?;
+    // With one minibatch the first epoch's forward pass is that pass (the same weights, the
+    // same rows): it is run once, its outputs read detached here and reused by the epoch.
+    let old_pass = |out: &Outputs| -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+        let values = Vec::try_from(&out.value.detach())?;
         if blk.behaviour_logp {
             return Ok((blk.logp.clone(), values));
         }
-        let (lp, _) = logp_entropy(&out, &acts_all, &masks);
+        let (lp, _) = tch::no_grad(|| logp_entropy(out, &acts_all, &masks));
         Ok((Vec::try_from(&lp)?, values))
-    })?;
+    };
+    let mut first_pass = None;
+    let (old_logp, old_values) = if cfg.minibatches == 1 {
+        let out = full.forward(net)?;
+        let old = old_pass(&out)?;
+        first_pass = Some(out);
+        old
+    } else {
+        tch::no_grad(|| old_pass(&full.forward(net)?))?
+    };
     let (adv, ret) = gae(blk, &old_values, cfg.gamma, cfg.gae_lambda);
     let mut stats =
         UpdateStats { imitation_loss: f64::NAN, teacher_agreement: f64::NAN, teacher_entropy: f64::NAN, ..UpdateStats::default() };
@@ -269,7 +279,10 @@ pub fn ppo_update(
             let acts = Tensor::from_slice(&action_indices(&rp.rows.iter().map(|&k| blk.actions[k]).collect::<Vec<_>>()))
                 .view([-1, heads])
                 .to_device(dev);
-            let out = rp.forward(net)?;
+            let out = match first_pass.take() {
+                Some(out) => out,
+                None => rp.forward(net)?,
+            };
             let (logp, ent) = logp_weighted_entropy(&out, &acts, &masks, cfg.stop_entropy);
             let old_lp = rp.gather(&old_logp, dev);
             let old_v = rp.gather(&old_values, dev);

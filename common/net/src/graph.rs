@@ -6,9 +6,18 @@
 //! embedding; an edge is its relation embedding (64 -> 128 -> 256 in the paper preset) plus
 //! the mean of its end nodes' outputs. Gradients flow through everything (the authors'
 //! detached embedding cache is not reproduced).
+//!
+//! A batch may hold each distinct graph once ([`GraphBatch::build_unique`]): a block's
+//! consecutive steps often carry the same graph (half of a block's 1,920 GSSGs and LSSGs
+//! repeat one already in it), and each is then encoded once and its embedding read by
+//! every row that carries it, which gives the same values and, summed over those rows, the
+//! same gradients as encoding every row's copy.
 
 use essg_sim::netconfig::NetConfig;
 use essg_sim::vocab::{Relation, OBJECT_TYPES};
+use std::collections::hash_map::DefaultHasher;
+use std::collections::HashMap;
+use std::hash::{Hash, Hasher};
 use tch::{nn, nn::Module, Kind, Tensor};
 
 /// A batch of graphs as one disjoint graph. Edges are sorted by relation
@@ -16,6 +25,9 @@ use tch::{nn, nn::Module, Kind, Tensor};
 #[derive(Debug, Default, Clone)]
 pub struct GraphBatch {
     pub num_graphs: usize,
+    /// Per input row, the index of its graph in the batch, when the batch holds each
+    /// distinct graph once ([`GraphBatch::build_unique`]); `None`: graph `i` is row `i`.
+    pub rows: Option<Vec<i64>>,
     /// Per node: object type id, and `[x, y, z, visibility]`.
     pub node_type: Vec<i64>,
     pub node_feat: Vec<f32>,
@@ -59,6 +71,41 @@ impl GraphBatch {
             b.rel_offsets.push(b.edge_src.len());
         }
         b
+    }
+
+    /// As [`GraphBatch::build`] over the distinct graphs of `graphs` (the same nodes and
+    /// edges in the same order), each once, with `rows` mapping every input to its graph.
+    pub fn build_unique(graphs: &[GraphRef<'_>]) -> GraphBatch {
+        let mut first: HashMap<u64, Vec<usize>> = HashMap::new();
+        let mut distinct: Vec<usize> = Vec::new();
+        let mut rows = Vec::with_capacity(graphs.len());
+        for (i, g) in graphs.iter().enumerate() {
+            let mut h = DefaultHasher::new();
+            for (t, f) in g.nodes {
+                h.write_u16(*t);
+                f.iter().for_each(|x| h.write_u32(x.to_bits()));
+            }
+            h.write_usize(usize::MAX);
+            g.edges.hash(&mut h);
+            let same = first.entry(h.finish()).or_default();
+            let found = same.iter().find(|&&u| {
+                let d = &graphs[distinct[u]];
+                d.edges == g.edges
+                    && d.nodes.len() == g.nodes.len()
+                    && d.nodes.iter().zip(g.nodes).all(|(a, b)| a.0 == b.0 && a.1.map(f32::to_bits) == b.1.map(f32::to_bits))
+            });
+            let u = match found {
+                Some(&u) => u,
+                None => {
+                    same.push(distinct.len());
+                    distinct.push(i);
+                    distinct.len() - 1
+                }
+            };
+            rows.push(u as i64);
+        }
+        let unique: Vec<GraphRef<'_>> = distinct.iter().map(|&i| GraphRef { nodes: graphs[i].nodes, edges: graphs[i].edges }).collect();
+        GraphBatch { rows: Some(rows), ..GraphBatch::build(&unique) }
     }
 
     pub fn num_nodes(&self) -> usize {
@@ -155,6 +202,8 @@ impl HgtLayer {
 /// Index tensors of a [`GraphBatch`] on the network's device.
 pub struct GraphTensors {
     pub num_graphs: i64,
+    /// Per row, its graph (`GraphBatch::rows`); `None`: graph `i` is row `i`.
+    pub rows: Option<Tensor>,
     pub num_edges: i64,
     pub node_type: Tensor,
     pub node_feat: Tensor,
@@ -175,6 +224,7 @@ impl GraphTensors {
         let t = |v: &[i64]| Tensor::from_slice(v).to_device(device);
         GraphTensors {
             num_graphs: b.num_graphs as i64,
+            rows: b.rows.as_deref().map(t),
             num_edges: b.num_edges() as i64,
             node_type: t(&b.node_type),
             node_feat: Tensor::from_slice(&b.node_feat).view([b.num_nodes() as i64, 4]).to_device(device),
@@ -219,8 +269,18 @@ impl GraphEncoder {
         }
     }
 
-    /// Embeds every graph of the batch: `[num_graphs, graph_dim]`.
+    /// Embeds every row of the batch: `[rows, graph_dim]` (`[num_graphs, graph_dim]` when
+    /// graph `i` is row `i`).
     pub fn forward(&self, g: &GraphTensors) -> Tensor {
+        let graphs = self.forward_graphs(g);
+        match &g.rows {
+            Some(rows) => graphs.index_select(0, rows),
+            None => graphs,
+        }
+    }
+
+    /// Embeds every graph of the batch once: `[num_graphs, graph_dim]`.
+    fn forward_graphs(&self, g: &GraphTensors) -> Tensor {
         let dev = g.node_feat.device();
         let half = self.out_dim / 2;
         if g.node_type.size()[0] == 0 {
@@ -238,7 +298,10 @@ impl GraphEncoder {
         };
         let node_pool = pool(&nodes, &self.node_score, &g.node_graph);
         let edge_pool = if g.num_edges > 0 {
-            let r = self.rel2.forward(&self.rel1.forward(&self.rel_emb.forward(&g.rel)).relu());
+            // The relation's MLP depends on the relation only: run once per relation, then
+            // read per edge (the same values and, summed over the edges, gradients).
+            let per_rel = self.rel2.forward(&self.rel1.forward(&self.rel_emb.ws).relu());
+            let r = per_rel.index_select(0, &g.rel);
             let ends = (nodes.index_select(0, &g.src) + nodes.index_select(0, &g.dst)) * 0.5;
             pool(&(r + ends).relu(), &self.edge_score, &g.edge_graph)
         } else {
@@ -265,6 +328,52 @@ mod tests {
         // Group 0 has two entries: both get gradients; the single entry of group 1 does not.
         assert!(g.get(0).abs().sum(Kind::Float).double_value(&[]) > 1e-3);
         assert!(g.get(2).abs().sum(Kind::Float).double_value(&[]) < 1e-9);
+    }
+}
+
+#[cfg(test)]
+mod unique_tests {
+    use super::*;
+    use essg_sim::netconfig::NetConfig;
+    use tch::Device;
+
+    /// A batch holding each distinct graph once gives every row the embedding, and the
+    /// weights the gradients, of the batch with one graph per row.
+    #[test]
+    fn distinct_graphs_once_embed_and_learn_as_one_per_row() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let enc = GraphEncoder::new(&vs.root(), &NetConfig::small());
+        let a_nodes = [(2u16, [0.0f32, 1.0, 0.0, 0.5]), (5, [1.0, 0.5, 0.0, 0.9]), (7, [0.2, 0.1, 1.0, 0.3])];
+        let a_edges = [(0u16, 1u16, 0u8), (2, 1, 11), (1, 0, 1)];
+        // b: a's nodes with one visibility changed; c: a's nodes without one edge.
+        let mut b_nodes = a_nodes;
+        b_nodes[1].1[3] = 0.8;
+        let g = |n: &'static [(u16, [f32; 4])], e: &'static [(u16, u16, u8)]| GraphRef { nodes: n, edges: e };
+        let (a_nodes, b_nodes): (&'static [_], &'static [_]) = (Box::leak(Box::new(a_nodes)), Box::leak(Box::new(b_nodes)));
+        let a_edges: &'static [_] = Box::leak(Box::new(a_edges));
+        let rows = vec![
+            g(a_nodes, a_edges),
+            g(b_nodes, a_edges),
+            g(a_nodes, a_edges),
+            g(a_nodes, &a_edges[..2]),
+            g(&[], &[]),
+            g(b_nodes, a_edges),
+            g(&[], &[]),
+        ];
+        let unique = GraphBatch::build_unique(&rows);
+        assert_eq!(unique.num_graphs, 4);
+        assert_eq!(unique.rows.as_deref(), Some(&[0i64, 1, 0, 2, 3, 1, 3][..]));
+        let (gu, gp) = (GraphTensors::new(&unique, Device::Cpu), GraphTensors::new(&GraphBatch::build(&rows), Device::Cpu));
+        let (yu, yp) = (enc.forward(&gu), enc.forward(&gp));
+        assert_eq!(yu.size(), yp.size());
+        let diff = |a: &Tensor, b: &Tensor| f64::try_from((a - b).abs().max()).unwrap();
+        assert!(diff(&yu, &yp) < 1e-6);
+        let w = Tensor::randn(yp.size(), (Kind::Float, Device::Cpu));
+        let vars: Vec<Tensor> = vs.trainable_variables();
+        let grads = |y: &Tensor| Tensor::run_backward(&[(y * &w).sum(Kind::Float)], &vars, false, false);
+        for (a, b) in grads(&yu).iter().zip(&grads(&yp)) {
+            assert!(diff(a, b) < 1e-5 * (1.0 + f64::try_from(b.abs().max()).unwrap()));
+        }
     }
 }
 

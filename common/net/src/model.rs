@@ -19,7 +19,7 @@ use crate::obs::ObsTensors;
 use essg_sim::actions::{ActionSpace, MH_LENGTHS, MH_ROTATIONS};
 use essg_sim::netconfig::{CoreKind, LengthHead, NetConfig};
 use essg_sim::plan::affordance::{explorer_weights, MOTIONS};
-use tch::{nn, nn::Module, nn::RNN, Device, Kind, Tensor};
+use tch::{nn, nn::Module, Device, Kind, Tensor};
 
 enum RgbEncoder {
     /// Trainable head on cached frozen-backbone features.
@@ -129,8 +129,76 @@ impl MotionScorer {
 
 /// The core: the paper's LSTM, or feed-forward ReLU layers.
 enum Core {
-    Lstm(nn::LSTM),
+    Lstm(Vec<LstmLayer>),
     Mlp(Vec<nn::Linear>),
+}
+
+/// One layer of the LSTM core: the parameters `nn::lstm` makes (`weight_ih_l{k}`,
+/// `weight_hh_l{k}`, `bias_ih_l{k}`, `bias_hh_l{k}` under `core`), PyTorch's gate order
+/// (input, forget, cell, output).
+pub struct LstmLayer {
+    w_ih: Tensor,
+    w_hh: Tensor,
+    b_ih: Tensor,
+    b_hh: Tensor,
+}
+
+impl LstmLayer {
+    /// The layers of `nn::lstm(p, in_dim, hidden, layers)`, created under `p` with its
+    /// names and initialisation.
+    pub fn stack(p: &nn::Path, in_dim: i64, hidden: i64, layers: i64) -> Vec<LstmLayer> {
+        let _ = nn::lstm(p, in_dim, hidden, nn::RNNConfig { num_layers: layers, batch_first: true, ..Default::default() });
+        let get = |name: String| p.get(&name).expect("nn::lstm made its parameters");
+        (0..layers)
+            .map(|k| LstmLayer {
+                w_ih: get(format!("weight_ih_l{k}")),
+                w_hh: get(format!("weight_hh_l{k}")),
+                b_ih: get(format!("bias_ih_l{k}")),
+                b_hh: get(format!("bias_hh_l{k}")),
+            })
+            .collect()
+    }
+}
+
+/// Runs the stacked LSTM `layers` over `t` steps of `b` sequences (`x`: `[t, b, in]`,
+/// time-major) from `state` (`(h, c)`, each `[layers, b, hidden]`), multiplying each layer's
+/// state by `keep` (`[t, b, 1]`: 0 zeroes a sequence's state before that step, a new
+/// episode) before every step. Returns the last layer's outputs `[t * b, hidden]` and the
+/// final state.
+///
+/// The same function as a one-step `nn::LSTM` call per step, computed layer by layer: each
+/// layer's input projection of all `t` steps is one matrix product (as PyTorch's own
+/// multi-step LSTM does), so that its weights and their gradient are read and written once
+/// per pass, not once per step (for the `paper` preset's 1,024-unit core these are 47 MB).
+pub fn lstm_replay(
+    layers: &[LstmLayer],
+    x: &Tensor,
+    keep: &Tensor,
+    t: i64,
+    b: i64,
+    state: &(Tensor, Tensor),
+) -> (Tensor, (Tensor, Tensor)) {
+    let mut input = x.view([t * b, -1]);
+    let (mut last_h, mut last_c) = (Vec::new(), Vec::new());
+    for (k, l) in layers.iter().enumerate() {
+        let proj = input.linear(&l.w_ih, Some(&(&l.b_ih + &l.b_hh))).view([t, b, -1]);
+        let w_hh = l.w_hh.tr();
+        let (mut h, mut c) = (state.0.get(k as i64), state.1.get(k as i64));
+        let mut outs = Vec::with_capacity(t as usize);
+        for s in 0..t {
+            let m = keep.get(s);
+            h = &h * &m;
+            c = &c * &m;
+            let gates = proj.get(s).addmm(&h, &w_hh).chunk(4, 1);
+            c = gates[1].sigmoid() * &c + gates[0].sigmoid() * gates[2].tanh();
+            h = gates[3].sigmoid() * c.tanh();
+            outs.push(h.shallow_clone());
+        }
+        input = Tensor::cat(&outs, 0);
+        last_h.push(h);
+        last_c.push(c);
+    }
+    (input, (Tensor::stack(&last_h, 0), Tensor::stack(&last_c, 0)))
 }
 
 /// Outputs of the heads for a batch of steps.
@@ -240,12 +308,7 @@ impl PolicyNet {
             });
         }
         let core = match c.core {
-            CoreKind::Lstm => Core::Lstm(nn::lstm(
-                p / "core",
-                c.state_dim(),
-                c.core_hidden,
-                nn::RNNConfig { num_layers: c.core_layers, batch_first: true, ..Default::default() },
-            )),
+            CoreKind::Lstm => Core::Lstm(LstmLayer::stack(&(p / "core"), c.state_dim(), c.core_hidden, c.core_layers)),
             CoreKind::Mlp => Core::Mlp(
                 (0..c.core_layers)
                     .map(|i| {
@@ -316,16 +379,21 @@ impl PolicyNet {
     /// Encodes every input except the stagnation signal.
     pub fn encode(&self, o: &ObsTensors) -> Result<Encoded, NetError> {
         let bad = |m: &str| Err(NetError::Inputs(m.to_string()));
+        // The visual inputs are per distinct pose: encoded once, then read per row.
+        let per_row = |x: Tensor| match &o.image_rows {
+            Some(rows) => x.index_select(0, rows),
+            None => x,
+        };
         let rgb = match (&self.rgb, &o.rgb_features, &o.rgb_images) {
             (None, ..) => None,
-            (Some(RgbEncoder::Features(l)), Some(f), _) => Some(l.forward(f).relu()),
-            (Some(RgbEncoder::Cnn(convs, out)), _, Some(img)) => Some(out.forward(&run_convs(convs, img)).relu()),
+            (Some(RgbEncoder::Features(l)), Some(f), _) => Some(per_row(l.forward(f).relu())),
+            (Some(RgbEncoder::Cnn(convs, out)), _, Some(img)) => Some(per_row(out.forward(&run_convs(convs, img)).relu())),
             (Some(RgbEncoder::Features(_)), ..) => return bad("the network reads cached backbone features; the cache has none"),
             (Some(RgbEncoder::Cnn(..)), ..) => return bad("the network reads RGB images; the cache stores none"),
         };
         let depth_feat = match (&self.depth, &o.depth) {
             (Some((convs, out)), Some(d)) => {
-                Some(out.forward(&run_convs_columns(convs, &(d.clamp(0.0, 10.0) / 10.0), self.cfg.depth_columns)).relu())
+                Some(per_row(out.forward(&run_convs_columns(convs, &(d.clamp(0.0, 10.0) / 10.0), self.cfg.depth_columns)).relu()))
             }
             (Some(_), None) => return bad("the network reads depth images; the cache stores none"),
             (None, _) => None,
@@ -389,7 +457,7 @@ impl PolicyNet {
         state: &(Tensor, Tensor),
     ) -> (Outputs, (Tensor, Tensor)) {
         let x = Tensor::cat(&[enc.partial.shallow_clone(), self.stag.forward(stagnation)], 1);
-        let lstm = match &self.core {
+        let layers = match &self.core {
             Core::Lstm(l) => l,
             Core::Mlp(layers) => {
                 // No memory: every row at once; the state passes through untouched.
@@ -397,22 +465,9 @@ impl PolicyNet {
                 return (self.heads_out(&y, enc), (state.0.shallow_clone(), state.1.shallow_clone()));
             }
         };
-        let x = x.view([t, b, -1]);
-        let keep: Tensor = (starts.to_kind(Kind::Float) * -1.0 + 1.0).view([t, 1, b, 1]);
-        let (mut h, mut c) = (state.0.shallow_clone(), state.1.shallow_clone());
-        let mut outs = Vec::with_capacity(t as usize);
-        for k in 0..t {
-            let m = keep.get(k);
-            h = &h * &m;
-            c = &c * &m;
-            let (y, st) = lstm.seq_init(&x.get(k).unsqueeze(1), &nn::LSTMState((h, c)));
-            let nn::LSTMState((h2, c2)) = st;
-            h = h2;
-            c = c2;
-            outs.push(y.squeeze_dim(1));
-        }
-        let y = Tensor::cat(&outs, 0);
-        (self.heads_out(&y, enc), (h, c))
+        let keep: Tensor = (starts.to_kind(Kind::Float) * -1.0 + 1.0).view([t, b, 1]);
+        let (y, last) = lstm_replay(layers, &x.view([t, b, -1]), &keep, t, b, state);
+        (self.heads_out(&y, enc), last)
     }
 
     /// The heads on the core's output `y` (`[M, core_hidden]`).
@@ -458,6 +513,47 @@ pub fn parameter_count(vs: &nn::VarStore) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The layer-by-layer replay gives the outputs, final state and gradients of PyTorch's
+    /// LSTM run one step at a time with the state zeroed at episode starts (how the core
+    /// ran before, and how `golden.rs` checks `nn::lstm` against PyTorch).
+    #[test]
+    fn the_lstm_replay_is_the_stepwise_lstm() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let (t, b, i, hid) = (7i64, 3i64, 6i64, 5i64);
+        let layers = LstmLayer::stack(&(vs.root() / "core"), i, hid, 2);
+        let x = Tensor::randn([t, b, i], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let h0 = Tensor::randn([2, b, hid], (Kind::Float, Device::Cpu));
+        let c0 = Tensor::randn([2, b, hid], (Kind::Float, Device::Cpu));
+        // Sequence 1 starts an episode at step 3, sequence 2 at steps 0 and 5.
+        let mut keep = vec![1f32; (t * b) as usize];
+        for (s, e) in [(3, 1), (0, 2), (5, 2)] {
+            keep[(s * b + e) as usize] = 0.0;
+        }
+        let keep = Tensor::from_slice(&keep).view([t, b, 1]);
+        let (y, (h, c)) = lstm_replay(&layers, &x, &keep, t, b, &(h0.shallow_clone(), c0.shallow_clone()));
+        let flat: Vec<Tensor> = layers.iter().flat_map(|l| [&l.w_ih, &l.w_hh, &l.b_ih, &l.b_hh]).map(Tensor::shallow_clone).collect();
+        let (mut hs, mut cs) = (h0, c0);
+        let mut outs = Vec::new();
+        for s in 0..t {
+            let m = keep.get(s).unsqueeze(0);
+            let (o, h2, c2) = x.get(s).unsqueeze(1).lstm(&[&hs * &m, &cs * &m], &flat, true, 2, 0.0, true, false, true);
+            outs.push(o.squeeze_dim(1));
+            (hs, cs) = (h2, c2);
+        }
+        let y_ref = Tensor::cat(&outs, 0);
+        let diff = |a: &Tensor, b: &Tensor| f64::try_from((a - b).abs().max()).unwrap();
+        assert!(diff(&y, &y_ref) < 1e-6 && diff(&h, &hs) < 1e-6 && diff(&c, &cs) < 1e-6);
+        let w = Tensor::randn([t * b, hid], (Kind::Float, Device::Cpu));
+        let wrt: Vec<&Tensor> = flat.iter().chain([&x]).collect();
+        let grads = |y: &Tensor, h: &Tensor, c: &Tensor| {
+            Tensor::run_backward(&[(y * &w).sum(Kind::Float) + h.sum(Kind::Float) + (c * 0.5).sum(Kind::Float)], &wrt, false, false)
+        };
+        let (g, g_ref) = (grads(&y, &h, &c), grads(&y_ref, &hs, &cs));
+        for (a, r) in g.iter().zip(&g_ref) {
+            assert!(diff(a, r) < 1e-5 * (1.0 + f64::try_from(r.abs().max()).unwrap()));
+        }
+    }
 
     /// The motion scorer's MLP in pieces of `SCORER_ROWS` states gives every state the
     /// scores and the weights the gradients of the whole batch in one piece.

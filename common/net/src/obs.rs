@@ -1,19 +1,29 @@
 //! Batching of observations into tensors on the network's device: images or features of each
 //! step's pose read from a `VisualSource`, previous actions, stagnation, and the LSSG / GSSG
 //! as disjoint graph batches.
+//!
+//! Images and graphs are batched once per distinct pose and graph: a block revisits poses
+//! (a fifth of its steps: a bump, a turn back) and carries the same graph over consecutive
+//! steps, and the network encodes each once and reads it for every row that carries it.
 
 use crate::graph::{GraphBatch, GraphRef, GraphTensors};
 use essg_sim::error::CacheError;
 use essg_sim::obs::{StepObs, VisualNeeds, VisualSource};
+use std::collections::HashMap;
 use tch::{Device, Kind, Tensor};
 
 /// Tensors of a batch of steps, on the network's device.
 pub struct ObsTensors {
     pub n: i64,
+    /// The visual inputs below are per distinct pose (`u` of them, in the order of their
+    /// first row); `image_rows` (`[n]`) maps each row to its pose, `None` when every row's
+    /// pose is its own (`u = n`).
+    pub image_rows: Option<Tensor>,
+    /// `[u, features]`.
     pub rgb_features: Option<Tensor>,
-    /// `[n, 3, s, s]` floats in [0, 1].
+    /// `[u, 3, s, s]` floats in [0, 1].
     pub rgb_images: Option<Tensor>,
-    /// `[n, 1, s, s]` metres.
+    /// `[u, 1, s, s]` metres.
     pub depth: Option<Tensor>,
     pub prev_action: Tensor,
     pub stagnation: Tensor,
@@ -29,11 +39,24 @@ impl ObsTensors {
         let n = steps.len();
         let s = cache.image_size();
         let px = s * s;
-        let mut feats = vec![0f32; if needs.rgb_features > 0 { n * needs.rgb_features } else { 0 }];
-        let mut rgb = vec![0u8; if needs.rgb_images { n * px * 3 } else { 0 }];
-        let mut depth = vec![0f32; if needs.depth { n * px } else { 0 }];
-        for (i, st) in steps.iter().enumerate() {
-            let (sc, p) = (st.scene as usize, st.pose);
+        // The distinct poses, in the order of their first row.
+        let mut first: HashMap<(u16, u32), i64> = HashMap::new();
+        let mut poses: Vec<(u16, u32)> = Vec::new();
+        let image_rows: Vec<i64> = steps
+            .iter()
+            .map(|st| {
+                *first.entry((st.scene, st.pose)).or_insert_with(|| {
+                    poses.push((st.scene, st.pose));
+                    poses.len() as i64 - 1
+                })
+            })
+            .collect();
+        let u = poses.len();
+        let mut feats = vec![0f32; if needs.rgb_features > 0 { u * needs.rgb_features } else { 0 }];
+        let mut rgb = vec![0u8; if needs.rgb_images { u * px * 3 } else { 0 }];
+        let mut depth = vec![0f32; if needs.depth { u * px } else { 0 }];
+        for (i, &(sc, p)) in poses.iter().enumerate() {
+            let sc = sc as usize;
             if needs.rgb_features > 0 {
                 cache.read_features(sc, p, &mut feats[i * needs.rgb_features..(i + 1) * needs.rgb_features])?;
             }
@@ -43,7 +66,7 @@ impl ObsTensors {
                 cache.read_images(sc, p, d, c)?;
             }
         }
-        let (ni, si) = (n as i64, s as i64);
+        let (ni, ui, si) = (n as i64, u as i64, s as i64);
         // Without `net.use_graphs` the graphs are not batched at all (empty batches).
         let graphs: &[&StepObs] = if needs.graphs { steps } else { &[] };
         let lg: Vec<GraphRef> = graphs.iter().map(|st| GraphRef { nodes: &st.lssg.nodes, edges: &st.lssg.edges }).collect();
@@ -60,16 +83,17 @@ impl ObsTensors {
         let ego: Vec<f32> = steps.iter().flat_map(|st| st.ego.iter().copied()).collect();
         Ok(ObsTensors {
             n: ni,
+            image_rows: (u < n).then(|| Tensor::from_slice(&image_rows).to_device(device)),
             rgb_features: (needs.rgb_features > 0)
-                .then(|| Tensor::from_slice(&feats).view([ni, needs.rgb_features as i64]).to_device(device)),
+                .then(|| Tensor::from_slice(&feats).view([ui, needs.rgb_features as i64]).to_device(device)),
             rgb_images: needs.rgb_images.then(|| {
-                Tensor::from_slice(&rgb).view([ni, si, si, 3]).permute([0, 3, 1, 2]).to_kind(Kind::Float).to_device(device) / 255.0
+                Tensor::from_slice(&rgb).view([ui, si, si, 3]).permute([0, 3, 1, 2]).to_kind(Kind::Float).to_device(device) / 255.0
             }),
-            depth: needs.depth.then(|| Tensor::from_slice(&depth).view([ni, 1, si, si]).to_device(device)),
+            depth: needs.depth.then(|| Tensor::from_slice(&depth).view([ui, 1, si, si]).to_device(device)),
             prev_action: Tensor::from_slice(&prev).view([ni, 2]).to_device(device),
             stagnation: Tensor::from_slice(&stag).view([ni, 3]).to_device(device),
-            lssg: GraphTensors::new(&GraphBatch::build(&lg), device),
-            gssg: GraphTensors::new(&GraphBatch::build(&gg), device),
+            lssg: GraphTensors::new(&GraphBatch::build_unique(&lg), device),
+            gssg: GraphTensors::new(&GraphBatch::build_unique(&gg), device),
             ego: (ego_len > 0).then(|| Tensor::from_slice(&ego).view([ni, ego_len as i64]).to_device(device)),
         })
     }

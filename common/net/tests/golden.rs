@@ -40,6 +40,7 @@ fn graph_encoder_matches_pytorch() {
     }
     let g = GraphTensors {
         num_graphs: 2,
+        rows: None,
         num_edges: rel.size()[0],
         node_type: f["in.node_type"].shallow_clone(),
         node_feat: f["in.node_feat"].shallow_clone(),

@@ -37,6 +37,59 @@ fn steps(space: ActionSpace, n: usize, t: usize) -> Vec<net::StepObs> {
     out
 }
 
+/// The batch with each distinct pose's images and each distinct graph once encodes every
+/// row, and gives the weights the gradients, as the batch with every row's own copy.
+#[test]
+fn distinct_poses_and_graphs_encode_and_learn_as_every_row_s_own() {
+    use essg_net::graph::{GraphBatch, GraphRef, GraphTensors};
+    tch::set_num_threads(1);
+    tch::manual_seed(3);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = NetConfig::small();
+    let netw = PolicyNet::new(&vs.root(), &cfg, ActionSpace::Mh, 0);
+    // Every step twice, the second time after all others: repeated poses and graphs.
+    let st = steps(ActionSpace::Mh, 4, 3);
+    let refs: Vec<&net::StepObs> = st.iter().chain(st.iter()).collect();
+    let o = ObsTensors::build(&refs, cache(), obs::visual_needs(&cfg, cache()), Device::Cpu).unwrap();
+    let rows = o.image_rows.as_ref().expect("repeated poses are batched once");
+    assert!(o.depth.as_ref().unwrap().size()[0] <= 12 && o.gssg.num_graphs <= 12);
+    let graphs = |f: fn(&net::StepObs) -> &obs::GraphObs| {
+        let g: Vec<GraphRef> = refs.iter().map(|st| GraphRef { nodes: &f(st).nodes, edges: &f(st).edges }).collect();
+        GraphTensors::new(&GraphBatch::build(&g), Device::Cpu)
+    };
+    let own = ObsTensors {
+        n: o.n,
+        image_rows: None,
+        rgb_features: None,
+        rgb_images: o.rgb_images.as_ref().map(|x| x.index_select(0, rows)),
+        depth: o.depth.as_ref().map(|x| x.index_select(0, rows)),
+        prev_action: o.prev_action.shallow_clone(),
+        stagnation: o.stagnation.shallow_clone(),
+        lssg: graphs(|st| &st.lssg),
+        gssg: graphs(|st| &st.gssg),
+        ego: None,
+    };
+    let w = Tensor::randn([24, cfg.state_dim() - cfg.stagnation_dim], (Kind::Float, Device::Cpu));
+    let vars = vs.trainable_variables();
+    let run = |o: &ObsTensors| {
+        let enc = netw.encode(o).unwrap();
+        let loss = (&enc.partial * &w).sum(Kind::Float) + enc.depth_feat.as_ref().unwrap().sum(Kind::Float);
+        (enc.partial.detach(), Tensor::run_backward(&[loss], &vars, false, false))
+    };
+    let ((y, g), (y_own, g_own)) = (run(&o), run(&own));
+    let diff = |a: &Tensor, b: &Tensor| f64::try_from((a - b).abs().max()).unwrap();
+    assert_eq!(y.size(), [24, cfg.state_dim() - cfg.stagnation_dim]);
+    assert!(diff(&y, &y_own) < 1e-5);
+    let mut compared = 0;
+    for (a, b) in g.iter().zip(&g_own) {
+        if a.defined() && b.defined() {
+            assert!(diff(a, b) < 1e-4 * (1.0 + f64::try_from(b.abs().max()).unwrap()));
+            compared += 1;
+        }
+    }
+    assert!(compared > 20, "the encoders' weights are compared ({compared})");
+}
+
 #[test]
 fn forward_shapes_and_masked_distributions() {
     tch::set_num_threads(1);
