@@ -367,7 +367,9 @@ mod unique_tests {
         let (yu, yp) = (enc.forward(&gu), enc.forward(&gp));
         assert_eq!(yu.size(), yp.size());
         let diff = |a: &Tensor, b: &Tensor| f64::try_from((a - b).abs().max()).unwrap();
-        assert!(diff(&yu, &yp) < 1e-6);
+        // The same values up to float rounding (products over other row counts).
+        let d = diff(&yu, &yp);
+        assert!(d < 1e-5 * (1.0 + f64::try_from(yp.abs().max()).unwrap()), "embeddings differ by {d}");
         let w = Tensor::randn(yp.size(), (Kind::Float, Device::Cpu));
         let vars: Vec<Tensor> = vs.trainable_variables();
         let grads = |y: &Tensor| Tensor::run_backward(&[(y * &w).sum(Kind::Float)], &vars, false, false);

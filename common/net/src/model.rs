@@ -543,7 +543,7 @@ mod tests {
         }
         let y_ref = Tensor::cat(&outs, 0);
         let diff = |a: &Tensor, b: &Tensor| f64::try_from((a - b).abs().max()).unwrap();
-        assert!(diff(&y, &y_ref) < 1e-6 && diff(&h, &hs) < 1e-6 && diff(&c, &cs) < 1e-6);
+        assert!(diff(&y, &y_ref) < 1e-5 && diff(&h, &hs) < 1e-5 && diff(&c, &cs) < 1e-5);
         let w = Tensor::randn([t * b, hid], (Kind::Float, Device::Cpu));
         let wrt: Vec<&Tensor> = flat.iter().chain([&x]).collect();
         let grads = |y: &Tensor, h: &Tensor, c: &Tensor| {

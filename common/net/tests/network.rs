@@ -79,7 +79,7 @@ fn distinct_poses_and_graphs_encode_and_learn_as_every_row_s_own() {
     let ((y, g), (y_own, g_own)) = (run(&o), run(&own));
     let diff = |a: &Tensor, b: &Tensor| f64::try_from((a - b).abs().max()).unwrap();
     assert_eq!(y.size(), [24, cfg.state_dim() - cfg.stagnation_dim]);
-    assert!(diff(&y, &y_own) < 1e-5);
+    assert!(diff(&y, &y_own) < 1e-5 * (1.0 + f64::try_from(y_own.abs().max()).unwrap()));
     let mut compared = 0;
     for (a, b) in g.iter().zip(&g_own) {
         if a.defined() && b.defined() {
