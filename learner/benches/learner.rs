@@ -39,10 +39,7 @@ fn export_block(blk: &essg_learner::rollout::Block, cache: &Cache, needs: essg_n
     let (adv, ret) = essg_learner::updates::gae(blk, &blk.values, 0.99, 0.97);
     let m = essg_sim::actions::StageMask::new(ActionSpace::Mh, 4);
     // The reference reads one image per row: the learner's distinct poses spread back.
-    let per_row = |x: &Tensor| match &o.image_rows {
-        Some(rows) => x.index_select(0, rows),
-        None => x.shallow_clone(),
-    };
+    let per_row = |x: &Tensor| essg_net::obs::per_row(x.shallow_clone(), o.image_rows.as_ref());
     let mut named: Vec<(String, Tensor)> = vec![
         ("rgb".into(), per_row(o.rgb_images.as_ref().unwrap())),
         ("depth".into(), per_row(o.depth.as_ref().unwrap())),

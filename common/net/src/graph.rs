@@ -13,11 +13,10 @@
 //! every row that carries it, which gives the same values and, summed over those rows, the
 //! same gradients as encoding every row's copy.
 
+use crate::obs::per_row;
 use essg_sim::netconfig::NetConfig;
 use essg_sim::vocab::{Relation, OBJECT_TYPES};
-use std::collections::hash_map::DefaultHasher;
 use std::collections::HashMap;
-use std::hash::{Hash, Hasher};
 use tch::{nn, nn::Module, Kind, Tensor};
 
 /// A batch of graphs as one disjoint graph. Edges are sorted by relation
@@ -76,35 +75,20 @@ impl GraphBatch {
     /// As [`GraphBatch::build`] over the distinct graphs of `graphs` (the same nodes and
     /// edges in the same order), each once, with `rows` mapping every input to its graph.
     pub fn build_unique(graphs: &[GraphRef<'_>]) -> GraphBatch {
-        let mut first: HashMap<u64, Vec<usize>> = HashMap::new();
-        let mut distinct: Vec<usize> = Vec::new();
-        let mut rows = Vec::with_capacity(graphs.len());
-        for (i, g) in graphs.iter().enumerate() {
-            let mut h = DefaultHasher::new();
-            for (t, f) in g.nodes {
-                h.write_u16(*t);
-                f.iter().for_each(|x| h.write_u32(x.to_bits()));
-            }
-            h.write_usize(usize::MAX);
-            g.edges.hash(&mut h);
-            let same = first.entry(h.finish()).or_default();
-            let found = same.iter().find(|&&u| {
-                let d = &graphs[distinct[u]];
-                d.edges == g.edges
-                    && d.nodes.len() == g.nodes.len()
-                    && d.nodes.iter().zip(g.nodes).all(|(a, b)| a.0 == b.0 && a.1.map(f32::to_bits) == b.1.map(f32::to_bits))
-            });
-            let u = match found {
-                Some(&u) => u,
-                None => {
-                    same.push(distinct.len());
-                    distinct.push(i);
-                    distinct.len() - 1
-                }
-            };
-            rows.push(u as i64);
-        }
-        let unique: Vec<GraphRef<'_>> = distinct.iter().map(|&i| GraphRef { nodes: graphs[i].nodes, edges: graphs[i].edges }).collect();
+        // A graph's content as a key: its nodes with their features' bits, and its edges.
+        type Key<'a> = (Vec<(u16, [u32; 4])>, &'a [(u16, u16, u8)]);
+        let mut index: HashMap<Key<'_>, i64> = HashMap::new();
+        let mut unique: Vec<GraphRef<'_>> = Vec::new();
+        let rows = graphs
+            .iter()
+            .map(|g| {
+                let key = (g.nodes.iter().map(|(t, f)| (*t, f.map(f32::to_bits))).collect(), g.edges);
+                *index.entry(key).or_insert_with(|| {
+                    unique.push(GraphRef { nodes: g.nodes, edges: g.edges });
+                    unique.len() as i64 - 1
+                })
+            })
+            .collect();
         GraphBatch { rows: Some(rows), ..GraphBatch::build(&unique) }
     }
 
@@ -272,11 +256,7 @@ impl GraphEncoder {
     /// Embeds every row of the batch: `[rows, graph_dim]` (`[num_graphs, graph_dim]` when
     /// graph `i` is row `i`).
     pub fn forward(&self, g: &GraphTensors) -> Tensor {
-        let graphs = self.forward_graphs(g);
-        match &g.rows {
-            Some(rows) => graphs.index_select(0, rows),
-            None => graphs,
-        }
+        per_row(self.forward_graphs(g), g.rows.as_ref())
     }
 
     /// Embeds every graph of the batch once: `[num_graphs, graph_dim]`.

@@ -160,8 +160,8 @@ impl LstmLayer {
     }
 }
 
-/// Runs the stacked LSTM `layers` over `t` steps of `b` sequences (`x`: `[t, b, in]`,
-/// time-major) from `state` (`(h, c)`, each `[layers, b, hidden]`), multiplying each layer's
+/// Runs the stacked LSTM `layers` over `t` steps of `b` sequences (`x`: `[t * b, in]`,
+/// time-major: row `k * b + e` is step `k` of sequence `e`) from `state` (`(h, c)`, each `[layers, b, hidden]`), multiplying each layer's
 /// state by `keep` (`[t, b, 1]`: 0 zeroes a sequence's state before that step, a new
 /// episode) before every step. Returns the last layer's outputs `[t * b, hidden]` and the
 /// final state.
@@ -178,7 +178,7 @@ pub fn lstm_replay(
     b: i64,
     state: &(Tensor, Tensor),
 ) -> (Tensor, (Tensor, Tensor)) {
-    let mut input = x.view([t * b, -1]);
+    let mut input = x.shallow_clone();
     let (mut last_h, mut last_c) = (Vec::new(), Vec::new());
     for (k, l) in layers.iter().enumerate() {
         let proj = input.linear(&l.w_ih, Some(&(&l.b_ih + &l.b_hh))).view([t, b, -1]);
@@ -380,10 +380,7 @@ impl PolicyNet {
     pub fn encode(&self, o: &ObsTensors) -> Result<Encoded, NetError> {
         let bad = |m: &str| Err(NetError::Inputs(m.to_string()));
         // The visual inputs are per distinct pose: encoded once, then read per row.
-        let per_row = |x: Tensor| match &o.image_rows {
-            Some(rows) => x.index_select(0, rows),
-            None => x,
-        };
+        let per_row = |x: Tensor| crate::obs::per_row(x, o.image_rows.as_ref());
         let rgb = match (&self.rgb, &o.rgb_features, &o.rgb_images) {
             (None, ..) => None,
             (Some(RgbEncoder::Features(l)), Some(f), _) => Some(per_row(l.forward(f).relu())),
@@ -466,7 +463,7 @@ impl PolicyNet {
             }
         };
         let keep: Tensor = (starts.to_kind(Kind::Float) * -1.0 + 1.0).view([t, b, 1]);
-        let (y, last) = lstm_replay(layers, &x.view([t, b, -1]), &keep, t, b, state);
+        let (y, last) = lstm_replay(layers, &x, &keep, t, b, state);
         (self.heads_out(&y, enc), last)
     }
 
@@ -531,7 +528,7 @@ mod tests {
             keep[(s * b + e) as usize] = 0.0;
         }
         let keep = Tensor::from_slice(&keep).view([t, b, 1]);
-        let (y, (h, c)) = lstm_replay(&layers, &x, &keep, t, b, &(h0.shallow_clone(), c0.shallow_clone()));
+        let (y, (h, c)) = lstm_replay(&layers, &x.view([t * b, i]), &keep, t, b, &(h0.shallow_clone(), c0.shallow_clone()));
         let flat: Vec<Tensor> = layers.iter().flat_map(|l| [&l.w_ih, &l.w_hh, &l.b_ih, &l.b_hh]).map(Tensor::shallow_clone).collect();
         let (mut hs, mut cs) = (h0, c0);
         let mut outs = Vec::new();

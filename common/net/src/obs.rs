@@ -12,6 +12,15 @@ use essg_sim::obs::{StepObs, VisualNeeds, VisualSource};
 use std::collections::HashMap;
 use tch::{Device, Kind, Tensor};
 
+/// `x`'s rows read for every batch row (`rows`: each row's index into `x`, from
+/// `ObsTensors::image_rows` or `GraphTensors::rows`); `x` itself when every row has its own.
+pub fn per_row(x: Tensor, rows: Option<&Tensor>) -> Tensor {
+    match rows {
+        Some(rows) => x.index_select(0, rows),
+        None => x,
+    }
+}
+
 /// Tensors of a batch of steps, on the network's device.
 pub struct ObsTensors {
     pub n: i64,
