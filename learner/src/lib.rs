@@ -17,6 +17,7 @@ pub mod eval;
 pub mod imitation;
 pub mod metrics;
 pub mod overlay;
+pub mod park;
 pub mod remote;
 pub mod runlock;
 pub use essg_net::rollout;

@@ -7,7 +7,10 @@
 //! `eval.jsonl`, `metrics.csv`, `config.toml`), written whole or not at all. A run whose
 //! record exists is done and skipped; one with a checkpoint but no record is resumed; so
 //! rerunning the same command after a kill, or on a fresh machine with only the committed
-//! OUT, continues where it stopped. At the end `OUT/results.json` and `OUT/results.md`
+//! OUT, continues where it stopped. With `--park-every`, an unfinished run is also parked
+//! in `OUT/parked/<run>/` (its newest checkpoint, [`crate::park`]), and a sweep that finds
+//! a parked run without a checkpoint in its run folder resumes it from there: a run cut
+//! off by the end of a machine's lease goes on from its last parking. At the end `OUT/results.json` and `OUT/results.md`
 //! hold, per scenario, the mean and 95 % t-interval over seeds of the paper's final-table
 //! columns beside the paper's own figures, and `essg-eval plot` draws the curves and the
 //! path-length figure from the records when it is installed beside this binary.
@@ -18,6 +21,7 @@
 //! runs them as written (a cluster's budget).
 
 use crate::config::RunConfig;
+use crate::park::{self, WALL_FILE};
 use crate::Trainer;
 use anyhow::{bail, Context, Result};
 use essg_net::NetConfig;
@@ -73,6 +77,13 @@ pub struct SweepArgs {
     /// libtorch threads of every run (`train.threads`; leave cores to other work).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Park each unfinished run in OUT/parked/<run>/ at most every SECONDS while it trains
+    /// (when it has a newer checkpoint), and when its segment ends without a record (a
+    /// signal, a failure): its newest intact checkpoint, config, metrics, evaluations and
+    /// wall-clock, about 5.5 MB per run at `small`, to commit with the records. A sweep on
+    /// another machine resumes the run from it; the run's record replaces it.
+    #[arg(long, value_name = "SECONDS")]
+    pub park_every: Option<u64>,
 }
 
 /// A run's budget.
@@ -277,7 +288,7 @@ pub fn run(a: SweepArgs) -> Result<()> {
     if a.parallel == 0 {
         bail!("--parallel must be at least 1");
     }
-    let (cfg_dir, records_dir) = (a.out.join("configs"), a.out.join("records"));
+    let (cfg_dir, records_dir, parked_dir) = (a.out.join("configs"), a.out.join("records"), a.out.join("parked"));
     let runs_dir = a.runs.clone().unwrap_or_else(|| a.out.join("runs"));
     for d in [&cfg_dir, &records_dir, &runs_dir] {
         std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
@@ -323,10 +334,16 @@ pub fn run(a: SweepArgs) -> Result<()> {
             let cfg_path = cfg_dir.join(format!("{name}.toml"));
             std::fs::write(&cfg_path, toml::to_string(&cfg)?).with_context(|| format!("writing {}", cfg_path.display()))?;
             let run_dir = runs_dir.join(&name);
-            let resume = essg_net::stored::has_checkpoint(&run_dir);
+            let mut resume = essg_net::stored::has_checkpoint(&run_dir);
+            let parked = parked_dir.join(&name);
+            let mut from = String::new();
+            if !resume && parked.is_dir() {
+                let ckpt = park::restore(&parked, &run_dir)?;
+                (resume, from) = (true, format!(" from {} ({ckpt})", parked.display()));
+            }
             let log = runs_dir.join(format!("{name}.log"));
             println!(
-                "sweep [{k}/{total}] {name}: {} ({}, log {})",
+                "sweep [{k}/{total}] {name}: {}{from} ({}, log {})",
                 if resume { "resuming" } else { "training" },
                 run_dir.display(),
                 log.display()
@@ -339,11 +356,36 @@ pub fn run(a: SweepArgs) -> Result<()> {
                 c.args(["--threads", &t.to_string()]);
             }
             let child = c.spawn().with_context(|| format!("starting the learner of {name}"))?;
-            running.push(Running { index: i, k, label, seed, name, run_dir, log, child, started: Instant::now() });
+            let parked_ckpt = park::latest(&parked);
+            let now = Instant::now();
+            running.push(Running { index: i, k, label, seed, name, run_dir, log, child, started: now, parked_at: now, parked_ckpt });
         }
         if running.is_empty() {
             break;
         }
+        if let Some(every) = a.park_every {
+            for r in running.iter_mut().filter(|r| r.parked_at.elapsed().as_secs() >= every) {
+                r.parked_at = Instant::now();
+                let wall = wall_so_far(&r.run_dir) + r.started.elapsed().as_secs_f64();
+                if r.parked_ckpt != park::latest(&r.run_dir) {
+                    match park::park(&r.run_dir, &parked_dir.join(&r.name), wall) {
+                        Ok(Some(c)) => r.parked_ckpt = Some(c),
+                        Ok(None) => {}
+                        Err(e) => eprintln!("sweep: {}: not parked this time: {e:#}", r.name),
+                    }
+                }
+            }
+        }
+        // A run's segment that ends without its record: parked as it stands.
+        let park_now = |r: &Running, wall: f64| {
+            if a.park_every.is_some() {
+                match park::park(&r.run_dir, &parked_dir.join(&r.name), wall) {
+                    Ok(Some(c)) => println!("sweep: {} parked in {} ({c})", r.name, parked_dir.join(&r.name).display()),
+                    Ok(None) => println!("sweep: {} has no checkpoint to park", r.name),
+                    Err(e) => eprintln!("sweep: {}: not parked: {e:#}", r.name),
+                }
+            }
+        };
         if stop.load(Ordering::SeqCst) {
             for r in &running {
                 crate::child::terminate(&r.child);
@@ -351,7 +393,8 @@ pub fn run(a: SweepArgs) -> Result<()> {
             let names: Vec<String> = running.iter().map(|r| r.name.clone()).collect();
             for mut r in running.drain(..) {
                 let _ = r.child.wait();
-                add_wall(&r.run_dir, r.started.elapsed().as_secs_f64())?;
+                let wall = add_wall(&r.run_dir, r.started.elapsed().as_secs_f64())?;
+                park_now(&r, wall);
             }
             bail!("stopped by a signal during {}; rerun the same command to continue the sweep", names.join(", "));
         }
@@ -364,6 +407,7 @@ pub fn run(a: SweepArgs) -> Result<()> {
             let r = running.swap_remove(i);
             let wall = add_wall(&r.run_dir, r.started.elapsed().as_secs_f64())?;
             if !status.success() {
+                park_now(&r, wall);
                 if stop.load(Ordering::SeqCst) {
                     continue;
                 }
@@ -379,6 +423,10 @@ pub fn run(a: SweepArgs) -> Result<()> {
             let res = final_evaluation(&r.run_dir, &r.label, r.seed, a.episodes, &a.device, wall)?;
             write_record(&records_dir, &r.name, &r.run_dir, &res)?;
             std::fs::remove_file(r.run_dir.join(WALL_FILE)).ok();
+            let parked = parked_dir.join(&r.name);
+            if parked.exists() {
+                std::fs::remove_dir_all(&parked).with_context(|| format!("removing {}, which its record replaces", parked.display()))?;
+            }
             println!(
                 "sweep [{}/{total}] {}: node recall {:.3} ± {:.3} over {} episodes, {} blocks, {} env steps, {:.0} s",
                 r.k, r.name, res.row.node_recall, res.row.node_recall_std, res.row.episodes, res.blocks, res.env_steps, res.wall_seconds
@@ -427,16 +475,20 @@ struct Running {
     log: PathBuf,
     child: std::process::Child,
     started: Instant,
+    /// When the run was last parked (or started), and the checkpoint its parked copy holds.
+    parked_at: Instant,
+    parked_ckpt: Option<String>,
 }
 
 /// Wall-clock of a run's earlier segments (interrupted sweeps), seconds.
-const WALL_FILE: &str = "sweep-wall-seconds";
+fn wall_so_far(run_dir: &Path) -> f64 {
+    std::fs::read_to_string(run_dir.join(WALL_FILE)).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0.0)
+}
 
 /// Adds `seconds` to the run's wall-clock so far and returns the sum.
 fn add_wall(run_dir: &Path, seconds: f64) -> Result<f64> {
     let p = run_dir.join(WALL_FILE);
-    let before: f64 = std::fs::read_to_string(&p).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0.0);
-    let total = before + seconds;
+    let total = wall_so_far(run_dir) + seconds;
     if run_dir.is_dir() {
         std::fs::write(&p, format!("{total}")).with_context(|| format!("writing {}", p.display()))?;
     }

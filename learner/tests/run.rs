@@ -294,6 +294,72 @@ fn sweep_skips_finished_runs_and_resumes_unfinished_ones() {
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--budget"));
 }
 
+/// A sweep with `--park-every` parks its unfinished run in OUT/parked while it trains; a
+/// SIGTERM ends the sweep with the run parked; on a "fresh machine" (the run folders gone,
+/// only OUT kept) the same command resumes the run from the parked copy, and the run's
+/// metrics are those of a sweep that was never interrupted; its record replaces the copy.
+#[test]
+fn a_parked_sweep_run_resumes_on_another_machine_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(config(dir.path(), 1)).unwrap();
+    let cfg = dir.path().join("run.toml");
+    std::fs::write(&cfg, base.replace("eval_every = 2", "eval_every = 20")).unwrap();
+    let sweep = |out: &Path| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_essg-learner"));
+        c.args(["sweep", "--scenarios", cfg.to_str().unwrap(), "--seeds", "1", "--seed", "3", "--budget", "blocks:30"]);
+        c.args(["--episodes", "1", "--park-every", "0", "--out", out.to_str().unwrap()]);
+        c
+    };
+    let (whole, cut) = (dir.path().join("whole"), dir.path().join("cut"));
+    let out = sweep(&whole).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!whole.join("parked/run-seed3").exists(), "a finished run's record replaces its parked copy");
+
+    let c = sweep(&cut).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let parked = cut.join("parked/run-seed3");
+    let t0 = std::time::Instant::now();
+    while !parked.join("checkpoints/LATEST").exists() {
+        assert!(t0.elapsed() < std::time::Duration::from_secs(120), "nothing parked while the run trains");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    // SAFETY: kill(2) on our own child.
+    unsafe { kill(c.id() as i32, 15) };
+    let o = c.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && text.contains("stopped by a signal") && text.contains("run-seed3 parked in"), "{text}");
+    assert!(!cut.join("records/run-seed3").exists(), "the run was cut off before its end: {text}");
+    let ckpt = std::fs::read_to_string(parked.join("checkpoints/LATEST")).unwrap();
+    essg_net::stored::verify(&parked.join("checkpoints").join(ckpt.trim())).unwrap();
+    let mut files: Vec<String> = std::fs::read_dir(&parked).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    files.sort();
+    assert_eq!(files, ["checkpoints", "config.toml", "eval.jsonl", "metrics.csv", "sweep-wall-seconds"], "no events, no lock");
+    assert_eq!(std::fs::read_dir(parked.join("checkpoints")).unwrap().count(), 2, "one checkpoint and LATEST");
+
+    // Another machine: only OUT (configs, parked) was committed.
+    std::fs::remove_dir_all(cut.join("runs")).unwrap();
+    let o = sweep(&cut).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains(&format!("run-seed3: resuming from {} ({})", parked.display(), ckpt.trim())), "{text}");
+    assert!(!parked.exists(), "the record replaces the parked copy");
+    let rec = |out: &Path| out.join("records/run-seed3");
+    assert_eq!(rows(&rec(&cut)), rows(&rec(&whole)), "the parked run goes on as if never interrupted");
+    assert_eq!(rows(&rec(&cut)).len(), 30);
+    let fin: serde_json::Value = serde_json::from_slice(&std::fs::read(rec(&cut).join("final.json")).unwrap()).unwrap();
+    let whole_fin: serde_json::Value = serde_json::from_slice(&std::fs::read(rec(&whole).join("final.json")).unwrap()).unwrap();
+    assert_eq!(fin["row"], whole_fin["row"], "the same final held-out row");
+    assert!(fin["wall_seconds"].as_f64().unwrap() > 0.0);
+
+    // A damaged parked copy is refused with its path, not trained over.
+    std::fs::remove_dir_all(rec(&cut)).unwrap();
+    std::fs::remove_dir_all(cut.join("runs")).unwrap();
+    std::fs::create_dir_all(parked.join("checkpoints")).unwrap();
+    std::fs::write(parked.join("checkpoints/LATEST"), "ckpt-000099").unwrap();
+    let o = sweep(&cut).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("not a parked run") && err.contains(&parked.display().to_string()), "{err}");
+}
+
 /// SIGTERM while the learner builds its cache stops the build and leaves no partial files.
 #[test]
 fn sigterm_during_the_cache_build_leaves_no_partial_cache() {
