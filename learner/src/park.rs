@@ -22,7 +22,8 @@ use std::path::{Path, PathBuf};
 /// The sweep's wall-clock of a run so far (seconds, summed over its segments).
 pub const WALL_FILE: &str = "sweep-wall-seconds";
 
-/// The files of a run folder a resume reads, beside its checkpoints.
+/// The files of a run folder a resume reads, beside its checkpoints (the sweep's wall-clock
+/// last).
 const RUN_FILES: [&str; 4] = ["config.toml", "metrics.csv", "eval.jsonl", WALL_FILE];
 
 /// The checkpoint `LATEST` of a run folder or parked copy names, when it verifies. `None`
@@ -43,18 +44,10 @@ pub fn park(run: &Path, parked: &Path, wall: f64) -> Result<Option<String>> {
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     let tmp = parent.join(format!(".{name}.tmp"));
     let _ = std::fs::remove_dir_all(&tmp);
-    let (from_ck, to_ck) = (run.join("checkpoints").join(&ckpt), tmp.join("checkpoints").join(&ckpt));
-    std::fs::create_dir_all(&to_ck).with_context(|| format!("creating {}", to_ck.display()))?;
-    for f in RUN_FILES.iter().filter(|f| **f != WALL_FILE) {
-        let from = run.join(f);
-        if from.is_file() {
-            copy(&from, &tmp.join(f))?;
-        }
-    }
-    for e in std::fs::read_dir(&from_ck).with_context(|| format!("reading {}", from_ck.display()))? {
-        let e = e?;
-        copy(&e.path(), &to_ck.join(e.file_name()))?;
-    }
+    // The sweep's wall-clock is the caller's (`wall`): the run folder's counts the ended
+    // segments only.
+    copy_run(run, &tmp, &ckpt, &RUN_FILES[..3])?;
+    let to_ck = tmp.join("checkpoints").join(&ckpt);
     // The learner may have rotated the checkpoint away during the copy: then this copy is
     // not whole, and the next parking takes the newer one.
     if let Err(e) = stored::verify(&to_ck) {
@@ -83,25 +76,27 @@ pub fn restore(parked: &Path, run: &Path) -> Result<String> {
     };
     let tmp: PathBuf = run.with_file_name(format!(".{}.restoring", run.file_name().and_then(|n| n.to_str()).unwrap_or("run")));
     let _ = std::fs::remove_dir_all(&tmp);
-    let to_ck = tmp.join("checkpoints").join(&ckpt);
-    std::fs::create_dir_all(&to_ck).with_context(|| format!("creating {}", to_ck.display()))?;
-    for f in RUN_FILES {
-        let from = parked.join(f);
-        if from.is_file() {
-            copy(&from, &tmp.join(f))?;
-        }
-    }
-    let from_ck = parked.join("checkpoints").join(&ckpt);
-    for e in std::fs::read_dir(&from_ck).with_context(|| format!("reading {}", from_ck.display()))? {
-        let e = e?;
-        copy(&e.path(), &to_ck.join(e.file_name()))?;
-    }
+    copy_run(parked, &tmp, &ckpt, &RUN_FILES)?;
     copy(&parked.join("checkpoints/LATEST"), &tmp.join("checkpoints/LATEST"))?;
     // A run folder without a checkpoint holds nothing a resume would read (a run killed
     // before its first checkpoint starts over): replaced whole.
     let _ = std::fs::remove_dir_all(run);
     std::fs::rename(&tmp, run).with_context(|| format!("moving the restored run into {}", run.display()))?;
     Ok(ckpt)
+}
+
+/// Copies `files` of the run folder `from` (those it has) and its checkpoint `ckpt` into `to`.
+fn copy_run(from: &Path, to: &Path, ckpt: &str, files: &[&str]) -> Result<()> {
+    let (from_ck, to_ck) = (from.join("checkpoints").join(ckpt), to.join("checkpoints").join(ckpt));
+    std::fs::create_dir_all(&to_ck).with_context(|| format!("creating {}", to_ck.display()))?;
+    for f in files.iter().filter(|f| from.join(f).is_file()) {
+        copy(&from.join(f), &to.join(f))?;
+    }
+    for e in std::fs::read_dir(&from_ck).with_context(|| format!("reading {}", from_ck.display()))? {
+        let e = e?;
+        copy(&e.path(), &to_ck.join(e.file_name()))?;
+    }
+    Ok(())
 }
 
 fn copy(from: &Path, to: &Path) -> Result<()> {
