@@ -10,10 +10,11 @@
 //! OUT, continues where it stopped. With `--park-every`, an unfinished run is also parked
 //! in `OUT/parked/<run>/` (its newest checkpoint, [`crate::park`]), and a sweep that finds
 //! a parked run without a checkpoint in its run folder resumes it from there: a run cut
-//! off by the end of a machine's lease goes on from its last parking. At the end `OUT/results.json` and `OUT/results.md`
-//! hold, per scenario, the mean and 95 % t-interval over seeds of the paper's final-table
-//! columns beside the paper's own figures, and `essg-eval plot` draws the curves and the
-//! path-length figure from the records when it is installed beside this binary.
+//! off by the end of a machine's lease goes on from its last parking. At the end
+//! `OUT/results.json` and `OUT/results.md` hold, per scenario, the mean and 95 %
+//! t-interval over seeds of the paper's final-table columns beside the paper's own figures,
+//! and `essg-eval plot` draws the curves and the path-length figure from the records when
+//! it is installed beside this binary.
 //!
 //! `--scale small` (the default) runs the paper's configs with the `small` network and the
 //! `small` cache of the real kitchens (32 px images, 0.25 m lattice), their algorithm,
@@ -314,6 +315,18 @@ pub fn run(a: SweepArgs) -> Result<()> {
             plan.push((label.clone(), seed, cfg));
         }
     }
+    // So are the parked copies of the runs to resume (a damaged one stops the sweep here,
+    // before any run starts, not beside runs already training).
+    for (label, seed, _) in &plan {
+        let name = format!("{label}-seed{seed}");
+        let parked = parked_dir.join(&name);
+        if parked.is_dir()
+            && !records_dir.join(&name).join("final.json").exists()
+            && !essg_net::stored::has_checkpoint(&runs_dir.join(&name))
+        {
+            park::parked_checkpoint(&parked)?;
+        }
+    }
     let total = plan.len();
     let threads =
         a.threads.or_else(|| (a.parallel > 1).then(|| (std::thread::available_parallelism().map_or(1, |n| n.get()) / a.parallel).max(1)));
@@ -356,7 +369,7 @@ pub fn run(a: SweepArgs) -> Result<()> {
                 c.args(["--threads", &t.to_string()]);
             }
             let child = c.spawn().with_context(|| format!("starting the learner of {name}"))?;
-            let parked_ckpt = park::latest(&parked);
+            let parked_ckpt = essg_net::stored::latest_verified(&parked);
             let now = Instant::now();
             running.push(Running { index: i, k, label, seed, name, run_dir, log, child, started: now, parked_at: now, parked_ckpt });
         }
@@ -367,7 +380,7 @@ pub fn run(a: SweepArgs) -> Result<()> {
             for r in running.iter_mut().filter(|r| r.parked_at.elapsed().as_secs() >= every) {
                 r.parked_at = Instant::now();
                 let wall = wall_so_far(&r.run_dir) + r.started.elapsed().as_secs_f64();
-                if r.parked_ckpt != park::latest(&r.run_dir) {
+                if r.parked_ckpt != essg_net::stored::latest_verified(&r.run_dir) {
                     match park::park(&r.run_dir, &parked_dir.join(&r.name), wall) {
                         Ok(Some(c)) => r.parked_ckpt = Some(c),
                         Ok(None) => {}

@@ -161,10 +161,10 @@ impl LstmLayer {
 }
 
 /// Runs the stacked LSTM `layers` over `t` steps of `b` sequences (`x`: `[t * b, in]`,
-/// time-major: row `k * b + e` is step `k` of sequence `e`) from `state` (`(h, c)`, each `[layers, b, hidden]`), multiplying each layer's
-/// state by `keep` (`[t, b, 1]`: 0 zeroes a sequence's state before that step, a new
-/// episode) before every step. Returns the last layer's outputs `[t * b, hidden]` and the
-/// final state.
+/// time-major: row `k * b + e` is step `k` of sequence `e`) from `state` (`(h, c)`, each
+/// `[layers, b, hidden]`), multiplying each layer's state by `keep` (`[t, b, 1]`: 0 zeroes
+/// a sequence's state before that step, a new episode) before every step. Returns the last
+/// layer's outputs `[t * b, hidden]` and the final state.
 ///
 /// The same function as a one-step `nn::LSTM` call per step, computed layer by layer: each
 /// layer's input projection of all `t` steps is one matrix product (as PyTorch's own

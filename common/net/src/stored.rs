@@ -159,6 +159,15 @@ pub fn latest_intact(run: &Path, warn: &mut dyn FnMut(&str)) -> Result<PathBuf, 
     Err(NetError::Damaged(format!("checkpoint {name} is damaged ({first}) and no older checkpoint verifies")))
 }
 
+/// The checkpoint `RUN/checkpoints/LATEST` names, when it verifies; `None` when there is
+/// none, or it is damaged, or being replaced. Unlike [`latest_intact`] it neither recovers
+/// nor falls back, so it only reads: safe beside a learner that is writing the run.
+pub fn latest_verified(run: &Path) -> Option<String> {
+    let dir = run.join("checkpoints");
+    let name = std::fs::read_to_string(dir.join("LATEST")).ok()?.trim().to_string();
+    (is_checkpoint_name(&name) && verify(&dir.join(&name)).is_ok()).then_some(name)
+}
+
 /// Whether the run folder holds any checkpoint to resume from (a checkpoint folder, or a
 /// complete one whose rename into place was interrupted; a partial one without its manifest
 /// is not): what `--resume-or-start` asks.
